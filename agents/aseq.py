@@ -37,6 +37,7 @@ from __future__ import annotations
 import bisect
 import io
 import json
+import math
 import os
 import tempfile
 from dataclasses import dataclass
@@ -45,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from aseq_marl.config import Config, ConfigError, param
+from agents.margins import MarginGeometry, margins
 from envs import observation as O
 
 CHECKPOINT_FORMAT = "aseq-qtable"
@@ -65,9 +67,14 @@ class DiscretisationConfig(Config):
     accel_edges_mps2: tuple[float, ...] = param((-2.5, -0.5, 0.5), "m/s^2", "edges of the previous-acceleration bins")
     belief_edges: tuple[float, ...] = param((0.5,), "-", "edges of the P(malicious) bins (ToM order >= 1)", low=0.0, high=1.0)
     stopped_speed_mps: float = param(1.0, "m/s", "a target slower than this before the conflict point is 'stopped'", low=0.0)
+    scheme: str = param("kinematic", "-", "'kinematic': ego progress x target time-to-conflict (above); 'margins': the go and yield time margins of agents.margins", choices=("kinematic", "margins"))
+    go_edges_s: tuple[float, ...] = param((-1.5, -0.75, -0.25, 0.0, 0.25, 0.5, 1.0, 2.0), "s", "edges of the go-margin bins (scheme='margins')")
+    yield_edges_s: tuple[float, ...] = param((-0.5, 0.0, 0.5, 1.0), "s", "edges of the yield-margin bins once the ego cannot stop short (scheme='margins')")
+    slack_edges_s: tuple[float, ...] = param((0.3, 0.7, 1.5, 3.0), "s", "edges of the braking-slack bins while it can still stop (scheme='margins')", low=0.0)
 
     def check(self) -> None:
-        for name in ("time_edges_s", "gap_edges_s", "distance_edges_m", "speed_edges_mps", "accel_edges_mps2", "belief_edges"):
+        for name in ("time_edges_s", "gap_edges_s", "distance_edges_m", "speed_edges_mps", "accel_edges_mps2", "belief_edges",
+                     "go_edges_s", "yield_edges_s", "slack_edges_s"):
             e = getattr(self, name)
             if list(e) != sorted(e) or len(set(e)) != len(e):
                 raise ConfigError(f"{self._name(name)} must be strictly increasing, got {list(e)}")
@@ -90,11 +97,17 @@ class QLearningConfig(Config):
     validate_every: int = param(2000, "episodes", "evaluate the greedy table on a validation suite this often and keep the best (0: keep the last)", low=0)
     validation_collision_weight: float = param(5.0, "time-outs", "in model selection a collision counts as this many time-outs", low=0.0)
     validation_scenarios: int = param(60, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1)
+    trace_lambda: float = param(0.0, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
     decision_steps: int = param(1, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition", low=1, high=50)
 
 
 def state_shape(d: DiscretisationConfig, tom_order: int, n_actions: int) -> tuple[int, ...]:
-    """Shape of the Q-table: (ego time, target time, ego speed, prev accel, belief, action)."""
+    """Shape of the Q-table: (ego progress, target, ego speed, prev accel, belief, action)
+    — with ``scheme='margins'`` (yield/slack, go margin, ...)."""
+    if d.scheme == "margins":
+        ny = len(d.yield_edges_s) + 1 + len(d.slack_edges_s) + 1
+        return (ny, len(d.go_edges_s) + 3, len(d.speed_edges_mps) + 1, len(d.accel_edges_mps2) + 1,
+                len(d.belief_edges) + 1 if tom_order >= 1 else 1, n_actions)
     nt = (len(d.gap_edges_s) if d.target_feature == "gap" else len(d.time_edges_s)) + 1
     ne = (len(d.distance_edges_m) if d.ego_feature == "distance" else len(d.time_edges_s)) + 1
     return (ne + 1, nt + 2, len(d.speed_edges_mps) + 1, len(d.accel_edges_mps2) + 1,
@@ -104,7 +117,10 @@ def state_shape(d: DiscretisationConfig, tom_order: int, n_actions: int) -> tupl
 class Discretiser:
     """Maps an ego observation (and belief) to a flat state index."""
 
-    def __init__(self, cfg: DiscretisationConfig, tom_order: int, n_actions: int):
+    def __init__(self, cfg: DiscretisationConfig, tom_order: int, n_actions: int, geometry: MarginGeometry | None = None):
+        if cfg.scheme == "margins" and geometry is None:
+            raise ValueError("DiscretisationConfig.scheme = 'margins' needs the world's MarginGeometry")
+        self.geometry = geometry
         self.cfg = cfg
         self.use_belief = tom_order >= 1
         self.shape = state_shape(cfg, tom_order, n_actions)[:-1]
@@ -118,15 +134,31 @@ class Discretiser:
     def _time_bin(self, t: float) -> int:
         return bisect.bisect_right(self.cfg.time_edges_s, t)
 
+    def _margin_bins(self, obs) -> tuple[int, int]:
+        c = self.cfg
+        m = margins(obs, self.geometry, c.stopped_speed_mps)
+        n_go = len(c.go_edges_s) + 1
+        if m.go_s == math.inf:  # nothing in the way (for now): the yield side does not matter
+            stopped = obs[O.OTHER_PRESENT] >= 0.5 and obs[O.OTHER_SPEED] < c.stopped_speed_mps
+            return 0, n_go + (1 if stopped else 0)
+        go = bisect.bisect_right(c.go_edges_s, m.go_s)
+        if m.can_stop:
+            return len(c.yield_edges_s) + 1 + bisect.bisect_right(c.slack_edges_s, m.slack_s), go
+        return bisect.bisect_right(c.yield_edges_s, m.yield_s), go
+
     def index(self, obs: np.ndarray, belief: float = 0.0) -> int:
         c = self.cfg
-        if self._by_distance:
+        if c.scheme == "margins":
+            ego_t, tgt_t = self._margin_bins(obs)
+        elif self._by_distance:
             d_e = float(obs[O.OWN_TO_CONFLICT])
             ego_t = self._ne if d_e < 0 else bisect.bisect_right(c.distance_edges_m, d_e)
         else:
             t_e = float(obs[O.OWN_TIME_TO_CONFLICT])
             ego_t = self._ne if t_e < 0 else self._time_bin(t_e)
-        if obs[O.OTHER_PRESENT] < 0.5 or obs[O.OTHER_TIME_TO_CONFLICT] < 0:
+        if c.scheme == "margins":
+            pass
+        elif obs[O.OTHER_PRESENT] < 0.5 or obs[O.OTHER_TIME_TO_CONFLICT] < 0:
             tgt_t = self._nt
         elif obs[O.OTHER_SPEED] < c.stopped_speed_mps:
             tgt_t = self._nt + 1
@@ -183,6 +215,10 @@ class QTable:
         discounted sum of the k rewards)."""
         g = self.cfg.gamma if discount is None else discount
         target = r if terminal else r + g * float(self.q[s_next].max())
+        return self.move_towards(s, a, target)
+
+    def move_towards(self, s: int, a: int, target: float) -> float:
+        """``Q(s,a) += α (target - Q(s,a))`` with the configured step size; returns the error."""
         td = target - self.q[s, a]
         c = self.cfg
         if c.alpha_schedule == "visits":
@@ -192,6 +228,26 @@ class QTable:
             alpha = c.alpha
         self.q[s, a] += alpha * td
         return td
+
+    def update_episode(self, transitions: list[tuple[int, int, float, int, bool, float]], lam: float) -> None:
+        """Off-line λ-return update of one finished episode, newest transition first.
+
+        Each transition is ``(s, a, r, s_next, terminal, discount)``. The target
+        of ``Q(s_t, a_t)`` is the λ-return with greedy bootstrapping
+        ``G_t = r_t + γ_t ((1 - λ) max_a Q(s_{t+1}, a) + λ G_{t+1})``
+        (``G_t = r_t`` at a terminal step): λ = 0 is one-step Q-learning
+        (eq20) applied backwards, λ = 1 the Monte-Carlo return. A collision's
+        penalty thus reaches the decisions seconds before it in one episode
+        instead of one step per visit. Like Peng's Q(λ), it does not cut the
+        return at exploratory actions (biased toward the behaviour policy's
+        value while ε > 0)."""
+        g = 0.0
+        for s, a, r, s_next, terminal, discount in reversed(transitions):
+            if terminal:
+                g = r
+            else:
+                g = r + discount * ((1.0 - lam) * float(self.q[s_next].max()) + lam * g)
+            self.move_towards(s, a, g)
 
 
 # ----------------------------------------------------------------------------

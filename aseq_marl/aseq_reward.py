@@ -32,7 +32,7 @@ import numpy as np
 from aseq_marl.config import Config, param
 from aseq_marl.game import GameOutcome, equilibrium_points, solve_game
 from aseq_marl.ops import ARRAY
-from aseq_marl.payoffs import PayoffModel
+from aseq_marl.payoffs import PayoffModel, time_to_collision
 from aseq_marl.tom import tom_reward
 
 
@@ -69,8 +69,9 @@ def bimatrix(world, ego_state, target_state, ego_payoff: PayoffModel,
     ego = world.lookahead("ego", ego_state, axis=0)
     tgt = world.lookahead("target", target_state, axis=1)
     n, m = ego.v.shape[0], tgt.v.shape[1]
-    A = np.broadcast_to(ego_payoff.evaluate(ego, tgt, ARRAY).U, (n, m))
-    B = np.broadcast_to(target_payoff.evaluate(tgt, ego, ARRAY).U, (n, m))
+    ttc = time_to_collision(ego, tgt, ARRAY)  # symmetric: shared by both models
+    A = np.broadcast_to(ego_payoff.evaluate(ego, tgt, ARRAY, ttc).U, (n, m))
+    B = np.broadcast_to(target_payoff.evaluate(tgt, ego, ARRAY, ttc).U, (n, m))
     return np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float)
 
 

@@ -61,7 +61,8 @@ class PayoffModel(Protocol):
 
     name: str
 
-    def evaluate(self, own: Kin, other: Kin, ops=SCALAR) -> PayoffParts:
+    def evaluate(self, own: Kin, other: Kin, ops=SCALAR, ttc=None) -> PayoffParts:
+        """``ttc``: the pair's TTC if already known (it is symmetric)."""
         ...
 
 
@@ -137,9 +138,10 @@ class StandardPayoff:
         """f_c (eq12): ``1 - k3 |a_{t+1} - a_t| / (a_max - a_min)``."""
         return 1.0 - self.cfg.k3 * ops.abs(own.a - own.a_prev) / self.a_span
 
-    def evaluate(self, own: Kin, other: Kin, ops=SCALAR) -> PayoffParts:
+    def evaluate(self, own: Kin, other: Kin, ops=SCALAR, ttc=None) -> PayoffParts:
         c = self.cfg
-        ttc = time_to_collision(own, other, ops)
+        if ttc is None:
+            ttc = time_to_collision(own, other, ops)
         f_s, f_e, f_c = self.safety(own, ttc, ops), self.efficiency(own, ops), self.comfort(own, ops)
         w_s, w_e, w_c = _weights(c.adaptive_weights, c.fixed_weights, ttc, c.ttc_crit_s, c.k_ws, ops)
         return PayoffParts(f_s, f_e, f_c, w_s, w_e, w_c, ttc, w_s * f_s + w_e * f_e + w_c * f_c)
@@ -159,9 +161,10 @@ class MaliciousPayoff:
         self.cfg = cfg
         self.v_max = speed_limit_mps
 
-    def evaluate(self, own: Kin, other: Kin, ops=SCALAR) -> PayoffParts:
+    def evaluate(self, own: Kin, other: Kin, ops=SCALAR, ttc=None) -> PayoffParts:
         c = self.cfg
-        ttc = time_to_collision(own, other, ops)
+        if ttc is None:
+            ttc = time_to_collision(own, other, ops)
         dx, dy = other.x - own.x, other.y - own.y
         d = ops.sqrt(dx * dx + dy * dy)
         f_s = ops.exp(-d / c.distance_decay_m) * (1.0 - ops.exp(-ttc / c.ttc_decay_s))

@@ -23,6 +23,7 @@ import numpy as np
 
 from agents.aseq import (ABLATIONS, CheckpointError, DiscretisationConfig, Discretiser, QLearningConfig,
                          QTable, load_checkpoint, save_checkpoint)
+from agents.margins import MarginGeometry
 from agents.scripted import make_target_policy
 from aseq_marl.aseq_reward import ASEQReward, ASEQRewardConfig
 from aseq_marl.tom import tom_reward
@@ -92,7 +93,7 @@ class Learner:
     def __init__(self, cfg: AgentConfig, env: IntersectionEnv, seed: int, q: np.ndarray | None = None):
         self.cfg, self.env = cfg, env
         n_act = len(env.accelerations("ego"))
-        self.disc = Discretiser(cfg.discretisation, cfg.tom_order, n_act)
+        self.disc = Discretiser(cfg.discretisation, cfg.tom_order, n_act, MarginGeometry.from_world(env.world))
         self.rng = np.random.default_rng(seed)
         self.table = QTable(self.disc.n_states, n_act, cfg.qlearning, self.rng)
         if q is not None:
@@ -112,8 +113,14 @@ class Learner:
         pol.reset(sc.seed)
         return pol
 
-    def episode(self, epsilon: float, learn: bool = True, seed: int | None = None, scenario=None) -> dict:
-        """Play one episode (``scenario``: a name to force); update the table if ``learn``."""
+    def episode(self, epsilon: float, learn: bool = True, seed: int | None = None, scenario=None,
+                rewards: bool = True) -> dict:
+        """Play one episode (``scenario``: a name to force); update the table if ``learn``.
+
+        ``rewards=False`` (only without ``learn``) skips the ASEQ reward — the
+        returns then read 0 — for evaluations that only count outcomes."""
+        if learn and not rewards:
+            raise ValueError("Learner.episode: learning needs the rewards")
         env, table, disc = self.env, self.table, self.disc
         obs, _ = env.reset(seed=seed, options={"scenario": scenario} if scenario is not None else None)
         tpol = self.target_policy(env.scenario)
@@ -124,6 +131,8 @@ class Learner:
         w = self.reward.cfg
         k, gamma = self.cfg.qlearning.decision_steps, self.cfg.qlearning.gamma
         held = 0
+        lam = self.cfg.qlearning.trace_lambda
+        transitions: list = []
         while "ego" in env.agents:
             if held == 0:  # a new decision; it is held for k env steps (an SMDP transition)
                 a = table.act(s, epsilon)
@@ -135,7 +144,9 @@ class Learner:
             target_live = "target" in acts
             obs, _, terms, truncs, infos = env.step(acts)
             p = self.belief.update(obs["ego"]) if "target" in env.agents or target_live else p
-            if target_live:
+            if not rewards:
+                R = 0.0
+            elif target_live:
                 R = self.reward.step(pre_e, pre_t, (a, acts["target"]), p).R
             else:  # no opponent left: no conflict, the game term is at its maximum
                 R = w.w1 * tom_reward(float(env.accelerations("ego")[a]), 0.0, self.reward.epsilon) + w.w2
@@ -148,12 +159,16 @@ class Learner:
             held += 1
             if done or held == k:
                 s2 = disc.index(obs["ego"], p) if not done else s
-                if learn:
+                if learn and lam > 0.0:
+                    transitions.append((s_dec, a, macro_r, s2, done, discount))
+                elif learn:
                     table.update(s_dec, a, macro_r, s2, terminal=done, discount=discount)
                 s, held = s2, 0
             ret_raw += R
             ret += r
             steps += 1
+        if transitions:
+            table.update_episode(transitions, lam)
         return {"return": ret, "return_raw": ret_raw, "steps": steps, "collided": env.collided,
                 "cleared": cleared, "scenario": env.scenario.name}
 
@@ -265,7 +280,7 @@ class Validator:
         self.learner.table = learner.table  # shared: evaluates the live table
 
     def evaluate(self) -> dict:
-        outs = [self.learner.episode(0.0, learn=False, scenario=name) for name in self.names]
+        outs = [self.learner.episode(0.0, learn=False, scenario=name, rewards=False) for name in self.names]
         crossed = [o["steps"] for o in outs if o["cleared"]]
         return {"collisions": sum(o["collided"] for o in outs),
                 "timeouts": sum(not o["cleared"] and not o["collided"] for o in outs),

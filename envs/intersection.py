@@ -109,7 +109,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from aseq_marl.config import EnvConfig
-from aseq_marl.payoffs import Kin, PayoffModel, make_payoff
+from aseq_marl.payoffs import Kin, PayoffModel, make_payoff, time_to_collision
 from envs import observation as O
 from envs.kinematics import VehicleState
 from envs.scenarios import Scenario, load_scenarios
@@ -290,9 +290,11 @@ class IntersectionEnv(ParallelEnv):
         rewards, terms, truncs, infos = {}, {}, {}, {}
         timeout = time_s >= self.scenario.duration_s - 1e-9
         bonus = self._collision_reward if collided else 0.0
+        # TTC is symmetric: one evaluation serves both payoffs
+        ttc = time_to_collision(kin["ego"], kin["target"]) if len(live) == 2 else None
         for a in live:
             other = _OTHER[a]
-            parts = self.payoffs[a].evaluate(kin[a], kin[other])
+            parts = self.payoffs[a].evaluate(kin[a], kin[other], ttc=ttc)
             cleared = state[a].s >= world.s_clear[a]
             rewards[a] = float(parts.U + bonus)
             terms[a] = term = bool(collided or cleared)

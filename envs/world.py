@@ -178,6 +178,41 @@ class IntersectionWorld:
             gap = self._gap(path_e.pose_cs(ego0.s + ds_e), path_t.pose_cs(tgt0.s + ds_t))
         return True
 
+    def conflict_windows(self, resolution_m: float = 0.05, reach_m: float = 15.0) -> dict[str, tuple[float, float]]:
+        """Where along its path each vehicle can touch the other: ``{agent: (before_m, after_m)}``.
+
+        ``agent`` can overlap the other vehicle (wherever that one is on its own
+        path) only while its distance to the conflict point lies in
+        ``[-after_m, before_m]``. Found once per world on a grid of
+        ``resolution_m`` (rounded outwards by one cell) over ``±reach_m`` of the
+        conflict point, with the same separating-axis test as the collision check.
+        """
+        if getattr(self, "_windows", None) is None:
+            d = np.arange(-reach_m, reach_m + resolution_m / 2, resolution_m)
+            poses = {}
+            for a in AGENTS:
+                x, y, h = self.paths[a].poses(np.clip(self.s_conflict[a] - d, 0.0, self.s_end[a]))
+                poses[a] = (x, y, np.cos(h), np.sin(h))
+            xe, ye, ce, se = (v[:, None] for v in poses["ego"])
+            xt, yt, ct, st = (v[None, :] for v in poses["target"])
+            hla, hwa, hlb, hwb = self._halves
+            dx, dy = xt - xe, yt - ye
+            gap = np.full(dx.shape, -np.inf)
+            for ux, uy in ((ce, se), (-se, ce), (ct, st), (-st, ct)):
+                ra = hla * np.abs(ce * ux + se * uy) + hwa * np.abs(-se * ux + ce * uy)
+                rb = hlb * np.abs(ct * ux + st * uy) + hwb * np.abs(-st * ux + ct * uy)
+                gap = np.maximum(gap, np.abs(dx * ux + dy * uy) - (ra + rb))
+            touch = gap <= 0.0
+            out = {}
+            for a, hit in (("ego", touch.any(axis=1)), ("target", touch.any(axis=0))):
+                if not hit.any():
+                    out[a] = (0.0, 0.0)
+                    continue
+                idx = np.nonzero(hit)[0]
+                out[a] = (float(d[idx[-1]] + resolution_m), float(-d[idx[0]] + resolution_m))
+            self._windows = out
+        return dict(self._windows)
+
     def overlap(self, ego: VehicleState, tgt: VehicleState) -> bool:
         """Do the footprints overlap in the given poses?"""
         return self._gap(self.paths["ego"].pose_cs(ego.s), self.paths["target"].pose_cs(tgt.s)) <= 0.0

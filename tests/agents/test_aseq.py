@@ -212,3 +212,23 @@ def test_validation_selects_the_best_scored_table(tmp_path):
     assert (tmp_path / "r" / "checkpoint_last.npz").is_file()
     q_last, _ = load_checkpoint(tmp_path / "r" / "checkpoint_last.npz")
     assert np.array_equal(q_last, res.last_q)
+
+
+def test_lambda_return_update_reaches_the_first_step_in_one_episode():
+    """A penalty at the end of a 3-step chain: with λ = 1 the first decision gets
+    the discounted Monte-Carlo return at once; one-step Q-learning (λ = 0) applied
+    backwards bootstraps from the already-updated successors."""
+    cfg = QLearningConfig(alpha=1.0, gamma=0.9)
+    chain = [(0, 0, -1.0, 1, False, 0.9), (1, 0, -1.0, 2, False, 0.9), (2, 0, -100.0, 2, True, 0.9)]
+    t1 = QTable(3, 2, cfg, np.random.default_rng(0))
+    t1.update_episode(chain, lam=1.0)
+    assert t1.q[2, 0] == pytest.approx(-100.0)
+    assert t1.q[0, 0] == pytest.approx(-1.0 + 0.9 * (-1.0 + 0.9 * -100.0))
+    # λ = 0 bootstraps from max_a Q(s', a); the untried action 1 still reads 0
+    t0 = QTable(3, 2, cfg, np.random.default_rng(0))
+    t0.update_episode(chain, lam=0.0)
+    assert t0.q[1, 0] == pytest.approx(-1.0) and t0.q[0, 0] == pytest.approx(-1.0)
+    # λ in between mixes the two
+    th = QTable(3, 2, cfg, np.random.default_rng(0))
+    th.update_episode(chain, lam=0.5)
+    assert t1.q[0, 0] < th.q[0, 0] < t0.q[0, 0]

@@ -1,0 +1,109 @@
+"""Time margins of the crossing decision, read from the ego's observation.
+
+Against a target that holds its speed, the ego has two ways through the
+conflict: *go* — be out of the conflict window before the target enters it —
+or *yield* — enter it only after the target has left. Two margins say how
+much room each way still has (both in seconds, positive = that way is open):
+
+``go margin``
+    the target's entry time into its window minus the ego's exit time from
+    its own window when the ego accelerates as hard as it can (speed capped),
+    i.e. ``t_in^T - t_out^E(a_max)``;
+``yield margin``
+    when the ego can no longer stop before its window: its entry time when it
+    brakes as hard as it can minus the target's exit time,
+    ``t_in^E(a_min) - t_out^T``; while it can still stop, the *slack*: how long
+    it can hold its speed before it must brake to stop short of the window,
+    ``(x_entry - v^2 / (2|a_min|)) / v``.
+
+The windows are :meth:`envs.world.IntersectionWorld.conflict_windows`: the
+stretch of each path on which the two footprints can touch. The target is
+assumed to hold its speed — the margins are *features* of the state, not a
+prediction; a braking target simply shows a growing go margin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from envs import observation as O
+
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class MarginGeometry:
+    """What the margins need to know about the world (m, m/s, m/s^2)."""
+
+    ego_before_m: float
+    ego_after_m: float
+    target_before_m: float
+    target_after_m: float
+    ego_a_max: float
+    ego_a_min: float
+    ego_v_cap: float
+
+    @classmethod
+    def from_world(cls, world) -> "MarginGeometry":
+        w = world.conflict_windows()
+        acc = world.accelerations["ego"]
+        return cls(w["ego"][0], w["ego"][1], w["target"][0], w["target"][1],
+                   float(acc.max()), float(acc.min()), float(world.vehicles["ego"].max_speed_mps))
+
+
+def time_to_travel(x: float, v: float, a: float, v_cap: float) -> float:
+    """Time to cover ``x >= 0`` metres from speed ``v`` holding acceleration ``a``
+    (speed clipped to ``[0, v_cap]``); ``inf`` if the vehicle stops first."""
+    if x <= 0.0:
+        return 0.0
+    if a > 0.0:
+        t_cap = max(v_cap - v, 0.0) / a
+        x_cap = v * t_cap + 0.5 * a * t_cap * t_cap
+        if x <= x_cap:
+            return (-v + math.sqrt(v * v + 2.0 * a * x)) / a
+        return t_cap + (x - x_cap) / v_cap
+    if a == 0.0:
+        return x / v if v > 0.0 else INF
+    disc = v * v + 2.0 * a * x
+    if disc < 0.0:
+        return INF
+    return (v - math.sqrt(disc)) / -a
+
+
+@dataclass(frozen=True)
+class Margins:
+    go_s: float
+    """go margin (s); +inf when there is no conflict left (target past or stopped short, or ego past)"""
+    can_stop: bool
+    """the ego can still stop before its window"""
+    yield_s: float
+    """yield margin (s) when it cannot stop; -inf once it is inside its window"""
+    slack_s: float
+    """while it can stop: how long it may hold its speed before it must brake (s)"""
+
+
+def margins(obs, g: MarginGeometry, stopped_speed_mps: float = 1.0) -> Margins:
+    """The margins of one ego observation (layout :mod:`envs.observation`)."""
+    d_e, v_e = float(obs[O.OWN_TO_CONFLICT]), float(obs[O.OWN_SPEED])
+    x_out = d_e + g.ego_after_m
+    x_in = d_e - g.ego_before_m
+    present = obs[O.OTHER_PRESENT] >= 0.5
+    d_t, v_t = float(obs[O.OTHER_TO_CONFLICT]), float(obs[O.OTHER_SPEED])
+    target_gone = not present or d_t + g.target_after_m <= 0.0
+    target_stopped = present and v_t < stopped_speed_mps and d_t - g.target_before_m > 0.0
+    if x_out <= 0.0 or target_gone or target_stopped:
+        go = INF
+        t_out_t = -INF
+    else:
+        t_in_t = max(d_t - g.target_before_m, 0.0) / v_t
+        t_out_t = (d_t + g.target_after_m) / v_t
+        go = t_in_t - time_to_travel(x_out, v_e, g.ego_a_max, g.ego_v_cap)
+    brake = -g.ego_a_min
+    if x_in <= 0.0:
+        return Margins(go, False, -INF, 0.0)
+    stop_dist = v_e * v_e / (2.0 * brake)
+    if stop_dist < x_in:
+        slack = (x_in - stop_dist) / v_e if v_e > 0.0 else INF
+        return Margins(go, True, INF, slack)
+    return Margins(go, False, time_to_travel(x_in, v_e, g.ego_a_min, g.ego_v_cap) - t_out_t, 0.0)

@@ -1,0 +1,82 @@
+import math
+
+import numpy as np
+import pytest
+
+from agents.margins import MarginGeometry, margins, time_to_travel
+from envs import observation as O
+from envs.kinematics import VehicleState
+from envs.world import IntersectionWorld
+
+
+def _obs(d_e, v_e, d_t, v_t, present=True):
+    o = np.zeros(O.SIZE, dtype=np.float32)
+    o[O.OWN_TO_CONFLICT], o[O.OWN_SPEED] = d_e, v_e
+    o[O.OTHER_TO_CONFLICT], o[O.OTHER_SPEED] = d_t, v_t
+    o[O.OTHER_PRESENT] = 1.0 if present else 0.0
+    return o
+
+
+@pytest.fixture(scope="module")
+def world():
+    return IntersectionWorld()
+
+
+@pytest.fixture(scope="module")
+def geom(world):
+    return MarginGeometry.from_world(world)
+
+
+def test_time_to_travel_matches_the_kinematics():
+    assert time_to_travel(20.0, 10.0, 0.0, 12.0) == pytest.approx(2.0)
+    # 3 m/s^2 from 6 m/s: 2 s to the 12 m/s cap (18 m), then 12 m at 12 m/s
+    assert time_to_travel(30.0, 6.0, 3.0, 12.0) == pytest.approx(3.0)
+    assert time_to_travel(7.5, 6.0, 3.0, 12.0) == pytest.approx(1.0)
+    # braking at 6 m/s^2 from 12 m/s stops after 12 m
+    assert time_to_travel(13.0, 12.0, -6.0, 12.0) == math.inf
+    assert time_to_travel(9.0, 12.0, -6.0, 12.0) == pytest.approx(1.0)
+    assert time_to_travel(0.0, 0.0, 0.0, 12.0) == 0.0
+    assert time_to_travel(1.0, 0.0, 0.0, 12.0) == math.inf
+
+
+def test_conflict_windows_bound_every_contact(world):
+    """Inside its window a vehicle can touch the other somewhere; well outside it, nowhere."""
+    win = world.conflict_windows()
+    before, after = win["ego"]
+    assert 2.0 < before < 6.0 and 2.0 < after < 6.0
+    tgt_d = np.arange(-12.0, 12.0, 0.05)
+
+    def touches(d_e):
+        e = VehicleState(world.s_conflict["ego"] - d_e, 0.0, 0.0)
+        return any(world.overlap(e, VehicleState(world.s_conflict["target"] - d, 0.0, 0.0)) for d in tgt_d)
+
+    assert touches(before - 0.15) and touches(-after + 0.15)
+    assert not touches(before + 0.05) and not touches(-after - 0.05)
+
+
+def test_go_margin_sign_follows_who_gets_there_first(geom):
+    # ego close and fast, target far: going is open
+    early = margins(_obs(10.0, 12.0, 60.0, 12.0), geom)
+    assert early.go_s > 1.0
+    # target about to enter: going is closed
+    late = margins(_obs(30.0, 8.0, 6.0, 12.0), geom)
+    assert late.go_s < 0.0
+    # a stopped target short of the conflict, or one gone: nothing in the way
+    assert margins(_obs(30.0, 8.0, 20.0, 0.0), geom).go_s == math.inf
+    assert margins(_obs(30.0, 8.0, -10.0, 12.0), geom).go_s == math.inf
+    assert margins(_obs(30.0, 8.0, 20.0, 12.0, present=False), geom).go_s == math.inf
+
+
+def test_yield_side_slack_then_margin_then_committed(geom):
+    far = margins(_obs(40.0, 10.0, 30.0, 12.0), geom)
+    assert far.can_stop and far.slack_s > 1.0
+    # 12 m/s needs 12 m to stop; 14 m to the window: stoppable with little slack
+    near = margins(_obs(14.0 + geom.ego_before_m, 12.0, 30.0, 12.0), geom)
+    assert near.can_stop and 0.0 < near.slack_s < 0.3
+    # 9 m to the window at 12 m/s: can no longer stop; braking enters after 1 s
+    # (9 = 12 t - 3 t^2 -> t = 1), the target (10 m/s) leaves its window after (d_t + after)/10 s
+    m = margins(_obs(9.0 + geom.ego_before_m, 12.0, 2.0, 10.0), geom)
+    assert not m.can_stop
+    assert m.yield_s == pytest.approx(1.0 - (2.0 + geom.target_after_m) / 10.0, abs=1e-6)
+    inside = margins(_obs(0.0, 5.0, 20.0, 12.0), geom)
+    assert not inside.can_stop and inside.yield_s == -math.inf
