@@ -17,7 +17,20 @@ shaping of :mod:`aseq_marl.aseq_reward` is the same for all three.
 
 State discretisation (:class:`DiscretisationConfig`, all edges configurable)
 ----------------------------------------------------------------------------
-The joint state S_t = (s_target, s_ego) (eq3) is reduced to
+The joint state S_t = (s_target, s_ego) (eq3) is reduced in one of two ways.
+
+``scheme = "margins"`` bins the two time margins of :mod:`agents.margins` —
+how much room *going first* (full throttle, out of the conflict window
+before the target enters it) and *yielding* (braking hard, entering only
+after it has left; while the ego can still stop short: how long it may hold
+its speed before it must brake) still have — plus the ego's speed, its
+previous acceleration and the belief. A "nothing in the way" bin (target
+gone, or stopped short of the conflict) and a "target stopped" bin keep a
+waiting target apart from a far one. The margins are where the decision
+is made, so this puts the bin edges where the outcome changes:
+11 (go) x 10 (yield/slack) x 7 x 4 x 2 = 6,160 states for case C.
+
+``scheme = "kinematic"`` bins
 
 * the ego's distance to the conflict point (``distance_edges_m``; one extra
   bin once it is past) — or its time to it (``ego_feature = "time"``), which
@@ -67,7 +80,7 @@ class DiscretisationConfig(Config):
     accel_edges_mps2: tuple[float, ...] = param((-2.5, -0.5, 0.5), "m/s^2", "edges of the previous-acceleration bins")
     belief_edges: tuple[float, ...] = param((0.5,), "-", "edges of the P(malicious) bins (ToM order >= 1)", low=0.0, high=1.0)
     stopped_speed_mps: float = param(1.0, "m/s", "a target slower than this before the conflict point is 'stopped'", low=0.0)
-    scheme: str = param("kinematic", "-", "'kinematic': ego progress x target time-to-conflict (above); 'margins': the go and yield time margins of agents.margins", choices=("kinematic", "margins"))
+    scheme: str = param("margins", "-", "'kinematic': ego progress x target time-to-conflict (above); 'margins': the go and yield time margins of agents.margins", choices=("kinematic", "margins"))
     go_edges_s: tuple[float, ...] = param((-1.5, -0.75, -0.25, 0.0, 0.25, 0.5, 1.0, 2.0), "s", "edges of the go-margin bins (scheme='margins')")
     yield_edges_s: tuple[float, ...] = param((-0.5, 0.0, 0.5, 1.0), "s", "edges of the yield-margin bins once the ego cannot stop short (scheme='margins')")
     slack_edges_s: tuple[float, ...] = param((0.3, 0.7, 1.5, 3.0), "s", "edges of the braking-slack bins while it can still stop (scheme='margins')", low=0.0)
@@ -85,7 +98,7 @@ class QLearningConfig(Config):
     """Q-learning hyper-parameters (eq20) and the exploration schedule."""
 
     alpha: float = param(0.1, "-", "learning rate α (eq20)", low=0.0, low_open=True, high=1.0)
-    gamma: float = param(0.98, "-", "discount factor γ (eq20)", low=0.0, high=1.0)
+    gamma: float = param(0.99, "-", "discount factor γ (eq20)", low=0.0, high=1.0)
     epsilon_start: float = param(1.0, "-", "initial exploration rate of ε-greedy", low=0.0, high=1.0)
     epsilon_end: float = param(0.02, "-", "final exploration rate", low=0.0, high=1.0)
     epsilon_decay_fraction: float = param(0.7, "-", "fraction of the episodes over which ε decays linearly", low=0.0, low_open=True, high=1.0)
@@ -97,7 +110,7 @@ class QLearningConfig(Config):
     validate_every: int = param(2000, "episodes", "evaluate the greedy table on a validation suite this often and keep the best (0: keep the last)", low=0)
     validation_collision_weight: float = param(5.0, "time-outs", "in model selection a collision counts as this many time-outs", low=0.0)
     validation_scenarios: int = param(60, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1)
-    trace_lambda: float = param(0.0, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
+    trace_lambda: float = param(0.95, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
     decision_steps: int = param(1, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition", low=1, high=50)
 
 
@@ -146,19 +159,15 @@ class Discretiser:
             return len(c.yield_edges_s) + 1 + bisect.bisect_right(c.slack_edges_s, m.slack_s), go
         return bisect.bisect_right(c.yield_edges_s, m.yield_s), go
 
-    def index(self, obs: np.ndarray, belief: float = 0.0) -> int:
+    def _kinematic_bins(self, obs) -> tuple[int, int]:
         c = self.cfg
-        if c.scheme == "margins":
-            ego_t, tgt_t = self._margin_bins(obs)
-        elif self._by_distance:
+        if self._by_distance:
             d_e = float(obs[O.OWN_TO_CONFLICT])
             ego_t = self._ne if d_e < 0 else bisect.bisect_right(c.distance_edges_m, d_e)
         else:
             t_e = float(obs[O.OWN_TIME_TO_CONFLICT])
             ego_t = self._ne if t_e < 0 else self._time_bin(t_e)
-        if c.scheme == "margins":
-            pass
-        elif obs[O.OTHER_PRESENT] < 0.5 or obs[O.OTHER_TIME_TO_CONFLICT] < 0:
+        if obs[O.OTHER_PRESENT] < 0.5 or obs[O.OTHER_TIME_TO_CONFLICT] < 0:
             tgt_t = self._nt
         elif obs[O.OTHER_SPEED] < c.stopped_speed_mps:
             tgt_t = self._nt + 1
@@ -169,6 +178,12 @@ class Discretiser:
                 tgt_t = bisect.bisect_right(c.gap_edges_s, t_t - (t_e if t_e >= 0 else 0.0))
             else:
                 tgt_t = self._time_bin(t_t)
+        return ego_t, tgt_t
+
+    def index(self, obs: np.ndarray, belief: float = 0.0) -> int:
+        """Flat state index of one ego observation (layout :mod:`envs.observation`)."""
+        c = self.cfg
+        ego_t, tgt_t = self._margin_bins(obs) if c.scheme == "margins" else self._kinematic_bins(obs)
         v = bisect.bisect_right(c.speed_edges_mps, float(obs[O.OWN_SPEED]))
         a = bisect.bisect_right(c.accel_edges_mps2, float(obs[O.OWN_ACCEL]))
         b = bisect.bisect_right(c.belief_edges, belief) if self.use_belief else 0

@@ -48,9 +48,10 @@ class ASEQRewardConfig(Config):
     game_form: str = param("stated", "-", "R_Game form: 'stated' 2σ(-δd) (SPEC §3) or 'literal' σ(δd) as printed", choices=("stated", "literal"))
     baseline: float = param(1.0, "-", "subtracted from R every step so that delay costs (SPEC §5); 0 gives the paper's raw R")
     step_cost: float = param(0.0, "-", "further cost per step: R can reach 1 while braking at a believed-malicious target, so without it waiting can be free", low=0.0)
-    collision_penalty: float = param(-50.0, "-", "added on a collision (terminal)", high=0.0)
+    collision_penalty: float = param(-300.0, "-", "added on a collision (terminal)", high=0.0)
     exit_bonus: float = param(0.0, "-", "added when the ego clears the intersection (terminal)", low=0.0)
-    timeout_penalty: float = param(-20.0, "-", "added when the episode times out before the ego clears", high=0.0)
+    timeout_penalty: float = param(-100.0, "-", "added when the episode times out before the ego clears", high=0.0)
+    tom_while_conflict: bool = param(True, "-", "R_ToM reads the belief only while a conflict remains (neither vehicle past its conflict window); afterwards P = 0 and R_ToM = 1/2 for every action. False: the belief always counts, so braking — even at a standstill — keeps earning R_ToM ≈ 1 after a malicious target has gone by")
 
     def check(self) -> None:
         if self.w1 + self.w2 <= 0:
@@ -118,14 +119,24 @@ class ASEQReward:
         self.epsilon = epsilon
         self.ego_acc = world.accelerations["ego"]
         self.target_acc = world.accelerations["target"]
+        self._after = {a: after for a, (_, after) in world.conflict_windows().items()}
 
     def step(self, ego_state, target_state, played: tuple[int, int], p_malicious: float) -> StepReward:
         """The reward of playing ``played = (i, j)`` from the given pre-step states."""
         A, B = bimatrix(self.world, ego_state, target_state, self.ego_payoff, self.target_payoff)
         c = self.cfg
         game = solve_game(A, B, played, self.ego_acc, self.target_acc, delta=c.delta, form=c.game_form)
+        if c.tom_while_conflict and not self.conflict_remains(ego_state, target_state):
+            p_malicious = 0.0
         r_tom = tom_reward(float(self.ego_acc[played[0]]), p_malicious, self.epsilon)
         return StepReward(r_tom, game.reward, c.w1 * r_tom + c.w2 * game.reward, game, A, B)
+
+    def conflict_remains(self, ego_state, target_state) -> bool:
+        """Neither vehicle is past its conflict window
+        (:meth:`envs.world.IntersectionWorld.conflict_windows`)."""
+        w = self.world
+        return (w.s_conflict["ego"] + self._after["ego"] > ego_state.s
+                and w.s_conflict["target"] + self._after["target"] > target_state.s)
 
     def shaped(self, R: float, collided: bool, cleared: bool, timed_out: bool) -> float:
         """The learning signal: ``R - baseline`` plus the terminal terms (SPEC §5)."""

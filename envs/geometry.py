@@ -134,6 +134,12 @@ class Path:
         if len(self.segments) == 1:
             x, y, h = self.segments[0].pose(s - self.starts[0], ARRAY)
             return np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(h, dtype=float)
+        if s.ndim == 1 and s.size:
+            # the look-ahead's arc lengths lie within centimetres: usually one segment
+            i0 = bisect.bisect_right(self._joins, float(s.min()))
+            if i0 == bisect.bisect_right(self._joins, float(s.max())):
+                x, y, h = self.segments[i0].pose(s - self.starts[i0], ARRAY)
+                return np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.broadcast_to(h, s.shape) + 0.0
         x = np.empty_like(s)
         y = np.empty_like(s)
         h = np.empty_like(s)

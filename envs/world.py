@@ -62,6 +62,9 @@ class IntersectionWorld:
                         for a in AGENTS}
         self.s_end = {a: self.paths[a].length for a in AGENTS}
         self.accelerations = {a: np.array(self.vehicles[a].actions.accelerations) for a in AGENTS}
+        self._a_range = {a: (float(self.accelerations[a].min()), float(self.accelerations[a].max())) for a in AGENTS}
+        self._a_dt = {a: self.accelerations[a] * cfg.dt_s for a in AGENTS}
+        self._half_a_dt2 = {a: 0.5 * self.accelerations[a] * cfg.dt_s ** 2 for a in AGENTS}
         self._sizes = ((cfg.ego.length_m, cfg.target.length_m), (cfg.ego.width_m, cfg.target.width_m))
         half_diag = [math.hypot(v.length_m, v.width_m) / 2 for v in (cfg.ego, cfg.target)]
         self._reach = sum(half_diag)
@@ -226,7 +229,14 @@ class IntersectionWorld:
         bimatrix: ``axis=0`` gives ``(n, 1)``, ``axis=1`` gives ``(1, m)``.
         """
         acc = self.accelerations[agent]
-        ds, v = advance(state.v, acc, self.cfg.dt_s, self.vehicles[agent].max_speed_mps, ARRAY)
+        dt, cap = self._dt, self._cap[agent]
+        lo, hi = self._a_range[agent]
+        if state.v + lo * dt >= 0.0 and state.v + hi * dt <= cap:
+            # no action reaches a stop or the cap within the step: plain constant acceleration
+            ds = state.v * dt + self._half_a_dt2[agent]
+            v = state.v + self._a_dt[agent]
+        else:
+            ds, v = advance(state.v, acc, dt, cap, ARRAY)
         s = state.s + ds
         x, y, h = self.paths[agent].poses(s)
         # one (6, n) block, then views: cheaper than six reshapes

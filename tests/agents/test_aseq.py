@@ -22,24 +22,31 @@ def _obs(**kw):
     return o
 
 
+KINEMATIC = DiscretisationConfig(scheme="kinematic")
+
+
 def test_discretiser_separates_stopped_target_from_far_one():
-    d = Discretiser(DiscretisationConfig(), tom_order=1, n_actions=10)
+    d = Discretiser(KINEMATIC, tom_order=1, n_actions=10)
     far = _obs(own_time_to_conflict=3.0, other_time_to_conflict=100.0, other_speed=5.0, own_speed=10.0)
     stopped = _obs(own_time_to_conflict=3.0, other_time_to_conflict=100.0, other_speed=0.0, own_speed=10.0)
     assert d.index(far) != d.index(stopped)
 
 
 def test_discretiser_uses_previous_action_and_belief():
-    d = Discretiser(DiscretisationConfig(), tom_order=1, n_actions=10)
+    d = Discretiser(KINEMATIC, tom_order=1, n_actions=10)
     base = dict(own_time_to_conflict=2.0, other_time_to_conflict=2.2, other_speed=12.0, own_speed=10.0)
     assert d.index(_obs(own_accel=0.0, **base)) != d.index(_obs(own_accel=-3.0, **base))
     assert d.index(_obs(**base), 0.1) != d.index(_obs(**base), 0.9)
-    d0 = Discretiser(DiscretisationConfig(), tom_order=0, n_actions=10)
+    d0 = Discretiser(KINEMATIC, tom_order=0, n_actions=10)
     assert d0.index(_obs(**base), 0.1) == d0.index(_obs(**base), 0.9)
 
 
-def test_discretiser_indices_in_range():
-    d = Discretiser(DiscretisationConfig(), tom_order=1, n_actions=10)
+@pytest.mark.parametrize("scheme", ["kinematic", "margins"])
+def test_discretiser_indices_in_range(scheme):
+    from agents.margins import MarginGeometry
+    from envs.world import IntersectionWorld
+    d = Discretiser(DiscretisationConfig(scheme=scheme), tom_order=1, n_actions=10,
+                    geometry=MarginGeometry.from_world(IntersectionWorld()))
     rng = np.random.default_rng(0)
     for _ in range(2000):
         o = rng.uniform(-5, 120, O.SIZE).astype(np.float32)
@@ -154,6 +161,28 @@ def test_small_budget_learning_beats_untrained_policy():
     assert after["cleared"] and not after["collided"]
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_small_budget_learning_avoids_a_malicious_target(seed):
+    """150 episodes of full ASEQ (case C) against a malicious target that arrives
+    with the ego: holding speed collides; the untrained table (ties -> strongest
+    brake) stops and times out; the trained greedy policy crosses safely and
+    earns more."""
+    from aseq_marl.episode import run_episode
+    from agents.scripted import make_ego_policy
+    sc = [Scenario("conflict", EgoInit(20.0, 10.0), TargetInit(26.4, 13.2, behavior="malicious"), duration_s=8.0)]
+    cfg = AgentConfig(ablation="C")
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=150, alpha=0.3, validate_every=0))
+    env = IntersectionEnv(scenarios=sc, config=cfg.env)
+    const = run_episode(env, {"ego": make_ego_policy("constant", env.accelerations("ego"))}, seed=0)
+    assert const.collided  # a real conflict
+    before = Learner(cfg, env, seed=0).episode(epsilon=0.0, learn=False)
+    assert not before["cleared"] and not before["collided"]
+    res = train(cfg, seed=seed, progress=False, scenarios=sc)
+    after = Learner(cfg, IntersectionEnv(scenarios=sc, config=cfg.env), seed=0, q=res.q).episode(epsilon=0.0, learn=False)
+    assert after["cleared"] and not after["collided"]
+    assert after["return"] > before["return"] + 10.0
+
+
 def test_training_is_reproducible():
     sc = load_scenarios("paper")[:1]
     cfg = _tiny_cfg("A", episodes=20)
@@ -184,7 +213,7 @@ def test_plateau_episode_finds_the_knee():
 
 
 def test_gap_feature_bins_the_arrival_gap():
-    d = Discretiser(DiscretisationConfig(target_feature="gap"), tom_order=0, n_actions=10)
+    d = Discretiser(DiscretisationConfig(scheme="kinematic", target_feature="gap"), tom_order=0, n_actions=10)
     same = dict(own_speed=10.0, own_to_conflict=20.0, own_time_to_conflict=2.0, other_speed=12.0)
     close = d.index(_obs(other_time_to_conflict=2.2, **same))
     late = d.index(_obs(other_time_to_conflict=4.5, **same))

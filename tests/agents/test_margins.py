@@ -80,3 +80,25 @@ def test_yield_side_slack_then_margin_then_committed(geom):
     assert m.yield_s == pytest.approx(1.0 - (2.0 + geom.target_after_m) / 10.0, abs=1e-6)
     inside = margins(_obs(0.0, 5.0, 20.0, 12.0), geom)
     assert not inside.can_stop and inside.yield_s == -math.inf
+
+
+def test_margin_discretiser_bins(geom):
+    from agents.aseq import DiscretisationConfig, Discretiser, state_shape
+    cfg = DiscretisationConfig(scheme="margins")
+    d = Discretiser(cfg, tom_order=1, n_actions=10, geometry=geom)
+    assert d.n_states == int(np.prod(state_shape(cfg, 1, 10)[:-1])) == 6160
+
+    def bins(o, p=0.9):
+        return np.unravel_index(d.index(o, p), d.shape)
+
+    open_ = bins(_obs(10.0, 12.0, 60.0, 12.0))
+    closed = bins(_obs(30.0, 8.0, 6.0, 12.0))
+    assert open_[1] > closed[1]  # the go-margin bin orders with the margin
+    gone, stopped = bins(_obs(30.0, 8.0, -10.0, 12.0)), bins(_obs(30.0, 8.0, 20.0, 0.0))
+    n_go = len(cfg.go_edges_s) + 1
+    assert (gone[0], gone[1]) == (0, n_go) and (stopped[0], stopped[1]) == (0, n_go + 1)
+    # yield side: stoppable (slack bins) above the cannot-stop bins
+    assert bins(_obs(40.0, 10.0, 30.0, 12.0))[0] > bins(_obs(9.0 + geom.ego_before_m, 12.0, 2.0, 10.0))[0]
+    assert bins(_obs(10.0, 12.0, 60.0, 12.0), p=0.1)[4] == 0 and open_[4] == 1
+    with pytest.raises(ValueError, match="MarginGeometry"):
+        Discretiser(cfg, tom_order=1, n_actions=10)

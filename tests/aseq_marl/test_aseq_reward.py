@@ -65,3 +65,22 @@ def test_reward_config_validation():
         ASEQRewardConfig(collision_penalty=5.0)
     with pytest.raises(ConfigError, match="game_form"):
         ASEQRewardConfig(game_form="printed")
+
+
+def test_belief_counts_only_while_a_conflict_remains():
+    """Once the target is past its conflict window, braking earns no ToM reward
+    (P is read as 0), so a stopped ego is not paid for waiting behind a target
+    that has gone by; with tom_while_conflict=False the belief always counts."""
+    from envs.kinematics import VehicleState
+    env = _env()
+    w = env.world
+    after = w.conflict_windows()["target"][1]
+    ego = VehicleState(w.s_conflict["ego"] - 20.0, 0.0, 0.0)
+    coming = VehicleState(w.s_conflict["target"] - 10.0, 12.0, 0.0)
+    gone = VehicleState(w.s_conflict["target"] + after + 0.5, 12.0, 0.0)
+    rw = ASEQReward(w, env.payoffs["ego"], env.payoffs["target"], ASEQRewardConfig())
+    brake = 0  # -6 m/s^2
+    assert rw.step(ego, coming, (brake, 6), 0.99).R_ToM == pytest.approx(tom_reward(-6.0, 0.99, 1.0))
+    assert rw.step(ego, gone, (brake, 6), 0.99).R_ToM == pytest.approx(0.5)
+    always = ASEQReward(w, env.payoffs["ego"], env.payoffs["target"], ASEQRewardConfig(tom_while_conflict=False))
+    assert always.step(ego, gone, (brake, 6), 0.99).R_ToM > 0.99
