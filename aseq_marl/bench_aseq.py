@@ -20,17 +20,29 @@ def _cfg(episodes: int):
 
 
 def bench_train(episodes: int = 200, seed: int = 0) -> dict:
-    """Seconds for ``episodes`` training episodes (ToM model fitted/loaded beforehand)."""
+    """Seconds for ``episodes`` training episodes (ToM model fitted/loaded beforehand),
+    without model selection; one validation pass (the greedy table on the validation
+    suite, no rewards) is timed separately."""
     import torch
     torch.set_num_threads(1)
     from aseq_marl import tom
-    from aseq_marl.training import train
+    from aseq_marl.training import Learner, Validator, train
+    from envs.intersection import IntersectionEnv
     cfg = _cfg(episodes)
+    every = cfg.qlearning.validate_every
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(validate_every=0))
     tom.default_model(cfg=cfg.tom)  # fit or load the cached network outside the timing
     res = train(cfg, seed=seed, progress=False)
     steps = sum(c["steps"] for c in res.curve)
+    learner = Learner(cfg, IntersectionEnv(scenarios=cfg.suite.scenarios(), config=cfg.env), seed, res.q)
+    val = Validator(cfg, learner)
+    t0 = time.perf_counter()
+    val.evaluate()
+    t_val = time.perf_counter() - t0
     return {"episodes": episodes, "seconds": round(res.seconds, 3), "steps": steps,
-            "us_per_step": round(1e6 * res.seconds / max(steps, 1), 1)}
+            "us_per_step": round(1e6 * res.seconds / max(steps, 1), 1),
+            f"validation_pass_s ({cfg.qlearning.validation_scenarios} greedy episodes, one per {every} "
+            f"training episodes)": round(t_val, 3)}
 
 
 def bench_reward(n: int = 2000, seed: int = 0) -> dict:

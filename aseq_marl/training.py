@@ -291,16 +291,41 @@ class Validator:
         return (w * ev["collisions"] + ev["timeouts"], ev["mean_steps_to_cross"])
 
 
+CONFIG_SCHEMA = 2
+"""Version of the config layout in checkpoints. A field added later reads, in an older
+checkpoint, as what the older code did — not as today's default (:data:`_SCHEMA_PAST`)."""
+
+_SCHEMA_PAST = {
+    # schema 1 -> 2: the margin state, λ-returns and the conflict-only belief became defaults
+    1: {("discretisation", "scheme"): "kinematic", ("qlearning", "trace_lambda"): 0.0,
+        ("reward", "tom_while_conflict"): False},
+}
+
+
+def _upgrade_config(config: dict, schema: int) -> dict:
+    config = json.loads(json.dumps(config))
+    for old in range(schema, CONFIG_SCHEMA):
+        for (section, field), value in _SCHEMA_PAST[old].items():
+            config.setdefault(section, {}).setdefault(field, value)
+    return config
+
+
 def checkpoint_meta(cfg: AgentConfig, seed: int, episodes_done: int) -> dict:
-    return {"config": cfg.to_dict(), "seed": seed, "episodes_done": episodes_done, "aseq_marl_version": VERSION,
-            "ablation": cfg.ablation, "accelerations": list(cfg.env.world.ego.actions.accelerations)}
+    return {"config": cfg.to_dict(), "config_schema": CONFIG_SCHEMA, "seed": seed, "episodes_done": episodes_done,
+            "aseq_marl_version": VERSION, "ablation": cfg.ablation,
+            "accelerations": list(cfg.env.world.ego.actions.accelerations)}
 
 
 def check_compatible(meta: dict, cfg: AgentConfig | None = None) -> AgentConfig:
     """Rebuild the checkpoint's config; with ``cfg``, check the action set and table layout match."""
     try:
-        saved = AgentConfig.from_dict(meta["config"])
-    except (KeyError, ConfigError, TypeError) as exc:
+        schema = int(meta.get("config_schema", 1))
+        if not 1 <= schema <= CONFIG_SCHEMA:
+            raise CheckpointError(f"checkpoint config schema {schema} is unknown to this code (it reads 1 to {CONFIG_SCHEMA})")
+        saved = AgentConfig.from_dict(_upgrade_config(meta["config"], schema))
+    except (KeyError, ConfigError, TypeError, ValueError, AttributeError) as exc:
+        if isinstance(exc, CheckpointError):
+            raise
         raise CheckpointError(f"checkpoint metadata has no valid config: {exc}") from None
     if cfg is not None:
         if tuple(meta.get("accelerations", ())) != tuple(cfg.env.world.ego.actions.accelerations):

@@ -261,3 +261,34 @@ def test_lambda_return_update_reaches_the_first_step_in_one_episode():
     th = QTable(3, 2, cfg, np.random.default_rng(0))
     th.update_episode(chain, lam=0.5)
     assert t1.q[0, 0] < th.q[0, 0] < t0.q[0, 0]
+
+
+def test_outcome_only_episodes_skip_the_reward_but_not_the_outcome():
+    sc = load_scenarios("paper")[:1]
+    cfg = _tiny_cfg("C", episodes=1)
+    env = IntersectionEnv(scenarios=sc, config=cfg.env)
+    learner = Learner(cfg, env, seed=0)
+    full = learner.episode(0.0, learn=False)
+    bare = learner.episode(0.0, learn=False, rewards=False)
+    assert bare["return_raw"] == 0.0 and full["return_raw"] > 0.0
+    assert (bare["steps"], bare["collided"], bare["cleared"]) == (full["steps"], full["collided"], full["cleared"])
+    with pytest.raises(ValueError, match="needs the rewards"):
+        learner.episode(0.0, learn=True, rewards=False)
+
+
+def test_checkpoint_of_an_older_config_schema_keeps_its_meaning(tmp_path):
+    """A schema-1 checkpoint predates the margin state: its missing fields read as
+    what that code did (kinematic bins), not as today's defaults."""
+    from aseq_marl.training import check_compatible, checkpoint_meta
+    cfg = _tiny_cfg("C", episodes=1)
+    meta = checkpoint_meta(cfg, seed=0, episodes_done=1)
+    old = json.loads(json.dumps(meta))
+    del old["config_schema"]
+    del old["config"]["discretisation"]["scheme"]
+    del old["config"]["qlearning"]["trace_lambda"]
+    saved = check_compatible(old)
+    assert saved.discretisation.scheme == "kinematic" and saved.qlearning.trace_lambda == 0.0
+    assert check_compatible(meta).discretisation.scheme == cfg.discretisation.scheme
+    meta["config_schema"] = 99
+    with pytest.raises(CheckpointError, match="schema 99"):
+        check_compatible(meta)
