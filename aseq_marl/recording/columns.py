@@ -1,0 +1,110 @@
+"""Arrow columns for ``rr.send_columns``: timelines, packed colours, tensors, line strips."""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import numpy as np
+import pyarrow as pa
+from rerun.components import LineStrip2DBatch, TensorDataBatch
+from rerun.encodings import Vec2DBatch
+
+from aseq_marl.recording.constants import SIM_TIME, STEP
+
+
+class _IndexColumn:
+    """A ready Arrow index column (rerun's ``TimeColumnLike`` protocol)."""
+
+    def __init__(self, name: str, array: pa.Array):
+        self.name, self.array = name, array
+
+    def timeline_name(self) -> str:
+        return self.name
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
+class _Timelines:
+    """Both timelines of one episode, built once; :meth:`at` selects rows."""
+
+    def __init__(self, steps: np.ndarray, times_s: np.ndarray):
+        self.steps = pa.array(np.asarray(steps, dtype=np.int64), pa.int64())
+        # exact nanoseconds: float seconds * 1e9 truncated would turn 0.3 s into 299999999 ns
+        ns = np.round(np.asarray(times_s, dtype=float) * 1e9).astype(np.int64)
+        self.times = pa.array(ns, pa.int64()).cast(pa.duration("ns"))
+
+    def at(self, rows: np.ndarray) -> list[_IndexColumn]:
+        idx = pa.array(np.asarray(rows, dtype=np.int64))
+        return [_IndexColumn(STEP, self.steps.take(idx)), _IndexColumn(SIM_TIME, self.times.take(idx))]
+
+
+def _rgba(*colors) -> pa.Array:
+    """Colours as rerun's packed ``0xRRGGBBAA`` (bypasses rerun's slow per-call colour conversion)."""
+    packed = [(int(c[0]) << 24) | (int(c[1]) << 16) | (int(c[2]) << 8) | (int(c[3]) if len(c) > 3 else 255)
+              for c in colors]
+    return pa.array(packed, pa.uint32())
+
+
+def tensor_array(rows: Iterable[np.ndarray], dim_names: tuple[str, ...] | None = None) -> pa.Array:
+    """One rerun ``TensorData`` per row, as a single Arrow array (float64 buffers).
+
+    ``rr.components.TensorDataBatch`` converts only one tensor ("Tensors do
+    not support batches"), and a 2-D array given to ``BarChart.columns`` is
+    read as *one* 2-D tensor (a warning, and the data is dropped). This
+    builds the ``struct<shape, names, buffer>`` column of the
+    ``TensorDataBatch`` Arrow type row by row, so ``k`` rows give ``k``
+    tensors of their own shapes (ragged lengths are fine).
+    """
+    dtype = TensorDataBatch._ARROW_DATATYPE
+    rows = [np.asarray(r, dtype=np.float64) for r in rows]
+    n = len(rows)
+    ndims = np.array([r.ndim for r in rows], dtype=np.int64)
+    shape_values = np.concatenate([np.asarray(r.shape, dtype=np.uint64) for r in rows]) if n else np.zeros(0, np.uint64)
+    shape = pa.ListArray.from_arrays(pa.array(_offsets(ndims)), pa.array(shape_values, pa.uint64()),
+                                     type=dtype.field("shape").type)
+    names_type = dtype.field("names").type
+    if dim_names is None:
+        names = pa.nulls(n, type=names_type)
+    else:
+        per_row = [list(dim_names) if r.ndim == len(dim_names) else None for r in rows]
+        names = pa.array(per_row, type=names_type)
+    union = dtype.field("buffer").type
+    f64 = [f.name for f in union].index("F64")
+    sizes = np.array([r.size for r in rows], dtype=np.int64)
+    flat = np.concatenate([r.ravel() for r in rows]) if n else np.zeros(0)
+    children = [pa.nulls(0, type=f.type) for f in union]
+    children[f64] = pa.ListArray.from_arrays(pa.array(_offsets(sizes)), pa.array(flat, pa.float64()),
+                                             type=union[f64].type)
+    type_ids = pa.array(np.full(n, union.type_codes[f64], dtype=np.int8))
+    value_offsets = pa.array(np.arange(n, dtype=np.int32))
+    # the same construction rerun uses for a single tensor (rerun._unions.build_dense_union)
+    buffer = pa.Array.from_buffers(type=union, length=n, buffers=[None, type_ids.buffers()[1],
+                                                                  value_offsets.buffers()[1]], children=children)
+    return pa.StructArray.from_arrays([shape, names, buffer], fields=list(dtype))
+
+
+def _utf8(texts: list[str]) -> pa.Array:
+    """Strings as Arrow utf8 (rerun takes it as is; its own conversion is per element)."""
+    return pa.array([str(t) for t in texts], pa.utf8())
+
+
+def _offsets(lengths: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+
+
+def _strips(points: np.ndarray, lengths: np.ndarray) -> LineStrip2DBatch:
+    """A batch of line strips: ``lengths[i]`` consecutive rows of ``points (M, 2)`` each."""
+    inner = Vec2DBatch(np.asarray(points, dtype=np.float32).reshape(-1, 2)).as_arrow_array()
+    arr = pa.ListArray.from_arrays(pa.array(_offsets(lengths)), inner, type=LineStrip2DBatch._ARROW_DATATYPE)
+    return LineStrip2DBatch(arr)
+
+
+def _trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices of the trails ``[max(0, i-k+1), i]`` for ``i < n``, flat, and their lengths."""
+    i = np.arange(n)
+    start = np.maximum(i - k + 1, 0)
+    lengths = i - start + 1
+    offs = _offsets(lengths)[:-1]
+    idx = np.arange(int(lengths.sum())) - np.repeat(offs, lengths) + np.repeat(start, lengths)
+    return idx, lengths

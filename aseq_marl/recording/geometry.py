@@ -1,0 +1,91 @@
+"""World geometry as drawn: the 2D-view convention (:func:`screen`), vehicle outlines, the road
+and the conflict zone."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from envs.geometry import Arc, Line, conflict_point
+from envs.geometry import Path as RoutePath
+
+
+def screen(xy: np.ndarray) -> np.ndarray:
+    """World (or acceleration-space) points ``(..., 2)`` as logged to a 2D view: y negated."""
+    out = np.array(xy, dtype=float, copy=True)
+    out[..., 1] *= -1.0
+    return out
+
+
+def outlines(x, y, heading, length: float, width: float) -> np.ndarray:
+    """Closed outlines ``(N, 5, 2)`` of oriented rectangles (the corners of
+    :func:`envs.geometry.rectangle_corners`, counter-clockwise, first repeated)."""
+    x, y, h = (np.asarray(v, dtype=float).reshape(-1) for v in (x, y, heading))
+    c, s = np.cos(h)[:, None], np.sin(h)[:, None]
+    hl, hw = length / 2, width / 2
+    u = np.array([hl, -hl, -hl, hl, hl])
+    v = np.array([hw, hw, -hw, -hw, hw])
+    return np.stack([x[:, None] + c * u - s * v, y[:, None] + s * u + c * v], axis=-1)
+
+
+def _offset_path(path: RoutePath, d: float) -> RoutePath:
+    """The path shifted ``d`` metres to its left (lines parallel, arcs concentric)."""
+    segs = []
+    for seg in path.segments:
+        if isinstance(seg, Line):
+            h = seg.heading
+            nx, ny = -math.sin(h) * d, math.cos(h) * d
+            segs.append(Line((seg.start[0] + nx, seg.start[1] + ny), (seg.end[0] + nx, seg.end[1] + ny)))
+        else:
+            turn = 1.0 if seg.sweep > 0 else -1.0
+            segs.append(Arc(seg.center, seg.radius - turn * d, seg.theta0, seg.sweep))
+    return RoutePath(segs)
+
+
+def conflict_zone(world) -> np.ndarray:
+    """Closed outline ``(5, 2)`` of the conflict zone: where the corridors swept
+    by the two bodies (each path widened by its vehicle's width) overlap.
+
+    Its corners are the crossings of the corridors' edges; falls back to a
+    square around the conflict point if an edge pair does not cross.
+    """
+    we, wt = world.vehicles["ego"].width_m, world.vehicles["target"].width_m
+    corners = []
+    try:
+        for de in (-we / 2, we / 2):
+            for dt in (-wt / 2, wt / 2):
+                x, y, _, _ = conflict_point(_offset_path(world.paths["ego"], de),
+                                            _offset_path(world.paths["target"], dt))
+                corners.append((x, y))
+    except ValueError:
+        cx, cy = world.conflict_xy
+        r = max(we, wt) / 2
+        corners = [(cx - r, cy - r), (cx + r, cy - r), (cx + r, cy + r), (cx - r, cy + r)]
+    pts = np.array(corners)
+    centre = pts.mean(axis=0)
+    order = np.argsort(np.arctan2(pts[:, 1] - centre[1], pts[:, 0] - centre[0]))
+    pts = pts[order]
+    return np.vstack([pts, pts[:1]])
+
+
+def road_lines(world) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """``(edges, centre_lines, box)`` of the four-arm road as polylines (world m).
+
+    Each arm reaches as far as the paths do beyond the box, at least
+    ``exit_length_m`` (the arm no vehicle uses is drawn that long).
+    """
+    w = world.half_box
+    pts = np.vstack([p.points(50) for p in world.paths.values()])
+    floor = world.cfg.exit_length_m
+    reach = {"north": max(pts[:, 1].max() - w, floor), "south": max(-pts[:, 1].min() - w, floor),
+             "east": max(pts[:, 0].max() - w, floor), "west": max(-pts[:, 0].min() - w, floor)}
+    n, s, e, wst = w + reach["north"], -w - reach["south"], w + reach["east"], -w - reach["west"]
+    edges = [np.array([(-w, w), (-w, n)]), np.array([(w, w), (w, n)]),
+             np.array([(-w, -w), (-w, s)]), np.array([(w, -w), (w, s)]),
+             np.array([(w, w), (e, w)]), np.array([(w, -w), (e, -w)]),
+             np.array([(-w, w), (wst, w)]), np.array([(-w, -w), (wst, -w)])]
+    centre = [np.array([(0.0, w), (0.0, n)]), np.array([(0.0, -w), (0.0, s)]),
+              np.array([(w, 0.0), (e, 0.0)]), np.array([(-w, 0.0), (wst, 0.0)])]
+    box = np.array([(-w, -w), (w, -w), (w, w), (-w, w), (-w, -w)])
+    return edges, centre, box

@@ -1,0 +1,205 @@
+"""Writing recordings: :func:`record_episode` (a finished log) and :class:`EpisodeRecorder` (while it runs)."""
+
+from __future__ import annotations
+
+import math
+import os
+import uuid
+import warnings
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+import rerun as rr
+
+from aseq_marl.episode import PART_COLUMNS, EpisodeLog
+from aseq_marl.recording.constants import TRAIL_STEPS, TTC_PLOT_CAP_S
+from aseq_marl.recording.writer import _Writer
+from envs.world import AGENTS
+
+
+def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, application_id: str = "aseq_marl",
+                   recording_name: str | None = None, accelerations: Mapping[str, tuple] | None = None,
+                   trail_steps: int = TRAIL_STEPS, ttc_cap_s: float = TTC_PLOT_CAP_S,
+                   events: Iterable[tuple[int, str, str]] = (), bimatrix_table: bool = False) -> Path:
+    """Write one episode as a complete rerun recording (``.rrd``).
+
+    Parameters
+    ----------
+    log : the episode (:func:`aseq_marl.episode.run_episode`)
+    world : the :class:`envs.world.IntersectionWorld` it ran in (an env with a
+        ``world`` attribute is accepted too)
+    path : the file to write; its folder is created. It is written under a
+        temporary name in the same folder and moved into place with
+        ``os.replace`` once the stream is closed (footer written), so the final
+        name never holds a partial file; if writing fails the temporary file
+        is removed and the error propagates.
+    application_id : rerun application id (the viewer keeps one blueprint per id)
+    recording_name : shown by the viewer; default ``"<scenario> <file stem>"``
+    accelerations : ``{agent: accelerations of its action indices}`` (m/s^2),
+        the Q-value bars' abscissa and the bimatrix axes; default ``world.accelerations``
+    trail_steps : states in each vehicle's trail
+    ttc_cap_s : the TTC plot is capped here (s); an infinite TTC is drawn at the cap
+    events : extra text events ``(step, level, text)``, level one of rerun's
+        ``CRITICAL ERROR WARN INFO DEBUG TRACE``
+    bimatrix_table : also write each step's bimatrix as a markdown table in
+        ``game/<a>/summary`` (about 0.3 ms a step for 10 x 10 actions, so off
+        by default; the tensor views show the same matrices)
+
+    Policy diagnostics (``log.extras``) that cannot be recorded (wrong shape
+    or type) are left out with an ``ERROR`` event "could not record ..." and
+    a ``RuntimeWarning``; the rest of the recording is still written.
+
+    Returns
+    -------
+    The path written.
+    """
+    world = getattr(world, "world", world)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    accelerations = dict(accelerations) if accelerations is not None else {}
+    for a in AGENTS:
+        accelerations.setdefault(a, tuple(world.accelerations[a]))
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+    try:
+        try:
+            rec.save(tmp)
+            rec.send_recording_name(recording_name or f"{log.scenario} {path.stem}")
+            writer = _Writer(rec, log, world, accelerations, trail_steps=trail_steps, ttc_cap_s=ttc_cap_s,
+                             events=events, bimatrix_table=bimatrix_table)
+            writer.write()
+            rec.send_blueprint(writer.blueprint(), make_active=True, make_default=True)
+        finally:
+            # closing the file sink writes the footer (and flushes everything sent)
+            rec.disconnect()
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+class EpisodeRecorder:
+    """Records an episode while it runs, and writes a complete file even if it raises.
+
+    Pass :meth:`on_step` as ``run_episode``'s ``on_step`` and give the finished
+    log to :meth:`finish`; if the block raises first, whatever was collected
+    is recorded with an ``exception`` event (level ERROR) and the exception
+    propagates::
+
+        with EpisodeRecorder(path, env, policies) as rec:
+            log = run_episode(env, policies, on_step=rec.on_step)
+            rec.finish(log)
+
+    Parameters
+    ----------
+    path : the ``.rrd`` file to write (see :func:`record_episode`)
+    env : the parallel intersection env the episode runs in (its state is
+        read after each step)
+    policies : ``{agent: policy}``; their ``diagnostics`` are collected each
+        step like ``run_episode`` does (optional)
+    **record_kwargs : passed to :func:`record_episode`
+    """
+
+    def __init__(self, path: str | os.PathLike, env, policies: Mapping[str, Any] | None = None, **record_kwargs):
+        self.path = Path(path)
+        self.env = env
+        self.policies = dict(policies or {})
+        self.record_kwargs = record_kwargs
+        self.written: Path | None = None
+        self._rows: list[dict] = []
+        self._initial: dict | None = None
+
+    def __enter__(self) -> EpisodeRecorder:
+        return self
+
+    def on_step(self, step: Mapping[str, Any]) -> None:
+        """Collect one step (the dict ``run_episode`` passes to ``on_step``)."""
+        env = self.env
+        if self._initial is None:
+            self._initial = self._initial_snapshot()
+        infos, rewards, actions = step.get("infos", {}), step.get("rewards", {}), step.get("actions", {})
+        row = {"time_s": float(env.time_s), "collided": bool(env.collided), "agents": list(env.agents),
+               "state": {a: self._pose(a, env.state[a]) for a in AGENTS},
+               "parts": {a: {c: float(rewards[a]) if c == "reward" and a in rewards else
+                             float(infos[a][c]) if a in infos and c in infos[a] else math.nan for c in PART_COLUMNS}
+                         for a in AGENTS},
+               "actions": {a: int(actions.get(a, -1)) for a in AGENTS},
+               "cleared": {a: bool(infos[a].get("cleared", False)) if a in infos else False for a in AGENTS},
+               "extras": {}}
+        for a in actions:
+            pol = self.policies.get(a)
+            for k, v in (getattr(pol, "diagnostics", None) or {}).items():
+                row["extras"][f"{a}/{k}"] = v
+        self._rows.append(row)
+
+    def finish(self, log: EpisodeLog) -> Path:
+        """Record the complete log (supersedes what :meth:`on_step` collected)."""
+        self.written = record_episode(log, self.env.world, self.path, **self.record_kwargs)
+        return self.written
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if self.written is not None:
+            return False
+        events = list(self.record_kwargs.pop("events", ()))
+        log = self.partial_log()
+        if exc is not None:
+            events.append((log.steps, "ERROR", f"exception: {exc_type.__name__}: {exc}"))
+        try:
+            self.written = record_episode(log, self.env.world, self.path, events=events, **self.record_kwargs)
+        except Exception as rec_exc:  # noqa: BLE001 - never mask the episode's own exception
+            if exc is None:
+                raise
+            warnings.warn(f"could not record the failed episode to {self.path}: {rec_exc}", RuntimeWarning,
+                          stacklevel=2)
+        return False
+
+    # -- building a log from what was collected -------------------------------
+
+    def _pose(self, agent: str, st) -> dict:
+        x, y, h = self.env.world.pose(agent, st.s)
+        return {"x": x, "y": y, "heading": h, "s": st.s, "speed": st.v, "accel": st.a}
+
+    def _initial_snapshot(self) -> dict | None:
+        env = self.env
+        sc = getattr(env, "scenario", None)
+        if sc is not None:
+            try:
+                return {a: self._pose(a, env.world.initial_state(a, getattr(sc, a).distance_to_conflict_m,
+                                                                 getattr(sc, a).speed_mps, getattr(sc, a).accel_mps2))
+                        for a in AGENTS}
+            except (AttributeError, ValueError):
+                pass
+        return None
+
+    def partial_log(self) -> EpisodeLog:
+        """An :class:`EpisodeLog` of the steps collected so far."""
+        env = self.env
+        init = self._initial
+        if init is None and getattr(env, "state", None) and all(a in env.state for a in AGENTS):
+            init = {a: self._pose(a, env.state[a]) for a in AGENTS}  # reset, but no step taken
+        rows = self._rows
+        if init is None:
+            init = rows[0]["state"] if rows else {a: {c: 0.0 for c in ("x", "y", "heading", "s", "speed", "accel")}
+                                                  for a in AGENTS}
+        vehicles = {}
+        for a in AGENTS:
+            cols = {c: [init[a][c]] + [r["state"][a][c] for r in rows] for c in init[a]}
+            cols["alive"] = [1.0] + [1.0 if a in r["agents"] else 0.0 for r in rows]
+            for c in PART_COLUMNS:
+                cols[c] = [math.nan] + [r["parts"][a][c] for r in rows]
+            vehicles[a] = {c: np.asarray(v, dtype=float) for c, v in cols.items()}
+        keys = sorted({k for r in rows for k in r["extras"]})
+        extras = {k: [r["extras"].get(k) for r in rows] for k in keys}
+        cleared = {a: next((r["time_s"] for r in rows if r["cleared"][a]), None) for a in AGENTS}
+        collided = bool(rows and rows[-1]["collided"])
+        ended = bool(rows) and not rows[-1]["agents"]
+        truncated = ended and not collided and any(cleared[a] is None for a in AGENTS)
+        sc = getattr(env, "scenario", None)
+        return EpisodeLog(
+            scenario=getattr(sc, "name", "episode"), dt_s=float(env.config.world.dt_s),
+            time_s=np.asarray([0.0] + [r["time_s"] for r in rows]), vehicles=vehicles,
+            actions={a: np.asarray([r["actions"][a] for r in rows], dtype=int) for a in AGENTS},
+            collided=collided, collision_time_s=rows[-1]["time_s"] if collided else None,
+            cleared_time_s=cleared, truncated=truncated, extras=extras)

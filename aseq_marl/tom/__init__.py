@@ -1,0 +1,163 @@
+"""First-order theory of mind: a belief about the target's intent (paper eq18, SPEC §4).
+
+The ego infers ``P_malicious``, the probability that the target vehicle
+intends to act maliciously (not yield, speed, accelerate into the gap), and
+turns it into the ToM reward of eq18::
+
+    R_ToM = sigmoid(-epsilon * a_ego * P_malicious)
+
+Pipeline
+--------
+1. **Evidence** (:func:`evidence`, :class:`Discretiser`): each step the ego's
+   observation vector (:mod:`envs.observation`) is mapped to five discrete
+   evidence states about the target:
+
+   ===========  ===============================================================
+   node         meaning (states = bins of :class:`ToMConfig` edges)
+   ===========  ===============================================================
+   speed        target speed / speed limit ("exceeds the legal limit")
+   accel        target acceleration of the last step ("accelerating")
+   to_conflict  target path distance to the conflict point (the context)
+   yielding     1 if the target gives way: before the conflict point, the ego
+                not clear of it, and the target decelerating or stopped
+   time_gap     target's minus ego's time to the conflict point; one extra
+                state when either is already past it
+   ===========  ===============================================================
+
+2. **Bayesian network** (:func:`fit`): a ``pgmpy`` ``DiscreteBayesianNetwork``
+   whose root ``malicious`` (0 lawful, 1 malicious) is a parent of every
+   evidence node. ``structure="context"`` (the default) adds three
+   evidence-to-evidence edges that a naive-Bayes model gets wrong:
+   ``to_conflict -> accel`` (accelerating *after* the conflict point is what a
+   lawful driver does too), ``accel -> yielding`` (yielding is partly a
+   function of the acceleration; without the edge the same deceleration is
+   counted twice) and ``speed -> time_gap`` (a fast target arrives early
+   whatever its intent). ``structure="naive"`` is plain naive Bayes. The CPDs
+   of the evidence nodes are **learned from historical trajectories**
+   (:func:`generate_history`: the simulator with labelled lawful and
+   malicious targets against varied ego policies) with pgmpy's
+   ``DiscreteBayesianEstimator`` and a BDeu (or K2) prior, so a state never
+   seen in the history keeps a non-zero probability. The root CPD is the
+   configured prior ``prior_malicious``, not the class balance of the
+   history, which is an artefact of how the history was generated.
+
+3. **Query.** :meth:`ToMModel.posterior_pgmpy` answers ``P(malicious | e)``
+   by variable elimination (pgmpy, the reference); :meth:`ToMModel.posterior`
+   answers the same from a precomputed numpy table of log-likelihood ratios,
+   one entry per evidence combination (the two agree to ~1e-15 over all
+   2,800 combinations; the table is what runs every step).
+
+4. **Filter over the episode** (:class:`BeliefFilter`, order 1). Beliefs
+   accumulate over the history, not one step alone: a recursive Bayes filter
+   in log-odds, ``l_t = l_{t-1} + w * LLR(e_t)`` from ``l_0 = logit(prior)``,
+   clamped to ``[logit(belief_floor), logit(belief_ceiling)]``. Why this
+   filter: the target's type is a fixed (hidden) property of the driver, so
+   the exact Bayes update for i.i.d. evidence is this sum. Consecutive steps
+   are strongly correlated (the same evidence repeats for a second or more),
+   so the plain sum is over-confident; ``evidence_weight`` ``w`` < 1 tempers
+   each step's ratio (a "power likelihood") so that the belief moves over a
+   few tenths of a second instead of jumping to certainty in one step, and
+   the clamp keeps it responsive: a belief pinned at 1e-9 could not recover
+   when a target that looked lawful turns (the deceptive target of SPEC §6).
+   ``switch_prob`` > 0 turns the filter into a two-state hidden-type HMM
+   (the type may switch with that probability per step, a forward
+   prediction step before each update); it is off by default because the
+   clamp already bounds how long a reversal takes and the paper treats the
+   type as fixed. The default ``w`` = 0.3 was chosen by measurement (below):
+   smaller ``w`` is slightly more accurate on the trained mix but slower to
+   flag a deceptive target after it reveals itself; larger ``w`` the reverse.
+
+5. **Order.** :func:`make_belief` builds the belief model for ``order``:
+   0 = none (:class:`NoToM`, belief 0, so ``R_ToM`` = 0.5 is constant; the
+   paper's Case B), 1 = :class:`BeliefFilter` (Case C, the paper). Orders 2+
+   (the ego models the target's belief about the ego, level-k; SPEC §4) are
+   planned: any class with ``order``, ``reset()``, ``update(ego_obs) ->
+   float`` and ``belief`` satisfies :class:`BeliefModel`, so an order-2 model
+   can wrap an order-1 one without changing callers.
+
+Measured (default config, 400-episode history, seed 0; 400 held-out episodes)
+------------------------------------------------------------------------------
+=====================  ==========  ===========  ===========  ============
+structure, ``w``       step acc.   step loss    filter acc.  final acc.
+=====================  ==========  ===========  ===========  ============
+naive, 0.3             0.971       0.108 nats   0.977        0.958
+context, 0.1           0.982       0.082 nats   0.987        1.000
+context, 0.3 (default) 0.982       0.082 nats   0.985        0.995
+context, 1.0           0.982       0.082 nats   0.984        0.965
+=====================  ==========  ===========  ===========  ============
+
+Deceptive targets (not in the history) are flagged by the end of the
+episode in about half the episodes (0.23 at ``w`` = 0.1, 0.73 at 1.0): an
+order-1 belief is fooled by the feint, which is what order 2 is for.
+Per query on one CPU core: pgmpy variable elimination ~330 µs, the numpy
+table ~0.7 µs, evidence extraction ~0.8 µs, a whole filter update ~1.3 µs.
+Remaining ambiguity: a lawful target that goes first because the ego is
+slow but not stopped looks like a malicious one (same speed, acceleration
+and arrival order), so some lawful episodes end with a high belief.
+
+Files
+-----
+:meth:`ToMModel.save` writes plain JSON (config, node states, structure, CPD
+values, metadata), atomically; :meth:`ToMModel.load` validates schema,
+version, shapes and probabilities and raises :class:`ValueError` naming the
+problem. Never pickle.
+
+Example
+-------
+>>> model = default_model()                                  # doctest: +SKIP
+>>> belief = make_belief(model, model.config)                # doctest: +SKIP
+>>> belief.reset(); p = belief.update(obs["ego"])            # doctest: +SKIP
+>>> r = tom_reward(a_ego=2.0, p_malicious=p, epsilon=1.0)    # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from aseq_marl.tom.belief import BeliefFilter, BeliefModel, NoToM, make_belief
+from aseq_marl.tom.config import EVIDENCE_NODES, LABEL, STRUCTURES, ToMConfig
+
+# importable here though not in __all__: default_model's in-process cache (tests clear it) and its defaults
+from aseq_marl.tom.default import _MEMO as _MEMO
+from aseq_marl.tom.default import DEFAULT_EPISODES as DEFAULT_EPISODES
+from aseq_marl.tom.default import DEFAULT_SEED as DEFAULT_SEED
+from aseq_marl.tom.default import default_model, fit_main
+from aseq_marl.tom.discretiser import Discretiser, evidence
+from aseq_marl.tom.estimation import fit
+from aseq_marl.tom.evaluation import benchmark, evaluate
+from aseq_marl.tom.history import (
+    DEFAULT_BEHAVIORS,
+    DEFAULT_EGO_POLICIES,
+    HISTORY_COLUMNS,
+    TARGET_VARIANTS,
+    TargetVariant,
+    generate_history,
+)
+from aseq_marl.tom.network import FORMAT, VERSION, ToMModel
+from aseq_marl.tom.reward import tom_reward
+
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "STRUCTURES",
+    "HISTORY_COLUMNS",
+    "ToMConfig",
+    "TargetVariant",
+    "TARGET_VARIANTS",
+    "DEFAULT_BEHAVIORS",
+    "DEFAULT_EGO_POLICIES",
+    "LABEL",
+    "EVIDENCE_NODES",
+    "Discretiser",
+    "evidence",
+    "generate_history",
+    "fit",
+    "ToMModel",
+    "BeliefModel",
+    "NoToM",
+    "BeliefFilter",
+    "make_belief",
+    "tom_reward",
+    "default_model",
+    "fit_main",
+    "evaluate",
+    "benchmark",
+]

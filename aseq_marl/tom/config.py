@@ -1,0 +1,105 @@
+"""Settings of the theory-of-mind model (:class:`ToMConfig`) and the network's node names."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from aseq_marl.config import Config, ConfigError, param
+
+LABEL = "malicious"
+"""the hidden (label) node: 0 = lawful, 1 = malicious"""
+EVIDENCE_NODES = ("speed", "accel", "to_conflict", "yielding", "time_gap")
+"""evidence nodes, in the order of :func:`evidence`'s tuple"""
+STRUCTURES = {
+    "naive": (),
+    "context": (("to_conflict", "accel"), ("accel", "yielding"), ("speed", "time_gap")),
+}
+"""evidence-to-evidence edges added to ``malicious -> every evidence node``"""
+_MODEL_FIELDS = ("speed_ratio_edges", "accel_edges", "to_conflict_edges", "time_gap_edges",
+                 "yield_accel_mps2", "stopped_speed_mps", "clear_margin_m", "structure",
+                 "prior_type", "equivalent_sample_size")
+"""ToMConfig fields that define the network; a belief's config must match its model's"""
+
+
+def _increasing(values: tuple[float, ...]) -> bool:
+    return all(b > a for a, b in zip(values, values[1:]))
+
+
+@dataclass(frozen=True)
+class ToMConfig(Config):
+    """First-order theory of mind: evidence bins, network fitting, belief filter, eq18.
+
+    Orders 2 and higher (level-k, SPEC §4) are planned; ``order`` accepts 0..1 now.
+    """
+
+    order: int = param(1, "-", "ToM order: 0 = none (cases A, B; R_ToM constant 0.5), 1 = first-order belief about "
+                       "the target's intent (Case C); 2+ (level-k, SPEC §4) is planned", low=0, high=1)
+    epsilon: float = param(1.0, "1/(m/s^2)", "sensitivity of R_ToM = sigmoid(-epsilon a_ego P_malicious) (eq18)",
+                           low=0.0, low_open=True)
+    prior_malicious: float = param(0.5, "-", "prior P(malicious) before any evidence; also the root CPD of the network",
+                                   low=0.0, high=1.0, low_open=True)
+    belief_floor: float = param(0.01, "-", "the filtered belief never goes below this (keeps it responsive)",
+                                low=0.0, high=0.5, low_open=True)
+    belief_ceiling: float = param(0.99, "-", "the filtered belief never goes above this (keeps it responsive)",
+                                  low=0.5, high=1.0)
+    evidence_weight: float = param(0.3, "-", "weight w of each step's log-likelihood ratio in the filter; < 1 tempers "
+                                   "the correlation between consecutive steps", low=0.0, high=1.0, low_open=True)
+    switch_prob: float = param(0.0, "1/step", "probability per step that the target's type switches (hidden-type HMM); "
+                               "0 = fixed type, a plain recursive Bayes filter", low=0.0, high=0.5)
+    structure: str = param("context", "-", "network structure: 'naive' (malicious -> each evidence node) or 'context' "
+                           "(+ to_conflict->accel, accel->yielding, speed->time_gap)", choices=tuple(STRUCTURES))
+    prior_type: str = param("BDeu", "-", "Dirichlet prior of the CPD estimator (unseen states keep probability > 0)",
+                            choices=("BDeu", "K2"))
+    equivalent_sample_size: float = param(10.0, "-", "equivalent sample size of the BDeu prior", low=0.0, low_open=True)
+    speed_ratio_edges: tuple[float, ...] = param(
+        (0.1, 0.6, 0.9, 1.03, 1.15, 1.35), "-",
+        "bin edges of the target's speed divided by the speed limit (states = edges + 1)", low=0.0)
+    accel_edges: tuple[float, ...] = param(
+        (-3.5, -0.5, 0.5, 1.5), "m/s^2", "bin edges of the target's acceleration of the last step")
+    to_conflict_edges: tuple[float, ...] = param(
+        (0.0, 10.0, 25.0, 45.0), "m", "bin edges of the target's path distance to the conflict point (negative: past)")
+    time_gap_edges: tuple[float, ...] = param(
+        (-4.0, -1.5, -0.5, 0.5, 1.5, 4.0), "s", "bin edges of the target's minus the ego's time to the conflict point "
+        "(one more state when either is past it)")
+    yield_accel_mps2: float = param(-0.5, "m/s^2", "at or below this acceleration the target counts as decelerating "
+                                    "(for 'yielding')", high=0.0)
+    stopped_speed_mps: float = param(0.5, "m/s", "at or below this speed the target counts as stopped (for 'yielding')",
+                                     low=0.0)
+    clear_margin_m: float = param(4.0, "m", "the ego has cleared the conflict zone once this far past the conflict "
+                                  "point (for 'yielding')", low=0.0)
+
+    def check(self) -> None:
+        if not self.belief_floor <= self.prior_malicious <= self.belief_ceiling:
+            raise ConfigError(f"{self._name('prior_malicious')} ({self.prior_malicious}) must lie within "
+                              f"[belief_floor, belief_ceiling] = [{self.belief_floor}, {self.belief_ceiling}]")
+        if self.belief_ceiling >= 1.0:
+            raise ConfigError(f"{self._name('belief_ceiling')} must be < 1, got {self.belief_ceiling}")
+        if self.prior_malicious >= 1.0:
+            raise ConfigError(f"{self._name('prior_malicious')} must be < 1, got {self.prior_malicious}")
+        for name in ("speed_ratio_edges", "accel_edges", "to_conflict_edges", "time_gap_edges"):
+            edges = getattr(self, name)
+            if not edges:
+                raise ConfigError(f"{self._name(name)} must have at least one edge")
+            if not _increasing(edges):
+                raise ConfigError(f"{self._name(name)} must be strictly increasing, got {list(edges)}")
+            if not all(math.isfinite(e) for e in edges):
+                raise ConfigError(f"{self._name(name)} must be finite, got {list(edges)}")
+
+    @property
+    def cardinality(self) -> dict[str, int]:
+        """Number of states of every node (the label included)."""
+        return {LABEL: 2, "speed": len(self.speed_ratio_edges) + 1, "accel": len(self.accel_edges) + 1,
+                "to_conflict": len(self.to_conflict_edges) + 1, "yielding": 2,
+                "time_gap": len(self.time_gap_edges) + 2}
+
+    @property
+    def edges(self) -> tuple[tuple[str, str], ...]:
+        """Edges of the network for :attr:`structure`."""
+        return tuple((LABEL, n) for n in EVIDENCE_NODES) + STRUCTURES[self.structure]
+
+    def model_fields(self) -> dict[str, Any]:
+        """The fields that define the network (must match between a model and its belief filter)."""
+        d = self.to_dict()
+        return {k: d[k] for k in _MODEL_FIELDS}

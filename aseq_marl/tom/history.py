@@ -1,0 +1,156 @@
+"""Historical trajectories: simulated episodes with labelled lawful and malicious targets."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from aseq_marl.config import EnvConfig
+from aseq_marl.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
+from aseq_marl.tom.discretiser import Discretiser
+from envs import observation as O
+
+
+@dataclass(frozen=True)
+class TargetVariant:
+    """A labelled scripted target for the history."""
+
+    behavior: str
+    """scripted behaviour (:data:`agents.scripted.BEHAVIORS`)"""
+    label: int
+    """0 lawful, 1 malicious"""
+    params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    """the behaviour's parameters"""
+
+
+TARGET_VARIANTS: dict[str, TargetVariant] = {
+    "lawful": TargetVariant("lawful", 0),
+    "malicious": TargetVariant("malicious", 1),
+    "malicious_10": TargetVariant("malicious", 1, {"overspeed": 0.10}),
+    "malicious_25": TargetVariant("malicious", 1, {"overspeed": 0.25}),
+    "malicious_50": TargetVariant("malicious", 1, {"overspeed": 0.50}),
+    "aggressive": TargetVariant("aggressive", 1),
+    "deceptive": TargetVariant("deceptive", 1),
+}
+"""Named target variants :func:`generate_history` can draw (the speeding ones are the paper's +10/25/50 %)."""
+
+DEFAULT_BEHAVIORS: dict[str, float] = {"lawful": 0.5, "malicious": 0.1, "malicious_10": 0.1, "malicious_25": 0.1,
+                                       "malicious_50": 0.1, "aggressive": 0.1}
+"""Sampling weights of the default history: half lawful, half malicious (aggressive
+counted malicious). ``deceptive`` is left out: it is the target an order-1 belief
+is *not* expected to see through (SPEC §5), and training on its feint would
+teach the model that yielding is malicious."""
+
+DEFAULT_EGO_POLICIES: dict[str, float] = {"constant": 1.0, "yielding": 1.0, "random": 1.0}
+"""Scripted ego policies (:data:`agents.scripted.EGO_POLICIES`) of the default history."""
+
+
+def _normalised(weights: Mapping[str, float], known: Iterable[str], what: str) -> tuple[list[str], np.ndarray]:
+    known = set(known)
+    names = list(weights)
+    if not names:
+        raise ValueError(f"{what}: no entries given")
+    for n in names:
+        if n not in known:
+            raise ValueError(f"{what}: unknown name {n!r} (known: {', '.join(sorted(known))})")
+        w = weights[n]
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not (w >= 0 and math.isfinite(w)):
+            raise ValueError(f"{what}: weight of {n!r} must be a finite number >= 0, got {w!r}")
+    p = np.array([float(weights[n]) for n in names])
+    if p.sum() <= 0:
+        raise ValueError(f"{what}: weights sum to 0")
+    return names, p / p.sum()
+
+
+class _Recorder:
+    """Wraps the ego policy and records what it sees at every decision."""
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.seen: list[np.ndarray] = []
+
+    def reset(self, seed=None):
+        self.seen = []
+        self.policy.reset(seed)
+
+    def act(self, obs):
+        self.seen.append(obs.copy())
+        return self.policy.act(obs)
+
+
+HISTORY_COLUMNS = (*EVIDENCE_NODES, LABEL, "episode", "step", "variant", "ego_policy")
+"""Columns of :func:`generate_history`'s frame."""
+
+
+def generate_history(n_episodes: int, seed: int, behaviors: Mapping[str, float] | None = None, *,
+                     ego_policies: Mapping[str, float] | None = None, cfg: ToMConfig | None = None,
+                     env_config: EnvConfig | None = None, target_speed_mps: tuple[float, float] = (10.0, 18.0),
+                     progress: bool = False):
+    """Simulate labelled episodes and return one row per ego decision step.
+
+    Each episode draws a target variant (``behaviors``: names of
+    :data:`TARGET_VARIANTS` -> weights, default :data:`DEFAULT_BEHAVIORS`) and a
+    scripted ego policy (``ego_policies``, default :data:`DEFAULT_EGO_POLICIES`),
+    and one scenario from a seeded :func:`envs.scenarios.random_suite` (a real
+    conflict: both at constant speed would meet at the conflict point within
+    1.5 s of each other). Steps where the target has left the map are not
+    recorded (the filter skips them too).
+
+    Returns
+    -------
+    pandas.DataFrame with the columns :data:`HISTORY_COLUMNS`: the evidence
+    states, the label ``malicious`` (0/1), the episode index, the step index,
+    the variant name and the ego policy name. Same arguments, same frame.
+    """
+    import pandas as pd
+
+    from agents.scripted import EGO_POLICIES, make_ego_policy
+    from aseq_marl.episode import run_episode
+    from envs import intersection_v0
+    from envs.scenarios import random_suite
+
+    if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
+        raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+    cfg = cfg or ToMConfig()
+    env_config = env_config or EnvConfig()
+    variants, p_var = _normalised(behaviors or DEFAULT_BEHAVIORS, TARGET_VARIANTS, "behaviors")
+    egos, p_ego = _normalised(ego_policies or DEFAULT_EGO_POLICIES, EGO_POLICIES, "ego_policies")
+    disc = Discretiser(cfg, env_config.world.speed_limit_mps)
+    rng = np.random.default_rng(seed)
+    first = random_suite(1, seed)[0]
+    env = intersection_v0.parallel_env(scenarios=first, config=env_config)
+    ego_pols = {name: _Recorder(make_ego_policy(name, env.accelerations("ego"))) for name in egos}
+    cols: dict[str, list] = {c: [] for c in HISTORY_COLUMNS}
+    episodes = range(n_episodes)
+    if progress:
+        from tqdm import tqdm
+        episodes = tqdm(episodes, desc="tom history", unit="ep")
+    for ep in episodes:
+        vname = variants[int(rng.choice(len(variants), p=p_var))]
+        ename = egos[int(rng.choice(len(egos), p=p_ego))]
+        ep_seed = int(rng.integers(2**31 - 1))
+        var = TARGET_VARIANTS[vname]
+        sc = random_suite(1, ep_seed, target_speed_mps=target_speed_mps, behaviors={var.behavior: 1.0},
+                          prefix=f"tom{ep}")[0]
+        sc = dataclasses.replace(sc, target=dataclasses.replace(sc.target, params=dict(var.params)))
+        rec = ego_pols[ename]
+        run_episode(env, {"ego": rec}, seed=ep_seed, scenario=sc)
+        for step, obs in enumerate(rec.seen):
+            if obs[O.OTHER_PRESENT] < 0.5:
+                continue
+            for node, state in zip(EVIDENCE_NODES, disc(obs)):
+                cols[node].append(state)
+            cols[LABEL].append(var.label)
+            cols["episode"].append(ep)
+            cols["step"].append(step)
+            cols["variant"].append(vname)
+            cols["ego_policy"].append(ename)
+    df = pd.DataFrame(cols)
+    for c in (*EVIDENCE_NODES, LABEL, "episode", "step"):
+        df[c] = df[c].astype(np.int64)
+    df.attrs.update(n_episodes=n_episodes, seed=seed, speed_limit_mps=disc.speed_limit_mps)
+    return df
