@@ -263,15 +263,31 @@ def reproduce(out_root: str | Path = "logs", seeds: int = 3, episodes: int | Non
     for r in done:
         results[r["ablation"]]["runs"].append(r)
     # randomized malicious suite for the full ASEQ, and the oracle on the same scenarios
-    evals = _pool_map(_suite_metrics, [(str(r["dir"]), rand) for r in results["C"]["runs"]]
-                      + [("oracle", rand), ("oracle", paper)], workers, "evaluate")
-    rand_metrics, oracle_rand, oracle_paper = evals[:-2], evals[-2], evals[-1]
+    others = behaviour_suites(min(random_eval, 100))
+    c_dirs = [str(r["dir"]) for r in results["C"]["runs"]]
+    evals = _pool_map(_suite_metrics, [(d, rand) for d in c_dirs] + [("oracle", rand), ("oracle", paper)]
+                      + [(d, suite) for suite in others.values() for d in c_dirs], workers, "evaluate")
+    rand_metrics, oracle_rand, oracle_paper = evals[:len(c_dirs)], evals[len(c_dirs)], evals[len(c_dirs) + 1]
+    rest = evals[len(c_dirs) + 2:]
+    behaviour_metrics = {b: rest[k * len(c_dirs):(k + 1) * len(c_dirs)] for k, b in enumerate(others)}
     cfg_out = {"base_agent_config": base.to_dict(), "seeds": seeds, "random_eval": random_eval, "quick": quick,
                "workers": workers}
     (run / "config.json").write_text(json.dumps(cfg_out, indent=2))
     figs = _write_figures(run, results)
-    report = _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, time.time() - t_start)
+    report = _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, time.time() - t_start,
+                           behaviour_metrics)
     return report
+
+
+BEHAVIOUR_SUITE_SEEDS = {"lawful": 17, "aggressive": 11, "deceptive": 13}
+"""Seeds of the single-behaviour suites the report tests the full ASEQ on (beyond the
+training mix of malicious and lawful targets)."""
+
+
+def behaviour_suites(n: int) -> dict[str, list]:
+    """One seeded random suite of ``n`` scenarios per target behaviour of
+    :data:`BEHAVIOUR_SUITE_SEEDS` (same speeds and arrival gaps as the malicious suite)."""
+    return {b: random_suite(n, seed, behaviors={b: 1.0}, prefix=b[:3]) for b, seed in BEHAVIOUR_SUITE_SEEDS.items()}
 
 
 def _by_name(metrics, name):
@@ -303,7 +319,8 @@ def _write_figures(run: Path, results) -> dict:
     return figs
 
 
-def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, seconds) -> Path:
+def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, seconds,
+                  behaviour_metrics: dict | None = None) -> Path:
     L = []
     seeds = len(results["C"]["runs"])
     ep = results["C"]["cfg"].qlearning.episodes
@@ -366,6 +383,17 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
         L.append(f"| ours, case {ab} | {' | '.join(cells)} | {md} |")
     o = _by_name(oracle_paper, "case_c")
     L.append(f"| oracle | {o[0].crossing_time_s} | {o[0].min_speed_mps:.2f} | {o[0].comfort_index:.2f} | {o[0].min_distance_m:.2f} |")
+    if behaviour_metrics:
+        L += ["", "## Other target behaviours (beyond the paper)", "",
+              "The full ASEQ (case C) tables, greedy, on single-behaviour random suites (same speeds and gaps as "
+              "above; `aggressive` and `deceptive` never appear in training). Per seed:", "",
+              "| target | scenarios | collisions | did not cross | mean crossing (s) |", "|---|---|---|---|---|"]
+        for b, per_seed in behaviour_metrics.items():
+            ct = [m.crossing_time_s for ms_ in per_seed for m in ms_ if m.crossing_time_s]
+            L.append(f"| {b} | {len(per_seed[0]) if per_seed else 0} | {' / '.join(str(coll(ms_)) for ms_ in per_seed)} | "
+                     f"{' / '.join(str(stuck(ms_)) for ms_ in per_seed)} | {f'{np.mean(ct):.2f}' if ct else '–'} |")
+        L += ["", "A deceptive target slows as if yielding, then accelerates: the case a first-order belief "
+              "cannot handle (SPEC §4), which motivates higher ToM orders."]
     L += ["", "## Not covered by this run", "",
           "- The comparative baselines (DQN, PG, A3C, PPO through torchrl) and the roundabout generalization "
           "test are not built yet; the paper's numbers for them are quoted only.",
