@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from envs import observation as O
 
 INF = math.inf
+_V_FLOOR = 1e-3  # m/s: speeds below this count as this, so no time divides by zero
 
 
 @dataclass(frozen=True)
@@ -95,7 +96,8 @@ def margins(obs, g: MarginGeometry, stopped_speed_mps: float = 1.0) -> Margins:
     if x_out <= 0.0 or target_gone or target_stopped:
         go = INF
         t_out_t = -INF
-    else:
+    else:  # (a target stopped inside its window blocks it: its exit time is huge)
+        v_t = max(v_t, _V_FLOOR)
         t_in_t = max(d_t - g.target_before_m, 0.0) / v_t
         t_out_t = (d_t + g.target_after_m) / v_t
         go = t_in_t - time_to_travel(x_out, v_e, g.ego_a_max, g.ego_v_cap)

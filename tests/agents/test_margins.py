@@ -102,3 +102,10 @@ def test_margin_discretiser_bins(geom):
     assert bins(_obs(10.0, 12.0, 60.0, 12.0), p=0.1)[4] == 0 and open_[4] == 1
     with pytest.raises(ValueError, match="MarginGeometry"):
         Discretiser(cfg, tom_order=1, n_actions=10)
+
+
+def test_a_target_stopped_inside_its_window_blocks_the_way(geom):
+    m = margins(_obs(30.0, 8.0, 1.0, 0.0), geom)
+    assert m.go_s < 0.0 and m.can_stop
+    m = margins(_obs(geom.ego_before_m + 5.0, 12.0, 1.0, 0.0), geom)
+    assert not m.can_stop and m.yield_s < -100.0
