@@ -12,6 +12,7 @@ every input (no division by zero, no ``inf - inf``).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -42,6 +43,9 @@ class _ScalarOps:
     def clip(x, lo, hi):
         return lo if x < lo else (hi if x > hi else x)
 
+    largest = staticmethod(max)
+    """elementwise maximum of several values"""
+
 
 class _ArrayOps:
     inf = np.inf
@@ -54,6 +58,11 @@ class _ArrayOps:
     minimum = staticmethod(np.minimum)
     maximum = staticmethod(np.maximum)
     where = staticmethod(np.where)
+
+    @staticmethod
+    def largest(*xs):
+        """elementwise maximum of several (broadcastable) arrays"""
+        return functools.reduce(np.maximum, xs)
 
     @staticmethod
     def clip(x, lo, hi):

@@ -266,8 +266,7 @@ def rectangle_corners(x: float, y: float, heading: float, length: float, width: 
     return np.array([(x + c * u - s * v, y + s * u + c * v) for u, v in local])
 
 
-def rectangle_gap(ax: float, ay: float, ca: float, sa: float, bx: float, by: float, cb: float, sb: float,
-                  hla: float, hwa: float, hlb: float, hwb: float) -> float:
+def rectangle_gap(ax, ay, ca, sa, bx, by, cb, sb, hla: float, hwa: float, hlb: float, hwb: float, ops=SCALAR):
     """Separating-axis gap of two oriented rectangles (m).
 
     Rectangle A is centred at ``(ax, ay)`` with heading cosine/sine ``ca, sa``
@@ -275,17 +274,16 @@ def rectangle_gap(ax: float, ay: float, ca: float, sa: float, bx: float, by: flo
     separation of the two projections over the four edge normals: ``> 0``
     means disjoint, and then the true distance between the rectangles is at
     least this much; ``<= 0`` means they overlap or touch, and ``-gap`` is the
-    penetration depth.
+    penetration depth. With ``ops=ARRAY`` the poses may be broadcastable
+    arrays (every pair at once).
     """
     dx, dy = bx - ax, by - ay
-    gap = -math.inf
+    gaps = []
     for ux, uy in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
         ra = hla * abs(ca * ux + sa * uy) + hwa * abs(-sa * ux + ca * uy)
         rb = hlb * abs(cb * ux + sb * uy) + hwb * abs(-sb * ux + cb * uy)
-        g = abs(dx * ux + dy * uy) - (ra + rb)
-        if g > gap:
-            gap = g
-    return gap
+        gaps.append(abs(dx * ux + dy * uy) - (ra + rb))
+    return ops.largest(*gaps)
 
 
 def rectangles_overlap(a: tuple[float, float, float], b: tuple[float, float, float],

@@ -62,6 +62,7 @@ class IntersectionWorld:
                         for a in AGENTS}
         self.s_end = {a: self.paths[a].length for a in AGENTS}
         self.accelerations = {a: np.array(self.vehicles[a].actions.accelerations) for a in AGENTS}
+        self._windows: dict[tuple[float, float], dict[str, tuple[float, float]]] = {}
         self._a_range = {a: (float(self.accelerations[a].min()), float(self.accelerations[a].max())) for a in AGENTS}
         self._a_dt = {a: self.accelerations[a] * cfg.dt_s for a in AGENTS}
         self._half_a_dt2 = {a: 0.5 * self.accelerations[a] * cfg.dt_s ** 2 for a in AGENTS}
@@ -188,9 +189,11 @@ class IntersectionWorld:
         path) only while its distance to the conflict point lies in
         ``[-after_m, before_m]``. Found once per world on a grid of
         ``resolution_m`` (rounded outwards by one cell) over ``±reach_m`` of the
-        conflict point, with the same separating-axis test as the collision check.
+        conflict point, with the same separating-axis test as the collision check;
+        cached per world and arguments.
         """
-        if getattr(self, "_windows", None) is None:
+        key = (resolution_m, reach_m)
+        if key not in self._windows:
             d = np.arange(-reach_m, reach_m + resolution_m / 2, resolution_m)
             poses = {}
             for a in AGENTS:
@@ -198,14 +201,7 @@ class IntersectionWorld:
                 poses[a] = (x, y, np.cos(h), np.sin(h))
             xe, ye, ce, se = (v[:, None] for v in poses["ego"])
             xt, yt, ct, st = (v[None, :] for v in poses["target"])
-            hla, hwa, hlb, hwb = self._halves
-            dx, dy = xt - xe, yt - ye
-            gap = np.full(dx.shape, -np.inf)
-            for ux, uy in ((ce, se), (-se, ce), (ct, st), (-st, ct)):
-                ra = hla * np.abs(ce * ux + se * uy) + hwa * np.abs(-se * ux + ce * uy)
-                rb = hlb * np.abs(ct * ux + st * uy) + hwb * np.abs(-st * ux + ct * uy)
-                gap = np.maximum(gap, np.abs(dx * ux + dy * uy) - (ra + rb))
-            touch = gap <= 0.0
+            touch = rectangle_gap(xe, ye, ce, se, xt, yt, ct, st, *self._halves, ops=ARRAY) <= 0.0
             out = {}
             for a, hit in (("ego", touch.any(axis=1)), ("target", touch.any(axis=0))):
                 if not hit.any():
@@ -213,8 +209,8 @@ class IntersectionWorld:
                     continue
                 idx = np.nonzero(hit)[0]
                 out[a] = (float(d[idx[-1]] + resolution_m), float(-d[idx[0]] + resolution_m))
-            self._windows = out
-        return dict(self._windows)
+            self._windows[key] = out
+        return dict(self._windows[key])
 
     def overlap(self, ego: VehicleState, tgt: VehicleState) -> bool:
         """Do the footprints overlap in the given poses?"""

@@ -266,3 +266,17 @@ def test_rectangle_corners_counter_clockwise():
     assert c.tolist() == [[2.0, 1.0], [-2.0, 1.0], [-2.0, -1.0], [2.0, -1.0]]
     c = rectangle_corners(1.0, 2.0, math.pi / 2, 4.0, 2.0)
     assert c[0] == pytest.approx([0.0, 4.0])
+
+
+def test_rectangle_gap_on_arrays_matches_the_scalar_test():
+    from aseq_marl.ops import ARRAY
+    rng = np.random.default_rng(0)
+    n = 200
+    ax, ay, bx, by = rng.uniform(-6, 6, (4, n))
+    ha, hb = rng.uniform(-math.pi, math.pi, (2, n))
+    ca, sa, cb, sb = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
+    gaps = rectangle_gap(ax, ay, ca, sa, bx, by, cb, sb, 2.25, 0.9, 2.0, 0.8, ops=ARRAY)
+    scalar = [rectangle_gap(*(float(v[k]) for v in (ax, ay, ca, sa, bx, by, cb, sb)), 2.25, 0.9, 2.0, 0.8)
+              for k in range(n)]
+    assert np.array_equal(gaps, np.array(scalar))
+    assert (gaps <= 0).any() and (gaps > 0).any()
