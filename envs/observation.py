@@ -34,6 +34,8 @@ index  name                    meaning                                     unit
 =====  ======================  ==========================================  ======
 """
 
+import numpy as np
+
 OWN_X, OWN_Y, OWN_VX, OWN_VY, OWN_SPEED, OWN_ACCEL, OWN_TO_CONFLICT, OWN_TO_CLEAR = range(8)
 OTHER_X, OTHER_Y, OTHER_VX, OTHER_VY, OTHER_SPEED, OTHER_ACCEL, OTHER_TO_CONFLICT, OTHER_PRESENT = range(8, 16)
 DISTANCE, TTC, OWN_TIME_TO_CONFLICT, OTHER_TIME_TO_CONFLICT = range(16, 20)
@@ -43,3 +45,16 @@ NAMES = ("own_x", "own_y", "own_vx", "own_vy", "own_speed", "own_accel", "own_to
          "other_present", "distance", "ttc", "own_time_to_conflict", "other_time_to_conflict")
 FAR = 1000.0
 """distance reported when the other vehicle is absent (m)"""
+
+
+def make(**fields: float) -> np.ndarray:
+    """An observation vector with the named fields set (lower-case names of the
+    table above, e.g. ``own_speed=10.0``); the rest 0, except ``other_present``,
+    which defaults to 1. For tests, benchmarks and hand-made situations."""
+    o = np.zeros(SIZE, dtype=np.float32)
+    o[OTHER_PRESENT] = 1.0
+    for name, value in fields.items():
+        if name not in NAMES:
+            raise ValueError(f"unknown observation field {name!r} (known: {', '.join(NAMES)})")
+        o[NAMES.index(name)] = value
+    return o

@@ -63,9 +63,8 @@ def benchmark(model: ToMModel, n: int = 2000, seed: int = 0) -> dict[str, float]
     for e in evs:
         model.posterior(e)
     tab = (time.perf_counter() - t) / n * 1e6
-    obs = np.zeros(O.SIZE, dtype=np.float32)
-    obs[[O.OTHER_SPEED, O.OTHER_ACCEL, O.OTHER_TO_CONFLICT, O.OTHER_PRESENT, O.OWN_TO_CONFLICT,
-         O.OWN_TIME_TO_CONFLICT, O.OTHER_TIME_TO_CONFLICT]] = [13.2, 0.0, 30.0, 1.0, 25.0, 2.5, 2.3]
+    obs = O.make(other_speed=13.2, other_accel=0.0, other_to_conflict=30.0, own_to_conflict=25.0,
+                 own_time_to_conflict=2.5, other_time_to_conflict=2.3)
     t = time.perf_counter()
     for _ in range(n):
         model.evidence(obs)

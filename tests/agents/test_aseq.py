@@ -14,12 +14,7 @@ from envs.intersection import IntersectionEnv
 from envs.scenarios import EgoInit, Scenario, TargetInit, load_scenarios
 
 
-def _obs(**kw):
-    o = np.zeros(O.SIZE, dtype=np.float32)
-    o[O.OTHER_PRESENT] = 1.0
-    for k, v in kw.items():
-        o[getattr(O, k.upper())] = v
-    return o
+_obs = O.make
 
 
 KINEMATIC = DiscretisationConfig(scheme="kinematic")

@@ -10,11 +10,8 @@ from envs.world import IntersectionWorld
 
 
 def _obs(d_e, v_e, d_t, v_t, present=True):
-    o = np.zeros(O.SIZE, dtype=np.float32)
-    o[O.OWN_TO_CONFLICT], o[O.OWN_SPEED] = d_e, v_e
-    o[O.OTHER_TO_CONFLICT], o[O.OTHER_SPEED] = d_t, v_t
-    o[O.OTHER_PRESENT] = 1.0 if present else 0.0
-    return o
+    return O.make(own_to_conflict=d_e, own_speed=v_e, other_to_conflict=d_t, other_speed=v_t,
+                  other_present=1.0 if present else 0.0)
 
 
 @pytest.fixture(scope="module")

@@ -28,13 +28,7 @@ from envs.kinematics import advance
 ACC = tuple(float(a) for a in range(-6, 4))
 
 
-def obs(**fields) -> np.ndarray:
-    """An observation vector with the named fields set (others 0, the other vehicle present)."""
-    o = np.zeros(O.SIZE, dtype=np.float32)
-    o[O.OTHER_PRESENT] = 1.0
-    for k, v in fields.items():
-        o[getattr(O, k.upper())] = v
-    return o
+obs = O.make
 
 
 def drive(policy, v0: float, steps: int, d0: float = 200.0, cap: float = 25.0, dt: float = 0.1):

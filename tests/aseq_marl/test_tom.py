@@ -44,13 +44,7 @@ def model(history):
     return fit(history, ToMConfig())
 
 
-def ego_obs(**values) -> np.ndarray:
-    """An ego observation with a present target; keyword names as in envs.observation (lower case)."""
-    obs = np.zeros(O.SIZE, dtype=np.float32)
-    obs[O.OTHER_PRESENT] = 1.0
-    for k, v in values.items():
-        obs[getattr(O, k.upper())] = v
-    return obs
+ego_obs = O.make
 
 
 class TrackingEgo:
