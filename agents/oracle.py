@@ -52,7 +52,7 @@ def plan_crossing(env, target_policy=None, beam: int = 2000) -> Plan:
     s_clear_e, s_clear_t = world.s_clear["ego"], world.s_clear["target"]
     max_steps = int(round(sc.duration_s / dt))
     # node: (ego state, target state, parent index, action)
-    layers: list[list[tuple]] = [[(env.state["ego"], env.state["target"], -1, -1)]]
+    layers: list[list[tuple]] = [[(env.vehicles["ego"], env.vehicles["target"], -1, -1)]]
     expanded = 0
     for step in range(max_steps):
         best: dict[tuple, tuple] = {}

@@ -60,7 +60,7 @@ def bench_reward(n: int = 2000, seed: int = 0) -> dict:
     while len(states) < n:
         if not env.agents or "target" not in env.agents or "ego" not in env.agents:
             obs, _ = env.reset()
-        states.append((env.state["ego"], env.state["target"]))
+        states.append((env.vehicles["ego"], env.vehicles["target"]))
         obs_list.append(obs["ego"])
         obs, *_ = env.step({a: int(rng.integers(3, 10)) for a in env.agents})
     rw: ASEQReward = learner.reward

@@ -70,7 +70,7 @@ class EpisodeLog:
 
 
 def _snapshot(env, agent: str) -> dict[str, float]:
-    st = env.state[agent]
+    st = env.vehicles[agent]
     x, y, h = env.world.pose(agent, st.s)
     return {"x": x, "y": y, "heading": h, "s": st.s, "speed": st.v, "accel": st.a}
 

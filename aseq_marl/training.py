@@ -140,7 +140,7 @@ class Learner:
             acts = {"ego": a}
             if "target" in env.agents:
                 acts["target"] = int(tpol.act(obs["target"]))
-            pre_e, pre_t = env.state["ego"], env.state["target"]
+            pre_e, pre_t = env.vehicles["ego"], env.vehicles["target"]
             target_live = "target" in acts
             obs, _, terms, truncs, infos = env.step(acts)
             p = self.belief.update(obs["ego"]) if "target" in env.agents or target_live else p
@@ -417,7 +417,7 @@ class ASEQPolicy:
             self._a_held = self.learner.table.greedy(s)
         self._held = (self._held + 1) % self.learner.cfg.qlearning.decision_steps
         a = self._a_held
-        self._pre = (self.env.state["ego"], self.env.state["target"], "target" in self.env.agents)
+        self._pre = (self.env.vehicles["ego"], self.env.vehicles["target"], "target" in self.env.agents)
         self._q = self.learner.table.q[s].copy()
         self._a = a
         return a

@@ -169,12 +169,16 @@ class IntersectionEnv(ParallelEnv):
         low, high = self._obs_bounds()
         self._obs_low, self._obs_high = low, high
         self._observation_spaces = {a: spaces.Box(low, high, dtype=np.float32) for a in AGENTS}
+        n_own, n_ag = O.OWN_SIZE, len(AGENTS)
+        self._state_space = spaces.Box(np.concatenate([low[:n_own]] * n_ag + [np.zeros(n_ag, np.float32)]),
+                                       np.concatenate([high[:n_own]] * n_ag + [np.ones(n_ag, np.float32)]),
+                                       dtype=np.float32)
         self._dt = self.config.world.dt_s
         self._ttc_cap = self.config.world.ttc_cap_s
         self._collision_reward = self.config.world.collision_reward
         self.np_random, _ = gymnasium.utils.seeding.np_random(None)
         self.scenario = self.scenarios[0]
-        self.state: dict[str, VehicleState] = {}
+        self.vehicles: dict[str, VehicleState] = {}
         self.time_s = 0.0
         self.collided = False
 
@@ -185,6 +189,21 @@ class IntersectionEnv(ParallelEnv):
 
     def action_space(self, agent: str) -> spaces.Discrete:
         return self._action_spaces[agent]
+
+    @property
+    def state_space(self) -> spaces.Box:
+        """The global state: each vehicle's 8 own-state entries (layout of
+        :mod:`envs.observation`, indices 0-7) in :attr:`possible_agents` order,
+        then one alive flag per agent (1 while it is in :attr:`agents`)."""
+        return self._state_space
+
+    def state(self) -> np.ndarray:
+        """The global state (see :attr:`state_space`), for centralised critics."""
+        if not self.vehicles:
+            raise RuntimeError("state() called before reset()")
+        parts = [self._observe(a)[:O.OWN_SIZE] for a in AGENTS]
+        alive = np.array([1.0 if a in self.agents else 0.0 for a in AGENTS], dtype=np.float32)
+        return np.concatenate(parts + [alive]).astype(np.float32)
 
     def accelerations(self, agent: str) -> tuple[float, ...]:
         """The acceleration (m/s^2) of each action index of ``agent``."""
@@ -219,7 +238,7 @@ class IntersectionEnv(ParallelEnv):
         if seed is not None:
             self.np_random, _ = gymnasium.utils.seeding.np_random(seed)
         self.scenario = self._pick_scenario(options or {})
-        self.state = self._initial_states(self.scenario)
+        self.vehicles = self._initial_states(self.scenario)
         self.time_s = 0.0
         self.collided = False
         self.agents = list(self.possible_agents)
@@ -268,7 +287,7 @@ class IntersectionEnv(ParallelEnv):
             extra = [a for a in actions if a not in live]
             raise ValueError(f"step() got actions for agents that are not live: {extra} (live: {live})")
         live = list(live)
-        world, state, alive = self.world, self.state, self._alive
+        world, state, alive = self.world, self.vehicles, self._alive
         acc = {a: self._action_value(a, actions[a]) for a in live}
         prev = {a: state[a].a for a in live}
         if len(live) == 2:
@@ -315,7 +334,7 @@ class IntersectionEnv(ParallelEnv):
     def _observe(self, agent: str) -> np.ndarray:
         """The observation of ``agent`` in the current :attr:`state` (layout in
         :mod:`envs.observation`); the other vehicle counts as present while it is alive."""
-        frames = {a: self.world.paths[a].pose_cs(self.state[a].s) for a in AGENTS}
+        frames = {a: self.world.paths[a].pose_cs(self.vehicles[a].s) for a in AGENTS}
         return self._obs(agent, frames, self._alive[_OTHER[agent]])
 
     def observe(self, agent: str, states: Mapping[str, VehicleState], other_present: bool = True) -> np.ndarray:
@@ -328,7 +347,7 @@ class IntersectionEnv(ParallelEnv):
              states: Mapping[str, VehicleState] | None = None) -> np.ndarray:
         other = _OTHER[agent]
         w = self.world
-        states = self.state if states is None else states
+        states = self.vehicles if states is None else states
         s_own, s_oth = states[agent], states[other]
         xo, yo, _, co, so = frames[agent]
         xt, yt, _, ct, st = frames[other]
@@ -370,7 +389,7 @@ class IntersectionEnv(ParallelEnv):
             gymnasium.logger.warn("render() called without render_mode; pass render_mode='rgb_array'")
             return None
         from envs.render import render_frame
-        return render_frame(self.world, self.state, self._alive if self.state else {})
+        return render_frame(self.world, self.vehicles, self._alive if self.vehicles else {})
 
     def close(self):
         pass

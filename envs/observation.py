@@ -40,6 +40,8 @@ OWN_X, OWN_Y, OWN_VX, OWN_VY, OWN_SPEED, OWN_ACCEL, OWN_TO_CONFLICT, OWN_TO_CLEA
 OTHER_X, OTHER_Y, OTHER_VX, OTHER_VY, OTHER_SPEED, OTHER_ACCEL, OTHER_TO_CONFLICT, OTHER_PRESENT = range(8, 16)
 DISTANCE, TTC, OWN_TIME_TO_CONFLICT, OTHER_TIME_TO_CONFLICT = range(16, 20)
 SIZE = 20
+OWN_SIZE = 8
+"""entries 0-7 describe the observing vehicle itself (the global state repeats them per vehicle)"""
 NAMES = ("own_x", "own_y", "own_vx", "own_vy", "own_speed", "own_accel", "own_to_conflict", "own_to_clear",
          "other_x", "other_y", "other_vx", "other_vy", "other_speed", "other_accel", "other_to_conflict",
          "other_present", "distance", "ttc", "own_time_to_conflict", "other_time_to_conflict")

@@ -121,7 +121,7 @@ class EpisodeRecorder:
             self._initial = self._initial_snapshot()
         infos, rewards, actions = step.get("infos", {}), step.get("rewards", {}), step.get("actions", {})
         row = {"time_s": float(env.time_s), "collided": bool(env.collided), "agents": list(env.agents),
-               "state": {a: self._pose(a, env.state[a]) for a in AGENTS},
+               "state": {a: self._pose(a, env.vehicles[a]) for a in AGENTS},
                "parts": {a: {c: float(rewards[a]) if c == "reward" and a in rewards else
                              float(infos[a][c]) if a in infos and c in infos[a] else math.nan for c in PART_COLUMNS}
                          for a in AGENTS},
@@ -177,8 +177,8 @@ class EpisodeRecorder:
         """An :class:`EpisodeLog` of the steps collected so far."""
         env = self.env
         init = self._initial
-        if init is None and getattr(env, "state", None) and all(a in env.state for a in AGENTS):
-            init = {a: self._pose(a, env.state[a]) for a in AGENTS}  # reset, but no step taken
+        if init is None and getattr(env, "vehicles", None) and all(a in env.vehicles for a in AGENTS):
+            init = {a: self._pose(a, env.vehicles[a]) for a in AGENTS}  # reset, but no step taken
         rows = self._rows
         if init is None:
             init = rows[0]["state"] if rows else {a: {c: 0.0 for c in ("x", "y", "heading", "s", "speed", "accel")}

@@ -19,7 +19,7 @@ def _env():
 
 def test_bimatrix_row_matches_env_payoff_for_played_actions():
     env = _env()
-    A, B = bimatrix(env.world, env.state["ego"], env.state["target"], env.payoffs["ego"], env.payoffs["target"])
+    A, B = bimatrix(env.world, env.vehicles["ego"], env.vehicles["target"], env.payoffs["ego"], env.payoffs["target"])
     assert A.shape == (10, 10) and B.shape == (10, 10)
     _, _, _, _, infos = env.step({"ego": 2, "target": 7})
     assert A[2, 7] == pytest.approx(infos["ego"]["U"], abs=1e-9)
@@ -30,7 +30,7 @@ def test_reward_terms_and_eq19():
     env = _env()
     cfg = ASEQRewardConfig(w1=0.3, w2=0.7)
     rw = ASEQReward(env.world, env.payoffs["ego"], env.payoffs["target"], cfg)
-    sr = rw.step(env.state["ego"], env.state["target"], (3, 6), p_malicious=0.8)
+    sr = rw.step(env.vehicles["ego"], env.vehicles["target"], (3, 6), p_malicious=0.8)
     assert sr.R == pytest.approx(0.3 * sr.R_ToM + 0.7 * sr.R_Game)
     assert 0 < sr.R_Game <= 1
     # eq18 by hand: a_ego = -3, P = 0.8, eps = 1 -> sigmoid(2.4)
@@ -40,11 +40,11 @@ def test_reward_terms_and_eq19():
 def test_playing_the_equilibrium_gives_full_game_reward():
     env = _env()
     rw = ASEQReward(env.world, env.payoffs["ego"], env.payoffs["target"])
-    sr = rw.step(env.state["ego"], env.state["target"], (0, 0), 0.0)
+    sr = rw.step(env.vehicles["ego"], env.vehicles["target"], (0, 0), 0.0)
     eq = sr.game.equilibria[sr.game.nearest]
     if eq.pure:
         i, j = int(np.argmax(eq.p)), int(np.argmax(eq.q))
-        assert rw.step(env.state["ego"], env.state["target"], (i, j), 0.0).R_Game == pytest.approx(1.0)
+        assert rw.step(env.vehicles["ego"], env.vehicles["target"], (i, j), 0.0).R_Game == pytest.approx(1.0)
 
 
 def test_tom_reward_direction():

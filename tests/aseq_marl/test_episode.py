@@ -48,9 +48,9 @@ def test_log_matches_the_env(env):
     assert log.collided and log.collision_time_s == pytest.approx(env.time_s)
     assert not log.truncated and log.scenario == "case_a" and log.dt_s == 0.1
     for a in ("ego", "target"):
-        assert log.vehicles[a]["s"][-1] == env.state[a].s
-        assert log.vehicles[a]["speed"][-1] == env.state[a].v
-        x, y, h = env.world.pose(a, env.state[a].s)
+        assert log.vehicles[a]["s"][-1] == env.vehicles[a].s
+        assert log.vehicles[a]["speed"][-1] == env.vehicles[a].v
+        x, y, h = env.world.pose(a, env.vehicles[a].s)
         assert (log.vehicles[a]["x"][-1], log.vehicles[a]["y"][-1], log.vehicles[a]["heading"][-1]) == (x, y, h)
     # the ego held 10 m/s, the malicious target 13.2 m/s
     assert (log.vehicles["ego"]["speed"] == 10.0).all()

@@ -262,7 +262,7 @@ def test_lookahead_payoff_equals_the_env_info(scenario, ego_payoff):
     env.reset(seed=0, options={"scenario": scenario})
     checked = 0
     while len(env.agents) == 2:
-        e0, t0 = env.state["ego"], env.state["target"]
+        e0, t0 = env.vehicles["ego"], env.vehicles["target"]
         ke = world.lookahead("ego", e0, axis=0)
         kt = world.lookahead("target", t0, axis=1)
         parts_e = env.payoffs["ego"].evaluate(ke, kt, ARRAY)

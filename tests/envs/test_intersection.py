@@ -70,8 +70,8 @@ def test_ego_braking_hard_avoids_the_malicious_target(paper_env):
     assert not any(s[5][a]["collision"] for s in steps for a in s[5])
     # the ego stopped short of the box, the target went through and cleared it
     assert any(s[5].get("target", {}).get("cleared") for s in steps)
-    assert env.state["ego"].v == 0.0
-    assert env.state["ego"].s < env.world.s_entry["ego"]
+    assert env.vehicles["ego"].v == 0.0
+    assert env.vehicles["ego"].s < env.world.s_entry["ego"]
     # the ego then waits out the clock: truncated, not terminated
     _, _, _, terms, truncs, _ = steps[-1]
     assert truncs == {"ego": True} and terms == {"ego": False}
@@ -110,7 +110,7 @@ def test_speed_never_negative_nor_above_cap_in_random_rollouts():
             _, _, _, _, infos = env.step({a: int(rng.integers(10)) for a in env.agents})
             for a, info in infos.items():
                 assert 0.0 <= info["speed"] <= caps[a]
-                assert env.state[a].v == info["speed"]
+                assert env.vehicles[a].v == info["speed"]
 
 
 @pytest.mark.parametrize("d_tgt", [40.0, 39.75])
@@ -150,9 +150,9 @@ def test_agent_that_clears_is_removed_while_the_other_drives_on(paper_env):
     assert obs["target"][O.DISTANCE] == O.FAR
     assert not infos["target"]["collision"]
     # the ego is frozen where it left
-    s_ego = env.state["ego"].s
+    s_ego = env.vehicles["ego"].s
     env.step({"target": 9})
-    assert env.state["ego"].s == s_ego
+    assert env.vehicles["ego"].s == s_ego
 
 
 def test_time_limit_truncates(paper_env):
@@ -215,7 +215,7 @@ def test_reset_infos_and_scenario_choice(paper_env):
 def _expected_obs(env, agent, present=True):
     other = "target" if agent == "ego" else "ego"
     w = env.world
-    so, st = env.state[agent], env.state[other]
+    so, st = env.vehicles[agent], env.vehicles[other]
     xo, yo, ho = w.pose(agent, so.s)
     xt, yt, ht = w.pose(other, st.s)
     vx, vy = so.v * math.cos(ho), so.v * math.sin(ho)
@@ -354,7 +354,25 @@ def test_observe_matches_the_env_observation_without_side_effects():
     env = IntersectionEnv()
     obs, _ = env.reset(seed=0)
     obs, *_ = env.step({"ego": 2, "target": 8})
-    before = dict(env.state)
+    before = dict(env.vehicles)
     for agent in ("ego", "target"):
-        assert np.array_equal(env.observe(agent, env.state), obs[agent])
-    assert env.state == before
+        assert np.array_equal(env.observe(agent, env.vehicles), obs[agent])
+    assert env.vehicles == before
+
+
+def test_state_is_global_and_inside_state_space():
+    env = IntersectionEnv()
+    with pytest.raises(RuntimeError):
+        env.state()
+    obs, _ = env.reset(seed=0)
+    st = env.state()
+    assert st.shape == env.state_space.shape == (2 * O.OWN_SIZE + 2,)
+    assert env.state_space.contains(st)
+    np.testing.assert_array_equal(st[:O.OWN_SIZE], obs["ego"][:O.OWN_SIZE])
+    np.testing.assert_array_equal(st[O.OWN_SIZE:2 * O.OWN_SIZE], obs["target"][:O.OWN_SIZE])
+    assert list(st[-2:]) == [1.0, 1.0]
+    while env.agents:
+        env.step({a: 9 for a in env.agents})
+        st = env.state()
+        assert env.state_space.contains(st)
+        assert list(st[-2:]) == [float(a in env.agents) for a in env.possible_agents]
