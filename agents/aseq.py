@@ -13,7 +13,7 @@ C     + first-order ToM (full ASEQ)                W_s(TTC)           1
 
 With ToM order 0 the belief is constant 0, so R_ToM = sigmoid(0) = 0.5 is a
 constant and the ranking of actions comes from R_Game alone; the reward
-shaping of :mod:`aseq_marl.aseq_reward` is the same for all three.
+shaping of :mod:`aseq_marl.method.reward` is the same for all three.
 
 State discretisation (:class:`DiscretisationConfig`, all edges configurable)
 ----------------------------------------------------------------------------
@@ -58,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aseq_marl.config import Config, ConfigError, param
+from aseq_marl.model.config import Config, ConfigError, param
 from agents.margins import MarginGeometry, margins
 from envs import observation as O
 

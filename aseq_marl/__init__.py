@@ -1,8 +1,8 @@
 """ASEQ-MARL: the framework core.
 
-Configs (:mod:`aseq_marl.config`), payoffs (eq5–eq14, :mod:`aseq_marl.payoffs`),
-the game and its equilibria (eq15–eq17, :mod:`aseq_marl.game`), theory of mind
-(eq18, :mod:`aseq_marl.tom`), the ASEQ reward (eq19, :mod:`aseq_marl.aseq_reward`),
+Configs (:mod:`aseq_marl.model.config`), payoffs (eq5–eq14, :mod:`aseq_marl.model.payoffs`),
+the game and its equilibria (eq15–eq17, :mod:`aseq_marl.method.game`), theory of mind
+(eq18, :mod:`aseq_marl.method.tom`), the ASEQ reward (eq19, :mod:`aseq_marl.method.reward`),
 training (:mod:`aseq_marl.training`), metrics, experiments, rerun recording and
 the ``aseq`` CLI. The world lives in the ``envs`` package, the agents in ``agents``.
 """

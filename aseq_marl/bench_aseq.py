@@ -25,7 +25,7 @@ def bench_train(episodes: int = 200, seed: int = 0) -> dict:
     suite, no rewards) is timed separately."""
     import torch
     torch.set_num_threads(1)
-    from aseq_marl import tom
+    from aseq_marl.method import tom
     from aseq_marl.training import Learner, Validator, train
     from envs.intersection import IntersectionEnv
     cfg = _cfg(episodes)
@@ -47,8 +47,8 @@ def bench_train(episodes: int = 200, seed: int = 0) -> dict:
 
 def bench_reward(n: int = 2000, seed: int = 0) -> dict:
     """Microseconds per step for each part of the ASEQ reward on case-A-like states."""
-    from aseq_marl.aseq_reward import ASEQReward, bimatrix
-    from aseq_marl.game import solve_game
+    from aseq_marl.method.reward import ASEQReward, bimatrix
+    from aseq_marl.method.game import solve_game
     from aseq_marl.training import Learner
     from envs.intersection import IntersectionEnv
     cfg = _cfg(1)

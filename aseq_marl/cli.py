@@ -106,7 +106,7 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_tom_fit(args) -> int:
-    from aseq_marl.tom import fit_main
+    from aseq_marl.method.tom import fit_main
     print(json.dumps(fit_main(args.out, args.episodes, args.seed), indent=2, default=str))
     return 0
 
@@ -224,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from aseq_marl.config import ConfigError
+    from aseq_marl.model.config import ConfigError
     from envs.scenarios import ScenarioError
     try:
         return int(args.func(args) or 0)

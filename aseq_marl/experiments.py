@@ -168,7 +168,7 @@ def _decision_figure(path: Path, run_dir: Path, t_s: float = 1.5) -> dict:
     ego = log.vehicles["ego"]
     v0, s0 = ego["speed"][k], ego["s"][k]
     from envs.kinematics import advance
-    from aseq_marl.ops import ARRAY
+    from aseq_marl.model.ops import ARRAY
     ds, v1 = advance(v0, acc, env.config.world.dt_s, env.config.world.ego.max_speed_mps, ARRAY)
     j = log.actions["target"][k]
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.2))
@@ -240,7 +240,7 @@ def reproduce(out_root: str | Path = "logs", seeds: int = 3, episodes: int | Non
     processes (default: the number of CPU cores).
     """
     import os
-    from aseq_marl import tom
+    from aseq_marl.method import tom
     from aseq_marl.training import AgentConfig
     t_start = time.time()
     run = Path(out_root) / f"intersection__aseq__reproduce__{int(t_start)}"

@@ -25,11 +25,11 @@ from agents.aseq import (ABLATIONS, CheckpointError, DiscretisationConfig, Discr
                          QTable, load_checkpoint, save_checkpoint)
 from agents.margins import MarginGeometry
 from agents.scripted import make_target_policy
-from aseq_marl.aseq_reward import ASEQReward, ASEQRewardConfig
-from aseq_marl.tom import tom_reward
-from aseq_marl.config import Config, ConfigError, EnvConfig, param
-from aseq_marl.payoffs import make_payoff
-from aseq_marl.tom import ToMConfig
+from aseq_marl.method.reward import ASEQReward, ASEQRewardConfig
+from aseq_marl.method.tom import tom_reward
+from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
+from aseq_marl.model.payoffs import make_payoff
+from aseq_marl.method.tom import ToMConfig
 from envs.intersection import IntersectionEnv
 from envs.scenarios import random_suite
 
@@ -81,7 +81,7 @@ class AgentConfig(Config):
 
 
 def _belief_model(cfg: AgentConfig):
-    from aseq_marl import tom
+    from aseq_marl.method import tom
     tcfg = replace(cfg.tom, order=cfg.tom_order)
     model = tom.default_model(cfg=tcfg) if cfg.tom_order >= 1 else None
     return tom.make_belief(model, tcfg)

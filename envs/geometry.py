@@ -2,7 +2,7 @@
 conflict point of two paths, and oriented-rectangle overlap.
 
 Vehicles move along a :class:`Path` parametrised by arc length ``s`` (m).
-Poses are evaluated with either math backend of :mod:`aseq_marl.ops`, so the
+Poses are evaluated with either math backend of :mod:`aseq_marl.model.ops`, so the
 same code serves the env (one float) and the game look-ahead (arrays).
 Beyond either end a path extends along its first/last segment, so a vehicle
 that has left the map still has a well-defined pose.
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aseq_marl.ops import ARRAY, SCALAR
+from aseq_marl.model.ops import ARRAY, SCALAR
 
 
 @dataclass(frozen=True)

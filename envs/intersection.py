@@ -75,7 +75,7 @@ intersection_v0.parallel_env(scenarios=None, config=None, render_mode=None)
 `scenarios`: a `Scenario`, a list of them, a TOML file path or a built-in suite
 name (`"paper"`, the default, whose first scenario is the paper's Case A).
 
-`config`: an :class:`aseq_marl.config.EnvConfig` (or a plain dict of its
+`config`: an :class:`aseq_marl.model.config.EnvConfig` (or a plain dict of its
 fields); unknown fields are rejected.
 
 `render_mode`: `None` or `"rgb_array"` (a top-down image, no display needed).
@@ -108,8 +108,8 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from aseq_marl.config import EnvConfig
-from aseq_marl.payoffs import Kin, PayoffModel, make_payoff, time_to_collision
+from aseq_marl.model.config import EnvConfig
+from aseq_marl.model.payoffs import Kin, PayoffModel, make_payoff, time_to_collision
 from envs import observation as O
 from envs.kinematics import VehicleState
 from envs.scenarios import Scenario, load_scenarios

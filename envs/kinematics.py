@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from aseq_marl.ops import SCALAR
+from aseq_marl.model.ops import SCALAR
 
 _TINY = 1e-12
 
@@ -28,7 +28,7 @@ def advance(v, a, tau, v_cap, ops=SCALAR):
     a : acceleration held over the interval (m/s^2)
     tau : elapsed time (s), ``>= 0``
     v_cap : speed cap (m/s)
-    ops : math backend (:data:`aseq_marl.ops.SCALAR` or ``ARRAY``)
+    ops : math backend (:data:`aseq_marl.model.ops.SCALAR` or ``ARRAY``)
 
     Returns
     -------

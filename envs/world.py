@@ -1,7 +1,7 @@
 """The intersection world: layout, paths, conflict point, stepping and look-ahead.
 
 :class:`IntersectionWorld` is the simulation core shared by the PettingZoo env
-(:mod:`envs.intersection`), the game look-ahead (:mod:`aseq_marl.aseq_reward`)
+(:mod:`envs.intersection`), the game look-ahead (:mod:`aseq_marl.method.reward`)
 and the oracle. It knows nothing about agents or rewards.
 
 Layout (right-hand traffic, centre at the origin, x east, y north, one lane
@@ -22,9 +22,9 @@ import math
 
 import numpy as np
 
-from aseq_marl.config import WorldConfig
-from aseq_marl.ops import ARRAY, SCALAR
-from aseq_marl.payoffs import Kin
+from aseq_marl.model.config import WorldConfig
+from aseq_marl.model.ops import ARRAY, SCALAR
+from aseq_marl.model.payoffs import Kin
 from envs.geometry import Arc, Line, Path, conflict_point, rectangle_gap
 from envs.kinematics import VehicleState, advance
 
@@ -36,7 +36,7 @@ class IntersectionWorld:
 
     Parameters
     ----------
-    cfg : :class:`aseq_marl.config.WorldConfig`
+    cfg : :class:`aseq_marl.model.config.WorldConfig`
     """
 
     def __init__(self, cfg: WorldConfig | None = None):

@@ -7,7 +7,7 @@ import pytest
 
 from agents.aseq import (CheckpointError, DiscretisationConfig, Discretiser, QLearningConfig, QTable,
                          load_checkpoint, save_checkpoint)
-from aseq_marl.config import ConfigError
+from aseq_marl.model.config import ConfigError
 from aseq_marl.training import AgentConfig, Learner, load_policy, train
 from envs import observation as O
 from envs.intersection import IntersectionEnv

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from aseq_marl.config import WorldConfig
+from aseq_marl.model.config import WorldConfig
 from envs.geometry import (
     Arc,
     Line,
@@ -269,7 +269,7 @@ def test_rectangle_corners_counter_clockwise():
 
 
 def test_rectangle_gap_on_arrays_matches_the_scalar_test():
-    from aseq_marl.ops import ARRAY
+    from aseq_marl.model.ops import ARRAY
     rng = np.random.default_rng(0)
     n = 200
     ax, ay, bx, by = rng.uniform(-6, 6, (4, n))

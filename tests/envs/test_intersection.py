@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agents.scripted import Lawful, Malicious
-from aseq_marl.config import EnvConfig, WorldConfig
+from aseq_marl.model.config import EnvConfig, WorldConfig
 from envs import intersection_v0
 from envs import observation as O
 from envs.intersection import IntersectionEnv
@@ -321,7 +321,7 @@ def test_bad_constructor_arguments():
 def test_config_as_a_dict_is_validated():
     env = intersection_v0.parallel_env(config={"world": {"dt_s": 0.05}})
     assert env.config.world.dt_s == 0.05
-    from aseq_marl.config import ConfigError
+    from aseq_marl.model.config import ConfigError
     with pytest.raises(ConfigError, match="unknown config field 'dt' in WorldConfig"):
         intersection_v0.parallel_env(config={"world": {"dt": 0.05}})
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from aseq_marl.ops import ARRAY, SCALAR
+from aseq_marl.model.ops import ARRAY, SCALAR
 from envs.kinematics import VehicleState, advance
 
 cap_st = st.floats(0.5, 40.0)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from aseq_marl.config import VehicleConfig, WorldConfig
+from aseq_marl.model.config import VehicleConfig, WorldConfig
 from envs.kinematics import VehicleState
 from envs.world import IntersectionWorld
 
@@ -153,7 +153,7 @@ def test_swept_test_reports_only_real_overlaps(enc):
 
 
 def test_collision_check_is_validated():
-    from aseq_marl.config import ConfigError
+    from aseq_marl.model.config import ConfigError
     with pytest.raises(ConfigError, match="collision_check must be one of"):
         WorldConfig(collision_check="psychic")
     with pytest.raises(ConfigError, match="collision_tolerance_m must be > 0"):

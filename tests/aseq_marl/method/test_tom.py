@@ -1,4 +1,4 @@
-"""Tests of the first-order theory-of-mind model (aseq_marl.tom, paper eq18, SPEC §4)."""
+"""Tests of the first-order theory-of-mind model (aseq_marl.method.tom, paper eq18, SPEC §4)."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from agents.scripted import make_ego_policy
-from aseq_marl import tom
-from aseq_marl.config import ConfigError
+from aseq_marl.method import tom
+from aseq_marl.model.config import ConfigError
 from aseq_marl.episode import run_episode
-from aseq_marl.tom import (
+from aseq_marl.method.tom import (
     BeliefFilter,
     BeliefModel,
     NoToM,

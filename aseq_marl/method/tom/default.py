@@ -9,11 +9,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from aseq_marl.tom.config import ToMConfig
-from aseq_marl.tom.estimation import fit
-from aseq_marl.tom.evaluation import evaluate
-from aseq_marl.tom.history import generate_history
-from aseq_marl.tom.network import VERSION, ToMModel
+from aseq_marl.method.tom.config import ToMConfig
+from aseq_marl.method.tom.estimation import fit
+from aseq_marl.method.tom.evaluation import evaluate
+from aseq_marl.method.tom.history import generate_history
+from aseq_marl.method.tom.network import VERSION, ToMModel
 
 DEFAULT_EPISODES = 240
 """episodes of the history :func:`default_model` fits on"""

@@ -112,18 +112,18 @@ Example
 
 from __future__ import annotations
 
-from aseq_marl.tom.belief import BeliefFilter, BeliefModel, NoToM, make_belief
-from aseq_marl.tom.config import EVIDENCE_NODES, LABEL, STRUCTURES, ToMConfig
+from aseq_marl.method.tom.belief import BeliefFilter, BeliefModel, NoToM, make_belief
+from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, STRUCTURES, ToMConfig
 
 # importable here though not in __all__: default_model's in-process cache (tests clear it) and its defaults
-from aseq_marl.tom.default import _MEMO as _MEMO
-from aseq_marl.tom.default import DEFAULT_EPISODES as DEFAULT_EPISODES
-from aseq_marl.tom.default import DEFAULT_SEED as DEFAULT_SEED
-from aseq_marl.tom.default import default_model, fit_main
-from aseq_marl.tom.discretiser import Discretiser, evidence
-from aseq_marl.tom.estimation import fit
-from aseq_marl.tom.evaluation import benchmark, evaluate
-from aseq_marl.tom.history import (
+from aseq_marl.method.tom.default import _MEMO as _MEMO
+from aseq_marl.method.tom.default import DEFAULT_EPISODES as DEFAULT_EPISODES
+from aseq_marl.method.tom.default import DEFAULT_SEED as DEFAULT_SEED
+from aseq_marl.method.tom.default import default_model, fit_main
+from aseq_marl.method.tom.discretiser import Discretiser, evidence
+from aseq_marl.method.tom.estimation import fit
+from aseq_marl.method.tom.evaluation import benchmark, evaluate
+from aseq_marl.method.tom.history import (
     DEFAULT_BEHAVIORS,
     DEFAULT_EGO_POLICIES,
     HISTORY_COLUMNS,
@@ -131,8 +131,8 @@ from aseq_marl.tom.history import (
     TargetVariant,
     generate_history,
 )
-from aseq_marl.tom.network import FORMAT, VERSION, ToMModel
-from aseq_marl.tom.reward import tom_reward
+from aseq_marl.method.tom.network import FORMAT, VERSION, ToMModel
+from aseq_marl.method.tom.reward import tom_reward
 
 __all__ = [
     "FORMAT",

@@ -1,4 +1,4 @@
-"""Typed, validated configuration (aseq_marl.config)."""
+"""Typed, validated configuration (aseq_marl.model.config)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import json
 
 import pytest
 
-import aseq_marl.config as config_module
-from aseq_marl.config import (
+import aseq_marl.model.config as config_module
+from aseq_marl.model.config import (
     ActionSetConfig,
     ConfigError,
     EnvConfig,

@@ -9,9 +9,9 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from aseq_marl.config import EnvConfig
-from aseq_marl.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
-from aseq_marl.tom.discretiser import Discretiser
+from aseq_marl.model.config import EnvConfig
+from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
+from aseq_marl.method.tom.discretiser import Discretiser
 from envs import observation as O
 
 

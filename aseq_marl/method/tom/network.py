@@ -13,10 +13,10 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from aseq_marl.config import ConfigError
-from aseq_marl.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
-from aseq_marl.tom.discretiser import Discretiser
-from aseq_marl.tom.logodds import _logit, _sigmoid
+from aseq_marl.model.config import ConfigError
+from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
+from aseq_marl.method.tom.discretiser import Discretiser
+from aseq_marl.method.tom.logodds import _logit, _sigmoid
 
 FORMAT = "aseq-tom-model"
 """value of the ``format`` field of a model file"""

@@ -6,7 +6,7 @@ Each step, from the state *before* the joint action:
    a one-step look-ahead through the env's own kinematics
    (:meth:`envs.world.IntersectionWorld.lookahead`) — the ego's payoff model
    gives ``A`` (n_ego x n_target), the target's gives ``B``;
-2. :func:`aseq_marl.game.solve_game` finds the equilibrium set, the one
+2. :func:`aseq_marl.method.game.solve_game` finds the equilibrium set, the one
    nearest to the joint action actually played (eq16) and ``R_Game`` (eq17);
 3. the ToM belief gives ``R_ToM = sigmoid(-epsilon a_ego P_malicious)`` (eq18);
 4. ``R = W1 R_ToM + W2 R_Game`` (eq19).
@@ -29,11 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aseq_marl.config import Config, param
-from aseq_marl.game import GameOutcome, equilibrium_points, solve_game
-from aseq_marl.ops import ARRAY
-from aseq_marl.payoffs import PayoffModel, time_to_collision
-from aseq_marl.tom import tom_reward
+from aseq_marl.model.config import Config, param
+from aseq_marl.method.game import GameOutcome, equilibrium_points, solve_game
+from aseq_marl.model.ops import ARRAY
+from aseq_marl.model.payoffs import PayoffModel, time_to_collision
+from aseq_marl.method.tom import tom_reward
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ class ASEQRewardConfig(Config):
 
     def check(self) -> None:
         if self.w1 + self.w2 <= 0:
-            from aseq_marl.config import ConfigError
+            from aseq_marl.model.config import ConfigError
             raise ConfigError("ASEQRewardConfig.w1 + w2 must be > 0")
 
 

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from aseq_marl.config import Config, ConfigError, param
+from aseq_marl.model.config import Config, ConfigError, param
 
 LABEL = "malicious"
 """the hidden (label) node: 0 = lawful, 1 = malicious"""

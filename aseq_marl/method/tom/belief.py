@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-from aseq_marl.tom.config import ToMConfig
-from aseq_marl.tom.logodds import _logit, _sigmoid
-from aseq_marl.tom.network import ToMModel
+from aseq_marl.method.tom.config import ToMConfig
+from aseq_marl.method.tom.logodds import _logit, _sigmoid
+from aseq_marl.method.tom.network import ToMModel
 from envs import observation as O
 
 
@@ -45,7 +45,7 @@ class NoToM:
 
 
 class BeliefFilter:
-    """Order 1: a recursive Bayes filter over the episode's evidence (see the :mod:`aseq_marl.tom` docstring).
+    """Order 1: a recursive Bayes filter over the episode's evidence (see the :mod:`aseq_marl.method.tom` docstring).
 
     ``l_t = clamp(l'_{t-1} + w * LLR(e_t))`` in log-odds, where ``l'`` is the
     HMM prediction step when ``switch_prob`` > 0 (else ``l' = l``). Steps

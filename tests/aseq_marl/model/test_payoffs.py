@@ -1,4 +1,4 @@
-"""Payoff models (aseq_marl.payoffs, paper eq5–eq14 and the malicious payoff of §III)."""
+"""Payoff models (aseq_marl.model.payoffs, paper eq5–eq14 and the malicious payoff of §III)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from aseq_marl.config import EnvConfig, MaliciousPayoffConfig, PayoffConfig
-from aseq_marl.ops import ARRAY, SCALAR
-from aseq_marl.payoffs import (
+from aseq_marl.model.config import EnvConfig, MaliciousPayoffConfig, PayoffConfig
+from aseq_marl.model.ops import ARRAY, SCALAR
+from aseq_marl.model.payoffs import (
     Kin,
     MaliciousPayoff,
     PayoffParts,

@@ -6,9 +6,9 @@ import time
 
 import numpy as np
 
-from aseq_marl.tom.belief import BeliefFilter
-from aseq_marl.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
-from aseq_marl.tom.network import ToMModel
+from aseq_marl.method.tom.belief import BeliefFilter
+from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
+from aseq_marl.method.tom.network import ToMModel
 from envs import observation as O
 
 

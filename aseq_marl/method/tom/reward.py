@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from aseq_marl.tom.logodds import _sigmoid
+from aseq_marl.method.tom.logodds import _sigmoid
 
 
 def tom_reward(a_ego: float, p_malicious: float, epsilon: float) -> float:

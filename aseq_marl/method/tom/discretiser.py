@@ -5,19 +5,19 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 
-from aseq_marl.config import EnvConfig
-from aseq_marl.tom.config import ToMConfig
+from aseq_marl.model.config import EnvConfig
+from aseq_marl.method.tom.config import ToMConfig
 from envs import observation as O
 
 
 class Discretiser:
-    """Maps an ego observation vector to the evidence tuple (see the :mod:`aseq_marl.tom` docstring).
+    """Maps an ego observation vector to the evidence tuple (see the :mod:`aseq_marl.method.tom` docstring).
 
     Parameters
     ----------
     cfg : the bins
     speed_limit_mps : the legal limit the speed ratio is relative to (m/s);
-        default :attr:`aseq_marl.config.WorldConfig.speed_limit_mps`
+        default :attr:`aseq_marl.model.config.WorldConfig.speed_limit_mps`
     """
 
     def __init__(self, cfg: ToMConfig | None = None, speed_limit_mps: float | None = None):

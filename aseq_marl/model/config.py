@@ -9,7 +9,7 @@ names the field::
     >>> PayoffConfig.from_dict({"betta": 0.1})
     Traceback (most recent call last):
     ...
-    aseq_marl.config.ConfigError: unknown config field 'betta' in PayoffConfig (known: ...)
+    aseq_marl.model.config.ConfigError: unknown config field 'betta' in PayoffConfig (known: ...)
 
 Units are written in the field metadata (``"m"``, ``"s"``, ``"1/m"``, ``"-"`` for
 dimensionless) and in the field's docstring-like ``doc``; ``aseq config`` prints

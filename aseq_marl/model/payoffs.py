@@ -3,9 +3,9 @@
 A payoff model scores one vehicle's *post-decision* situation: where both
 vehicles are, and how fast they move, one decision interval after a joint
 action. The env uses it for each agent's reward (one joint action, Python
-floats); the game of :mod:`aseq_marl.game` uses the very same functions on
+floats); the game of :mod:`aseq_marl.method.game` uses the very same functions on
 ``(n_ego, n_target)`` arrays of every joint action (numpy broadcasting). The
-``ops`` argument picks the backend (:mod:`aseq_marl.ops`).
+``ops`` argument picks the backend (:mod:`aseq_marl.model.ops`).
 
 Every model returns :class:`PayoffParts`, the named terms reported in the
 env's ``info``.
@@ -15,8 +15,8 @@ from __future__ import annotations
 
 from typing import NamedTuple, Protocol
 
-from aseq_marl.config import EnvConfig, MaliciousPayoffConfig, PayoffConfig
-from aseq_marl.ops import SCALAR
+from aseq_marl.model.config import EnvConfig, MaliciousPayoffConfig, PayoffConfig
+from aseq_marl.model.ops import SCALAR
 
 _TINY = 1e-12
 _EXP_MAX = 50.0  # exponents above this saturate every clipped payoff anyway
@@ -106,7 +106,7 @@ class StandardPayoff:
 
     Parameters
     ----------
-    cfg : the constants (units in :class:`aseq_marl.config.PayoffConfig`)
+    cfg : the constants (units in :class:`aseq_marl.model.config.PayoffConfig`)
     speed_limit_mps : legal limit v_max, which sets t_min in eq10
     a_min, a_max : the vehicle's acceleration range (m/s^2), normalising eq12
     """

@@ -1,4 +1,4 @@
-"""Tests of the bimatrix-game solver and game reward (aseq_marl.game, eq15–eq17)."""
+"""Tests of the bimatrix-game solver and game reward (aseq_marl.method.game, eq15–eq17)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from aseq_marl import game
-from aseq_marl.game import (
+from aseq_marl.method import game
+from aseq_marl.method.game import (
     Equilibrium,
     GameOutcome,
     equilibria,

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from aseq_marl.aseq_reward import ASEQReward, ASEQRewardConfig, bimatrix
-from aseq_marl.tom import tom_reward
-from aseq_marl.config import ConfigError
+from aseq_marl.method.reward import ASEQReward, ASEQRewardConfig, bimatrix
+from aseq_marl.method.tom import tom_reward
+from aseq_marl.model.config import ConfigError
 from envs.intersection import IntersectionEnv
 
 

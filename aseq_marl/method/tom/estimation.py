@@ -7,9 +7,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from aseq_marl.config import EnvConfig
-from aseq_marl.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
-from aseq_marl.tom.network import _CPD, ToMModel, _import_pgmpy
+from aseq_marl.model.config import EnvConfig
+from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
+from aseq_marl.method.tom.network import _CPD, ToMModel, _import_pgmpy
 
 
 def fit(history_df, cfg: ToMConfig | None = None, *, speed_limit_mps: float | None = None,
@@ -61,7 +61,7 @@ def fit(history_df, cfg: ToMConfig | None = None, *, speed_limit_mps: float | No
     p = cfg.prior_malicious
     cpds[LABEL] = _CPD(LABEL, (), np.array([1.0 - p, p]))
     meta = {"n_rows": int(len(data)), "label_fraction": float(data[LABEL].mean()),
-            "created_by": "aseq_marl.tom.fit"}
+            "created_by": "aseq_marl.method.tom.fit"}
     for k in ("seed", "n_episodes"):
         if k in history_df.attrs:
             meta[k] = history_df.attrs[k]
