@@ -20,7 +20,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agents.scripted import RandomPolicy, make_target_policy
+from agents.registry import make_target
+from agents.scripted import RandomPolicy
 
 
 @dataclass
@@ -43,7 +44,7 @@ def plan_crossing(env, target_policy=None, beam: int = 2000) -> Plan:
     """
     sc = env.scenario
     world = env.world
-    tpol = target_policy or make_target_policy(sc.target.behavior, env.accelerations("target"), **sc.target.params)
+    tpol = target_policy or make_target(sc.target, env.accelerations("target"))
     if isinstance(tpol, RandomPolicy):
         raise ValueError("the oracle needs a deterministic target policy, not 'random'")
     acc_e = env.accelerations("ego")

@@ -4,7 +4,7 @@ Every policy maps one observation vector (layout in :mod:`envs.observation`)
 to an action *index* into the vehicle's acceleration set, so it works from
 the env, from torchrl, or from any loop::
 
-    policy = make_target_policy("lawful", env.accelerations("target"))
+    policy = Lawful(env.accelerations("target"))     # or agents.registry.make_target_policy("lawful", ...)
     action = policy.act(obs["target"])
 
 Policies are deterministic given the observation except :class:`RandomPolicy`,
@@ -275,17 +275,11 @@ class Deceptive(ScriptedPolicy):
 
 
 BEHAVIORS = {cls.name: cls for cls in (Lawful, Malicious, Aggressive, Deceptive)}
-"""Target behaviour names -> policy classes."""
+"""The scripted target behaviours (names -> classes); :mod:`agents.registry` registers them
+and is where new behaviours are added."""
 
 EGO_POLICIES = {cls.name: cls for cls in (ConstantSpeed, Brake, Accelerate, Yielding, RandomPolicy)}
 """Scripted ego policies -> classes (``yielding`` is a cautious ego)."""
-
-
-def make_target_policy(behavior: str, accelerations, **params) -> ScriptedPolicy:
-    """Build a scripted target. Unknown names or parameters raise ``ValueError``/``TypeError``."""
-    if behavior not in BEHAVIORS:
-        raise ValueError(f"unknown target behaviour {behavior!r} (known: {', '.join(BEHAVIORS)})")
-    return BEHAVIORS[behavior](accelerations, **params)
 
 
 def make_ego_policy(name: str, accelerations, **params) -> ScriptedPolicy:

@@ -14,7 +14,7 @@ import numpy as np
 
 
 def _cfg(episodes: int):
-    from aseq_marl.training import AgentConfig
+    from agents.aseq_agent import AgentConfig
     cfg = AgentConfig(ablation="C")
     return cfg.replace(qlearning=cfg.qlearning.replace(episodes=episodes))
 
@@ -25,16 +25,16 @@ def bench_train(episodes: int = 200, seed: int = 0) -> dict:
     suite, no rewards) is timed separately."""
     import torch
     torch.set_num_threads(1)
-    from aseq_marl.method import tom
-    from aseq_marl.training import Learner, Validator, train
+    from aseq_marl import tom_fit
+    from aseq_marl.training import Validator, make_learner, train
     from envs.intersection import IntersectionEnv
     cfg = _cfg(episodes)
     every = cfg.qlearning.validate_every
     cfg = cfg.replace(qlearning=cfg.qlearning.replace(validate_every=0))
-    tom.default_model(cfg=cfg.tom)  # fit or load the cached network outside the timing
+    tom_fit.default_model(cfg=cfg.tom)  # fit or load the cached network outside the timing
     res = train(cfg, seed=seed, progress=False)
     steps = sum(c["steps"] for c in res.curve)
-    learner = Learner(cfg, IntersectionEnv(scenarios=cfg.suite.scenarios(), config=cfg.env), seed, res.q)
+    learner = make_learner(cfg, IntersectionEnv(scenarios=cfg.suite.scenarios(), config=cfg.env), seed, res.q)
     val = Validator(cfg, learner)
     t0 = time.perf_counter()
     val.evaluate()
@@ -49,11 +49,11 @@ def bench_reward(n: int = 2000, seed: int = 0) -> dict:
     """Microseconds per step for each part of the ASEQ reward on case-A-like states."""
     from aseq_marl.method.reward import ASEQReward, bimatrix
     from aseq_marl.method.game import solve_game
-    from aseq_marl.training import Learner
+    from aseq_marl.training import make_learner
     from envs.intersection import IntersectionEnv
     cfg = _cfg(1)
     env = IntersectionEnv(config=cfg.env)
-    learner = Learner(cfg, env, seed)
+    learner = make_learner(cfg, env, seed)
     rng = np.random.default_rng(seed)
     states, obs_list = [], []
     obs, _ = env.reset()
@@ -84,11 +84,11 @@ def bench_reward(n: int = 2000, seed: int = 0) -> dict:
 
 def bench_decision(n: int = 20000, seed: int = 0) -> dict:
     """Greedy decision latency: belief update + discretisation + argmax (µs)."""
-    from aseq_marl.training import Learner
+    from aseq_marl.training import make_learner
     from envs.intersection import IntersectionEnv
     cfg = _cfg(1)
     env = IntersectionEnv(config=cfg.env)
-    learner = Learner(cfg, env, seed)
+    learner = make_learner(cfg, env, seed)
     obs, _ = env.reset()
     o = obs["ego"]
     learner.belief.reset()

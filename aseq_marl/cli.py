@@ -20,6 +20,8 @@ import json
 import sys
 from pathlib import Path
 
+from envs.scenarios import EVAL_SUITE_SEED
+
 
 def _add_scenarios(p, default="paper"):
     p.add_argument("--scenarios", default=default,
@@ -32,7 +34,9 @@ def _cmd_simulate(args) -> int:
     from aseq_marl.metrics import episode_metrics
     from envs.intersection import IntersectionEnv
 
+    from agents.registry import check_scenarios
     env = IntersectionEnv(scenarios=args.scenarios)
+    check_scenarios(env.scenarios)
     out = []
     for sc in env.scenarios:
         pol = make_ego_policy(args.ego_policy, env.accelerations("ego"))
@@ -43,15 +47,12 @@ def _cmd_simulate(args) -> int:
 
 
 def _agent_config(args):
-    from aseq_marl.training import AgentConfig
+    from agents.aseq_agent import AgentConfig
     cfg = AgentConfig()
     if getattr(args, "config", None):
-        cfg = AgentConfig.from_dict(json.loads(Path(args.config).read_text()))
-    changes = {}
+        cfg = AgentConfig.from_file_dict(json.loads(Path(args.config).read_text()))
     if getattr(args, "ablation", None):
-        changes["ablation"] = args.ablation
-    if changes:
-        cfg = cfg.replace(**changes)
+        cfg = cfg.with_ablation(args.ablation)
     if getattr(args, "episodes", None):
         cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=args.episodes))
     return cfg
@@ -95,6 +96,8 @@ def _cmd_scenarios(args) -> int:
         mix[name.strip()] = float(w) if w else 1.0
     suite = random_suite(args.n, args.seed, target_speed_mps=(args.target_speed_min, args.target_speed_max),
                          arrival_gap_s=(-args.gap, args.gap), behaviors=mix, prefix=args.prefix)
+    from agents.registry import check_scenarios
+    check_scenarios(suite)
     text = dump_scenarios(suite)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -106,7 +109,7 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_tom_fit(args) -> int:
-    from aseq_marl.method.tom import fit_main
+    from aseq_marl.tom_fit import fit_main
     print(json.dumps(fit_main(args.out, args.episodes, args.seed), indent=2, default=str))
     return 0
 
@@ -136,7 +139,7 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_config(args) -> int:
-    from aseq_marl.training import AgentConfig
+    from agents.aseq_agent import AgentConfig
     for name, default, unit, doc in AgentConfig.describe():
         print(f"{name:55s} {default:28s} [{unit}] {doc}")
     return 0
@@ -189,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("scenarios", help="generate a seeded randomized scenario suite (TOML)")
     p.add_argument("--n", type=int, default=200, help="number of scenarios (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=2024, help="suite seed (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=EVAL_SUITE_SEED, help="suite seed (default: %(default)s)")
     p.add_argument("--behaviors", default="malicious", help="behaviour mix, e.g. 'malicious:0.7,lawful:0.3' (default: %(default)s)")
     p.add_argument("--target-speed-min", type=float, default=10.0, help="m/s (default: %(default)s)")
     p.add_argument("--target-speed-max", type=float, default=18.0, help="m/s (default: %(default)s)")

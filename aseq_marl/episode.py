@@ -21,7 +21,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from agents.scripted import make_target_policy
+from agents.registry import make_target
 from envs.world import AGENTS
 
 VEHICLE_COLUMNS = ("x", "y", "heading", "s", "speed", "accel", "alive")
@@ -93,7 +93,7 @@ def run_episode(env, policies: Mapping[str, Any] | None = None, *, seed: int | N
     obs, _ = env.reset(seed=seed, options={"scenario": scenario} if scenario is not None else None)
     sc = env.scenario
     if "target" not in policies:
-        policies["target"] = make_target_policy(sc.target.behavior, env.accelerations("target"), **sc.target.params)
+        policies["target"] = make_target(sc.target, env.accelerations("target"))
     if "ego" not in policies:
         raise ValueError("run_episode needs an ego policy")
     # a stochastic target follows the scenario's seed, or (seed None) the env's

@@ -23,7 +23,7 @@ import numpy as np
 from aseq_marl.episode import EpisodeLog, run_episode
 from aseq_marl.metrics import episode_metrics, mean_ci, summarize
 from envs.intersection import IntersectionEnv
-from envs.scenarios import load_scenarios, random_suite
+from envs.scenarios import EVAL_SUITE_SEED, load_scenarios, random_suite
 
 
 def make_policy(spec: str, env: IntersectionEnv):
@@ -53,7 +53,9 @@ def _record(log: EpisodeLog, env, directory: Path | None) -> str | None:
 
 def run_suite(policy_spec: str, scenarios, seed: int = 0, record_dir: Path | None = None):
     """Logs and metrics of ``policy_spec`` on every scenario."""
+    from agents.registry import check_scenarios
     env = IntersectionEnv(scenarios=scenarios)
+    check_scenarios(env.scenarios)
     policy = make_policy(policy_spec, env)
     logs, metrics = [], []
     for sc in env.scenarios:
@@ -89,13 +91,13 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
 def recorder_callback(directory: Path, every: int, cfg, seed: int):
     """``on_episode`` hook for :func:`aseq_marl.training.train`: every ``every``
     episodes, replay the current greedy policy on the episode's scenario and record it."""
-    from aseq_marl.training import ASEQPolicy
+    from agents.aseq_agent import ASEQPolicy
 
     def hook(ep: int, learner) -> None:
         if (ep + 1) % every:
             return
         env = IntersectionEnv(scenarios=[learner.env.scenario], config=cfg.env)
-        pol = ASEQPolicy(cfg, learner.table.q.copy(), env)
+        pol = ASEQPolicy(cfg, learner.table.q.copy(), env, tom_model=learner.tom_model)
         log = run_episode(env, {"ego": pol}, seed=seed)
         log.scenario = f"episode_{ep + 1:06d}_{log.scenario}"
         _record(log, env, directory)
@@ -205,7 +207,8 @@ def _decision_figure(path: Path, run_dir: Path, t_s: float = 1.5) -> dict:
 
 def _train_and_eval(ab: str, seed: int, rdir: str, cfg_dict: dict) -> dict:
     """One reproduction job (runs in a worker process): train, then evaluate on the paper cases."""
-    from aseq_marl.training import AgentConfig, train
+    from agents.aseq_agent import AgentConfig
+    from aseq_marl.training import train
     cfg = AgentConfig.from_dict(cfg_dict)
     res = train(cfg, seed=seed, out_dir=rdir, progress=False)
     logs, metrics = run_suite(rdir, load_scenarios("paper"), seed=seed)
@@ -240,8 +243,8 @@ def reproduce(out_root: str | Path = "logs", seeds: int = 3, episodes: int | Non
     processes (default: the number of CPU cores).
     """
     import os
-    from aseq_marl.method import tom
-    from aseq_marl.training import AgentConfig
+    from aseq_marl import tom_fit
+    from agents.aseq_agent import AgentConfig
     t_start = time.time()
     run = Path(out_root) / f"intersection__aseq__reproduce__{int(t_start)}"
     run.mkdir(parents=True, exist_ok=True)
@@ -253,13 +256,13 @@ def reproduce(out_root: str | Path = "logs", seeds: int = 3, episodes: int | Non
     if episodes:
         base = base.replace(qlearning=base.qlearning.replace(episodes=episodes))
     workers = workers or os.cpu_count() or 1
-    tom.default_model(cfg=base.tom)  # fit (or load) the ToM network once, before the workers need it
+    tom_fit.default_model(cfg=base.tom)  # fit (or load) the ToM network once, before the workers need it
     paper = load_scenarios("paper")
-    rand = random_suite(random_eval, 2024, target_speed_mps=(10.0, 18.0), arrival_gap_s=(-1.5, 1.5), prefix="eval")
-    jobs = [(ab, seed, str(run / f"train_{ab}_seed{seed}"), base.replace(ablation=ab).to_dict())
+    rand = random_suite(random_eval, EVAL_SUITE_SEED, prefix="eval")
+    jobs = [(ab, seed, str(run / f"train_{ab}_seed{seed}"), base.with_ablation(ab).to_dict())
             for ab in ("A", "B", "C") for seed in range(seeds)]
     done = _pool_map(_train_and_eval, jobs, workers, "train+eval")
-    results: dict[str, dict] = {ab: {"cfg": base.replace(ablation=ab), "runs": []} for ab in ("A", "B", "C")}
+    results: dict[str, dict] = {ab: {"cfg": base.with_ablation(ab), "runs": []} for ab in ("A", "B", "C")}
     for r in done:
         results[r["ablation"]]["runs"].append(r)
     # randomized malicious suite for the full ASEQ, and the oracle on the same scenarios

@@ -12,8 +12,13 @@ Minimal form (every other field has a default)::
 Optional fields: ``description`` (text), ``seed`` (int, for stochastic
 behaviours), ``ego.accel_mps2`` / ``target.accel_mps2`` (the acceleration of the
 step before the episode, m/s^2, which the comfort term compares against) and
-``target.params`` (a table of the behaviour's parameters, see
-:mod:`agents.scripted`).
+``target.params`` (a table of the behaviour's parameters).
+
+A target's ``behavior`` is an opaque name here: the worlds know no policies.
+The agents layer owns the names (:mod:`agents.registry`, where the scripted
+behaviours of :mod:`agents.scripted` are registered and users add their own)
+and checks name and parameters when it builds the target's policy
+(:func:`agents.registry.check_scenarios` does it for a whole suite up front).
 
 :func:`load_scenarios` validates the whole file before returning anything: a
 malformed file raises one :class:`ScenarioError` naming the file, the scenario
@@ -33,10 +38,20 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from agents.scripted import BEHAVIORS, make_target_policy
-
 WORLDS = ("intersection",)
 """Worlds this version can simulate. ``roundabout`` is planned (SPEC §1)."""
+
+# the random suites' ranges: one source for training, evaluation and ToM fitting
+TARGET_SPEED_RANGE_MPS = (10.0, 18.0)
+"""target speeds of :func:`random_suite` (m/s)"""
+EGO_SPEED_RANGE_MPS = (8.0, 12.0)
+"""ego speeds of :func:`random_suite` (m/s)"""
+EGO_TIME_TO_CONFLICT_RANGE_S = (3.0, 5.0)
+"""the ego's arrival time at the conflict point at constant speed (s)"""
+ARRIVAL_GAP_RANGE_S = (-1.5, 1.5)
+"""target's minus ego's arrival time at the conflict point (s)"""
+EVAL_SUITE_SEED = 2024
+"""seed of the random malicious evaluation suite (``aseq scenarios`` and ``aseq reproduce``)"""
 
 
 class ScenarioError(ValueError):
@@ -60,7 +75,7 @@ class TargetInit(EgoInit):
     """Initial state and behaviour of the target."""
 
     behavior: str = "malicious"
-    """scripted behaviour name (:data:`agents.scripted.BEHAVIORS`)"""
+    """behaviour name, resolved by the agents layer (:mod:`agents.registry`)"""
     params: Mapping[str, Any] = field(default_factory=dict)
     """keyword parameters of the behaviour's policy class"""
 
@@ -152,15 +167,14 @@ def scenario_from_dict(raw: Any, index: int = 0) -> Scenario:
         traw = raw["target"]
         tgt = _vehicle("target", traw, _TARGET_FIELDS)
         behavior = traw.get("behavior", "malicious")
-        if behavior not in BEHAVIORS:
-            raise ScenarioError(f"field 'target.behavior' is {behavior!r}, which is not a known behaviour (known: {', '.join(BEHAVIORS)})")
+        if not isinstance(behavior, str) or not behavior.isidentifier():
+            raise ScenarioError(f"field 'target.behavior' must be a behaviour name (letters, digits, '_'), got {behavior!r}")
         params = traw.get("params", {})
         if not isinstance(params, Mapping):
             raise ScenarioError(f"field 'target.params' must be a table, got {params!r}")
-        try:
-            make_target_policy(behavior, (-6.0, -3.0, 0.0, 3.0), **params)
-        except (TypeError, ValueError) as exc:
-            raise ScenarioError(f"field 'target.params' is invalid for behaviour {behavior!r}: {exc}") from None
+        for key, value in params.items():
+            if not isinstance(value, (bool, int, float, str)):
+                raise ScenarioError(f"field 'target.params.{key}' must be a number, a boolean or a string, got {value!r}")
         seed = raw.get("seed")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
             raise ScenarioError(f"field 'seed' must be a non-negative integer, got {seed!r}")
@@ -213,10 +227,10 @@ def builtin_suites() -> list[str]:
     return sorted(f.name[:-5] for f in (resources.files("envs") / "scenarios").iterdir() if f.name.endswith(".toml"))
 
 
-def random_suite(n: int, seed: int, *, target_speed_mps: tuple[float, float] = (10.0, 18.0),
-                 ego_speed_mps: tuple[float, float] = (8.0, 12.0),
-                 ego_time_to_conflict_s: tuple[float, float] = (3.0, 5.0),
-                 arrival_gap_s: tuple[float, float] = (-1.5, 1.5),
+def random_suite(n: int, seed: int, *, target_speed_mps: tuple[float, float] = TARGET_SPEED_RANGE_MPS,
+                 ego_speed_mps: tuple[float, float] = EGO_SPEED_RANGE_MPS,
+                 ego_time_to_conflict_s: tuple[float, float] = EGO_TIME_TO_CONFLICT_RANGE_S,
+                 arrival_gap_s: tuple[float, float] = ARRIVAL_GAP_RANGE_S,
                  behaviors: Mapping[str, float] | None = None,
                  duration_s: float = 12.0, prefix: str = "rand") -> list[Scenario]:
     """A seeded randomized suite.
@@ -224,12 +238,12 @@ def random_suite(n: int, seed: int, *, target_speed_mps: tuple[float, float] = (
     The ego arrives at the conflict point after ``ego_time_to_conflict_s``
     (at constant speed), the target ``arrival_gap_s`` later (negative: earlier).
     ``behaviors`` maps behaviour names to sampling weights (default: all
-    malicious). Same arguments, same suite.
+    malicious; the names are checked by the agents layer). Same arguments, same suite.
     """
     behaviors = dict(behaviors or {"malicious": 1.0})
     for b, w in behaviors.items():
-        if b not in BEHAVIORS:
-            raise ScenarioError(f"random_suite: unknown behaviour {b!r} (known: {', '.join(BEHAVIORS)})")
+        if not isinstance(b, str) or not b.isidentifier():
+            raise ScenarioError(f"random_suite: behaviour name must be an identifier, got {b!r}")
         if not w >= 0:
             raise ScenarioError(f"random_suite: weight of {b!r} must be >= 0, got {w}")
     names = list(behaviors)

@@ -131,6 +131,12 @@ class ASEQReward:
         r_tom = tom_reward(float(self.ego_acc[played[0]]), p_malicious, self.epsilon)
         return StepReward(r_tom, game.reward, c.w1 * r_tom + c.w2 * game.reward, game, A, B)
 
+    def alone(self, a_ego: int) -> float:
+        """R when no opponent is left: no conflict, so R_Game is at its maximum (1) and
+        R_ToM reads P = 0 (eq18, eq19)."""
+        c = self.cfg
+        return c.w1 * tom_reward(float(self.ego_acc[a_ego]), 0.0, self.epsilon) + c.w2
+
     def conflict_remains(self, ego_state, target_state) -> bool:
         """Neither vehicle is past its conflict window
         (:meth:`envs.world.IntersectionWorld.conflict_windows`)."""

@@ -121,13 +121,16 @@ class Config:
         elif _is_optional(typ):
             if value is not None:
                 inner = [a for a in typing.get_args(typ) if a is not type(None)][0]
+                if inner is bool and not isinstance(value, bool):
+                    raise ConfigError(f"{name} must be true, false or null, got {value!r}")
                 if inner is int and (isinstance(value, bool) or not isinstance(value, int)):
                     raise ConfigError(f"{name} must be an integer or null, got {value!r}")
                 if inner is float:
                     if isinstance(value, bool) or not isinstance(value, (int, float)):
                         raise ConfigError(f"{name} must be a number or null, got {value!r}")
                     object.__setattr__(self, f.name, float(value))
-                self._check_range(name, getattr(self, f.name), meta)
+                if inner is not bool:
+                    self._check_range(name, getattr(self, f.name), meta)
 
     @staticmethod
     def _check_range(name: str, value: float, meta: typing.Mapping) -> None:
@@ -272,7 +275,7 @@ class PayoffConfig(Config):
     k3: float = param(1.0, "-", "sensitivity of the comfort payoff to acceleration change (eq12)", low=0.0)
     ttc_crit_s: float = param(3.0, "s", "critical TTC below which W_s rises from 1/3 toward 1 (eq13)", low=0.0, low_open=True)
     k_ws: float = param(1.0, "-", "steepness k of the adaptive safety weight (eq13)", low=0.0, low_open=True)
-    adaptive_weights: bool = param(True, "-", "use W_s(TTC) (eq13, eq14); false uses fixed_weights (Case A)")
+    adaptive_weights: bool | None = param(None, "-", "true: W_s(TTC) (eq13, eq14); false: fixed_weights (Case A); null (default): set by an agent's ablation, adaptive without one")
     fixed_weights: tuple[float, ...] = param((0.4, 0.3, 0.3), "-", "(W_s, W_e, W_c) when adaptive_weights is false", low=0.0, high=1.0)
 
     def check(self) -> None:
@@ -302,7 +305,15 @@ class EnvConfig(Config):
     """Everything the intersection env needs besides the scenario."""
 
     world: WorldConfig = param(WorldConfig(), "-", "geometry, clock and vehicles")
-    ego_payoff: str = param("standard", "-", "payoff model of the ego", choices=("standard", "malicious"))
-    target_payoff: str = param("malicious", "-", "payoff model of the target", choices=("standard", "malicious"))
+    ego_payoff: str = param("standard", "-", "payoff model of the ego (a name registered with aseq_marl.model.payoffs.register_payoff; built in: standard, malicious)")
+    target_payoff: str = param("malicious", "-", "payoff model of the target (registered name, as ego_payoff)")
     standard: PayoffConfig = param(PayoffConfig(), "-", "parameters of the standard payoff (eq5–eq14)")
     malicious: MaliciousPayoffConfig = param(MaliciousPayoffConfig(), "-", "parameters of the malicious payoff (§III)")
+
+    def check(self) -> None:
+        from aseq_marl.model.payoffs import payoff_models  # the registry lives beside the models
+        known = payoff_models()
+        for name in ("ego_payoff", "target_payoff"):
+            value = getattr(self, name)
+            if value not in known:
+                raise ConfigError(f"{self._name(name)} must be a registered payoff model {list(known)}, got {value!r}")

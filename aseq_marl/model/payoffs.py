@@ -13,7 +13,7 @@ env's ``info``.
 
 from __future__ import annotations
 
-from typing import NamedTuple, Protocol
+from typing import Callable, NamedTuple, Protocol
 
 from aseq_marl.model.config import EnvConfig, MaliciousPayoffConfig, PayoffConfig
 from aseq_marl.model.ops import SCALAR
@@ -143,7 +143,7 @@ class StandardPayoff:
         if ttc is None:
             ttc = time_to_collision(own, other, ops)
         f_s, f_e, f_c = self.safety(own, ttc, ops), self.efficiency(own, ops), self.comfort(own, ops)
-        w_s, w_e, w_c = _weights(c.adaptive_weights, c.fixed_weights, ttc, c.ttc_crit_s, c.k_ws, ops)
+        w_s, w_e, w_c = _weights(c.adaptive_weights is not False, c.fixed_weights, ttc, c.ttc_crit_s, c.k_ws, ops)
         return PayoffParts(f_s, f_e, f_c, w_s, w_e, w_c, ttc, w_s * f_s + w_e * f_e + w_c * f_c)
 
 
@@ -174,12 +174,43 @@ class MaliciousPayoff:
         return PayoffParts(f_s, f_e, f_c, w_s, w_e, w_c, ttc, w_s * f_s + w_e * f_e + w_c * f_c)
 
 
+PayoffFactory = Callable[[EnvConfig, str], PayoffModel]
+"""``factory(env_config, agent) -> PayoffModel``"""
+
+_PAYOFFS: dict[str, PayoffFactory] = {}
+
+
+def register_payoff(name: str, factory: PayoffFactory, *, replace: bool = False) -> None:
+    """Make ``name`` usable as ``EnvConfig.ego_payoff`` / ``target_payoff``.
+
+    ``factory(env_config, agent)`` returns an object with ``name`` and
+    ``evaluate(own, other, ops=SCALAR, ttc=None) -> PayoffParts`` (:class:`PayoffModel`);
+    written with :mod:`aseq_marl.model.ops` it runs on floats and on the arrays
+    of the game's look-ahead alike. Example: README, "Write a payoff"."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"payoff name must be an identifier, got {name!r}")
+    if name in _PAYOFFS and not replace and _PAYOFFS[name] is not factory:
+        raise ValueError(f"payoff model {name!r} is already registered (pass replace=True to override)")
+    _PAYOFFS[name] = factory
+
+
+def payoff_models() -> tuple[str, ...]:
+    """The registered payoff model names."""
+    return tuple(_PAYOFFS)
+
+
 def make_payoff(name: str, cfg: EnvConfig, agent: str) -> PayoffModel:
-    """Build the payoff model ``name`` ("standard" or "malicious") for ``agent``."""
-    vehicle = getattr(cfg.world, agent)
-    acc = vehicle.actions.accelerations
-    if name == "standard":
-        return StandardPayoff(cfg.standard, cfg.world.speed_limit_mps, acc[0], acc[-1])
-    if name == "malicious":
-        return MaliciousPayoff(cfg.malicious, cfg.world.speed_limit_mps)
-    raise ValueError(f"unknown payoff model {name!r} for {agent} (known: standard, malicious)")
+    """Build the registered payoff model ``name`` for ``agent``."""
+    factory = _PAYOFFS.get(name)
+    if factory is None:
+        raise ValueError(f"unknown payoff model {name!r} for {agent} (known: {', '.join(_PAYOFFS)})")
+    return factory(cfg, agent)
+
+
+def _standard(cfg: EnvConfig, agent: str) -> StandardPayoff:
+    acc = getattr(cfg.world, agent).actions.accelerations
+    return StandardPayoff(cfg.standard, cfg.world.speed_limit_mps, acc[0], acc[-1])
+
+
+register_payoff("standard", _standard)
+register_payoff("malicious", lambda cfg, agent: MaliciousPayoff(cfg.malicious, cfg.world.speed_limit_mps))

@@ -8,7 +8,9 @@ import pytest
 from agents.aseq import (CheckpointError, DiscretisationConfig, Discretiser, QLearningConfig, QTable,
                          load_checkpoint, save_checkpoint)
 from aseq_marl.model.config import ConfigError
-from aseq_marl.training import AgentConfig, Learner, load_policy, train
+from agents.aseq_agent import AgentConfig
+from aseq_marl.training import load_policy, train
+from aseq_marl.training import make_learner as Learner
 from envs import observation as O
 from envs.intersection import IntersectionEnv
 from envs.scenarios import EgoInit, Scenario, TargetInit, load_scenarios
@@ -274,7 +276,7 @@ def test_outcome_only_episodes_skip_the_reward_but_not_the_outcome():
 def test_checkpoint_of_an_older_config_schema_keeps_its_meaning(tmp_path):
     """A schema-1 checkpoint predates the margin state: its missing fields read as
     what that code did (kinematic bins), not as today's defaults."""
-    from aseq_marl.training import check_compatible, checkpoint_meta
+    from agents.aseq_agent import check_compatible, checkpoint_meta
     cfg = _tiny_cfg("C", episodes=1)
     meta = checkpoint_meta(cfg, seed=0, episodes_done=1)
     old = json.loads(json.dumps(meta))

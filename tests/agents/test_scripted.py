@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from agents.registry import make_target_policy
 from agents.scripted import (
     BEHAVIORS,
     EGO_POLICIES,
@@ -18,7 +19,7 @@ from agents.scripted import (
     ScriptedPolicy,
     Yielding,
     make_ego_policy,
-    make_target_policy,
+
 )
 from aseq_marl.episode import run_episode
 from envs import intersection_v0

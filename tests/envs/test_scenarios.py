@@ -114,8 +114,8 @@ def test_random_suite_scenarios_run_in_the_env():
 
 
 def test_random_suite_rejects_bad_behaviours():
-    with pytest.raises(ScenarioError, match="unknown behaviour 'kamikaze'"):
-        random_suite(3, seed=0, behaviors={"kamikaze": 1.0})
+    with pytest.raises(ScenarioError, match="behaviour name must be an identifier"):
+        random_suite(3, seed=0, behaviors={"no such": 1.0})
     with pytest.raises(ScenarioError, match="weight of 'lawful' must be >= 0"):
         random_suite(3, seed=0, behaviors={"lawful": -1.0})
     with pytest.raises(ScenarioError, match="sum to 0"):
@@ -175,21 +175,15 @@ def test_non_numeric_and_non_finite_values_are_rejected(tmp_path):
         load_scenarios(write(tmp_path, one(extra="duration_s = 0.0")))
 
 
-def test_unknown_behaviour_is_rejected(tmp_path):
+def test_behaviour_is_an_opaque_name_here(tmp_path):
+    """The worlds know no policies: any identifier loads; the agents layer checks it (tests/agents/test_registry.py)."""
     p = write(tmp_path, one(target='distance_to_conflict_m = 52.8, speed_mps = 13.2, behavior = "kamikaze"'))
-    with pytest.raises(ScenarioError, match=r"scenario 'bad': field 'target.behavior' is 'kamikaze', which is not a "
-                                            r"known behaviour \(known: lawful, malicious, aggressive, deceptive\)"):
+    assert load_scenarios(p)[0].target.behavior == "kamikaze"
+    p = write(tmp_path, one(target='distance_to_conflict_m = 52.8, speed_mps = 13.2, behavior = "../x"'))
+    with pytest.raises(ScenarioError, match=r"field 'target.behavior' must be a behaviour name"):
         load_scenarios(p)
-
-
-def test_bad_behaviour_params_are_rejected(tmp_path):
-    p = write(tmp_path, one(target='distance_to_conflict_m = 52.8, speed_mps = 13.2, behavior = "malicious", '
-                                   'params = { overspeed = -0.5 }'))
-    with pytest.raises(ScenarioError, match=r"scenario 'bad': field 'target.params' is invalid for behaviour "
-                                            r"'malicious': overspeed must be >= 0"):
-        load_scenarios(p)
-    p = write(tmp_path, one(target='distance_to_conflict_m = 52.8, speed_mps = 13.2, params = { speeed = 1 }'))
-    with pytest.raises(ScenarioError, match=r"field 'target.params' is invalid .*speeed"):
+    p = write(tmp_path, one(target='distance_to_conflict_m = 52.8, speed_mps = 13.2, params = { a = [1, 2] }'))
+    with pytest.raises(ScenarioError, match=r"field 'target.params.a' must be a number"):
         load_scenarios(p)
 
 

@@ -8,7 +8,7 @@ turns it into the ToM reward of eq18::
 
 Pipeline
 --------
-1. **Evidence** (:func:`evidence`, :class:`Discretiser`): each step the ego's
+1. **Evidence** (:func:`evidence`, :class:`EvidenceBins`): each step the ego's
    observation vector (:mod:`envs.observation`) is mapped to five discrete
    evidence states about the target:
 
@@ -34,7 +34,7 @@ Pipeline
    counted twice) and ``speed -> time_gap`` (a fast target arrives early
    whatever its intent). ``structure="naive"`` is plain naive Bayes. The CPDs
    of the evidence nodes are **learned from historical trajectories**
-   (:func:`generate_history`: the simulator with labelled lawful and
+   (:func:`aseq_marl.tom_fit.generate_history`: the simulator with labelled lawful and
    malicious targets against varied ego policies) with pgmpy's
    ``DiscreteBayesianEstimator`` and a BDeu (or K2) prior, so a state never
    seen in the history keeps a non-zero probability. The root CPD is the
@@ -75,25 +75,7 @@ Pipeline
    float`` and ``belief`` satisfies :class:`BeliefModel`, so an order-2 model
    can wrap an order-1 one without changing callers.
 
-Measured (default config, 400-episode history, seed 0; 400 held-out episodes)
-------------------------------------------------------------------------------
-=====================  ==========  ===========  ===========  ============
-structure, ``w``       step acc.   step loss    filter acc.  final acc.
-=====================  ==========  ===========  ===========  ============
-naive, 0.3             0.971       0.108 nats   0.977        0.958
-context, 0.1           0.982       0.082 nats   0.987        1.000
-context, 0.3 (default) 0.982       0.082 nats   0.985        0.995
-context, 1.0           0.982       0.082 nats   0.984        0.965
-=====================  ==========  ===========  ===========  ============
-
-Deceptive targets (not in the history) are flagged by the end of the
-episode in about half the episodes (0.23 at ``w`` = 0.1, 0.73 at 1.0): an
-order-1 belief is fooled by the feint, which is what order 2 is for.
-Per query on one CPU core: pgmpy variable elimination ~330 µs, the numpy
-table ~0.7 µs, evidence extraction ~0.8 µs, a whole filter update ~1.3 µs.
-Remaining ambiguity: a lawful target that goes first because the ego is
-slow but not stopped looks like a malicious one (same speed, acceleration
-and arrival order), so some lawful episodes end with a high belief.
+The measurements behind the defaults are in ``docs/model.md`` (ToM).
 
 Files
 -----
@@ -104,7 +86,7 @@ problem. Never pickle.
 
 Example
 -------
->>> model = default_model()                                  # doctest: +SKIP
+>>> model = aseq_marl.tom_fit.default_model()               # doctest: +SKIP
 >>> belief = make_belief(model, model.config)                # doctest: +SKIP
 >>> belief.reset(); p = belief.update(obs["ego"])            # doctest: +SKIP
 >>> r = tom_reward(a_ego=2.0, p_malicious=p, epsilon=1.0)    # doctest: +SKIP
@@ -115,22 +97,9 @@ from __future__ import annotations
 from aseq_marl.method.tom.belief import BeliefFilter, BeliefModel, NoToM, make_belief
 from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, STRUCTURES, ToMConfig
 
-# importable here though not in __all__: default_model's in-process cache (tests clear it) and its defaults
-from aseq_marl.method.tom.default import _MEMO as _MEMO
-from aseq_marl.method.tom.default import DEFAULT_EPISODES as DEFAULT_EPISODES
-from aseq_marl.method.tom.default import DEFAULT_SEED as DEFAULT_SEED
-from aseq_marl.method.tom.default import default_model, fit_main
-from aseq_marl.method.tom.discretiser import Discretiser, evidence
+from aseq_marl.method.tom.discretiser import EvidenceBins, evidence
 from aseq_marl.method.tom.estimation import fit
 from aseq_marl.method.tom.evaluation import benchmark, evaluate
-from aseq_marl.method.tom.history import (
-    DEFAULT_BEHAVIORS,
-    DEFAULT_EGO_POLICIES,
-    HISTORY_COLUMNS,
-    TARGET_VARIANTS,
-    TargetVariant,
-    generate_history,
-)
 from aseq_marl.method.tom.network import FORMAT, VERSION, ToMModel
 from aseq_marl.method.tom.reward import tom_reward
 
@@ -138,17 +107,11 @@ __all__ = [
     "FORMAT",
     "VERSION",
     "STRUCTURES",
-    "HISTORY_COLUMNS",
     "ToMConfig",
-    "TargetVariant",
-    "TARGET_VARIANTS",
-    "DEFAULT_BEHAVIORS",
-    "DEFAULT_EGO_POLICIES",
     "LABEL",
     "EVIDENCE_NODES",
-    "Discretiser",
+    "EvidenceBins",
     "evidence",
-    "generate_history",
     "fit",
     "ToMModel",
     "BeliefModel",
@@ -156,8 +119,6 @@ __all__ = [
     "BeliefFilter",
     "make_belief",
     "tom_reward",
-    "default_model",
-    "fit_main",
     "evaluate",
     "benchmark",
 ]

@@ -118,9 +118,9 @@ class BeliefFilter:
 def make_belief(model: ToMModel | None, cfg: ToMConfig | None = None) -> BeliefModel:
     """The belief model of ``cfg.order``: 0 -> :class:`NoToM`, 1 -> :class:`BeliefFilter`."""
     cfg = cfg or (model.config if model is not None else ToMConfig())
-    if cfg.order == 0:
+    if cfg.resolved_order == 0:
         return NoToM()
-    if cfg.order == 1:
+    if cfg.resolved_order == 1:
         if model is None:
             raise ValueError("ToM order 1 needs a fitted ToMModel (see default_model() or 'aseq tom fit')")
         return BeliefFilter(model, cfg)

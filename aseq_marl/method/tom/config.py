@@ -34,8 +34,9 @@ class ToMConfig(Config):
     Orders 2 and higher (level-k, SPEC §4) are planned; ``order`` accepts 0..1 now.
     """
 
-    order: int = param(1, "-", "ToM order: 0 = none (cases A, B; R_ToM constant 0.5), 1 = first-order belief about "
-                       "the target's intent (Case C); 2+ (level-k, SPEC §4) is planned", low=0, high=1)
+    order: int | None = param(None, "-", "ToM order: 0 = none (cases A, B; R_ToM constant 0.5), 1 = first-order belief "
+                              "about the target's intent (Case C); null (default): the agent's ablation sets it, 1 "
+                              "without one; 2+ (level-k, SPEC §4) is planned", low=0, high=1)
     epsilon: float = param(1.0, "1/(m/s^2)", "sensitivity of R_ToM = sigmoid(-epsilon a_ego P_malicious) (eq18)",
                            low=0.0, low_open=True)
     prior_malicious: float = param(0.5, "-", "prior P(malicious) before any evidence; also the root CPD of the network",
@@ -98,6 +99,11 @@ class ToMConfig(Config):
     def edges(self) -> tuple[tuple[str, str], ...]:
         """Edges of the network for :attr:`structure`."""
         return tuple((LABEL, n) for n in EVIDENCE_NODES) + STRUCTURES[self.structure]
+
+    @property
+    def resolved_order(self) -> int:
+        """:attr:`order`, or 1 when it is unset (outside an agent config)."""
+        return 1 if self.order is None else self.order
 
     def model_fields(self) -> dict[str, Any]:
         """The fields that define the network (must match between a model and its belief filter)."""

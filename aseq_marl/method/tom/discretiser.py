@@ -1,4 +1,4 @@
-"""Evidence: an ego observation as five discrete states about the target (:class:`Discretiser`)."""
+"""Evidence: an ego observation as five discrete states about the target (:class:`EvidenceBins`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from aseq_marl.method.tom.config import ToMConfig
 from envs import observation as O
 
 
-class Discretiser:
+class EvidenceBins:
     """Maps an ego observation vector to the evidence tuple (see the :mod:`aseq_marl.method.tom` docstring).
 
     Parameters
@@ -51,8 +51,8 @@ class Discretiser:
 def evidence(ego_obs, cfg: ToMConfig | None = None, speed_limit_mps: float | None = None) -> tuple[int, ...]:
     """Discrete evidence ``(speed, accel, to_conflict, yielding, time_gap)`` from the ego's observation.
 
-    A convenience around :class:`Discretiser` (build one once for per-step use,
+    A convenience around :class:`EvidenceBins` (build one once for per-step use,
     or use :meth:`ToMModel.evidence`). The target's presence is not part of the
     evidence: filters skip steps with ``OTHER_PRESENT = 0``.
     """
-    return Discretiser(cfg, speed_limit_mps)(ego_obs)
+    return EvidenceBins(cfg, speed_limit_mps)(ego_obs)

@@ -15,7 +15,7 @@ import numpy as np
 
 from aseq_marl.model.config import ConfigError
 from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
-from aseq_marl.method.tom.discretiser import Discretiser
+from aseq_marl.method.tom.discretiser import EvidenceBins
 from aseq_marl.method.tom.logodds import _logit, _sigmoid
 
 FORMAT = "aseq-tom-model"
@@ -62,7 +62,7 @@ class ToMModel:
         self.cpds = dict(cpds)
         self.speed_limit_mps = float(speed_limit_mps)
         self.metadata = dict(metadata or {})
-        self.discretiser = Discretiser(config, speed_limit_mps)
+        self.discretiser = EvidenceBins(config, speed_limit_mps)
         self.cardinality = config.cardinality
         self.shape = tuple(self.cardinality[n] for n in EVIDENCE_NODES)
         self.log_likelihood = self._likelihood_table()

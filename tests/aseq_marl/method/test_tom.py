@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from agents.scripted import make_ego_policy
+from aseq_marl import tom_fit
 from aseq_marl.method import tom
+from aseq_marl.tom_fit import generate_history
 from aseq_marl.model.config import ConfigError
 from aseq_marl.episode import run_episode
 from aseq_marl.method.tom import (
@@ -22,7 +24,6 @@ from aseq_marl.method.tom import (
     ToMModel,
     evidence,
     fit,
-    generate_history,
     make_belief,
     tom_reward,
 )
@@ -419,23 +420,23 @@ def test_history_covers_the_labelled_variants(history):
 
 
 def test_default_model_caches_to_a_json_file(tmp_path):
-    m1 = tom.default_model(tmp_path, episodes=20, seed=5)
+    m1 = tom_fit.default_model(tmp_path, episodes=20, seed=5)
     files = list(tmp_path.glob("tom_default_*.json"))
     assert len(files) == 1
-    tom._MEMO.clear()
-    m2 = tom.default_model(tmp_path, episodes=20, seed=5)  # loaded from the file
+    tom_fit._MEMO.clear()
+    m2 = tom_fit.default_model(tmp_path, episodes=20, seed=5)  # loaded from the file
     assert m2.to_dict() == m1.to_dict()
-    m3 = tom.default_model(tmp_path, episodes=20, seed=5, cfg=ToMConfig(epsilon=2.0))
+    m3 = tom_fit.default_model(tmp_path, episodes=20, seed=5, cfg=ToMConfig(epsilon=2.0))
     assert m3.config.epsilon == 2.0 and np.array_equal(m3.llr, m1.llr)
     files[0].write_text("{broken")
-    tom._MEMO.clear()
-    m4 = tom.default_model(tmp_path, episodes=20, seed=5)  # a damaged cache is refitted
+    tom_fit._MEMO.clear()
+    m4 = tom_fit.default_model(tmp_path, episodes=20, seed=5)  # a damaged cache is refitted
     assert m4.to_dict() == m1.to_dict()
 
 
 def test_fit_main_writes_a_model_and_reports_accuracy(tmp_path):
     out = tmp_path / "sub" / "tom.json"
-    summary = tom.fit_main(str(out), episodes=30, seed=1, holdout_episodes=15, progress=False)
+    summary = tom_fit.fit_main(str(out), episodes=30, seed=1, holdout_episodes=15, progress=False)
     assert summary["file"] == str(out) and out.is_file()
     assert summary["episodes"] == 30 and summary["holdout_episodes"] == 15
     assert summary["rows"] > 0 and summary["holdout_rows"] > 0

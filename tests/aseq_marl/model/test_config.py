@@ -109,9 +109,9 @@ def test_negative_dt():
     (PayoffConfig, {"beta": 0.0}, r"PayoffConfig\.beta must be > 0\.0 1/m"),
     (PayoffConfig, {"fixed_weights": (0.5, 0.5, 0.5)}, r"PayoffConfig\.fixed_weights must sum to 1, got 1\.5"),
     (PayoffConfig, {"fixed_weights": (0.5, 0.5)}, r"PayoffConfig\.fixed_weights must have 3 entries"),
-    (PayoffConfig, {"adaptive_weights": 1}, r"PayoffConfig\.adaptive_weights must be true or false"),
+    (PayoffConfig, {"adaptive_weights": 1}, r"PayoffConfig\.adaptive_weights must be true, false or null"),
     (MaliciousPayoffConfig, {"fixed_weights": (1.0, 0.5, -0.5)}, r"MaliciousPayoffConfig\.fixed_weights must be >= 0"),
-    (EnvConfig, {"ego_payoff": "greedy"}, r"EnvConfig\.ego_payoff must be one of \['standard', 'malicious'\]"),
+    (EnvConfig, {"ego_payoff": "greedy"}, r"EnvConfig\.ego_payoff must be a registered payoff model \['standard', 'malicious'\]"),
 ])
 def test_invalid_values(cls, kw, match):
     with pytest.raises(ConfigError, match=match):

@@ -1,0 +1,417 @@
+"""The ASEQ ego: its config, the one player of a Q-table, Algorithm 1's episode and greedy play.
+
+A trained table is played by exactly one piece of code, :class:`TablePlayer`
+(belief filter, state index, decisions held for ``qlearning.decision_steps``
+env steps). :class:`Learner` wraps it in Algorithm 1's training episode (ε-greedy,
+the ASEQ reward of :mod:`aseq_marl.method.reward`, eq20 or the λ-return update);
+:class:`ASEQPolicy` wraps it in the policy interface of :mod:`agents.policy` for
+evaluation, recordings and any other loop. Both share the same ``TablePlayer``
+code, so greedy play at training time and in ``aseq eval`` choose the same actions.
+
+The ablations of the paper are one explicit mapping, :data:`ABLATIONS`. An
+ablation *sets* the fields it owns when they are left unset (``tom.order`` and
+``env.standard.adaptive_weights``, both ``null`` by default); a conflicting
+explicit value is rejected with a :class:`aseq_marl.model.config.ConfigError`,
+so a saved ``config.json`` always says what ran.
+
+The first-order ToM needs a fitted :class:`aseq_marl.method.tom.ToMModel`. This
+layer does not fit one (fitting runs simulated episodes, which is experiment
+work): pass it as ``tom_model``; :func:`aseq_marl.tom_fit.default_model` builds
+the default one.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from agents.aseq import CheckpointError, DiscretisationConfig, Discretiser, QLearningConfig, QTable, load_checkpoint
+from agents.margins import MarginGeometry
+from agents.registry import make_target
+from aseq_marl import __version__
+from aseq_marl.method import tom
+from aseq_marl.method.reward import ASEQReward, ASEQRewardConfig
+from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
+from aseq_marl.model.payoffs import make_payoff
+from envs import scenarios as S
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """What one paper case fixes (SPEC §7)."""
+
+    name: str
+    description: str
+    tom_order: int
+    """``tom.order`` of the case"""
+    adaptive_weights: bool
+    """``env.standard.adaptive_weights`` of the case: W_s(TTC) (eq13) or fixed weights"""
+
+
+ABLATIONS: dict[str, Ablation] = {
+    "A": Ablation("A", "game reward only, fixed weights 0.4/0.3/0.3", 0, False),
+    "B": Ablation("B", "+ adaptive weights W_s(TTC)", 0, True),
+    "C": Ablation("C", "+ first-order ToM (full ASEQ)", 1, True),
+}
+"""The paper's cases A-C as settings of one agent; the shaping is the same for all."""
+
+
+@dataclass(frozen=True)
+class SuiteConfig(Config):
+    """The seeded randomized training suite (:func:`envs.scenarios.random_suite`)."""
+
+    n: int = param(400, "scenarios", "number of scenarios", low=1)
+    seed: int = param(1, "-", "suite seed (independent of the training seed)", low=0)
+    malicious_fraction: float = param(0.7, "-", "share of malicious targets; the rest are lawful", low=0.0, high=1.0)
+    target_speed_min_mps: float = param(S.TARGET_SPEED_RANGE_MPS[0], "m/s", "lowest target speed", low=0.0)
+    target_speed_max_mps: float = param(S.TARGET_SPEED_RANGE_MPS[1], "m/s", "highest target speed", low=0.0)
+    gap_min_s: float = param(S.ARRIVAL_GAP_RANGE_S[0], "s", "earliest target arrival relative to the ego's", high=0.0)
+    gap_max_s: float = param(S.ARRIVAL_GAP_RANGE_S[1], "s", "latest target arrival relative to the ego's", low=0.0)
+
+    def check(self) -> None:
+        if self.target_speed_min_mps > self.target_speed_max_mps:
+            raise ConfigError(f"{self._name('target_speed_min_mps')} ({self.target_speed_min_mps}) must be <= "
+                              f"{self._name('target_speed_max_mps')} ({self.target_speed_max_mps})")
+
+    def scenarios(self):
+        mix = {"malicious": self.malicious_fraction, "lawful": 1.0 - self.malicious_fraction}
+        return S.random_suite(self.n, self.seed, target_speed_mps=(self.target_speed_min_mps, self.target_speed_max_mps),
+                              arrival_gap_s=(self.gap_min_s, self.gap_max_s),
+                              behaviors={k: v for k, v in mix.items() if v > 0}, prefix="train")
+
+
+@dataclass(frozen=True)
+class AgentConfig(Config):
+    """Everything that defines one ASEQ agent and its training run."""
+
+    ablation: str = param("C", "-", "paper case (ABLATIONS): A game only (fixed weights), B + adaptive weights, "
+                          "C + first-order ToM", choices=tuple(ABLATIONS))
+    env: EnvConfig = param(EnvConfig(), "-", "the world and payoffs (standard.adaptive_weights: set by the ablation)")
+    reward: ASEQRewardConfig = param(ASEQRewardConfig(), "-", "eq15–eq19 and the shaping of SPEC §5")
+    tom: tom.ToMConfig = param(tom.ToMConfig(), "-", "theory-of-mind model (order: set by the ablation)")
+    discretisation: DiscretisationConfig = param(DiscretisationConfig(), "-", "tabular state")
+    qlearning: QLearningConfig = param(QLearningConfig(), "-", "eq20 hyper-parameters and budget")
+    suite: SuiteConfig = param(SuiteConfig(), "-", "training scenarios")
+
+    def __post_init__(self) -> None:
+        ab = ABLATIONS.get(self.ablation) if isinstance(self.ablation, str) else None
+        if ab is not None and isinstance(self.tom, tom.ToMConfig) and self.tom.order is None:
+            object.__setattr__(self, "tom", replace(self.tom, order=ab.tom_order))
+        if ab is not None and isinstance(self.env, EnvConfig) and self.env.standard.adaptive_weights is None:
+            std = replace(self.env.standard, adaptive_weights=ab.adaptive_weights)
+            object.__setattr__(self, "env", replace(self.env, standard=std))
+        super().__post_init__()
+
+    def check(self) -> None:
+        ab = ABLATIONS[self.ablation]
+        if (self.tom.order >= 1) != (ab.tom_order >= 1):
+            raise ConfigError(f"AgentConfig.tom.order = {self.tom.order} conflicts with ablation {ab.name!r} "
+                              f"({ab.description}: ToM order {ab.tom_order}); leave tom.order unset or choose "
+                              f"the ablation that has it")
+        if self.env.standard.adaptive_weights != ab.adaptive_weights:
+            raise ConfigError(f"AgentConfig.env.standard.adaptive_weights = {self.env.standard.adaptive_weights} "
+                              f"conflicts with ablation {ab.name!r} ({ab.description}); leave it unset")
+
+    @property
+    def tom_order(self) -> int:
+        return self.tom.order
+
+    def with_ablation(self, ablation: str) -> "AgentConfig":
+        """This config as another paper case. Fields the current ablation set (they hold its
+        values) are re-set by the new one; a field set to something else is kept, and is
+        an error if it conflicts with the new ablation."""
+        if ablation not in ABLATIONS:
+            raise ConfigError(f"AgentConfig.ablation must be one of {list(ABLATIONS)}, got {ablation!r}")
+        cur = ABLATIONS[self.ablation]
+        tom_cfg, env = self.tom, self.env
+        if tom_cfg.order == cur.tom_order:
+            tom_cfg = replace(tom_cfg, order=None)
+        if env.standard.adaptive_weights == cur.adaptive_weights:
+            env = replace(env, standard=replace(env.standard, adaptive_weights=None))
+        return replace(self, ablation=ablation, tom=tom_cfg, env=env)
+
+    @classmethod
+    def from_file_dict(cls, data) -> "AgentConfig":
+        """An agent config from a JSON document: its fields, or a run's ``config.json``
+        (``{"agent": {...}, "seed": ...}``) as ``aseq train`` writes it."""
+        if data is None or not isinstance(data, dict):
+            raise ConfigError(f"an agent config file must hold a JSON object, got {type(data).__name__}")
+        if "agent" in data and isinstance(data["agent"], dict) and set(data) <= {"agent", "seed", "environment"}:
+            data = data["agent"]
+        return cls.from_dict(data)
+
+    def ego_game_payoff(self):
+        """The ego's payoff model in the game (the ablation's weights)."""
+        return make_payoff("standard", self.env, "ego")
+
+
+# ----------------------------------------------------------------------------
+# the one player of a table
+# ----------------------------------------------------------------------------
+
+class TablePlayer:
+    """Plays a Q-table from the ego's observations: belief, state index, held decisions.
+
+    Per episode: :meth:`start` with the first observation, then per env step
+    :meth:`decide` (the action) and :meth:`observe` (the next observation). A
+    decision is held for ``decision_steps`` env steps (SMDP); :meth:`observe`
+    returns whether the held decision closed in that step.
+    """
+
+    def __init__(self, table: QTable, disc: Discretiser, belief, decision_steps: int = 1):
+        self.table, self.disc, self.belief = table, disc, belief
+        self.k = decision_steps
+        self.p = 0.0
+        self.s = 0
+        self.s_decision = 0
+        self.a = 0
+        self.held = 0
+
+    def start(self, obs: np.ndarray) -> None:
+        self.belief.reset()
+        self.p = self.belief.update(obs)
+        self.s = self.disc.index(obs, self.p)
+        self.held = 0
+
+    def decide(self, epsilon: float = 0.0) -> int:
+        """The action for this step: a new ε-greedy choice at a decision point, else the held one."""
+        if self.held == 0:
+            self.a = self.table.act(self.s, epsilon)
+            self.s_decision = self.s
+        return self.a
+
+    def observe(self, obs: np.ndarray, *, target_seen: bool, done: bool) -> bool:
+        """Take the observation after a step; ``target_seen``: the target was on the map before
+        or after it (the belief only updates on evidence of it). Returns True when the
+        decision closed (held ``decision_steps`` steps, or the episode ended)."""
+        if target_seen:
+            self.p = self.belief.update(obs)
+        self.held += 1
+        if done or self.held == self.k:
+            if not done:
+                self.s = self.disc.index(obs, self.p)
+            self.held = 0
+            return True
+        return False
+
+
+def _belief(cfg: AgentConfig, tom_model):
+    if cfg.tom_order >= 1 and tom_model is None:
+        raise ValueError(f"ablation {cfg.ablation!r} has ToM order {cfg.tom_order}: pass a fitted tom_model "
+                         "(aseq_marl.tom_fit.default_model, or a file from 'aseq tom fit')")
+    return tom.make_belief(tom_model if cfg.tom_order >= 1 else None, cfg.tom)
+
+
+class Learner:
+    """One Q-learning ego bound to an env: the inner loop of Algorithm 1.
+
+    ``tom_model``: the fitted ToM network (required when the ablation has ToM).
+    """
+
+    def __init__(self, cfg: AgentConfig, env, seed: int, q: np.ndarray | None = None, *, tom_model=None):
+        self.cfg, self.env = cfg, env
+        n_act = len(env.accelerations("ego"))
+        self.disc = Discretiser(cfg.discretisation, cfg.tom_order, n_act, MarginGeometry.from_world(env.world))
+        self.rng = np.random.default_rng(seed)
+        self.table = QTable(self.disc.n_states, n_act, cfg.qlearning, self.rng)
+        if q is not None:
+            if q.shape != self.table.q.shape:
+                raise CheckpointError(f"checkpoint table shape {q.shape} does not match this config's {self.table.q.shape}")
+            self.table.q[:] = q
+        self.reward = ASEQReward(env.world, cfg.ego_game_payoff(), env.payoffs["target"], cfg.reward, cfg.tom.epsilon)
+        self.tom_model = tom_model
+        self.belief = _belief(cfg, tom_model)
+        self.player = TablePlayer(self.table, self.disc, self.belief, cfg.qlearning.decision_steps)
+        self._targets: dict[str, object] = {}
+
+    def target_policy(self, sc):
+        if sc.name not in self._targets:
+            self._targets[sc.name] = make_target(sc.target, self.env.accelerations("target"))
+        pol = self._targets[sc.name]
+        pol.reset(sc.seed)
+        return pol
+
+    def episode(self, epsilon: float, learn: bool = True, seed: int | None = None, scenario=None,
+                rewards: bool = True) -> dict:
+        """Play one episode (``scenario``: a name to force); update the table if ``learn``.
+
+        ``rewards=False`` (only without ``learn``) skips the ASEQ reward — the
+        returns then read 0 — for evaluations that only count outcomes."""
+        if learn and not rewards:
+            raise ValueError("Learner.episode: learning needs the rewards")
+        env, table, player = self.env, self.table, self.player
+        obs, _ = env.reset(seed=seed, options={"scenario": scenario} if scenario is not None else None)
+        tpol = self.target_policy(env.scenario)
+        player.start(obs["ego"])
+        ret_raw, ret, steps, cleared = 0.0, 0.0, 0, False
+        gamma, lam = self.cfg.qlearning.gamma, self.cfg.qlearning.trace_lambda
+        transitions: list = []
+        macro_r, discount = 0.0, 1.0
+        while "ego" in env.agents:
+            a = player.decide(epsilon)
+            acts = {"ego": a}
+            target_live = "target" in env.agents
+            if target_live:
+                acts["target"] = int(tpol.act(obs["target"]))
+            pre_e, pre_t = env.vehicles["ego"], env.vehicles["target"]
+            obs, _, terms, truncs, infos = env.step(acts)
+            cleared = bool(infos["ego"]["cleared"])
+            done = terms["ego"] or truncs["ego"]
+            target_seen = target_live or "target" in env.agents
+            closed = player.observe(obs["ego"], target_seen=target_seen, done=done)
+            if not rewards:
+                R = 0.0
+            elif target_live:
+                R = self.reward.step(pre_e, pre_t, (a, acts["target"]), player.p).R
+            else:
+                R = self.reward.alone(a)
+            r = self.reward.shaped(R, env.collided, cleared, bool(truncs["ego"]))
+            macro_r += discount * r
+            discount *= gamma
+            if closed:
+                if learn and lam > 0.0:
+                    transitions.append((player.s_decision, a, macro_r, player.s, done, discount))
+                elif learn:
+                    table.update(player.s_decision, a, macro_r, player.s, terminal=done, discount=discount)
+                macro_r, discount = 0.0, 1.0
+            ret_raw += R
+            ret += r
+            steps += 1
+        if transitions:
+            table.update_episode(transitions, lam)
+        return {"return": ret, "return_raw": ret_raw, "steps": steps, "collided": env.collided,
+                "cleared": cleared, "scenario": env.scenario.name}
+
+
+# ----------------------------------------------------------------------------
+# greedy play behind the policy interface
+# ----------------------------------------------------------------------------
+
+class ASEQPolicy:
+    """Greedy play of a trained table (:class:`TablePlayer`), with diagnostics for logs and recordings.
+
+    The policy interface of :mod:`agents.policy`: ``reset(seed)``, ``act(obs)``,
+    and ``after_step(actions, obs, rewards, infos)``, which feeds the next
+    observation to the player and computes the step's ASEQ reward terms for
+    :attr:`diagnostics` from the pre-step vehicle states (``env.vehicles``).
+    """
+
+    name = "aseq"
+
+    def __init__(self, cfg: AgentConfig, q: np.ndarray, env, *, tom_model=None):
+        self.learner = Learner(cfg, env, seed=0, q=q, tom_model=tom_model)
+        self.player = self.learner.player
+        self.env = env
+        self.diagnostics: dict = {}
+        self._started = False
+        self._pre = None
+
+    def reset(self, seed=None) -> None:
+        self._started = False
+        self.diagnostics = {}
+
+    def act(self, obs) -> int:
+        if not self._started:
+            self.player.start(obs)
+            self._started = True
+        a = self.player.decide(0.0)
+        self._q = self.learner.table.q[self.player.s].copy()
+        self._pre = (self.env.vehicles["ego"], self.env.vehicles["target"], "target" in self.env.agents)
+        return a
+
+    def after_step(self, actions, obs, rewards, infos) -> None:
+        pre_e, pre_t, live = self._pre
+        a = actions["ego"]
+        done = "ego" not in self.env.agents
+        if "ego" in obs:
+            self.player.observe(obs["ego"], target_seen=live or "target" in self.env.agents, done=done)
+        acc_e = self.env.accelerations("ego")
+        d = {"q_values": self._q, "p_malicious": float(self.player.p), "action": a,
+             "decision": f"{'brake' if acc_e[a] < 0 else 'accelerate' if acc_e[a] > 0 else 'hold'} {acc_e[a]:+.0f} m/s^2"}
+        rw = self.learner.reward
+        if live and "target" in actions:
+            sr = rw.step(pre_e, pre_t, (a, actions["target"]), self.player.p)
+            d.update(sr.diagnostics(rw.ego_acc, rw.target_acc, (a, actions["target"])))
+        self.diagnostics = d
+
+
+# ----------------------------------------------------------------------------
+# checkpoints of the agent: the config schema travels with the table
+# ----------------------------------------------------------------------------
+
+CONFIG_SCHEMA = 3
+"""Version of the config layout in checkpoints. A field added later reads, in an older
+checkpoint, as what the older code did — not as today's default (:data:`_SCHEMA_PAST`)."""
+
+_SCHEMA_PAST = {
+    # schema 1 -> 2: the margin state, λ-returns and the conflict-only belief became defaults
+    1: {("discretisation", "scheme"): "kinematic", ("qlearning", "trace_lambda"): 0.0,
+        ("reward", "tom_while_conflict"): False},
+    2: {},
+}
+_SCHEMA_DROP = {
+    # schema 2 -> 3: tom.order and env.standard.adaptive_weights were overridden by the ablation
+    # whatever they said; now the ablation sets them and a conflicting value is an error
+    2: (("tom", "order"), ("env", "standard", "adaptive_weights")),
+}
+
+
+def upgrade_config(config: dict, schema: int) -> dict:
+    """An older checkpoint's config dict in today's layout, meaning what it meant then."""
+    config = json.loads(json.dumps(config))
+    for old in range(schema, CONFIG_SCHEMA):
+        for (section, field), value in _SCHEMA_PAST[old].items():
+            config.setdefault(section, {}).setdefault(field, value)
+        for path in _SCHEMA_DROP.get(old, ()):
+            node = config
+            for key in path[:-1]:
+                node = node.get(key, {}) if isinstance(node, dict) else {}
+            if isinstance(node, dict):
+                node.pop(path[-1], None)
+    return config
+
+
+def checkpoint_meta(cfg: AgentConfig, seed: int, episodes_done: int) -> dict:
+    return {"config": cfg.to_dict(), "config_schema": CONFIG_SCHEMA, "seed": seed, "episodes_done": episodes_done,
+            "aseq_marl_version": __version__, "ablation": cfg.ablation,
+            "accelerations": list(cfg.env.world.ego.actions.accelerations)}
+
+
+def check_compatible(meta: dict, cfg: AgentConfig | None = None) -> AgentConfig:
+    """Rebuild the checkpoint's config; with ``cfg``, check the action set and table layout match."""
+    try:
+        schema = int(meta.get("config_schema", 1))
+        if not 1 <= schema <= CONFIG_SCHEMA:
+            raise CheckpointError(f"checkpoint config schema {schema} is unknown to this code (it reads 1 to {CONFIG_SCHEMA})")
+        saved = AgentConfig.from_dict(upgrade_config(meta["config"], schema))
+    except (KeyError, ConfigError, TypeError, ValueError, AttributeError) as exc:
+        if isinstance(exc, CheckpointError):
+            raise
+        raise CheckpointError(f"checkpoint metadata has no valid config: {exc}") from None
+    if cfg is not None:
+        if tuple(meta.get("accelerations", ())) != tuple(cfg.env.world.ego.actions.accelerations):
+            raise CheckpointError(f"checkpoint action set {meta.get('accelerations')} differs from this "
+                                  f"config's {list(cfg.env.world.ego.actions.accelerations)}")
+        if saved.discretisation != cfg.discretisation or saved.tom_order != cfg.tom_order:
+            raise CheckpointError("checkpoint state discretisation / ToM order differs from this config's")
+    return saved
+
+
+def load_table(path: str | Path) -> tuple[np.ndarray, AgentConfig, Path]:
+    """A run directory written by ``aseq train`` or a checkpoint file -> (table, its config, the file)."""
+    p = Path(path)
+    ck = p / "checkpoint.npz" if p.is_dir() else p
+    q, meta = load_checkpoint(ck)
+    return q, check_compatible(meta), ck
+
+
+def policy_from_checkpoint(path: str | Path, env, *, tom_model=None) -> ASEQPolicy:
+    """Greedy :class:`ASEQPolicy` of a saved table on ``env`` (``tom_model`` when its ablation has ToM)."""
+    q, cfg, ck = load_table(path)
+    if tuple(cfg.env.world.ego.actions.accelerations) != env.accelerations("ego"):
+        raise CheckpointError(f"checkpoint {str(ck)!r} was trained with actions {list(cfg.env.world.ego.actions.accelerations)}"
+                              f", the env has {list(env.accelerations('ego'))}")
+    return ASEQPolicy(cfg, q, env, tom_model=tom_model)
