@@ -58,8 +58,8 @@ from pathlib import Path
 
 import numpy as np
 
-from aseq_marl.model.config import Config, ConfigError, param
 from agents.margins import MarginGeometry, margins
+from aseq_marl.model.config import Config, ConfigError, param
 from envs import observation as O
 
 CHECKPOINT_FORMAT = "aseq-qtable"

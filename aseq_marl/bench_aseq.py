@@ -47,8 +47,8 @@ def bench_train(episodes: int = 200, seed: int = 0) -> dict:
 
 def bench_reward(n: int = 2000, seed: int = 0) -> dict:
     """Microseconds per step for each part of the ASEQ reward on case-A-like states."""
-    from aseq_marl.method.reward import ASEQReward, bimatrix
     from aseq_marl.method.game import solve_game
+    from aseq_marl.method.reward import ASEQReward, bimatrix
     from aseq_marl.training import make_learner
     from envs.intersection import IntersectionEnv
     cfg = _cfg(1)

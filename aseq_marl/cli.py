@@ -29,12 +29,11 @@ def _add_scenarios(p, default="paper"):
 
 
 def _cmd_simulate(args) -> int:
+    from agents.registry import check_scenarios
     from agents.scripted import make_ego_policy
     from aseq_marl.episode import run_episode
     from aseq_marl.metrics import episode_metrics
     from envs.intersection import IntersectionEnv
-
-    from agents.registry import check_scenarios
     env = IntersectionEnv(scenarios=args.scenarios)
     check_scenarios(env.scenarios)
     out = []

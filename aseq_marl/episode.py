@@ -123,7 +123,7 @@ def run_episode(env, policies: Mapping[str, Any] | None = None, *, seed: int | N
             for k, v in (getattr(pol, "diagnostics", None) or {}).items():
                 extras.setdefault(f"{a}/{k}", [None] * (len(times) - 1)).append(v)
         times.append(env.time_s)
-        for key, col in extras.items():
+        for _key, col in extras.items():
             if len(col) < len(times) - 1:
                 col.append(None)
         for a in AGENTS:

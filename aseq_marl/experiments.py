@@ -158,6 +158,7 @@ def _decision_figure(path: Path, run_dir: Path, t_s: float = 1.5) -> dict:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from aseq_marl.training import load_policy
     env = IntersectionEnv(scenarios="paper")
     pol = load_policy(run_dir, env)
@@ -169,8 +170,8 @@ def _decision_figure(path: Path, run_dir: Path, t_s: float = 1.5) -> dict:
     A = d.get("payoff_ego")
     ego = log.vehicles["ego"]
     v0, s0 = ego["speed"][k], ego["s"][k]
-    from envs.kinematics import advance
     from aseq_marl.model.ops import ARRAY
+    from envs.kinematics import advance
     ds, v1 = advance(v0, acc, env.config.world.dt_s, env.config.world.ego.max_speed_mps, ARRAY)
     j = log.actions["target"][k]
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.2))
@@ -243,8 +244,9 @@ def reproduce(out_root: str | Path = "logs", seeds: int = 3, episodes: int | Non
     processes (default: the number of CPU cores).
     """
     import os
-    from aseq_marl import tom_fit
+
     from agents.aseq_agent import AgentConfig
+    from aseq_marl import tom_fit
     t_start = time.time()
     run = Path(out_root) / f"intersection__aseq__reproduce__{int(t_start)}"
     run.mkdir(parents=True, exist_ok=True)

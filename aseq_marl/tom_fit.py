@@ -11,23 +11,22 @@ in :mod:`aseq_marl.method.tom`.
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
-import time
-import os
-import json
 import hashlib
+import json
 import math
+import os
+import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from aseq_marl.model.config import EnvConfig
+from aseq_marl.method.tom.belief import evaluate
 from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
-from aseq_marl.method.tom.discretiser import EvidenceBins
-from aseq_marl.method.tom.estimation import fit
-from aseq_marl.method.tom.evaluation import evaluate
-from aseq_marl.method.tom.network import VERSION, ToMModel
+from aseq_marl.method.tom.evidence import EvidenceBins
+from aseq_marl.method.tom.network import VERSION, ToMModel, fit
+from aseq_marl.model.config import EnvConfig
 from envs import observation as O
 from envs.scenarios import TARGET_SPEED_RANGE_MPS
 

@@ -24,6 +24,7 @@ from agents.aseq import load_checkpoint, save_checkpoint
 from agents.aseq_agent import AgentConfig, ASEQPolicy, Learner, check_compatible, checkpoint_meta, policy_from_checkpoint
 from envs.intersection import IntersectionEnv
 
+
 def tom_model_for(cfg: AgentConfig):
     """The fitted ToM network an agent of ``cfg`` needs (None without ToM): the default one
     of :func:`aseq_marl.tom_fit.default_model` for ``cfg.tom``."""

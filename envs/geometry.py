@@ -113,10 +113,6 @@ class Path:
             if math.hypot(xa - xb, ya - yb) > 1e-6:
                 raise ValueError(f"path segments do not join at s={s:.3f} m: ({xa:.3f},{ya:.3f}) vs ({xb:.3f},{yb:.3f})")
 
-    def _segment_index(self, s: float) -> int:
-        # interior joins only: s before the start -> first segment, past the end -> last
-        return bisect.bisect_right(self._joins, s)
-
     def pose(self, s: float) -> tuple[float, float, float]:
         """Pose ``(x, y, heading)`` at arc length ``s`` (float, m)."""
         i = bisect.bisect_right(self._joins, s)

@@ -9,7 +9,7 @@
 | Manual control | No |
 | Agents | `agents = ["ego", "target"]` |
 | Agents count | 2 |
-| Action shape | (1,) |
+| Action shape | () |
 | Action values | Discrete(10): accelerations -6, -5, ..., +3 m/s^2 |
 | Observation shape | (20,) |
 | Observation values | float32, see :mod:`envs.observation` |
@@ -69,7 +69,7 @@ picks one with `self.np_random` unless `options={"scenario": name}` names it.
 ### Arguments
 
 ``` python
-intersection_v0.parallel_env(scenarios=None, config=None, render_mode=None)
+intersection_v0.parallel_env(scenarios=None, config=None, render_mode=None, payoffs=None)
 ```
 
 `scenarios`: a `Scenario`, a list of them, a TOML file path or a built-in suite
@@ -79,6 +79,18 @@ name (`"paper"`, the default, whose first scenario is the paper's Case A).
 fields); unknown fields are rejected.
 
 `render_mode`: `None` or `"rgb_array"` (a top-down image, no display needed).
+
+`payoffs`: `{"ego": model, "target": model}` to replace either agent's payoff
+model (:class:`aseq_marl.model.payoffs.PayoffModel`) by an object; a registered
+name in `config.ego_payoff` / `config.target_payoff` does the same from a file
+(:func:`aseq_marl.model.payoffs.register_payoff`).
+
+### State
+
+`env.state()` returns the global state for centralised critics
+(`env.state_space`, `Box(18,)`): each vehicle's own-state entries 0-7 of
+:mod:`envs.observation` (ego first), then one alive flag per agent.
+`env.vehicles` holds each vehicle's path state (`s`, `v`, `a`), for planners.
 
 ### Example
 
@@ -375,12 +387,6 @@ class IntersectionEnv(ParallelEnv):
         # clip into the observation space (np.clip's Python wrapper costs more than the two ufuncs)
         np.maximum(obs, self._obs_low, out=obs)
         return np.minimum(obs, self._obs_high, out=obs)
-
-    @staticmethod
-    def _time_to(d: float, v: float, cap: float) -> float:
-        if d < 0:
-            return -1.0
-        return min(d / v, cap) if v > 1e-9 else cap
 
     # -- rendering ------------------------------------------------------------
 

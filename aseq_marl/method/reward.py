@@ -29,11 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aseq_marl.model.config import Config, param
 from aseq_marl.method.game import GameOutcome, equilibrium_points, solve_game
+from aseq_marl.method.tom import tom_reward
+from aseq_marl.model.config import Config, param
 from aseq_marl.model.ops import ARRAY
 from aseq_marl.model.payoffs import PayoffModel, time_to_collision
-from aseq_marl.method.tom import tom_reward
 
 
 @dataclass(frozen=True)

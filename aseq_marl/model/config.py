@@ -175,14 +175,17 @@ class Config:
         return dataclasses.replace(self, **changes)
 
     @classmethod
-    def describe(cls, prefix: str = "") -> list[tuple[str, str, str, str]]:
-        """Rows ``(field, default, unit, doc)`` for documentation and ``aseq config``."""
+    def describe(cls, prefix: str = "", default: "Config | None" = None) -> list[tuple[str, str, str, str]]:
+        """Rows ``(field, default, unit, doc)`` for documentation and ``aseq config``.
+
+        Defaults are read from the default instance itself, so a nested config whose
+        parent sets it differently (the target's speed cap) shows the parent's value."""
         rows = []
-        default = cls()
+        default = cls() if default is None else default
         for f in dataclasses.fields(cls):
             typ = _type_of(cls, f)
             if dataclasses.is_dataclass(typ):
-                rows += typ.describe(prefix + f.name + ".")
+                rows += typ.describe(prefix + f.name + ".", getattr(default, f.name))
             else:
                 rows.append((prefix + f.name, repr(getattr(default, f.name)),
                              f.metadata.get("unit", ""), f.metadata.get("doc", "")))

@@ -5,16 +5,22 @@ import json
 import numpy as np
 import pytest
 
-from agents.aseq import (CheckpointError, DiscretisationConfig, Discretiser, QLearningConfig, QTable,
-                         load_checkpoint, save_checkpoint)
-from aseq_marl.model.config import ConfigError
+from agents.aseq import (
+    CheckpointError,
+    DiscretisationConfig,
+    Discretiser,
+    QLearningConfig,
+    QTable,
+    load_checkpoint,
+    save_checkpoint,
+)
 from agents.aseq_agent import AgentConfig
+from aseq_marl.model.config import ConfigError
 from aseq_marl.training import load_policy, train
 from aseq_marl.training import make_learner as Learner
 from envs import observation as O
 from envs.intersection import IntersectionEnv
 from envs.scenarios import EgoInit, Scenario, TargetInit, load_scenarios
-
 
 _obs = O.make
 
@@ -164,8 +170,8 @@ def test_small_budget_learning_avoids_a_malicious_target(seed):
     with the ego: holding speed collides; the untrained table (ties -> strongest
     brake) stops and times out; the trained greedy policy crosses safely and
     earns more."""
-    from aseq_marl.episode import run_episode
     from agents.scripted import make_ego_policy
+    from aseq_marl.episode import run_episode
     sc = [Scenario("conflict", EgoInit(20.0, 10.0), TargetInit(26.4, 13.2, behavior="malicious"), duration_s=8.0)]
     cfg = AgentConfig(ablation="C")
     cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=150, alpha=0.3, validate_every=0))

@@ -19,7 +19,6 @@ from agents.scripted import (
     ScriptedPolicy,
     Yielding,
     make_ego_policy,
-
 )
 from aseq_marl.episode import run_episode
 from envs import intersection_v0

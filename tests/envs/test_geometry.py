@@ -199,7 +199,7 @@ def _clip_area(p: np.ndarray, q: np.ndarray) -> float:
     for i in range(n):
         ax, ay = q[i]
         bx, by = q[(i + 1) % n]
-        inside = lambda v: (bx - ax) * (v[1] - ay) - (by - ay) * (v[0] - ax) >= 0  # noqa: E731
+        inside = lambda v: (bx - ax) * (v[1] - ay) - (by - ay) * (v[0] - ax) >= 0  # noqa: E731, B023 (used within the iteration)
         src, out = out, []
         for j in range(len(src)):
             cur, prev = src[j], src[j - 1]

@@ -85,7 +85,7 @@ def test_lawful_target_yields_to_an_ego_holding_speed(paper_env, case):
     assert not env.collided
     cleared = {}
     before_pass, on_map = math.inf, math.inf
-    for actions, obs, rewards, terms, truncs, infos in steps:
+    for _actions, obs, _rewards, _terms, _truncs, infos in steps:
         for a, info in infos.items():
             if info["cleared"] and a not in cleared:
                 cleared[a] = info["time_s"]

@@ -94,14 +94,10 @@ Example
 
 from __future__ import annotations
 
-from aseq_marl.method.tom.belief import BeliefFilter, BeliefModel, NoToM, make_belief
+from aseq_marl.method.tom.belief import BeliefFilter, BeliefModel, NoToM, benchmark, evaluate, make_belief, tom_reward
 from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, STRUCTURES, ToMConfig
-
-from aseq_marl.method.tom.discretiser import EvidenceBins, evidence
-from aseq_marl.method.tom.estimation import fit
-from aseq_marl.method.tom.evaluation import benchmark, evaluate
-from aseq_marl.method.tom.network import FORMAT, VERSION, ToMModel
-from aseq_marl.method.tom.reward import tom_reward
+from aseq_marl.method.tom.evidence import EvidenceBins, evidence
+from aseq_marl.method.tom.network import FORMAT, VERSION, ToMModel, fit
 
 __all__ = [
     "FORMAT",

@@ -12,10 +12,8 @@ import pytest
 
 from agents.scripted import make_ego_policy
 from aseq_marl import tom_fit
-from aseq_marl.method import tom
-from aseq_marl.tom_fit import generate_history
-from aseq_marl.model.config import ConfigError
 from aseq_marl.episode import run_episode
+from aseq_marl.method import tom
 from aseq_marl.method.tom import (
     BeliefFilter,
     BeliefModel,
@@ -27,6 +25,8 @@ from aseq_marl.method.tom import (
     make_belief,
     tom_reward,
 )
+from aseq_marl.model.config import ConfigError
+from aseq_marl.tom_fit import generate_history
 from envs import intersection_v0
 from envs import observation as O
 from envs.scenarios import random_suite

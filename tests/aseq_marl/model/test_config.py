@@ -142,3 +142,10 @@ def test_describe_lists_every_leaf_with_its_unit():
 def test_module_docstring_example_runs():
     res = doctest.testmod(config_module, optionflags=doctest.ELLIPSIS)
     assert res.attempted >= 1 and res.failed == 0
+
+
+def test_describe_reads_nested_defaults_from_the_parent():
+    """The target's speed cap defaults to 25 m/s inside WorldConfig, though a bare VehicleConfig says 12."""
+    rows = {name: default for name, default, _, _ in EnvConfig.describe()}
+    assert rows["world.target.max_speed_mps"] == "25.0"
+    assert rows["world.ego.max_speed_mps"] == "12.0"

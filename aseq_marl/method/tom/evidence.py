@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 
-from aseq_marl.model.config import EnvConfig
 from aseq_marl.method.tom.config import ToMConfig
+from aseq_marl.model.config import EnvConfig
 from envs import observation as O
 
 

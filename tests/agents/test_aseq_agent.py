@@ -1,0 +1,123 @@
+"""The ASEQ agent (agents.aseq_agent): one player of a table, the ablation mapping, config files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from agents.aseq_agent import ABLATIONS, AgentConfig, check_compatible, checkpoint_meta, upgrade_config
+from aseq_marl.experiments import run_suite
+from aseq_marl.model.config import ConfigError
+from aseq_marl.training import make_learner, train
+from envs.intersection import IntersectionEnv
+from envs.scenarios import EgoInit, Scenario, TargetInit, load_scenarios
+
+
+def _recording(env, log: list):
+    step = env.step
+
+    def wrapped(actions):
+        log.append(int(actions["ego"]))
+        return step(actions)
+
+    env.step = wrapped
+
+
+@pytest.mark.parametrize("decision_steps", [1, 2])
+def test_training_greedy_play_and_eval_play_choose_identical_actions(tmp_path, decision_steps):
+    """A tiny table trained on a conflict, then played greedily by the training loop
+    (Learner.episode) and by 'aseq eval' (run_suite on the run directory): same actions,
+    step by step, on every scenario — one piece of code plays a table."""
+    train_sc = [Scenario("conflict", EgoInit(20.0, 10.0), TargetInit(26.4, 13.2, behavior="malicious"), duration_s=8.0)]
+    cfg = AgentConfig(ablation="C")
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=120, alpha=0.3, validate_every=0,
+                                                      decision_steps=decision_steps))
+    train(cfg, seed=0, out_dir=tmp_path / "run", progress=False, scenarios=train_sc)
+    suite = load_scenarios("paper") + train_sc
+    logs, _ = run_suite(str(tmp_path / "run"), suite, seed=0)
+    res_q = np.load(tmp_path / "run" / "checkpoint.npz")["q"]
+    env = IntersectionEnv(scenarios=suite, config=cfg.env)
+    learner = make_learner(cfg, env, seed=0, q=res_q)
+    moved = 0
+    for sc, log in zip(suite, logs):
+        actions: list[int] = []
+        _recording(env, actions)
+        learner.episode(epsilon=0.0, learn=False, seed=0, scenario=sc.name)
+        del env.step
+        played = [int(a) for a in log.actions["ego"] if a >= 0]
+        assert actions == played, sc.name
+        moved += len(set(actions)) > 1
+    assert moved, "the table should do more than one thing somewhere"
+
+
+def test_each_ablation_sets_its_fields():
+    for name, ab in ABLATIONS.items():
+        cfg = AgentConfig(ablation=name)
+        assert cfg.tom.order == ab.tom_order
+        assert cfg.env.standard.adaptive_weights is ab.adaptive_weights
+
+
+def test_a_field_that_conflicts_with_the_ablation_is_rejected():
+    with pytest.raises(ConfigError, match=r"tom.order = 1 conflicts with ablation 'A'"):
+        AgentConfig.from_dict({"ablation": "A", "tom": {"order": 1}})
+    with pytest.raises(ConfigError, match=r"tom.order = 0 conflicts with ablation 'C'"):
+        AgentConfig.from_dict({"ablation": "C", "tom": {"order": 0}})
+    with pytest.raises(ConfigError, match=r"adaptive_weights = True conflicts with ablation 'A'"):
+        AgentConfig.from_dict({"ablation": "A", "env": {"standard": {"adaptive_weights": True}}})
+    # consistent explicit values are fine
+    assert AgentConfig.from_dict({"ablation": "B", "tom": {"order": 0}}).tom.order == 0
+
+
+def test_switching_ablation_resets_only_what_the_old_one_set():
+    c = AgentConfig(ablation="C")
+    a = c.with_ablation("A")
+    assert (a.ablation, a.tom.order, a.env.standard.adaptive_weights) == ("A", 0, False)
+    assert a.with_ablation("C") == c
+
+
+def test_a_runs_config_json_is_accepted_back(tmp_path):
+    cfg = AgentConfig(ablation="A")
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=3, validate_every=0))
+    train(cfg, seed=4, out_dir=tmp_path / "run", progress=False, scenarios=load_scenarios("paper")[:1])
+    doc = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert AgentConfig.from_file_dict(doc) == cfg
+    assert AgentConfig.from_file_dict(doc["agent"]) == cfg
+    with pytest.raises(ConfigError, match="JSON object"):
+        AgentConfig.from_file_dict(None)
+
+
+def test_schema_2_checkpoints_keep_their_meaning():
+    """Before schema 3, tom.order and adaptive_weights were overridden by the ablation
+    whatever they said (order 1 was saved for every case): they are dropped on upgrade."""
+    cfg = AgentConfig(ablation="A")
+    meta = checkpoint_meta(cfg, seed=0, episodes_done=1)
+    old = json.loads(json.dumps(meta))
+    old["config_schema"] = 2
+    old["config"]["tom"]["order"] = 1
+    old["config"]["env"]["standard"]["adaptive_weights"] = True
+    assert check_compatible(old) == cfg
+    assert "order" not in upgrade_config(old["config"], 2)["tom"]
+
+
+@pytest.mark.slow
+def test_a_longer_run_learns_the_random_suite():
+    """3,000 episodes of full ASEQ on the default randomized suite (≈ 1 min): on 40 held-out
+    random malicious scenarios the selected table does better than the untrained one, which
+    brakes to a standstill (ties -> strongest brake) and times out everywhere."""
+    from envs.scenarios import random_suite
+    cfg = AgentConfig(ablation="C")
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=3000, validate_every=1000))
+    res = train(cfg, seed=0, progress=False)
+    held_out = random_suite(40, seed=99, prefix="held")
+    env = IntersectionEnv(scenarios=held_out, config=cfg.env)
+
+    def score(q):
+        learner = make_learner(cfg, env, seed=0, q=q)
+        outs = [learner.episode(0.0, learn=False, scenario=sc.name, rewards=False) for sc in held_out]
+        return 5 * sum(o["collided"] for o in outs) + sum(not o["cleared"] and not o["collided"] for o in outs)
+
+    untrained = score(None)
+    assert untrained == 40
+    assert score(res.q) < untrained / 2
