@@ -70,6 +70,8 @@ class SuiteConfig(Config):
     target_speed_max_mps: float = param(S.TARGET_SPEED_RANGE_MPS[1], "m/s", "highest target speed", low=0.0)
     gap_min_s: float = param(S.ARRIVAL_GAP_RANGE_S[0], "s", "earliest target arrival relative to the ego's", high=0.0)
     gap_max_s: float = param(S.ARRIVAL_GAP_RANGE_S[1], "s", "latest target arrival relative to the ego's", low=0.0)
+    file: str | None = param(None, "-", "a scenario TOML file (or built-in suite name) to train on instead of the "
+                             "random suite — any behaviour mix; it is also the validation suite")
 
     def check(self) -> None:
         if self.target_speed_min_mps > self.target_speed_max_mps:
@@ -77,6 +79,11 @@ class SuiteConfig(Config):
                               f"{self._name('target_speed_max_mps')} ({self.target_speed_max_mps})")
 
     def scenarios(self):
+        if self.file is not None:
+            from agents.registry import check_scenarios
+            suite = S.load_scenarios(self.file)
+            check_scenarios(suite)
+            return suite
         mix = {"malicious": self.malicious_fraction, "lawful": 1.0 - self.malicious_fraction}
         return S.random_suite(self.n, self.seed, target_speed_mps=(self.target_speed_min_mps, self.target_speed_max_mps),
                               arrival_gap_s=(self.gap_min_s, self.gap_max_s),

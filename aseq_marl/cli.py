@@ -54,6 +54,13 @@ def _agent_config(args):
         cfg = cfg.with_ablation(args.ablation)
     if getattr(args, "episodes", None):
         cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=args.episodes))
+    if getattr(args, "train_scenarios", None):
+        cfg = cfg.replace(suite=cfg.suite.replace(file=str(Path(args.train_scenarios).resolve())
+                                                  if Path(args.train_scenarios).exists() else args.train_scenarios))
+    if getattr(args, "tom_model", None):
+        cfg = cfg.replace(tom=cfg.tom.replace(model_file=str(Path(args.tom_model).resolve())))
+    if getattr(args, "tom_order", None) is not None:
+        cfg = cfg.replace(tom=cfg.tom.replace(order=args.tom_order))
     return cfg
 
 
@@ -166,6 +173,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, help="training budget (default: the config's)")
     p.add_argument("--config", help="JSON file with AgentConfig fields (unknown fields are errors)")
     p.add_argument("--resume", help="checkpoint to continue from (a run's checkpoint_last.npz)")
+    p.add_argument("--scenarios", dest="train_scenarios",
+                   help="scenario TOML file or built-in suite to train on (config: suite.file; default: the random suite)")
+    p.add_argument("--tom-model", help="fitted ToM network from 'aseq tom fit' (config: tom.model_file)")
+    p.add_argument("--tom-order", type=int, help="the ego's ToM order (config: tom.order; must fit the ablation)")
     p.add_argument("--record-every", type=int, default=0, help="write a rerun recording every N episodes")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)

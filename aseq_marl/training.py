@@ -30,6 +30,13 @@ def tom_model_for(cfg: AgentConfig):
     of :func:`aseq_marl.tom_fit.default_model` for ``cfg.tom``."""
     if cfg.tom_order < 1:
         return None
+    if cfg.tom.model_file is not None:
+        from aseq_marl.method.tom import ToMModel
+        model = ToMModel.load(cfg.tom.model_file)
+        if model.config.model_fields() != cfg.tom.model_fields():
+            raise ValueError(f"ToM model {cfg.tom.model_file!r} was fitted with other bins or structure than "
+                             "this config's 'tom' section; fit one for it or use its settings")
+        return model.with_config(cfg.tom)
     from aseq_marl.tom_fit import default_model
     return default_model(cfg=cfg.tom)
 
@@ -138,7 +145,8 @@ class Validator:
     """
 
     def __init__(self, cfg: AgentConfig, learner: Learner):
-        suite = replace(cfg.suite, n=cfg.qlearning.validation_scenarios, seed=cfg.suite.seed + 7919).scenarios()
+        suite = (cfg.suite.scenarios() if cfg.suite.file is not None else
+             replace(cfg.suite, n=cfg.qlearning.validation_scenarios, seed=cfg.suite.seed + 7919).scenarios())
         self.names = [sc.name for sc in suite]
         self.learner = Learner(cfg, IntersectionEnv(scenarios=suite, config=cfg.env), seed=0, tom_model=learner.tom_model)
         self.learner.table = learner.table  # shared: evaluates the live table

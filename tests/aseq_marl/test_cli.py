@@ -103,3 +103,27 @@ def test_scenarios_generate_round_trips_through_eval(tmp_path, capsys):
     assert load_scenarios(f) == random_suite(5, 3, behaviors={"malicious": 0.5, "lawful": 0.5})
     assert main(["scenarios", "--behaviors", "kamikaze", "--n", "2"]) == 2
     assert "kamikaze" in capsys.readouterr().err
+
+
+def test_train_on_a_scenario_file_with_a_fitted_tom_model(tmp_path, capsys):
+    """'aseq train --scenarios FILE --tom-model FILE': the run trains on that suite with that
+    network, its config.json names both, and the config.json is accepted back by --config."""
+    suite = tmp_path / "mix.toml"
+    assert main(["scenarios", "--n", "3", "--seed", "5", "--behaviors", "deceptive:1,lawful:1", "--out", str(suite)]) == 0
+    tom_file = tmp_path / "tom.json"
+    assert main(["tom", "fit", "--out", str(tom_file), "--episodes", "30", "--seed", "1"]) == 0
+    run = tmp_path / "run"
+    assert main(["train", "--out", str(run), "--episodes", "4", "--quiet", "--scenarios", str(suite),
+                 "--tom-model", str(tom_file)]) == 0
+    doc = json.loads((run / "config.json").read_text())
+    assert doc["agent"]["suite"]["file"] == str(suite.resolve())
+    assert doc["agent"]["tom"]["model_file"] == str(tom_file.resolve())
+    curve = (run / "learning_curve.csv").read_text()
+    assert "rand_000" in curve and "train_" not in curve
+    again = tmp_path / "again"
+    assert main(["train", "--out", str(again), "--config", str(run / "config.json"), "--quiet"]) == 0
+    assert json.loads((again / "config.json").read_text())["agent"] == doc["agent"]
+    capsys.readouterr()
+    assert main(["train", "--out", str(tmp_path / "bad"), "--episodes", "2", "--quiet", "--ablation", "A",
+                 "--tom-order", "1"]) == 2
+    assert "conflicts with ablation 'A'" in capsys.readouterr().err

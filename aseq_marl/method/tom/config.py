@@ -37,6 +37,8 @@ class ToMConfig(Config):
     order: int | None = param(None, "-", "ToM order: 0 = none (cases A, B; R_ToM constant 0.5), 1 = first-order belief "
                               "about the target's intent (Case C); null (default): the agent's ablation sets it, 1 "
                               "without one; 2+ (level-k, SPEC §4) is planned", low=0, high=1)
+    model_file: str | None = param(None, "-", "a fitted network ('aseq tom fit --out FILE') to use; null: the default "
+                                   "network, fitted on a seeded history and cached")
     epsilon: float = param(1.0, "1/(m/s^2)", "sensitivity of R_ToM = sigmoid(-epsilon a_ego P_malicious) (eq18)",
                            low=0.0, low_open=True)
     prior_malicious: float = param(0.5, "-", "prior P(malicious) before any evidence; also the root CPD of the network",
