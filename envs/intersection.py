@@ -31,7 +31,9 @@ learned policy: the env treats both agents alike.
 `world.<agent>.actions.accelerations[i]` (default `-6..+3` m/s^2 in steps of
 1; see `env.accelerations(agent)`). Speed is clipped to `[0, cap]` within the
 step: the ego's cap is the speed limit (12 m/s), the target's 25 m/s.
-An action outside the space raises `ValueError`.
+An action outside the space raises `ValueError`. An action for an agent that
+has already left is ignored (torchrl sends one for every agent); an action for
+a name that is no agent raises `ValueError`.
 
 ### Observation Space
 
@@ -47,7 +49,11 @@ ego's is the paper's U = W_s f_s + W_e f_e + W_c f_c with the TTC-adaptive
 safety weight (eq5–eq14) and the target's the malicious payoff of §III. On
 the step of a collision `world.collision_reward` is added to both. The parts
 `f_s, f_e, f_c, W_s, W_e, W_c, TTC, U` are reported in `info[agent]` every
-step, with `speed`, `accel`, `x`, `y`, `time_s`, `collision`, `cleared`.
+step, with `speed`, `accel`, `x`, `y`, `time_s`, `collision`, `cleared` and
+`scenario_index` (the scenario's position in `env.scenarios`, -1 for one
+passed in `options`; its name is `env.scenario.name`). Every info value is a
+number, and `reset` returns the same keys (the payoff parts of the starting
+state, `collision` and `cleared` false), so the info has one fixed spec.
 
 ### Starting State
 
@@ -91,11 +97,34 @@ fields); unknown fields are rejected.
 >>> round(float(infos["ego"]["speed"]), 2)
 10.0
 
+### With torchrl
+
+torchrl's own wrapper takes the env as it is. Because agents leave at
+different times, use the mask and end the episode only when both are done
+(with the default `done_on_any=True` the episode ends as soon as the target
+clears, cutting off the rest of the ego's):
+
+``` python
+from torchrl.envs import PettingZooWrapper
+from torchrl.envs.utils import check_env_specs
+env = PettingZooWrapper(env=intersection_v0.parallel_env(), use_mask=True, done_on_any=False,
+                        return_state=True)   # "state": env.state(), for centralised critics
+check_env_specs(env)
+td = env.rollout(200)  # groups "ego" and "target": observation, mask, info/*, reward, done
+```
+
+A departed agent's row has `mask` false and a zero reward. For training only
+the ego (the target scripted), see `agents.baselines.common.EgoEnv`.
+
 ### Version History
 
 * v0: first release. Collisions are found by a swept test (formerly 4
   sub-steps, which missed corner grazes up to ~13 cm deep at 25 m/s); the final
   observation of an episode shows the other vehicle as present.
+* v0 (torchrl compatibility, no change to the dynamics): `info` holds numbers
+  only, with the same keys at reset and at step (`scenario` replaced by the
+  numeric `scenario_index`; the name is `env.scenario.name`); actions for
+  agents that have left are ignored instead of refused.
 """
 
 from __future__ import annotations
@@ -181,6 +210,7 @@ class IntersectionEnv(ParallelEnv):
         self.vehicles: dict[str, VehicleState] = {}
         self.time_s = 0.0
         self.collided = False
+        self.scenario_index = 0
 
     # -- spaces ---------------------------------------------------------------
 
@@ -243,9 +273,35 @@ class IntersectionEnv(ParallelEnv):
         self.collided = False
         self.agents = list(self.possible_agents)
         self._alive = {a: True for a in AGENTS}
+        self.scenario_index = self._scenario_index(self.scenario)
         obs = {a: self._observe(a) for a in self.agents}
-        infos = {a: {"scenario": self.scenario.name, "time_s": 0.0} for a in self.agents}
+        # the same numeric keys as a step's info (torchrl builds its info spec from
+        # the reset's): the payoff parts of the starting state, nothing collided or cleared
+        state, world = self.vehicles, self.world
+        frames = {a: world.paths[a].pose_cs(state[a].s) for a in AGENTS}
+        kin = {a: self._kin(a, frames[a], state[a].a) for a in AGENTS}
+        ttc = time_to_collision(kin["ego"], kin["target"])
+        infos = {a: self._info(a, self.payoffs[a].evaluate(kin[a], kin[_OTHER[a]], ttc=ttc), kin[a], state[a].a,
+                               False, False) for a in self.agents}
         return obs, infos
+
+    def _scenario_index(self, sc: Scenario) -> int:
+        """Index of ``sc`` in :attr:`scenarios` (-1 for a scenario passed in ``options``
+        that is not one of them); reported as ``info["scenario_index"]``."""
+        for i, own in enumerate(self.scenarios):
+            if own is sc:
+                return i
+        return -1
+
+    def _kin(self, agent: str, frame: tuple, prev_accel: float) -> Kin:
+        st = self.vehicles[agent]
+        return Kin(frame[0], frame[1], st.v * frame[3], st.v * frame[4], st.v, st.a, prev_accel,
+                   self.world.s_clear[agent] - st.s)
+
+    def _info(self, agent: str, parts, kin: Kin, accel: float, collided: bool, cleared: bool) -> dict:
+        """``info[agent]``: numbers only, the same keys at reset and at every step."""
+        return dict(zip(parts._fields, parts), speed=self.vehicles[agent].v, accel=accel, x=kin.x, y=kin.y,
+                    time_s=self.time_s, collision=collided, cleared=cleared, scenario_index=self.scenario_index)
 
     def _pick_scenario(self, options: Mapping[str, Any]) -> Scenario:
         chosen = options.get("scenario")
@@ -284,8 +340,11 @@ class IntersectionEnv(ParallelEnv):
             missing = [a for a in live if a not in actions]
             if missing:
                 raise ValueError(f"step() needs an action for every live agent; missing {missing}")
-            extra = [a for a in actions if a not in live]
-            raise ValueError(f"step() got actions for agents that are not live: {extra} (live: {live})")
+            # actions for agents that have left are ignored (torchrl sends one for
+            # every agent of a group); a name that is no agent at all is an error
+            unknown = [a for a in actions if a not in self._action_spaces]
+            if unknown:
+                raise ValueError(f"step() got actions for unknown agent(s) {unknown}; agents are {self.possible_agents}")
         live = list(live)
         world, state, alive = self.world, self.vehicles, self._alive
         acc = {a: self._action_value(a, actions[a]) for a in live}
@@ -298,14 +357,7 @@ class IntersectionEnv(ParallelEnv):
         self.time_s = time_s = round(self.time_s + self._dt, 9)
         # pose and heading cosine/sine of each vehicle, computed once for kin, info and obs
         frames = {a: world.paths[a].pose_cs(state[a].s) for a in AGENTS}
-        kin = {}
-        for a in AGENTS:
-            if alive[a]:
-                st, f = state[a], frames[a]
-                kin[a] = Kin(f[0], f[1], st.v * f[3], st.v * f[4], st.v, st.a, prev.get(a, st.a),
-                             world.s_clear[a] - st.s)
-            else:
-                kin[a] = _ABSENT
+        kin = {a: self._kin(a, frames[a], prev.get(a, state[a].a)) if alive[a] else _ABSENT for a in AGENTS}
         rewards, terms, truncs, infos = {}, {}, {}, {}
         timeout = time_s >= self.scenario.duration_s - 1e-9
         bonus = self._collision_reward if collided else 0.0
@@ -318,8 +370,7 @@ class IntersectionEnv(ParallelEnv):
             rewards[a] = float(parts.U + bonus)
             terms[a] = term = bool(collided or cleared)
             truncs[a] = bool(timeout and not term)
-            infos[a] = dict(zip(parts._fields, parts), speed=state[a].v, accel=acc[a], x=kin[a].x, y=kin[a].y,
-                            time_s=time_s, collision=collided, cleared=cleared)
+            infos[a] = self._info(a, parts, kin[a], acc[a], collided, cleared)
         # observe before removing anyone: a vehicle that ends its episode in this
         # step is still on the map in the pose this step put it in
         obs = {a: self._obs(a, frames, alive[_OTHER[a]]) for a in live}

@@ -139,12 +139,16 @@ def test_agent_that_clears_is_removed_while_the_other_drives_on(paper_env):
         _, _, terms, _, infos = env.step({a: 9 if a == "ego" else 0 for a in env.agents})
     assert infos["ego"]["cleared"] and terms["ego"] and not terms["target"]
     assert env.agents == ["target"]
-    # the ego is gone: its action is refused, the target steps alone
-    with pytest.raises(ValueError, match="not live"):
-        env.step({"ego": 6, "target": 6})
+    # the ego is gone: the target steps alone, and an action for the ego
+    # (torchrl sends one for every agent of a group) is ignored
     with pytest.raises(ValueError, match=r"missing \['target'\]"):
         env.step({})
-    obs, rewards, terms, truncs, infos = env.step({"target": 9})
+    with pytest.raises(ValueError, match=r"missing \['target'\]"):
+        env.step({"ego": 6})
+    before = env.vehicles["target"]
+    obs, rewards, terms, truncs, infos = env.step({"ego": 0, "target": 9})
+    assert env.vehicles["target"].v == pytest.approx(before.v + 0.3)
+    assert env.vehicles["ego"].s > 0
     assert list(obs) == list(rewards) == list(infos) == ["target"]
     assert obs["target"][O.OTHER_PRESENT] == 0.0
     assert obs["target"][O.DISTANCE] == O.FAR
@@ -197,8 +201,11 @@ def test_reset_infos_and_scenario_choice(paper_env):
     env = paper_env
     obs, infos = env.reset(seed=1, options={"scenario": "case_d_50"})
     assert env.scenario.name == "case_d_50"
-    assert infos == {"ego": {"scenario": "case_d_50", "time_s": 0.0},
-                     "target": {"scenario": "case_d_50", "time_s": 0.0}}
+    index = [sc.name for sc in env.scenarios].index("case_d_50")
+    for a in ("ego", "target"):
+        assert infos[a]["scenario_index"] == index and infos[a]["time_s"] == 0.0
+        assert not infos[a]["collision"] and not infos[a]["cleared"]
+    assert infos["target"]["speed"] == pytest.approx(18.0)
     assert obs["target"][O.OWN_SPEED] == pytest.approx(18.0)
     assert obs["ego"][O.OWN_TO_CONFLICT] == pytest.approx(48.0)
     with pytest.raises(ValueError, match="is not one of this env's scenarios"):
@@ -296,7 +303,7 @@ def test_step_needs_every_live_agent(paper_env):
     paper_env.reset(seed=0)
     with pytest.raises(ValueError, match=r"missing \['target'\]"):
         paper_env.step({"ego": 6})
-    with pytest.raises(ValueError, match="not live"):
+    with pytest.raises(ValueError, match=r"unknown agent\(s\) \['pedestrian'\]"):
         paper_env.step({"ego": 6, "target": 6, "pedestrian": 1})
 
 

@@ -117,9 +117,9 @@ def test_different_seeds_pick_different_scenarios():
     assert picks == again
     # without a seed, successive resets draw from the generator seeded last
     env.reset(seed=0)
-    unseeded = [env.reset()[1]["ego"]["scenario"] for _ in range(10)]
+    unseeded = [env.reset()[1]["ego"]["scenario_index"] for _ in range(10)]
     env.reset(seed=0)
-    assert unseeded == [env.reset()[1]["ego"]["scenario"] for _ in range(10)]
+    assert unseeded == [env.reset()[1]["ego"]["scenario_index"] for _ in range(10)]
 
 
 def test_default_env_plays_the_paper_cases():
