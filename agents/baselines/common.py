@@ -1,0 +1,531 @@
+"""What the four torchrl baselines share: config, the ego's single-agent env, the
+conventional driving reward, networks, checkpoints and the greedy policy.
+
+The paper's comparative table (§IV, SPEC §7) quotes DQN, PG, A3C and PPO; these
+modules reproduce them with torchrl's own parts. Only the ego learns: the target
+is driven by its scenario's scripted behaviour (:func:`agents.scripted.make_target_policy`),
+on the same randomized training suite as ASEQ (:class:`aseq_marl.training.SuiteConfig`).
+
+* :class:`EgoEnv` — the single-agent view of :class:`envs.intersection.IntersectionEnv`
+  (ego observation -> ego action, the target played inside), a ``gymnasium.Env``;
+* :func:`make_env` — the torchrl env the collectors step (``GymWrapper(EgoEnv)``).
+  It is the seam for the batched torch-native env (a face of the batched world
+  kernel, ``envs/batched.py``): a ``backend`` argument will select it;
+* :class:`DrivingRewardConfig` / :func:`driving_reward` — the conventional reward;
+* :func:`save_run` / :func:`load_policy` — checkpoints (``state_dict`` written
+  atomically, loaded with ``weights_only=True``) and the greedy :class:`GreedyPolicy`.
+
+torch and torchrl are imported inside the functions that need them, so importing
+this module (for example to recognise a run directory) stays cheap.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from agents.scripted import make_target_policy
+from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
+from aseq_marl.training import SuiteConfig  # the ASEQ training suite; moves to agents with the ASEQ code
+from envs.intersection import IntersectionEnv
+
+ALGOS = ("dqn", "pg", "a3c", "ppo")
+MARKER = "baseline.json"
+"""The file that marks a baseline run directory (resolved config, algorithm, schema)."""
+WEIGHTS = "policy.pt"
+"""The greedy network's ``state_dict`` (observation -> one score per action)."""
+SCHEMA = 1
+
+
+class BaselineCheckpointError(ValueError):
+    """A baseline run directory or checkpoint is missing, malformed or does not fit the env."""
+
+
+# -- config ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DrivingRewardConfig(Config):
+    """The conventional driving reward (highway-env style named parts), per env step of dt.
+
+    ``r = progress + comfort + collision + timeout + cleared`` with
+
+    * ``progress = progress_per_m * ds`` (ds: metres the ego advanced along its path),
+    * ``comfort = -comfort_per_mps2 * |a_t - a_{t-1}|`` (change of acceleration, a jerk proxy),
+    * ``collision = collision`` on the step of a collision (terminal),
+    * ``timeout = timeout`` when the scenario's duration runs out,
+    * ``cleared = cleared`` when the ego's rear leaves the intersection box.
+
+    The parts are reported in ``info`` as ``r_progress``, ``r_comfort``,
+    ``r_collision``, ``r_timeout``, ``r_cleared``.
+    """
+
+    progress_per_m: float = param(0.05, "1/m", "reward per metre of progress along the ego's path", low=0.0)
+    comfort_per_mps2: float = param(0.02, "1/(m/s^2)", "penalty per m/s^2 of change of acceleration in one step", low=0.0)
+    collision: float = param(-10.0, "-", "reward on a collision (terminal)", high=0.0)
+    timeout: float = param(-3.0, "-", "reward when the episode times out", high=0.0)
+    cleared: float = param(1.0, "-", "reward when the ego clears the intersection", low=0.0)
+
+
+@dataclass(frozen=True)
+class BaselineConfig(Config):
+    """What every baseline's run shares (env, reward, networks, budget, seed)."""
+
+    frames: int = param(100_000, "frames", "training budget: ego env steps collected", low=1)
+    seed: int = param(0, "-", "seeds torch, the env's scenario draws and the collectors", low=0)
+    reward: str = param("driving", "-", "training reward: conventional driving reward, or the ASEQ reward (eq19, shaped)",
+                        choices=("driving", "aseq"))
+    driving: DrivingRewardConfig = param(DrivingRewardConfig(), "-", "the conventional reward's weights")
+    env: EnvConfig = param(EnvConfig(), "-", "the world and payoffs")
+    suite: SuiteConfig = param(SuiteConfig(), "-", "training scenarios (ASEQ's suite)")
+    hidden_units: int = param(64, "units", "width of each hidden layer", low=1)
+    hidden_layers: int = param(2, "layers", "number of hidden layers", low=1)
+    gamma: float = param(0.99, "-", "discount per env step", low=0.0, high=1.0)
+    lr: float = param(3e-4, "-", "Adam learning rate", low=0.0, low_open=True)
+    frames_per_batch: int = param(1000, "frames", "frames per collector batch", low=1)
+    torch_threads: int = param(1, "threads", "torch intra-op threads (1: fastest for small MLPs on few cores)", low=1)
+    log_every_s: float = param(5.0, "s", "seconds between CSV log rows", low=0.0)
+
+
+def resolve_config(cls: type, data: dict | None = None, **base_changes) -> Config:
+    """``cls`` (an algorithm's config, whose ``base`` is a :class:`BaselineConfig`) from a
+    mapping, with ``base_changes`` (e.g. ``frames``, ``seed``) applied to its base."""
+    cfg = cls.from_dict(data or {})
+    if base_changes:
+        cfg = cfg.replace(base=cfg.base.replace(**{k: v for k, v in base_changes.items() if v is not None}))
+    return cfg
+
+
+# -- the driving reward ------------------------------------------------------------
+
+
+def driving_reward(cfg: DrivingRewardConfig, ds_m: float, da_mps2: float, collided: bool, timed_out: bool,
+                   cleared: bool) -> dict[str, float]:
+    """The named parts of :class:`DrivingRewardConfig` and their sum ``reward``."""
+    parts = {"r_progress": cfg.progress_per_m * ds_m,
+             "r_comfort": -cfg.comfort_per_mps2 * abs(da_mps2),
+             "r_collision": cfg.collision if collided else 0.0,
+             "r_timeout": cfg.timeout if timed_out else 0.0,
+             "r_cleared": cfg.cleared if cleared else 0.0}
+    parts["reward"] = sum(parts.values())
+    return parts
+
+
+class _ASEQStepReward:
+    """The ASEQ reward as the ASEQ learner computes it (:meth:`aseq_marl.training.Learner.episode`):
+    eq19 from the pre-step states and the joint action, with the first-order ToM belief
+    (eq18), shaped as in SPEC §5 (:meth:`ASEQReward.shaped`)."""
+
+    def __init__(self, env: IntersectionEnv):
+        from aseq_marl.method import tom
+        from aseq_marl.method.reward import ASEQReward, ASEQRewardConfig
+        from aseq_marl.method.tom import ToMConfig
+        from aseq_marl.model.payoffs import make_payoff
+        tcfg = ToMConfig().replace(order=1)
+        self.belief = tom.make_belief(tom.default_model(cfg=tcfg), tcfg)
+        self.reward = ASEQReward(env.world, make_payoff("standard", env.config, "ego"), env.payoffs["target"],
+                                 ASEQRewardConfig(), tcfg.epsilon)
+        self.env = env
+        self.p = 0.0
+
+    def reset(self, obs_ego) -> None:
+        self.belief.reset()
+        self.p = self.belief.update(obs_ego)
+
+    def step(self, pre_e, pre_t, a: int, a_target: int | None, obs_ego, collided, cleared, timed_out) -> float:
+        from aseq_marl.method.tom import tom_reward
+        w = self.reward.cfg
+        if a_target is not None:
+            R = self.reward.step(pre_e, pre_t, (a, a_target), self.p).R
+            self.p = self.belief.update(obs_ego)
+        else:  # no opponent left: no conflict, the game term is at its maximum
+            R = w.w1 * tom_reward(float(self.env.accelerations("ego")[a]), 0.0, self.reward.epsilon) + w.w2
+        return float(self.reward.shaped(R, collided, cleared, timed_out))
+
+
+# -- the single-agent env ------------------------------------------------------------
+
+
+class EgoEnv(gymnasium.Env):
+    """The ego's single-agent view of the intersection: ego observation in, ego action out.
+
+    The target is played inside by its scenario's scripted behaviour. Observation and
+    action spaces are the ego's of :class:`envs.intersection.IntersectionEnv` (Box(20),
+    Discrete(10)). The episode ends when the ego's does (collision, cleared, time-out);
+    the reward is :func:`driving_reward` (or the shaped ASEQ reward with ``reward="aseq"``),
+    its parts in ``info``.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, scenarios=None, config: EnvConfig | None = None, reward: str = "driving",
+                 driving: DrivingRewardConfig | None = None):
+        self.inner = IntersectionEnv(scenarios=scenarios, config=config)
+        self.observation_space = self.inner.observation_space("ego")
+        self.action_space = self.inner.action_space("ego")
+        if reward not in ("driving", "aseq"):
+            raise ValueError(f"reward must be 'driving' or 'aseq', got {reward!r}")
+        self.reward_kind = reward
+        self.driving = driving or DrivingRewardConfig()
+        self._aseq = _ASEQStepReward(self.inner) if reward == "aseq" else None
+        self._targets: dict[str, Any] = {}
+        self._obs: dict = {}
+
+    def _target_policy(self, sc):
+        if sc.name not in self._targets:
+            self._targets[sc.name] = make_target_policy(sc.target.behavior, self.inner.accelerations("target"),
+                                                        **sc.target.params)
+        pol = self._targets[sc.name]
+        pol.reset(sc.seed)
+        return pol
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._obs, _ = self.inner.reset(seed=seed, options=options)
+        self._tpol = self._target_policy(self.inner.scenario)
+        if self._aseq is not None:
+            self._aseq.reset(self._obs["ego"])
+        return self._obs["ego"], {}
+
+    def step(self, action):
+        env = self.inner
+        a = int(action)
+        acts = {"ego": a}
+        a_t = None
+        if "target" in env.agents:
+            acts["target"] = a_t = int(self._tpol.act(self._obs["target"]))
+        pre_e, pre_t = env.vehicles["ego"], env.vehicles["target"]
+        obs, _, terms, truncs, infos = env.step(acts)
+        self._obs = obs
+        info = infos["ego"]
+        collided, cleared, timed_out = bool(env.collided), bool(info["cleared"]), bool(truncs["ego"])
+        post = env.vehicles["ego"]
+        parts = driving_reward(self.driving, post.s - pre_e.s, post.a - pre_e.a, collided, timed_out, cleared)
+        if self._aseq is not None:
+            parts["reward"] = self._aseq.step(pre_e, pre_t, a, a_t, obs["ego"], collided, cleared, timed_out)
+        return obs["ego"], float(parts["reward"]), bool(terms["ego"]), timed_out, parts
+
+
+def make_env(cfg: BaselineConfig, scenarios=None, *, backend: str = "gym"):
+    """The torchrl env the collectors step: ``GymWrapper(EgoEnv)`` with categorical actions.
+
+    ``scenarios`` defaults to ``cfg.suite``. ``backend`` is the seam for the batched
+    torch-native env built on ``envs/batched.py`` (not written yet: only ``"gym"``).
+    """
+    if backend != "gym":
+        raise ValueError(f"make_env: backend {backend!r} is not available (only 'gym'; the batched env comes later)")
+    from torchrl.envs import GymWrapper
+    ego = EgoEnv(scenarios if scenarios is not None else cfg.suite.scenarios(), cfg.env, cfg.reward, cfg.driving)
+    return GymWrapper(ego, categorical_action_encoding=True, device="cpu")
+
+
+# -- networks --------------------------------------------------------------------
+
+
+def obs_scale(space: spaces.Box) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and half-width of the observation box: the fixed input normalisation."""
+    low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+    return ((low + high) / 2).astype(np.float32), np.maximum((high - low) / 2, 1e-6).astype(np.float32)
+
+
+def make_net(cfg: BaselineConfig, space: spaces.Box, n_out: int):
+    """An MLP ``observation -> n_out`` scores whose first layer maps the observation box
+    onto [-1, 1] (fixed buffers, saved in the ``state_dict``)."""
+    import torch
+    from torch import nn
+    from torchrl.modules import MLP
+
+    class Scaled(nn.Module):
+        def __init__(self):
+            super().__init__()
+            c, s = obs_scale(space)
+            self.register_buffer("centre", torch.as_tensor(c))
+            self.register_buffer("half_width", torch.as_tensor(s))
+            self.mlp = MLP(in_features=space.shape[0], out_features=n_out, num_cells=[cfg.hidden_units] * cfg.hidden_layers,
+                           activation_class=nn.Tanh)
+
+        def forward(self, obs):
+            return self.mlp((obs - self.centre) / self.half_width)
+
+    return Scaled()
+
+
+def setup_torch(cfg: BaselineConfig) -> None:
+    import torch
+    torch.set_num_threads(cfg.torch_threads)
+    torch.manual_seed(cfg.seed)
+
+
+# -- checkpoints and the greedy policy ------------------------------------------------------
+
+
+def _atomic_write(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_run(out_dir: str | Path, algo: str, cfg: Config, net, extra: dict | None = None,
+             state: dict | None = None) -> Path:
+    """Write ``policy.pt`` (the greedy network's ``state_dict``), ``state.pt`` (optional
+    other ``state_dict``\\ s, e.g. the critic) and ``baseline.json`` (algorithm, resolved
+    config, action set, schema), each atomically."""
+    import torch
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out / WEIGHTS, lambda p: torch.save(net.state_dict(), p))
+    if state:
+        _atomic_write(out / "state.pt", lambda p: torch.save(state, p))
+    meta = {"schema": SCHEMA, "algo": algo, "config": cfg.to_dict(),
+            "accelerations": list(cfg.base.env.world.ego.actions.accelerations), **(extra or {})}
+    _atomic_write(out / MARKER, lambda p: Path(p).write_text(json.dumps(meta, indent=2)))
+    return out
+
+
+def is_run_dir(path: str | Path) -> bool:
+    """Whether ``path`` is a baseline run directory (it holds ``baseline.json``)."""
+    return (Path(path) / MARKER).is_file()
+
+
+def read_meta(run_dir: str | Path) -> dict:
+    p = Path(run_dir) / MARKER
+    try:
+        meta = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise BaselineCheckpointError(f"{str(run_dir)!r} is not a baseline run directory (no {MARKER})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BaselineCheckpointError(f"{str(p)!r} is not valid JSON: {exc}") from None
+    if not isinstance(meta, dict) or meta.get("schema") != SCHEMA or meta.get("algo") not in ALGOS:
+        raise BaselineCheckpointError(f"{str(p)!r} has an unknown schema or algorithm "
+                                      f"(schema {meta.get('schema') if isinstance(meta, dict) else None!r}; expected {SCHEMA}, algo in {ALGOS})")
+    return meta
+
+
+def algo_module(algo: str):
+    """The module of one algorithm (imported lazily: it imports torchrl)."""
+    import importlib
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALGOS)}")
+    return importlib.import_module(f"agents.baselines.{algo}")
+
+
+def load_net(run_dir: str | Path):
+    """The greedy network of a run directory and its resolved config."""
+    import torch
+    meta = read_meta(run_dir)
+    mod = algo_module(meta["algo"])
+    try:
+        cfg = mod.Config.from_dict(meta["config"])
+    except (ConfigError, KeyError, TypeError) as exc:
+        raise BaselineCheckpointError(f"{str(run_dir)!r}: the config in {MARKER} is invalid: {exc}") from None
+    space = IntersectionEnv(config=cfg.base.env).observation_space("ego")
+    net = make_net(cfg.base, space, len(cfg.base.env.world.ego.actions.accelerations))
+    path = Path(run_dir) / WEIGHTS
+    try:
+        sd = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise BaselineCheckpointError(f"{str(run_dir)!r} has no {WEIGHTS}") from None
+    except Exception as exc:  # torch raises several types for a corrupt or pickled file
+        raise BaselineCheckpointError(f"{str(path)!r} is not a weights-only state_dict: {type(exc).__name__}: {exc}") from None
+    if not isinstance(sd, dict):
+        raise BaselineCheckpointError(f"{str(path)!r} holds a {type(sd).__name__}, not a state_dict")
+    try:
+        net.load_state_dict(sd)
+    except RuntimeError as exc:
+        raise BaselineCheckpointError(f"{str(path)!r} does not fit the {meta['algo']} network of its config: "
+                                      f"{str(exc).splitlines()[0]}") from None
+    net.eval()
+    return net, cfg, meta
+
+
+class GreedyPolicy:
+    """Greedy play of a baseline's network: ``act(obs) -> argmax`` of its scores
+    (Q-values for DQN, action logits for PG/A3C/PPO). Stateless: ``reset`` does nothing."""
+
+    def __init__(self, net, algo: str = ""):
+        self.net, self.algo = net, algo
+        self.diagnostics: dict = {}
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def act(self, obs) -> int:
+        import torch
+        with torch.no_grad():
+            scores = self.net(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        return int(torch.argmax(scores).item())
+
+
+def load_policy(run_dir: str | Path, env: IntersectionEnv) -> GreedyPolicy:
+    """A baseline run directory -> greedy ego policy for ``env`` (``aseq eval --policy DIR``)."""
+    net, cfg, meta = load_net(run_dir)
+    if tuple(meta.get("accelerations", ())) != tuple(env.accelerations("ego")):
+        raise BaselineCheckpointError(f"{str(run_dir)!r} was trained with actions {meta.get('accelerations')}, "
+                                      f"the env has {list(env.accelerations('ego'))}")
+    return GreedyPolicy(net, meta["algo"])
+
+
+# -- evaluation and training plumbing --------------------------------------------------------
+
+
+def greedy_return(policy, scenarios, cfg: BaselineConfig, seed: int = 0) -> dict:
+    """Mean return (the training reward) and outcome rates of ``policy`` on ``scenarios``,
+    each played once on :class:`EgoEnv`."""
+    env = EgoEnv(scenarios, cfg.env, cfg.reward, cfg.driving)
+    rets, coll, clear = [], 0, 0
+    for sc in env.inner.scenarios:
+        obs, _ = env.reset(seed=seed, options={"scenario": sc.name})
+        policy.reset(seed)
+        ret, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, info = env.step(policy.act(obs))
+            ret += r
+            done = term or trunc
+        rets.append(ret)
+        coll += bool(env.inner.collided)
+        clear += bool(info["r_cleared"] != 0.0) if cfg.driving.cleared else bool(term and not env.inner.collided)
+    return {"return": float(np.mean(rets)), "collision_rate": coll / len(rets), "cleared_rate": clear / len(rets)}
+
+
+class RunLog:
+    """Training log rows through torchrl's :class:`~torchrl.record.loggers.CSVLogger`
+    (``<out>/log/<algo>/scalars/*.csv``), plus a tqdm bar over frames."""
+
+    def __init__(self, algo: str, out_dir: str | Path | None, total_frames: int, progress: bool, every_s: float):
+        self.logger = None
+        if out_dir is not None:
+            from torchrl.record.loggers import CSVLogger
+            self.logger = CSVLogger(exp_name=algo, log_dir=str(Path(out_dir) / "log"))
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
+            self.bar = tqdm(total=total_frames, desc=f"train {algo}", unit="frame", mininterval=0.5)
+        self.every_s, self._last = every_s, -math.inf
+        self.t0 = time.perf_counter()
+        self.frames = 0
+        self.episode_returns: list[float] = []
+
+    def update(self, frames: int, scalars: dict[str, float], force: bool = False) -> None:
+        if self.bar is not None:
+            self.bar.update(frames - self.frames)
+            if scalars:
+                self.bar.set_postfix({k: f"{v:.3g}" for k, v in scalars.items()}, refresh=False)
+        self.frames = frames
+        now = time.perf_counter()
+        if self.logger is not None and (force or now - self._last >= self.every_s):
+            for k, v in scalars.items():
+                self.logger.log_scalar(k, float(v), step=frames)
+            self._last = now
+
+    def close(self) -> float:
+        if self.bar is not None:
+            self.bar.close()
+        return time.perf_counter() - self.t0
+
+
+def episode_returns(batch) -> list[float]:
+    """Returns of the episodes that end inside a collected batch (from torchrl's
+    ``RewardSum`` key ``episode_reward`` at the done steps)."""
+    done = batch["next", "done"].reshape(-1)
+    if not done.any():
+        return []
+    return batch["next", "episode_reward"].reshape(-1)[done].tolist()
+
+
+def benchmark(seconds: float = 3.0, seed: int = 0) -> dict:
+    """Frames/s of collection on one core: the raw PettingZoo env (both agents scripted
+    -> random actions), ``PettingZooWrapper`` around it, :class:`EgoEnv` (target played
+    inside) and ``GymWrapper(EgoEnv)`` (what the baselines' collectors step), and
+    training frames/s of each algorithm on a short budget."""
+    import torch
+    torch.set_num_threads(1)
+    cfg = BaselineConfig(seed=seed)
+    scen = cfg.suite.scenarios()
+    out = {}
+    rng = np.random.default_rng(seed)
+
+    def rate(step_fn):
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            n += step_fn()
+        return n / (time.perf_counter() - t0)
+
+    raw = IntersectionEnv(scenarios=scen)
+    raw.reset(seed=seed)
+
+    def raw_steps():
+        if not raw.agents:
+            raw.reset()
+        raw.step({a: int(rng.integers(10)) for a in raw.agents})
+        return 1
+    out["raw_pettingzoo_fps"] = rate(raw_steps)
+    from torchrl.envs import PettingZooWrapper
+    pz = PettingZooWrapper(env=IntersectionEnv(scenarios=scen), use_mask=True, done_on_any=False)
+    pz.set_seed(seed)
+    out["torchrl_pettingzoo_wrapper_fps"] = rate(lambda: pz.rollout(200, break_when_any_done=False).numel())
+    ego = EgoEnv(scen, cfg.env)
+    ego.reset(seed=seed)
+    state = {"done": False}
+
+    def ego_steps():
+        if state["done"]:
+            ego.reset()
+        _, _, term, trunc, _ = ego.step(int(rng.integers(10)))
+        state["done"] = term or trunc
+        return 1
+    out["ego_env_fps"] = rate(ego_steps)
+    wrapped = make_env(cfg, scen)
+    wrapped.set_seed(seed)
+    out["torchrl_gym_wrapper_ego_fps"] = rate(lambda: wrapped.rollout(200, break_when_any_done=False).numel())
+    for algo in ALGOS:
+        mod = algo_module(algo)
+        c = mod.Config().replace(base=mod.Config().base.replace(frames=4000, frames_per_batch=1000, seed=seed))
+        if algo == "a3c":
+            c = c.replace(workers=1)
+        t0 = time.perf_counter()
+        mod.train(c, out_dir=None, progress=False)
+        out[f"train_{algo}_fps"] = c.base.frames / (time.perf_counter() - t0)
+    return {k: round(v, 1) for k, v in out.items()}
+
+
+def finish(algo: str, cfg: Config, net, log: RunLog, out_dir, frames: int, state: dict | None = None) -> dict:
+    """Close the log; write the run (:func:`save_run`, ``train_summary.json``) when
+    ``out_dir`` is given; return the summary (frames, seconds, frames/s, recent returns)."""
+    seconds = log.close()
+    rets = log.episode_returns
+    summary = {"algo": algo, "frames": int(frames), "seconds": round(seconds, 3),
+               "frames_per_s": round(frames / seconds, 1) if seconds > 0 else None,
+               "episodes": len(rets),
+               "return_first_100": float(np.mean(rets[:100])) if rets else None,
+               "return_last_100": float(np.mean(rets[-100:])) if rets else None}
+    if log.logger is not None:
+        log.update(frames, {"episode_return": summary["return_last_100"] or 0.0}, force=True)
+    if out_dir is not None:
+        save_run(out_dir, algo, cfg, net, extra={"summary": summary}, state=state)
+        _atomic_write(Path(out_dir) / "train_summary.json",
+                      lambda p: Path(p).write_text(json.dumps(dict(summary, returns=rets), indent=1)))
+    return summary
+
+
+def ego_space(cfg: BaselineConfig) -> spaces.Box:
+    """The ego's observation box for ``cfg.env`` (the networks' input normalisation)."""
+    return IntersectionEnv(config=cfg.env).observation_space("ego")
+
+
+def n_actions(cfg: BaselineConfig) -> int:
+    return len(cfg.env.world.ego.actions.accelerations)
