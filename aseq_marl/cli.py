@@ -6,6 +6,7 @@ simulate   scripted episodes, per-scenario metrics as JSON
 train      train an ASEQ ego (progress bar; checkpoint, config, learning curve)
 eval       evaluate a policy (run dir, checkpoint, or built-in name) on scenarios
 reproduce  the paper's experiments (cases A–D over seeds) -> logs/<run>/report.md
+baselines  torchrl baselines: ``baselines train --algo {dqn,pg,a3c,ppo}``, ``baselines bench``
 scenarios  generate a seeded randomized scenario suite as TOML
 tom fit    fit the theory-of-mind Bayesian network from simulated history
 replay     open / serve / summarize a rerun recording
@@ -76,6 +77,17 @@ def _cmd_eval(args) -> int:
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
                               seed=args.seed, oracle_ratio=not args.no_oracle)
     print(json.dumps(summary["summary"], indent=2))
+    return 0
+
+
+def _cmd_baselines(args) -> int:
+    from agents.baselines import common
+    if args.baselines_command == "bench":
+        print(json.dumps(common.benchmark(seconds=args.seconds), indent=2))
+        return 0
+    cfg = json.loads(Path(args.config).read_text()) if args.config else None
+    summary = common.run(args.algo, args.out, frames=args.frames, seed=args.seed, config=cfg, progress=not args.quiet)
+    print(json.dumps(dict(summary, out=str(args.out)), indent=2))
     return 0
 
 
@@ -177,6 +189,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle crossing-time ratio")
     p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("baselines", help="torchrl baselines (DQN, PG, A3C, PPO): train, bench")
+    bsub = p.add_subparsers(dest="baselines_command", required=True)
+    b = bsub.add_parser("train", help="train one baseline ego; the run dir works with 'aseq eval --policy DIR'")
+    b.add_argument("--algo", required=True, choices=["dqn", "pg", "a3c", "ppo"])
+    b.add_argument("--frames", type=int, help="training budget in env frames (default: the algorithm's)")
+    b.add_argument("--seed", type=int, help="training seed (default: 0)")
+    b.add_argument("--config", help="JSON file with the algorithm's config fields (unknown fields are errors)")
+    b.add_argument("--out", required=True, help="run directory to write")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b = bsub.add_parser("bench", help="collection and training frames/s on one core, as JSON")
+    b.add_argument("--seconds", type=float, default=3.0, help="seconds per collection measurement")
+    p.set_defaults(func=_cmd_baselines)
 
     p = sub.add_parser("reproduce", help="the paper's experiments -> logs/<run>/report.md")
     p.add_argument("--out", default="logs", help="parent directory of the run (default: %(default)s)")

@@ -36,6 +36,9 @@ def make_policy(spec: str, env: IntersectionEnv):
         return make_ego_policy(spec, env.accelerations("ego"))
     p = Path(spec)
     if p.exists():
+        if (p / "baseline.json").is_file():  # a torchrl baseline's run (agents.baselines)
+            from agents.baselines.common import load_policy as load_baseline
+            return load_baseline(p, env)
         from aseq_marl.training import load_policy
         return load_policy(p, env)
     raise ValueError(f"unknown policy {spec!r}: not a run directory or checkpoint, and not one of "

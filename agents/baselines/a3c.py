@@ -75,7 +75,8 @@ def _worker(rank: int, cfg: A3CConfig, shared_actor, shared_critic, optim, count
     cnet = critic.module
     advantage = GAE(gamma=b.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False)
     loss = A2CLoss(actor, critic, entropy_coeff=cfg.entropy_coeff, critic_coeff=cfg.critic_coeff)
-    collector = Collector(env, actor, frames_per_batch=cfg.rollout_frames, total_frames=-1)
+    collector = Collector(env, actor, frames_per_batch=cfg.rollout_frames, total_frames=-1,
+                          auto_register_policy_transforms=False)
     pairs = list(zip(list(net.parameters()) + list(cnet.parameters()),
                      list(shared_actor.parameters()) + list(shared_critic.parameters())))
     try:

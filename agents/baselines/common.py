@@ -529,3 +529,13 @@ def ego_space(cfg: BaselineConfig) -> spaces.Box:
 
 def n_actions(cfg: BaselineConfig) -> int:
     return len(cfg.env.world.ego.actions.accelerations)
+
+
+def run(algo: str, out_dir=None, *, frames: int | None = None, seed: int | None = None, config: dict | None = None,
+        progress: bool = True, scenarios=None) -> dict:
+    """Train one baseline (``aseq baselines train``): its module's config from ``config``
+    (a mapping of its fields; unknown fields are errors), with ``frames`` and ``seed``
+    overriding the base's; the run is written to ``out_dir``."""
+    mod = algo_module(algo)
+    cfg = resolve_config(mod.Config, config, frames=frames, seed=seed)
+    return mod.train(cfg, out_dir=out_dir, progress=progress, scenarios=scenarios)

@@ -63,7 +63,7 @@ def train(cfg: DQNConfig = DQNConfig(), out_dir=None, progress: bool = True, sce
     optim = torch.optim.Adam(loss.parameters(), lr=b.lr)
     fpb = min(b.frames_per_batch, b.frames)
     collector = Collector(env, policy, frames_per_batch=fpb, total_frames=b.frames,
-                          init_random_frames=min(cfg.init_random_frames, b.frames))
+                          init_random_frames=min(cfg.init_random_frames, b.frames), auto_register_policy_transforms=False)
     buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.buffer_frames), batch_size=cfg.batch_size)
     log = RunLog("dqn", out_dir, b.frames, progress, b.log_every_s)
     frames, last_loss = 0, float("nan")

@@ -79,7 +79,8 @@ def train(cfg: PGConfig = PGConfig(), out_dir=None, progress: bool = True, scena
     loss = ReinforceLoss(actor, _zero_critic())
     optim = torch.optim.Adam(net.parameters(), lr=b.lr)
     fpb = min(b.frames_per_batch, b.frames)
-    collector = Collector(env, actor, frames_per_batch=fpb, total_frames=b.frames, reset_at_each_iter=True)
+    collector = Collector(env, actor, frames_per_batch=fpb, total_frames=b.frames, reset_at_each_iter=True,
+                          auto_register_policy_transforms=False)
     log = RunLog("pg", out_dir, b.frames, progress, b.log_every_s)
     frames, last = 0, float("nan")
     for batch in collector:

@@ -69,7 +69,8 @@ def train(cfg: PPOConfig = PPOConfig(), out_dir=None, progress: bool = True, sce
                        critic_coeff=cfg.critic_coeff, normalize_advantage=True)
     optim = torch.optim.Adam(loss.parameters(), lr=b.lr)
     fpb = min(b.frames_per_batch, b.frames)
-    collector = Collector(env, actor, frames_per_batch=fpb, total_frames=b.frames)
+    collector = Collector(env, actor, frames_per_batch=fpb, total_frames=b.frames,
+                          auto_register_policy_transforms=False)
     buffer = ReplayBuffer(storage=LazyTensorStorage(fpb), sampler=SamplerWithoutReplacement(),
                           batch_size=min(cfg.minibatch, fpb))
     log = RunLog("ppo", out_dir, b.frames, progress, b.log_every_s)

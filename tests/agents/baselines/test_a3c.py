@@ -1,0 +1,24 @@
+"""A3C baseline: asynchronous workers on a shared model — smoke, shared optimiser, learning."""
+
+
+
+def test_smoke_two_workers(smoke):
+    s = smoke("a3c", {"base": {"frames": 300}, "workers": 2, "rollout_frames": 50})
+    assert s["frames"] < 300 + 2 * 50 + 1  # the shared counter stops both workers at the budget
+
+
+def test_shared_adam_state_is_in_shared_memory():
+    import torch
+
+    from agents.baselines.a3c import _shared_adam
+    p = torch.nn.Parameter(torch.ones(3))
+    p.share_memory_()
+    opt = _shared_adam([p], lr=0.1)
+    assert all(t.is_shared() for t in opt.state[p].values())
+    p.grad = torch.ones(3)
+    opt.step()
+    assert opt.state[p]["step"].item() == 1 and torch.all(p < 1)
+
+
+def test_learns(learns):
+    learns("a3c", {"base": {"frames": 4000, "lr": 1e-3}, "workers": 2})
