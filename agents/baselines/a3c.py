@@ -143,7 +143,7 @@ def train(cfg: A3CConfig = A3CConfig(), out_dir=None, progress: bool = True, sce
             if item is None:
                 running -= 1
                 continue
-            log.episode_returns += item
+            log.add(item, counter.value)
             recent = log.episode_returns[-50:]
             log.update(min(counter.value, b.frames), {"episode_return": sum(recent) / len(recent) if recent else 0.0})
     finally:

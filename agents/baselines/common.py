@@ -419,6 +419,12 @@ class RunLog:
         self.t0 = time.perf_counter()
         self.frames = 0
         self.episode_returns: list[float] = []
+        self.episode_frames: list[int] = []
+        """the frame count when each episode's return was logged (end of its batch)"""
+
+    def add(self, returns: list[float], frames: int) -> None:
+        self.episode_returns += returns
+        self.episode_frames += [int(frames)] * len(returns)
 
     def update(self, frames: int, scalars: dict[str, float], force: bool = False) -> None:
         if self.bar is not None:
@@ -508,7 +514,9 @@ def finish(algo: str, cfg: Config, net, log: RunLog, out_dir, frames: int, state
     ``out_dir`` is given; return the summary (frames, seconds, frames/s, recent returns)."""
     seconds = log.close()
     rets = log.episode_returns
-    summary = {"algo": algo, "frames": int(frames), "seconds": round(seconds, 3),
+    plateau = plateau_frames(log.episode_frames, rets)
+    summary = {"algo": algo, "frames": int(frames), "seconds": round(seconds, 3), "plateau_frames": plateau,
+               "plateau_seconds": round(seconds * plateau / frames, 1) if plateau and frames else None,
                "frames_per_s": round(frames / seconds, 1) if seconds > 0 else None,
                "episodes": len(rets),
                "return_first_100": float(np.mean(rets[:100])) if rets else None,
@@ -518,8 +526,22 @@ def finish(algo: str, cfg: Config, net, log: RunLog, out_dir, frames: int, state
     if out_dir is not None:
         save_run(out_dir, algo, cfg, net, extra={"summary": summary}, state=state)
         _atomic_write(Path(out_dir) / "train_summary.json",
-                      lambda p: Path(p).write_text(json.dumps(dict(summary, returns=rets), indent=1)))
+                      lambda p: Path(p).write_text(json.dumps(dict(summary, returns=rets, return_frames=log.episode_frames))))
     return summary
+
+
+def plateau_frames(frames: list[int], returns: list[float], window: int = 200, fraction: float = 0.95) -> int | None:
+    """Frames at which the learning curve plateaus: where the moving average of episode
+    returns (``window`` episodes) first makes ``fraction`` of its total change (the rule of
+    :func:`aseq_marl.training.plateau_episode`, counted in frames). None if too short or flat."""
+    if len(returns) < 2 * window:
+        return None
+    ma = np.convolve(returns, np.ones(window) / window, mode="valid")
+    change = ma[-1] - ma[0]
+    if abs(change) < 1e-9:
+        return None
+    reached = np.nonzero((ma - ma[0]) / change >= fraction)[0]
+    return int(frames[reached[0] + window - 1]) if reached.size else None
 
 
 def ego_space(cfg: BaselineConfig) -> spaces.Box:

@@ -70,7 +70,7 @@ def train(cfg: DQNConfig = DQNConfig(), out_dir=None, progress: bool = True, sce
     for batch in collector:
         n = batch.numel()
         frames += n
-        log.episode_returns += episode_returns(batch)
+        log.add(episode_returns(batch), frames)
         buffer.extend(batch.reshape(-1))
         greedy.step(n)
         if frames >= cfg.init_random_frames and len(buffer) >= cfg.batch_size:

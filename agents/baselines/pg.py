@@ -85,7 +85,7 @@ def train(cfg: PGConfig = PGConfig(), out_dir=None, progress: bool = True, scena
     frames, last = 0, float("nan")
     for batch in collector:
         frames += batch.numel()
-        log.episode_returns += episode_returns(batch)
+        log.add(episode_returns(batch), frames)
         data = complete_episodes(batch)
         if data is not None:
             G = reward2go(data["next", "reward"], data["next", "done"], b.gamma, time_dim=-2)

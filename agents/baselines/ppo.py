@@ -77,7 +77,7 @@ def train(cfg: PPOConfig = PPOConfig(), out_dir=None, progress: bool = True, sce
     frames = 0
     for batch in collector:
         frames += batch.numel()
-        log.episode_returns += episode_returns(batch)
+        log.add(episode_returns(batch), frames)
         with torch.no_grad():
             advantage(batch)
         buffer.empty()
