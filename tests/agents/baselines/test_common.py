@@ -161,3 +161,13 @@ def test_plateau_frames():
     at = common.plateau_frames(frames, rets, window=100)
     assert 3000 < at <= 4000
     assert common.plateau_frames(frames[:10], rets[:10]) is None
+
+
+def test_importing_the_common_module_and_the_cli_stays_light():
+    """torch/torchrl are imported only by the functions that train or load (import costs ~5 s)."""
+    import subprocess
+    import sys
+    code = ("import sys, agents.baselines.common, aseq_marl.cli, aseq_marl.experiments; "
+            "print(sorted(m for m in ('torch', 'torchrl', 'tensordict') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
