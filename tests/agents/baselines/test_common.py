@@ -171,3 +171,22 @@ def test_importing_the_common_module_and_the_cli_stays_light():
             "print(sorted(m for m in ('torch', 'torchrl', 'tensordict') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.slow
+def test_aseq_reward_option():
+    """``reward="aseq"``: each step's reward is the shaped eq19 reward, R - 1 with R in (0, 1],
+    plus the collision penalty on the collision step (building the ToM model takes ~20 s)."""
+    from aseq_marl.method.reward import ASEQRewardConfig
+    from envs.scenarios import load_scenarios
+    env = EgoEnv(load_scenarios("paper"), reward="aseq")
+    env.reset(seed=0, options={"scenario": "case_a"})
+    rewards, done = [], False
+    while not done:
+        _, r, term, trunc, info = env.step(6)  # hold the speed into the malicious target
+        rewards.append(r)
+        done = term or trunc
+    assert env.inner.collided and info["r_collision"] < 0
+    pen = ASEQRewardConfig().collision_penalty
+    assert pen - 1.0 < rewards[-1] <= pen
+    assert all(-1.0 < r <= 0.0 for r in rewards[:-1])
