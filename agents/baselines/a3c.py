@@ -17,9 +17,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agents.baselines.common import (BaselineConfig, RunLog, ego_space, episode_returns, finish, make_env, make_net,
-                                     n_actions)
-from aseq_marl.model.config import Config as _Config, param
+from agents.baselines.common import BaselineConfig, RunLog, episode_returns, finish, make_env
+from aseq_marl.model.config import Config as _Config
+from aseq_marl.model.config import param
 
 
 @dataclass(frozen=True)

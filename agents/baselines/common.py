@@ -3,7 +3,7 @@ conventional driving reward, networks, checkpoints and the greedy policy.
 
 The paper's comparative table (§IV, SPEC §7) quotes DQN, PG, A3C and PPO; these
 modules reproduce them with torchrl's own parts. Only the ego learns: the target
-is driven by its scenario's scripted behaviour (:func:`agents.scripted.make_target_policy`),
+is driven by its scenario's scripted behaviour (:func:`agents.registry.make_target_policy`),
 on the same randomized training suite as ASEQ (:class:`aseq_marl.training.SuiteConfig`).
 
 * :class:`EgoEnv` — the single-agent view of :class:`envs.intersection.IntersectionEnv`
@@ -34,9 +34,9 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from agents.scripted import make_target_policy
+from agents.aseq_agent import SuiteConfig  # the ASEQ training suite
+from agents.registry import make_target_policy
 from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
-from aseq_marl.training import SuiteConfig  # the ASEQ training suite; moves to agents with the ASEQ code
 from envs.intersection import IntersectionEnv
 
 ALGOS = ("dqn", "pg", "a3c", "ppo")

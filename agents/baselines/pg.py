@@ -21,9 +21,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agents.baselines.common import (BaselineConfig, RunLog, ego_space, episode_returns, finish, make_env, make_net,
-                                     n_actions, setup_torch)
-from aseq_marl.model.config import Config as _Config, param
+from agents.baselines.common import (
+    BaselineConfig,
+    RunLog,
+    ego_space,
+    episode_returns,
+    finish,
+    make_env,
+    make_net,
+    n_actions,
+    setup_torch,
+)
+from aseq_marl.model.config import Config as _Config
+from aseq_marl.model.config import param
 
 
 @dataclass(frozen=True)

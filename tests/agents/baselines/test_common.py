@@ -9,9 +9,8 @@ import pytest
 import torch
 
 from agents.baselines import common
-from agents.baselines.common import (BaselineCheckpointError, BaselineConfig, DrivingRewardConfig, EgoEnv,
-                                     driving_reward)
-from agents.scripted import make_target_policy
+from agents.baselines.common import BaselineCheckpointError, BaselineConfig, DrivingRewardConfig, EgoEnv, driving_reward
+from agents.registry import make_target_policy
 from aseq_marl.model.config import ConfigError
 from envs.intersection import IntersectionEnv
 

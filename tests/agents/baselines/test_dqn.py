@@ -3,7 +3,6 @@
 import pytest
 
 
-
 @pytest.mark.parametrize("double", [False, True])
 def test_smoke(smoke, double):
     smoke("dqn", {"base": {"frames": 400, "frames_per_batch": 100}, "double_dqn": double,

@@ -3,7 +3,6 @@
 import pytest
 
 
-
 def test_smoke(smoke):
     smoke("pg", {"base": {"frames": 400, "frames_per_batch": 400}})
 
