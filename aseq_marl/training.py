@@ -40,13 +40,16 @@ VERSION = "0.1.0"
 class SuiteConfig(Config):
     """The seeded randomized training suite (see :func:`envs.scenarios.random_suite`)."""
 
-    n: int = param(400, "scenarios", "number of scenarios", low=1)
-    seed: int = param(1, "-", "suite seed (independent of the training seed)", low=0)
+    n: int = param(400, "scenarios", "number of scenarios", low=1, high=100_000)
+    seed: int = param(1, "-", "suite seed (independent of the training seed)", low=0, high=2**63 - 1)
     malicious_fraction: float = param(0.7, "-", "share of malicious targets; the rest are lawful", low=0.0, high=1.0)
-    target_speed_min_mps: float = param(10.0, "m/s", "lowest target speed", low=0.0)
-    target_speed_max_mps: float = param(18.0, "m/s", "highest target speed", low=0.0)
-    gap_min_s: float = param(-1.5, "s", "earliest target arrival relative to the ego's", high=0.0)
-    gap_max_s: float = param(1.5, "s", "latest target arrival relative to the ego's", low=0.0)
+    target_speed_min_mps: float = param(10.0, "m/s", "lowest target speed", low=0.0, high=100.0)
+    target_speed_max_mps: float = param(18.0, "m/s", "highest target speed", low=0.0, high=100.0)
+    gap_min_s: float = param(-1.5, "s", "earliest target arrival relative to the ego's", low=-60.0, high=0.0)
+    gap_max_s: float = param(1.5, "s", "latest target arrival relative to the ego's", low=0.0, high=60.0)
+
+    def check(self) -> None:
+        self._check_order("target_speed_min_mps", "target_speed_max_mps", "m/s")
 
     def scenarios(self):
         mix = {"malicious": self.malicious_fraction, "lawful": 1.0 - self.malicious_fraction}

@@ -93,6 +93,32 @@ class Scenario:
         return d
 
 
+MAX_NAME_LENGTH = 128
+"""Longest scenario name accepted (names become file names, e.g. ``<name>.rrd``)."""
+
+MAX_DURATION_S = 3600.0
+"""Longest scenario accepted (s): an hour of 0.1 s steps is 36,000 steps."""
+
+MAX_SCENARIOS = 1_000_000
+"""Most scenarios one file or suite may hold."""
+
+
+def check_name(name: Any, where: str = "field 'name'") -> str:
+    """A scenario name that is safe as a file name: a non-empty string of at most
+    :data:`MAX_NAME_LENGTH` characters, without ``/``, ``\\``, NUL or other control
+    characters, not ``.``/``..`` and not starting with ``.`` (no traversal, no hidden files)."""
+    if not isinstance(name, str) or not name.strip():
+        raise ScenarioError(f"{where} must be a non-empty string, got {name!r}")
+    if len(name) > MAX_NAME_LENGTH:
+        raise ScenarioError(f"{where} must be at most {MAX_NAME_LENGTH} characters, got {len(name)}")
+    bad = next((c for c in name if c in "/\\:" or ord(c) < 0x20 or 0x7F <= ord(c) < 0xA0), None)
+    if bad is not None:
+        raise ScenarioError(f"{where} must not contain path separators or control characters, got {name!r}")
+    if name.startswith(".") or name != name.strip():
+        raise ScenarioError(f"{where} must not start with '.' or with or end in spaces, got {name!r}")
+    return name
+
+
 _SCENARIO_FIELDS = {"name", "world", "duration_s", "ego", "target", "seed", "description"}
 _EGO_FIELDS = {"distance_to_conflict_m", "speed_mps", "accel_mps2"}
 _TARGET_FIELDS = _EGO_FIELDS | {"behavior", "params"}
@@ -131,9 +157,10 @@ def scenario_from_dict(raw: Any, index: int = 0) -> Scenario:
     label = f"scenario #{index + 1}"
     if not isinstance(raw, Mapping):
         raise ScenarioError(f"{label} must be a table, got {raw!r}")
-    name = raw.get("name")
-    if not isinstance(name, str) or not name.strip():
-        raise ScenarioError(f"{label}: field 'name' must be a non-empty string, got {name!r}")
+    try:
+        name = check_name(raw.get("name"))
+    except ScenarioError as exc:
+        raise ScenarioError(f"{label}: {exc}") from None
     label = f"scenario {name!r}"
     unknown = sorted(set(raw) - _SCENARIO_FIELDS)
     if unknown:
@@ -146,8 +173,8 @@ def scenario_from_dict(raw: Any, index: int = 0) -> Scenario:
             raise ScenarioError(f"{label}: field {req!r} is missing")
     try:
         duration = _number("field 'duration_s'", raw.get("duration_s", 12.0), unit=" s")
-        if duration <= 0:
-            raise ScenarioError(f"field 'duration_s' must be > 0 s, got {duration}")
+        if not 0 < duration <= MAX_DURATION_S:
+            raise ScenarioError(f"field 'duration_s' must be > 0 s and <= {MAX_DURATION_S:g} s, got {duration}")
         ego = EgoInit(**_vehicle("ego", raw["ego"], _EGO_FIELDS))
         traw = raw["target"]
         tgt = _vehicle("target", traw, _TARGET_FIELDS)
@@ -176,20 +203,30 @@ def scenario_from_dict(raw: Any, index: int = 0) -> Scenario:
 def parse_scenarios(data: Mapping[str, Any], source: str = "<data>") -> list[Scenario]:
     """Validate a parsed TOML document ``{"scenario": [...]}``."""
     try:
-        unknown = sorted(set(data) - {"scenario"})
+        if not isinstance(data, Mapping):
+            raise ScenarioError(f"expected a table of [[scenario]] tables, got {type(data).__name__}")
+        unknown = sorted(map(str, set(data) - {"scenario"}))
         if unknown:
             raise ScenarioError(f"top-level key {unknown[0]!r} is not known (expected [[scenario]] tables)")
         raw = data.get("scenario")
         if not isinstance(raw, list) or not raw:
             raise ScenarioError("no [[scenario]] tables found")
+        if len(raw) > MAX_SCENARIOS:
+            raise ScenarioError(f"{len(raw)} scenarios, more than the {MAX_SCENARIOS} allowed")
         out = [scenario_from_dict(r, i) for i, r in enumerate(raw)]
-        names = [s.name for s in out]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise ScenarioError(f"scenario name {dup[0]!r} appears more than once")
+        check_unique(out)
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     return out
+
+
+def check_unique(scenarios: list[Scenario]) -> None:
+    """Raise :class:`ScenarioError` on the first repeated name (one pass, O(n))."""
+    seen: set[str] = set()
+    for s in scenarios:
+        if s.name in seen:
+            raise ScenarioError(f"scenario name {s.name!r} appears more than once")
+        seen.add(s.name)
 
 
 def load_scenarios(path: str | Path) -> list[Scenario]:
@@ -202,8 +239,8 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
     if not p.is_file():
         raise ScenarioError(f"scenario file {str(path)!r} does not exist (built-in: {', '.join(builtin_suites())})")
     try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
     return parse_scenarios(data, str(p))
 
@@ -226,11 +263,26 @@ def random_suite(n: int, seed: int, *, target_speed_mps: tuple[float, float] = (
     ``behaviors`` maps behaviour names to sampling weights (default: all
     malicious). Same arguments, same suite.
     """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 0 <= n <= MAX_SCENARIOS:
+        raise ScenarioError(f"random_suite: n must be an integer in [0, {MAX_SCENARIOS}], got {n!r}")
+    check_name(prefix, "random_suite: prefix")
+    if not 0 < duration_s <= MAX_DURATION_S:
+        raise ScenarioError(f"random_suite: duration_s must be > 0 s and <= {MAX_DURATION_S:g} s, got {duration_s}")
+    for what, (lo, hi) in (("target_speed_mps", target_speed_mps), ("ego_speed_mps", ego_speed_mps),
+                           ("ego_time_to_conflict_s", ego_time_to_conflict_s), ("arrival_gap_s", arrival_gap_s)):
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ScenarioError(f"random_suite: {what} must be finite, got ({lo}, {hi})")
+        if lo > hi:
+            raise ScenarioError(f"random_suite: {what} minimum ({lo}) must not exceed its maximum ({hi})")
+    for what, (lo, _) in (("target_speed_mps", target_speed_mps), ("ego_speed_mps", ego_speed_mps),
+                          ("ego_time_to_conflict_s", ego_time_to_conflict_s)):
+        if lo < 0:
+            raise ScenarioError(f"random_suite: {what} minimum must be >= 0, got {lo}")
     behaviors = dict(behaviors or {"malicious": 1.0})
     for b, w in behaviors.items():
         if b not in BEHAVIORS:
             raise ScenarioError(f"random_suite: unknown behaviour {b!r} (known: {', '.join(BEHAVIORS)})")
-        if not w >= 0:
+        if not (w >= 0 and math.isfinite(w)):
             raise ScenarioError(f"random_suite: weight of {b!r} must be >= 0, got {w}")
     names = list(behaviors)
     weights = np.array([behaviors[b] for b in names], dtype=float)

@@ -31,6 +31,19 @@ class ConfigError(ValueError):
     """A configuration value or field name is invalid. The message names the field."""
 
 
+MAX_MAGNITUDE = 1e9
+"""Every float field must be finite and at most this in magnitude (whatever its own
+bounds): larger values overflow the payoffs, returns and Q-tables (``-1e308``
+penalties overflow a sum of two steps) and never mean anything in this model."""
+
+MIN_DT_S = 1e-3
+"""Shortest decision interval (s): a 12 s episode at 1 ms is already 12,000 steps."""
+
+MAX_ACTIONS = 64
+"""The most actions an :class:`ActionSetConfig` may give (``step = 1e-9`` would build
+a grid of billions of actions and exhaust the memory)."""
+
+
 def param(default: Any, unit: str, doc: str, *, low: float | None = None,
           high: float | None = None, low_open: bool = False,
           choices: tuple | None = None) -> Any:
@@ -91,8 +104,7 @@ class Config:
                 raise ConfigError(f"{name} must be a number, got {value!r}")
             value = float(value)
             object.__setattr__(self, f.name, value)
-            if math.isnan(value):
-                raise ConfigError(f"{name} must not be NaN")
+            self._check_finite(name, value)
             self._check_range(name, value, meta)
         elif typ is int:
             if isinstance(value, bool) or not isinstance(value, int):
@@ -115,8 +127,7 @@ class Config:
                 raise ConfigError(f"{name} must be a list of numbers, got {value!r}") from None
             object.__setattr__(self, f.name, value)
             for v in value:
-                if math.isnan(v):
-                    raise ConfigError(f"{name} must not contain NaN")
+                self._check_finite(name, v, "contain")
                 self._check_range(name, v, meta)
         elif _is_optional(typ):
             if value is not None:
@@ -127,7 +138,24 @@ class Config:
                     if isinstance(value, bool) or not isinstance(value, (int, float)):
                         raise ConfigError(f"{name} must be a number or null, got {value!r}")
                     object.__setattr__(self, f.name, float(value))
+                    self._check_finite(name, float(value))
                 self._check_range(name, getattr(self, f.name), meta)
+
+    @staticmethod
+    def _check_finite(name: str, value: float, verb: str = "be") -> None:
+        if math.isnan(value):
+            raise ConfigError(f"{name} must not {verb} NaN")
+        if not math.isfinite(value):
+            raise ConfigError(f"{name} must not {verb} infinities, got {value}")
+        if abs(value) > MAX_MAGNITUDE:
+            raise ConfigError(f"{name} must be at most {MAX_MAGNITUDE:g} in magnitude, got {value:g}")
+
+    def _check_order(self, low: str, high: str, unit: str = "") -> None:
+        """Cross-field check of a range given by two fields: ``low <= high``."""
+        lo, hi = getattr(self, low), getattr(self, high)
+        if lo > hi:
+            u = f" {unit}" if unit else ""
+            raise ConfigError(f"{self._name(low)} ({lo}{u}) must not exceed {self._name(high)} ({hi}{u})")
 
     @staticmethod
     def _check_range(name: str, value: float, meta: typing.Mapping) -> None:
@@ -145,7 +173,13 @@ class Config:
     @classmethod
     def from_dict(cls, data: typing.Mapping[str, Any] | None) -> "Config":
         """Build from a plain mapping (e.g. parsed TOML/JSON); unknown fields are errors."""
-        data = dict(data or {})
+        if data is None:
+            data = {}
+        if not isinstance(data, typing.Mapping):
+            raise ConfigError(f"{cls.__name__} must be given as a table of fields, got {type(data).__name__} {_short(data)}")
+        if not all(isinstance(k, str) for k in data):
+            raise ConfigError(f"{cls.__name__}: field names must be strings, got {sorted(map(repr, data))[0]}")
+        data = dict(data)
         known = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - set(known))
         if unknown:
@@ -154,7 +188,9 @@ class Config:
         kwargs = {}
         for key, value in data.items():
             typ = _type_of(cls, known[key])
-            if dataclasses.is_dataclass(typ) and isinstance(value, typing.Mapping):
+            if dataclasses.is_dataclass(typ):
+                if not isinstance(value, typing.Mapping):
+                    raise ConfigError(f"{cls.__name__}.{key} must be a table of fields, got {_short(value)}")
                 value = typ.from_dict(value)
             kwargs[key] = value
         return cls(**kwargs)
@@ -186,6 +222,11 @@ class Config:
         return rows
 
 
+def _short(value: Any, n: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= n else text[:n] + "..."
+
+
 def _is_optional(typ: Any) -> bool:
     return typing.get_origin(typ) in (typing.Union, types.UnionType) and type(None) in typing.get_args(typ)
 
@@ -201,12 +242,17 @@ class ActionSetConfig(Config):
     Either an explicit ``values`` list or the grid ``a_min, a_min + step, ..., a_max``.
     """
 
-    a_min: float = param(-6.0, "m/s^2", "strongest braking (most negative acceleration)", high=0.0)
-    a_max: float = param(3.0, "m/s^2", "strongest acceleration", low=0.0)
-    step: float = param(1.0, "m/s^2", "grid spacing between actions", low=0.0, low_open=True)
-    values: tuple[float, ...] = param((), "m/s^2", "explicit action list; overrides the grid when non-empty")
+    a_min: float = param(-6.0, "m/s^2", "strongest braking (most negative acceleration)", low=-30.0, high=0.0)
+    a_max: float = param(3.0, "m/s^2", "strongest acceleration", low=0.0, high=30.0)
+    step: float = param(1.0, "m/s^2", "grid spacing between actions (the grid may hold at most MAX_ACTIONS = 64)", low=0.0, low_open=True)
+    values: tuple[float, ...] = param((), "m/s^2", "explicit action list (at most 64); overrides the grid when non-empty", low=-30.0, high=30.0)
 
     def check(self) -> None:
+        n = len(self.values) if self.values else (self.a_max - self.a_min) / self.step + 1
+        if n > MAX_ACTIONS:
+            which = "values" if self.values else "step"
+            raise ConfigError(f"{self._name(which)} gives {n:.0f} actions, more than the {MAX_ACTIONS} allowed "
+                              f"(a_min={self.a_min}, a_max={self.a_max}, step={self.step} m/s^2)")
         vals = self.accelerations
         if len(vals) < 2:
             raise ConfigError(f"{self._name('values')} must give at least 2 actions, got {len(vals)}")
@@ -228,7 +274,7 @@ class VehicleConfig(Config):
 
     length_m: float = param(4.5, "m", "footprint length along the heading", low=0.5, high=30.0)
     width_m: float = param(1.8, "m", "footprint width", low=0.3, high=5.0)
-    max_speed_mps: float = param(12.0, "m/s", "speed cap; speed is clipped to [0, max_speed_mps]", low=0.0, low_open=True)
+    max_speed_mps: float = param(12.0, "m/s", "speed cap; speed is clipped to [0, max_speed_mps]", low=0.0, low_open=True, high=100.0)
     actions: ActionSetConfig = param(ActionSetConfig(), "-", "acceleration action set (eq4)")
 
 
@@ -237,19 +283,21 @@ class WorldConfig(Config):
     """The four-way intersection and the simulation clock (SPEC §1)."""
 
     lane_width_m: float = param(3.5, "m", "lane width; one lane per direction", low=2.0, high=6.0)
-    approach_length_m: float = param(150.0, "m", "length of each approach road before the intersection box", low=10.0)
-    exit_length_m: float = param(40.0, "m", "length of each exit road after the intersection box", low=5.0)
-    dt_s: float = param(0.1, "s", "decision interval (eq1)", low=0.0, low_open=True, high=1.0)
-    speed_limit_mps: float = param(12.0, "m/s", "legal speed limit v_max (43.2 km/h); caps the ego and enters the payoffs", low=0.0, low_open=True)
+    approach_length_m: float = param(150.0, "m", "length of each approach road before the intersection box", low=10.0, high=10_000.0)
+    exit_length_m: float = param(40.0, "m", "length of each exit road after the intersection box", low=5.0, high=10_000.0)
+    dt_s: float = param(0.1, "s", "decision interval (eq1); at least MIN_DT_S = 1 ms", low=0.0, low_open=True, high=1.0)
+    speed_limit_mps: float = param(12.0, "m/s", "legal speed limit v_max (43.2 km/h); caps the ego and enters the payoffs", low=0.0, low_open=True, high=100.0)
     collision_substeps: int = param(4, "-", "poses checked per step for overlap when collision_check is 'substeps'", low=1, high=100)
-    ttc_cap_s: float = param(100.0, "s", "TTC reported in observations is clipped to this (the payoffs use the true, possibly infinite TTC)", low=1.0)
-    collision_reward: float = param(-1.0, "-", "added to each agent's reward on the step a collision happens")
+    ttc_cap_s: float = param(100.0, "s", "TTC reported in observations is clipped to this (the payoffs use the true, possibly infinite TTC)", low=1.0, high=10_000.0)
+    collision_reward: float = param(-1.0, "-", "added to each agent's reward on the step a collision happens", low=-1e6, high=1e6)
     ego: VehicleConfig = param(VehicleConfig(), "-", "the ego (autonomous) vehicle; its speed cap must not exceed the speed limit")
     target: VehicleConfig = param(VehicleConfig(max_speed_mps=25.0), "-", "the target vehicle (may speed)")
     collision_check: str = param("swept", "-", "how overlaps within a step are found: 'swept' (conservative advancement; misses no overlap deeper than collision_tolerance_m) or 'substeps' (poses at collision_substeps times only; can miss a corner grazing through between them)", choices=("swept", "substeps"))
     collision_tolerance_m: float = param(1e-3, "m", "swept collision test: an overlap shallower than this may be missed (the smallest advance of the test)", low=0.0, low_open=True, high=0.5)
 
     def check(self) -> None:
+        if self.dt_s < MIN_DT_S:
+            raise ConfigError(f"{self._name('dt_s')} must be >= {MIN_DT_S} s, got {self.dt_s}")
         if self.ego.max_speed_mps > self.speed_limit_mps + 1e-9:
             raise ConfigError(
                 f"{self._name('ego')}.max_speed_mps ({self.ego.max_speed_mps} m/s) must not exceed "

@@ -137,8 +137,13 @@ def test_dump_then_parse_round_trips_exactly(tmp_path):
     assert load_scenarios(str(path)) == suite
 
 
-@given(st.text(max_size=40), st.text(min_size=1, max_size=20).filter(lambda s: s.strip()))
+_SAFE_NAMES = st.text(st.characters(blacklist_categories=("Cc", "Cs"), blacklist_characters="/\\:"),
+                      min_size=1, max_size=20).filter(lambda s: s.strip() == s and not s.startswith("."))
+
+
+@given(st.text(max_size=40), _SAFE_NAMES)
 def test_dump_round_trips_any_text(description, name):
+    """Any description and any name that is safe as a file name (envs.scenarios.check_name)."""
     sc = Scenario(name=name, ego=EgoInit(10.0, 5.0), target=TargetInit(12.0, 6.0), description=description)
     assert parse_scenarios(tomllib.loads(dump_scenarios([sc]))) == [sc]
 
