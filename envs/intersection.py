@@ -31,7 +31,14 @@ learned policy: the env treats both agents alike.
 `world.<agent>.actions.accelerations[i]` (default `-6..+3` m/s^2 in steps of
 1; see `env.accelerations(agent)`). Speed is clipped to `[0, cap]` within the
 step: the ego's cap is the speed limit (12 m/s), the target's 25 m/s.
-An action outside the space raises `ValueError`.
+An action outside the space raises `envs.errors.EnvError` (a `ValueError`).
+Indices are integers: Python `int`, numpy integer scalars, a one-element
+integer array/tensor, or an integral float (`3.0` is index 3). `True`/`False`,
+non-integral floats, `inf` and `nan` are refused, as is an `actions` argument that is not a mapping; so are
+`reset(options=...)` that is not a mapping (keys other than `scenario` are
+ignored), and a negative or non-integer seed. A scenario the env cannot run (off the road,
+above the speed cap, shorter than one step, footprints overlapping at the
+start) raises `envs.scenarios.ScenarioError` at construction or reset.
 
 ### Observation Space
 
@@ -100,7 +107,9 @@ fields); unknown fields are rejected.
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 from typing import Any, Mapping
 
 import gymnasium
@@ -111,8 +120,9 @@ from pettingzoo import ParallelEnv
 from aseq_marl.model.config import EnvConfig
 from aseq_marl.model.payoffs import Kin, PayoffModel, make_payoff, time_to_collision
 from envs import observation as O
+from envs.errors import EnvError
 from envs.kinematics import VehicleState
-from envs.scenarios import Scenario, load_scenarios
+from envs.scenarios import Scenario, ScenarioError, load_scenarios
 from envs.world import AGENTS, IntersectionWorld
 
 _ABSENT = Kin(1e6, 1e6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -130,6 +140,42 @@ def _resolve_scenarios(scenarios) -> list[Scenario]:
     if not out or not all(isinstance(s, Scenario) for s in out):
         raise ValueError("scenarios must be a Scenario, a non-empty list of Scenario, or a TOML path")
     return out
+
+
+def _action_index(action: Any) -> int | None:
+    """The integer index ``action`` stands for, or None.
+
+    Integers, numpy integer scalars and one-element integer arrays or tensors are
+    indices; so are integral floats (``3.0`` is index 3, as a float-typed policy
+    output often is). Booleans are not (``True`` is no action), nor are
+    non-integral, infinite or NaN floats."""
+    if isinstance(action, (bool, np.bool_)) or "bool" in str(getattr(action, "dtype", "")):
+        return None
+    try:
+        return operator.index(action)
+    except TypeError:
+        pass
+    if isinstance(action, (float, np.floating)):
+        return int(action) if math.isfinite(action) and float(action).is_integer() else None
+    if getattr(action, "dtype", None) is None or getattr(action, "ndim", None) is None:
+        return None
+    try:
+        flat = np.asarray(action).reshape(-1)
+    except (TypeError, ValueError, RuntimeError):
+        return None
+    if flat.size != 1 or flat.dtype.kind not in "iuf":
+        return None
+    return _action_index(flat[0].item())
+
+
+def _checked_actions(step):
+    """``step`` refuses anything but a mapping of actions with one :class:`EnvError` line."""
+    @functools.wraps(step)
+    def checked(self, actions):
+        if not isinstance(actions, Mapping):
+            raise EnvError(f"step() needs a mapping from agent name to action, got {type(actions).__name__}")
+        return step(self, actions)
+    return checked
 
 
 class IntersectionEnv(ParallelEnv):
@@ -225,18 +271,36 @@ class IntersectionEnv(ParallelEnv):
     # -- episode --------------------------------------------------------------
 
     def _initial_states(self, sc: Scenario) -> dict[str, VehicleState]:
+        """The scenario's initial states; :class:`ScenarioError` if this env cannot run it:
+        a vehicle off its approach road or above its speed cap, an episode shorter than
+        one step, or footprints that overlap at the start (e.g. both at the conflict point)."""
         try:
-            return {
+            states = {
                 "ego": self.world.initial_state("ego", sc.ego.distance_to_conflict_m, sc.ego.speed_mps, sc.ego.accel_mps2),
                 "target": self.world.initial_state("target", sc.target.distance_to_conflict_m,
                                                    sc.target.speed_mps, sc.target.accel_mps2),
             }
         except ValueError as exc:
-            raise ValueError(f"scenario {sc.name!r}: {exc}") from None
+            raise ScenarioError(f"scenario {sc.name!r}: {exc}") from None
+        dt = self.config.world.dt_s
+        if sc.duration_s < dt - 1e-9:
+            raise ScenarioError(f"scenario {sc.name!r}: duration_s = {sc.duration_s} s is shorter than one step "
+                                f"(world.dt_s = {dt} s)")
+        if self.world.overlap(states["ego"], states["target"]):
+            raise ScenarioError(f"scenario {sc.name!r}: the vehicles overlap at the start (ego "
+                                f"{sc.ego.distance_to_conflict_m} m, target {sc.target.distance_to_conflict_m} m "
+                                f"from the conflict point)")
+        return states
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        if options is not None and not isinstance(options, Mapping):
+            raise EnvError(f"reset() options must be a mapping or None, got {type(options).__name__}")
+        # other keys are ignored, as PettingZoo's api test expects (it passes {"options": 1})
+        if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer))
+                                 or seed < 0):
+            raise EnvError(f"reset() seed must be a non-negative integer or None, got {seed!r}")
         if seed is not None:
-            self.np_random, _ = gymnasium.utils.seeding.np_random(seed)
+            self.np_random, _ = gymnasium.utils.seeding.np_random(int(seed))
         self.scenario = self._pick_scenario(options or {})
         self.vehicles = self._initial_states(self.scenario)
         self.time_s = 0.0
@@ -256,26 +320,29 @@ class IntersectionEnv(ParallelEnv):
         if isinstance(chosen, Scenario):
             self._initial_states(chosen)
             return chosen
+        if not isinstance(chosen, str):
+            raise EnvError(f"options['scenario'] must be a scenario name or a Scenario, got {type(chosen).__name__}")
         for sc in self.scenarios:
             if sc.name == chosen:
                 return sc
-        raise ValueError(f"options['scenario'] = {chosen!r} is not one of this env's scenarios "
-                         f"({', '.join(s.name for s in self.scenarios)})")
+        names = [s.name for s in self.scenarios]
+        shown = ", ".join(names[:10]) + (f", ... ({len(names)} in all)" if len(names) > 10 else "")
+        raise EnvError(f"options['scenario'] = {chosen!r} is not one of this env's scenarios "
+                         f"({shown})")
 
     def _action_value(self, agent: str, action: Any) -> float:
         acc = self._acc[agent]
         if type(action) is int and 0 <= action < len(acc):  # the common case, checked cheaply
             return acc[action]
-        try:
-            idx = int(action)
-            ok = idx == action and 0 <= idx < len(acc)
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            raise ValueError(f"invalid action {action!r} for agent {agent!r}: expected an integer in "
-                             f"[0, {len(acc) - 1}] (Discrete({len(acc)}))")
+        idx = _action_index(action)
+        if idx is None or not 0 <= idx < len(acc):
+            text = repr(action)
+            text = text if len(text) <= 40 else text[:40] + "..."
+            raise EnvError(f"invalid action {text} for agent {agent!r}: expected an integer in "
+                           f"[0, {len(acc) - 1}] (Discrete({len(acc)}))")
         return acc[idx]
 
+    @_checked_actions
     def step(self, actions: Mapping[str, Any]):
         live = self.agents
         if not live:

@@ -99,6 +99,15 @@ MAX_NAME_LENGTH = 128
 MAX_DURATION_S = 3600.0
 """Longest scenario accepted (s): an hour of 0.1 s steps is 36,000 steps."""
 
+MAX_DISTANCE_M = 10_000.0
+"""Farthest start from the conflict point (m); the world's approach road is shorter still."""
+
+MAX_SPEED_MPS = 100.0
+"""Fastest initial speed (m/s); the vehicle's own cap is checked by the env."""
+
+MAX_ACCEL_MPS2 = 30.0
+"""Largest initial (previous-step) acceleration in magnitude (m/s^2)."""
+
 MAX_SCENARIOS = 1_000_000
 """Most scenarios one file or suite may hold."""
 
@@ -124,13 +133,15 @@ _EGO_FIELDS = {"distance_to_conflict_m", "speed_mps", "accel_mps2"}
 _TARGET_FIELDS = _EGO_FIELDS | {"behavior", "params"}
 
 
-def _number(where: str, value: Any, *, low: float | None = 0.0, unit: str = "") -> float:
+def _number(where: str, value: Any, *, low: float | None = 0.0, high: float | None = None, unit: str = "") -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
         raise ScenarioError(f"{where} must be a number, got {value!r}")
     if not math.isfinite(value):
         raise ScenarioError(f"{where} must be finite, got {value!r}")
     if low is not None and value < low:
         raise ScenarioError(f"{where} must be >= {low}{unit}, got {value}")
+    if high is not None and value > high:
+        raise ScenarioError(f"{where} must be <= {high:g}{unit}, got {value}")
     return float(value)
 
 
@@ -146,9 +157,11 @@ def _vehicle(name: str, raw: Any, allowed: set[str]) -> dict[str, Any]:
         if req not in raw:
             raise ScenarioError(f"{f(req)} is missing")
     return {
-        "distance_to_conflict_m": _number(f("distance_to_conflict_m"), raw["distance_to_conflict_m"], unit=" m"),
-        "speed_mps": _number(f("speed_mps"), raw["speed_mps"], unit=" m/s"),
-        "accel_mps2": _number(f("accel_mps2"), raw.get("accel_mps2", 0.0), low=None),
+        "distance_to_conflict_m": _number(f("distance_to_conflict_m"), raw["distance_to_conflict_m"],
+                                          high=MAX_DISTANCE_M, unit=" m"),
+        "speed_mps": _number(f("speed_mps"), raw["speed_mps"], high=MAX_SPEED_MPS, unit=" m/s"),
+        "accel_mps2": _number(f("accel_mps2"), raw.get("accel_mps2", 0.0), low=-MAX_ACCEL_MPS2,
+                              high=MAX_ACCEL_MPS2, unit=" m/s^2"),
     }
 
 
