@@ -48,6 +48,7 @@ is made, so this puts the bin edges where the outcome changes:
 from __future__ import annotations
 
 import bisect
+import hashlib
 import io
 import json
 import math
@@ -63,7 +64,8 @@ from agents.margins import MarginGeometry, margins
 from envs import observation as O
 
 CHECKPOINT_FORMAT = "aseq-qtable"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
+"""2: a SHA-256 checksum in the metadata and optional further arrays (run state)"""
 ABLATIONS = ("A", "B", "C")
 
 
@@ -273,13 +275,35 @@ class CheckpointError(ValueError):
     """A checkpoint is corrupt, of another format/version, or does not match."""
 
 
-def save_checkpoint(path: str | Path, q: np.ndarray, meta: dict) -> Path:
-    """Write ``q`` and JSON ``meta`` to ``path`` (.npz) atomically."""
+def _checksum(meta: dict, arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 over the metadata (canonical JSON, without the checksum) and every array's
+    name, dtype, shape and bytes: a truncated, bit-flipped or edited file fails it."""
+    h = hashlib.sha256()
+    h.update(json.dumps({k: v for k, v in meta.items() if k != "sha256"}, sort_keys=True).encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"|{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_checkpoint(path: str | Path, q: np.ndarray, meta: dict, *, arrays: dict[str, np.ndarray] | None = None) -> Path:
+    """Write ``q``, further plain ``arrays`` and JSON ``meta`` to ``path`` (.npz) atomically.
+
+    The file is written under a temporary name in the same folder and moved into place
+    with ``os.replace``; ``meta["sha256"]`` holds :func:`_checksum` of the rest."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    meta = dict(meta, format=CHECKPOINT_FORMAT, version=CHECKPOINT_VERSION, shape=list(q.shape))
+    arrays = {k: np.asarray(v) for k, v in (arrays or {}).items()}
+    if {"q", "meta"} & set(arrays):
+        raise ValueError("save_checkpoint: 'q' and 'meta' are reserved array names")
+    if any(a.dtype.hasobject for a in arrays.values()):
+        raise ValueError("save_checkpoint: object arrays cannot be stored without pickle")
+    meta = dict(meta, format=CHECKPOINT_FORMAT, version=CHECKPOINT_VERSION, shape=list(q.shape),
+                arrays=sorted(arrays))
+    meta["sha256"] = _checksum(meta, dict(arrays, q=q))
     buf = io.BytesIO()
-    np.savez(buf, q=q, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+    np.savez(buf, q=q, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
@@ -294,8 +318,11 @@ def save_checkpoint(path: str | Path, q: np.ndarray, meta: dict) -> Path:
     return path
 
 
-def load_checkpoint(path: str | Path) -> tuple[np.ndarray, dict]:
-    """Read a checkpoint written by :func:`save_checkpoint` (never unpickles)."""
+def load_checkpoint(path: str | Path, *, arrays: bool = False):
+    """Read a checkpoint written by :func:`save_checkpoint` (never unpickles).
+
+    Returns ``(q, meta)``, or ``(q, meta, arrays)`` with ``arrays=True``. Version 1
+    files (before the checksum) are read without one."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
@@ -305,16 +332,23 @@ def load_checkpoint(path: str | Path) -> tuple[np.ndarray, dict]:
                 raise CheckpointError(f"checkpoint {str(path)!r} lacks the 'q' or 'meta' array")
             q = np.array(z["q"])
             meta = json.loads(bytes(z["meta"]).decode())
+            if not isinstance(meta, dict):
+                raise CheckpointError(f"checkpoint {str(path)!r}: its metadata is not a JSON object")
+            extra = {k: np.array(z[k]) for k in z.files if k not in ("q", "meta")}
     except CheckpointError:
         raise
     except Exception as exc:  # zip, npy or JSON corruption
-        raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or not a Q-table file: {exc}") from None
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or not a Q-table file: {text}") from None
     if meta.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"checkpoint {str(path)!r} has format {meta.get('format')!r}, expected {CHECKPOINT_FORMAT!r}")
-    if meta.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"checkpoint {str(path)!r} has version {meta.get('version')!r}, this code reads {CHECKPOINT_VERSION}")
+    if meta.get("version") not in (1, CHECKPOINT_VERSION):
+        raise CheckpointError(f"checkpoint {str(path)!r} has version {meta.get('version')!r}, this code reads 1 to {CHECKPOINT_VERSION}")
+    if meta.get("version") >= 2:
+        if sorted(extra) != meta.get("arrays") or meta.get("sha256") != _checksum(meta, dict(extra, q=q)):
+            raise CheckpointError(f"checkpoint {str(path)!r} fails its checksum: the file was truncated, damaged or edited")
     if list(q.shape) != meta.get("shape") or q.ndim != 2 or q.dtype != np.float64:
         raise CheckpointError(f"checkpoint {str(path)!r}: table shape/dtype {q.shape}/{q.dtype} does not match its metadata {meta.get('shape')}")
     if not np.isfinite(q).all():
         raise CheckpointError(f"checkpoint {str(path)!r}: table contains non-finite values")
-    return q, meta
+    return (q, meta, extra) if arrays else (q, meta)

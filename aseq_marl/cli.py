@@ -42,37 +42,68 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _int_arg(low: int):
+    """An argparse type: an integer >= ``low`` (``--episodes 0`` is an error, not "the default")."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
 def _agent_config(args):
+    from aseq_marl.model.config import ConfigError
     from aseq_marl.training import AgentConfig
     cfg = AgentConfig()
-    if getattr(args, "config", None):
-        cfg = AgentConfig.from_dict(json.loads(Path(args.config).read_text()))
+    if getattr(args, "config", None) is not None:
+        try:
+            data = json.loads(Path(args.config).read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"config file {args.config!r} is not valid JSON: {exc}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"config file {args.config!r} must hold a JSON object of AgentConfig fields, "
+                              f"got {json.dumps(data)[:40]}")
+        cfg = AgentConfig.from_dict(data)
     changes = {}
     if getattr(args, "ablation", None):
         changes["ablation"] = args.ablation
     if changes:
         cfg = cfg.replace(**changes)
-    if getattr(args, "episodes", None):
+    if getattr(args, "episodes", None) is not None:
         cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=args.episodes))
     return cfg
 
 
 def _cmd_train(args) -> int:
+    from aseq_marl import runs
     from aseq_marl.training import train
     cfg = _agent_config(args)
+    runs.check_out_path(args.out)  # before any work (train checks the folder's content)
     on_episode = None
     if args.record_every:
         from aseq_marl.experiments import recorder_callback
         on_episode = recorder_callback(Path(args.out) / "recordings", args.record_every, cfg, args.seed)
     res = train(cfg, seed=args.seed, out_dir=args.out, progress=not args.quiet, resume=args.resume,
-                on_episode=on_episode)
+                on_episode=on_episode, checkpoint_every=args.checkpoint_every, force=args.force)
     print(json.dumps({"out": str(args.out), "episodes": cfg.qlearning.episodes, "seconds": round(res.seconds, 2),
                       "plateau_episode": res.plateau_episode}, indent=2))
     return 0
 
 
 def _cmd_eval(args) -> int:
-    from aseq_marl.experiments import evaluate_policy
+    from aseq_marl import runs
+    from aseq_marl.experiments import check_policy_spec, evaluate_policy
+    runs.check_out_path(args.out, directory=False)
+    if args.record is not None:
+        runs.check_out_path(args.record, what="--record")
+    note = check_policy_spec(args.policy)
+    if note:
+        print(f"aseq eval: warning: {note}", file=sys.stderr)
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
                               seed=args.seed, oracle_ratio=not args.no_oracle)
     print(json.dumps(summary["summary"], indent=2))
@@ -159,12 +190,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train an ASEQ ego")
     p.add_argument("--out", required=True, help="run directory to write")
-    p.add_argument("--seed", type=int, default=0, help="training seed (default: %(default)s)")
+    p.add_argument("--seed", type=_int_arg(0), default=0, help="training seed (default: %(default)s)")
     p.add_argument("--ablation", choices=["A", "B", "C"], help="paper case (default: C, full ASEQ)")
-    p.add_argument("--episodes", type=int, help="training budget (default: the config's)")
+    p.add_argument("--episodes", type=_int_arg(1), help="training budget (default: the config's)")
     p.add_argument("--config", help="JSON file with AgentConfig fields (unknown fields are errors)")
-    p.add_argument("--resume", help="checkpoint to continue from (a run's checkpoint_last.npz)")
-    p.add_argument("--record-every", type=int, default=0, help="write a rerun recording every N episodes")
+    p.add_argument("--resume", help="checkpoint to continue from (a run's checkpoint_last.npz, or its folder); "
+                   "the continuation equals an uninterrupted run")
+    p.add_argument("--checkpoint-every", type=_int_arg(0), default=0, metavar="N",
+                   help="write checkpoint_last.npz (resumable) and checkpoint.npz every N episodes "
+                        "(default: only at the end)")
+    p.add_argument("--force", action="store_true", help="replace the run files of an existing --out folder")
+    p.add_argument("--record-every", type=_int_arg(0), default=0, help="write a rerun recording every N episodes")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)
 
@@ -174,21 +210,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run directory from 'aseq train', a checkpoint .npz, 'oracle', or a scripted ego name")
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument("--record", help="directory for one rerun .rrd per scenario")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_int_arg(0), default=0)
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle crossing-time ratio")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("reproduce", help="the paper's experiments -> logs/<run>/report.md")
     p.add_argument("--out", default="logs", help="parent directory of the run (default: %(default)s)")
-    p.add_argument("--seeds", type=int, default=3, help="training seeds per ablation (default: %(default)s)")
-    p.add_argument("--episodes", type=int, default=None, help="training budget per run (default: the config's)")
-    p.add_argument("--random-eval", type=int, default=200, help="random malicious scenarios to evaluate on (default: %(default)s)")
+    p.add_argument("--seeds", type=_int_arg(1), default=3, help="training seeds per ablation (default: %(default)s)")
+    p.add_argument("--episodes", type=_int_arg(1), default=None, help="training budget per run (default: the config's)")
+    p.add_argument("--random-eval", type=_int_arg(0), default=200, help="random malicious scenarios to evaluate on (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="tiny budgets, to check the pipeline")
-    p.add_argument("--workers", type=int, default=None, help="parallel training processes (default: CPU cores)")
+    p.add_argument("--workers", type=_int_arg(1), default=None, help="parallel training processes (default: CPU cores)")
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("scenarios", help="generate a seeded randomized scenario suite (TOML)")
-    p.add_argument("--n", type=int, default=200, help="number of scenarios (default: %(default)s)")
+    p.add_argument("--n", type=_int_arg(1), default=200, help="number of scenarios (default: %(default)s)")
     p.add_argument("--seed", type=int, default=2024, help="suite seed (default: %(default)s)")
     p.add_argument("--behaviors", default="malicious", help="behaviour mix, e.g. 'malicious:0.7,lawful:0.3' (default: %(default)s)")
     p.add_argument("--target-speed-min", type=float, default=10.0, help="m/s (default: %(default)s)")
@@ -202,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     tsub = p.add_subparsers(dest="tom_command", required=True)
     f = tsub.add_parser("fit", help="fit the Bayesian network from simulated, labelled history")
     f.add_argument("--out", required=True, help="JSON model file to write")
-    f.add_argument("--episodes", type=int, default=400, help="history episodes (default: %(default)s)")
+    f.add_argument("--episodes", type=_int_arg(1), default=400, help="history episodes (default: %(default)s)")
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=_cmd_tom_fit)
 
@@ -222,15 +258,36 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 500 else text[:500] + " ..."
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. Every project error (all are ``ValueError`` subclasses: config,
+    scenario, checkpoint, run-folder and env errors) and every ``OSError`` ends as one
+    line on stderr and exit code 2; an unexpected exception as one line and exit code 3
+    (``ASEQ_TRACEBACK=1`` shows its traceback); Ctrl-C as one line and 130."""
+    import os
     args = build_parser().parse_args(argv)
-    from aseq_marl.model.config import ConfigError
-    from envs.scenarios import ScenarioError
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, ScenarioError, ValueError, FileNotFoundError) as exc:
-        print(f"aseq {args.command}: error: {exc}", file=sys.stderr)
+    except OSError as exc:
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) and str(exc.filename) not in str(exc.strerror) else ""
+        print(f"aseq {args.command}: error: {exc.strerror or _one_line(exc)}{where}", file=sys.stderr)
         return 2
+    except ValueError as exc:
+        print(f"aseq {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"aseq {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: still one line unless asked
+        if os.environ.get("ASEQ_TRACEBACK"):
+            raise
+        print(f"aseq {args.command}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+              f"(ASEQ_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

@@ -42,12 +42,37 @@ def make_policy(spec: str, env: IntersectionEnv):
                      f"oracle, {', '.join(sorted(EGO_POLICIES))}")
 
 
+def check_policy_spec(spec: str) -> str | None:
+    """Check a ``--policy`` before work starts; a note to show (or None).
+
+    A folder must hold a checkpoint (``checkpoint.npz``); one without
+    ``train_summary.json`` is an unfinished run (killed, or still training): it is
+    evaluated with the table selected so far, and the note says so."""
+    p = Path(spec)
+    if not p.is_dir():
+        return None
+    from aseq_marl.runs import RunError, read_json
+    if not (p / "checkpoint.npz").is_file():
+        raise RunError(f"--policy {spec!r} is a folder without checkpoint.npz: not a run folder of 'aseq train'")
+    if not (p / "train_summary.json").is_file():
+        from agents.aseq import load_checkpoint
+        _, meta = load_checkpoint(p / "checkpoint.npz")
+        total = (meta.get("config") or {}).get("qlearning", {}).get("episodes", "?")
+        return (f"{spec!r} has no train_summary.json: an unfinished run, evaluated with its table after "
+                f"{meta.get('episodes_done', '?')} of {total} episodes")
+    if read_json(p / "train_summary.json") is None:
+        raise RunError(f"--policy {spec!r}: train_summary.json is not valid JSON")
+    return None
+
+
 def _record(log: EpisodeLog, env, directory: Path | None) -> str | None:
     if directory is None:
         return None
     from aseq_marl.recording import record_episode
+    from aseq_marl.recording.paths import recording_path
+    path = recording_path(directory, log.scenario)  # refuses names that leave the folder
     directory.mkdir(parents=True, exist_ok=True)
-    return str(record_episode(log, env.world, directory / f"{log.scenario}.rrd",
+    return str(record_episode(log, env.world, path,
                               accelerations={a: env.accelerations(a) for a in ("ego", "target")}))
 
 
@@ -81,8 +106,9 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
         summary["crossing_time_ratio_to_oracle"] = {"mean": mean, "ci95": ci, "n": n}
     result = {"policy": policy, "scenarios": rows, "summary": summary}
     if out is not None:
+        from aseq_marl.runs import atomic_write_text
         Path(out).parent.mkdir(parents=True, exist_ok=True)
-        Path(out).write_text(json.dumps(result, indent=2))
+        atomic_write_text(Path(out), json.dumps(result, indent=2))
     return result
 
 

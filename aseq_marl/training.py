@@ -12,8 +12,10 @@ reward terms as diagnostics (for metrics, figures and rerun recordings).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -207,34 +209,48 @@ def plateau_episode(returns: list[float], window: int = 500, fraction: float = 0
 
 def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *, progress: bool = True,
           resume: str | Path | None = None, scenarios=None,
-          on_episode: Callable[[int, "Learner"], None] | None = None) -> TrainResult:
+          on_episode: Callable[[int, "Learner"], None] | None = None, checkpoint_every: int = 0,
+          force: bool = False) -> TrainResult:
     """Train an ASEQ ego (Algorithm 1).
 
     Parameters
     ----------
     cfg : the agent and run config (budget in ``cfg.qlearning.episodes``)
     seed : seeds the env's scenario draws and the exploration generator
-    out_dir : if given, writes ``checkpoint.npz``, ``config.json``,
-        ``learning_curve.csv`` and ``learning_curve.png`` there
-    resume : a checkpoint to continue from (its table and episode count)
+    out_dir : if given, checked (and created) before any work, see
+        :func:`aseq_marl.runs.prepare_out_dir`; ``config.json`` is written at the
+        start, ``checkpoint.npz``, ``checkpoint_last.npz``, ``learning_curve.csv``/
+        ``.png`` and ``train_summary.json`` at the end
+    resume : a checkpoint (or run folder) to continue from. A ``checkpoint_last.npz``
+        holds the full :class:`aseq_marl.runs.RunState`, so the continuation equals
+        an uninterrupted run (same ε schedule, generator states, curve, selection)
     scenarios : override the training suite
     on_episode : called after each episode (e.g. to record a replay)
+    checkpoint_every : with ``out_dir``, write ``checkpoint_last.npz`` and
+        ``checkpoint.npz`` atomically every this many episodes (0: only at the end)
+    force : replace the run files of an existing ``out_dir``
     """
     import torch  # noqa: F401  (only to pin threads if torch is around)
     torch.set_num_threads(1)
-    env = IntersectionEnv(scenarios=scenarios or cfg.suite.scenarios(), config=cfg.env)
-    q0, start = None, 0
-    if resume is not None:
-        q0, meta = load_checkpoint(resume)
-        check_compatible(meta, cfg)
-        start = int(meta.get("episodes_done", 0))
-    learner = Learner(cfg, env, seed, q0)
-    env.reset(seed=seed + start)
-    validator = Validator(cfg, learner) if cfg.qlearning.validate_every else None
-    best_q, best_score, best_ep = None, None, None
-    validations: list[dict] = []
+    from aseq_marl import runs
+    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every < 0:
+        raise ConfigError(f"checkpoint_every must be a non-negative integer, got {checkpoint_every!r}")
     n = cfg.qlearning.episodes
-    curve = []
+    state = runs.RunState()
+    if resume is not None:
+        state, meta = runs.RunState.load(resume, n)
+        check_compatible(meta, cfg)
+    out = runs.prepare_out_dir(out_dir, resume=resume is not None, force=force) if out_dir is not None else None
+    if out is not None:
+        runs.atomic_write_text(out / "config.json", json.dumps(
+            {"agent": cfg.to_dict(), "seed": seed, "environment": runs.environment_info()}, indent=2))
+    env = IntersectionEnv(scenarios=scenarios or cfg.suite.scenarios(), config=cfg.env)
+    start = state.episodes_done
+    learner = Learner(cfg, env, seed, state.q)
+    env.reset(seed=seed + start)
+    state.restore(learner, env)
+    validator = Validator(cfg, learner) if cfg.qlearning.validate_every else None
+    curve = state.curve
     t0 = time.perf_counter()
     it = range(start, n)
     bar = None
@@ -242,27 +258,42 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
         from tqdm import tqdm
         bar = tqdm(it, desc=f"train {cfg.ablation}", unit="ep", mininterval=0.5)
         it = bar
+
+    def checkpoint(done: int) -> None:
+        state.episodes_done, state.seconds = done, state.seconds + time.perf_counter() - t_mark[0]
+        t_mark[0] = time.perf_counter()
+        state.capture(learner, env)
+        meta = checkpoint_meta(cfg, seed, done)
+        state.save(out / "checkpoint_last.npz", meta)
+        q_sel = learner.table.q if state.best_q is None else state.best_q
+        save_checkpoint(out / "checkpoint.npz", q_sel, dict(meta, selected_episode=state.best_episode,
+                                                            validation_score=state.best_score))
+
+    t_mark = [t0]
     for ep in it:
-        out = learner.episode(learner.table.epsilon(ep))
-        out["episode"] = ep
-        curve.append(out)
+        out_ep = learner.episode(learner.table.epsilon(ep))
+        out_ep["episode"] = ep
+        curve.append(out_ep)
         if on_episode is not None:
             on_episode(ep, learner)
         if validator is not None and ((ep + 1) % cfg.qlearning.validate_every == 0 or ep + 1 == n):
             ev = validator.evaluate()
             score = validator.score(ev)
-            validations.append(dict(ev, episode=ep + 1))
-            if best_score is None or score < best_score:
-                best_q, best_score, best_ep = learner.table.q.copy(), score, ep + 1
+            state.validations.append(dict(ev, episode=ep + 1))
+            if state.best_score is None or score < state.best_score:
+                state.best_q, state.best_score, state.best_episode = learner.table.q.copy(), score, ep + 1
+        if out is not None and checkpoint_every and (ep + 1) % checkpoint_every == 0 and ep + 1 < n:
+            checkpoint(ep + 1)
         if bar is not None and ep % 200 == 0:
             recent = curve[-200:]
             bar.set_postfix(ret=f"{np.mean([c['return'] for c in recent]):.2f}",
                             coll=f"{np.mean([c['collided'] for c in recent]):.3f}")
-    seconds = time.perf_counter() - t0
+    seconds = state.seconds + time.perf_counter() - t_mark[0]
     plateau = plateau_episode([c["return"] for c in curve])
-    result = TrainResult(learner.table.q if best_q is None else best_q, curve, seconds, plateau,
-                         Path(out_dir) if out_dir else None, learner.table.q, best_ep, best_score, validations)
-    if out_dir is not None:
+    result = TrainResult(learner.table.q if state.best_q is None else state.best_q, curve, seconds, plateau,
+                         out, learner.table.q, state.best_episode, state.best_score, state.validations)
+    if out is not None:
+        checkpoint(n)
         write_run(result, cfg, seed, n)
     return result
 
@@ -340,21 +371,21 @@ def check_compatible(meta: dict, cfg: AgentConfig | None = None) -> AgentConfig:
 
 
 def write_run(result: TrainResult, cfg: AgentConfig, seed: int, episodes_done: int) -> None:
+    """The end-of-run files; each written atomically, ``train_summary.json`` last (its
+    presence marks a finished run). The checkpoints are written by :func:`train`."""
+    from aseq_marl.runs import atomic_write_text
     out = result.out_dir
     out.mkdir(parents=True, exist_ok=True)
-    meta = checkpoint_meta(cfg, seed, episodes_done)
-    save_checkpoint(out / "checkpoint.npz", result.q, dict(meta, selected_episode=result.selected_episode,
-                                                           validation_score=result.selected_score))
-    if result.last_q is not None:
-        save_checkpoint(out / "checkpoint_last.npz", result.last_q, meta)
-    (out / "config.json").write_text(json.dumps({"agent": cfg.to_dict(), "seed": seed}, indent=2))
-    with open(out / "learning_curve.csv", "w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=["episode", "return", "return_raw", "steps", "collided", "cleared", "scenario"])
-        wr.writeheader()
-        for row in result.curve:
-            wr.writerow(row)
-    plot_learning_curve(result.curve, out / "learning_curve.png", result.plateau_episode)
-    (out / "train_summary.json").write_text(json.dumps({
+    buf = io.StringIO(newline="")
+    wr = csv.DictWriter(buf, fieldnames=["episode", "return", "return_raw", "steps", "collided", "cleared", "scenario"])
+    wr.writeheader()
+    for row in result.curve:
+        wr.writerow(row)
+    atomic_write_text(out / "learning_curve.csv", buf.getvalue())
+    png_tmp = out / "learning_curve.png.part.tmp"
+    plot_learning_curve(result.curve, png_tmp, result.plateau_episode)
+    os.replace(png_tmp, out / "learning_curve.png")
+    atomic_write_text(out / "train_summary.json", json.dumps({
         "episodes": episodes_done, "seconds": result.seconds, "plateau_episode": result.plateau_episode,
         "selected_episode": result.selected_episode, "validation_score": result.selected_score,
         "validations": result.validations,
@@ -388,7 +419,7 @@ def plot_learning_curve(curve: list[dict], path: Path, plateau: int | None = Non
     ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], loc="upper left", fontsize=7, ncol=2, framealpha=0.9)
     ax.set_title("ASEQ learning curve")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
 

@@ -1,0 +1,283 @@
+"""Run folders: checked before work starts, written atomically, resumable after a crash.
+
+A training run (``aseq train --out DIR``) keeps in ``DIR``:
+
+* ``config.json`` — the resolved config, the seed, and the library versions and
+  platform (:func:`environment_info`), written when the run starts;
+* ``checkpoint_last.npz`` — every ``--checkpoint-every N`` episodes and at the
+  end: everything needed to continue *exactly* (:class:`RunState`): the table
+  after the last episode and its visit counts, the state of the exploration
+  generator and of the env's scenario generator, the learning curve so far and
+  the model-selection state (best table, its score and episode, the
+  validations). The ε schedule follows from ``episodes_done`` and the config;
+* ``checkpoint.npz`` — the table model selection picked so far (what
+  ``aseq eval --policy DIR`` plays, so a killed run's folder is usable);
+* at the end: ``learning_curve.csv``/``.png`` and ``train_summary.json``.
+
+Every file is written under a temporary name in the same folder and moved into
+place with ``os.replace``; temporaries left by a killed process are removed
+when the next run on the folder starts (:func:`prepare_out_dir`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.aseq import CheckpointError, load_checkpoint, save_checkpoint
+
+RUN_FILES = ("checkpoint.npz", "checkpoint_last.npz", "config.json", "learning_curve.csv", "learning_curve.png",
+             "train_summary.json")
+"""The files a training run writes (``--force`` removes these and ``recordings/`` only)."""
+
+STATE_KIND = "run-state"
+"""``meta["kind"]`` of a checkpoint that holds a :class:`RunState`."""
+
+_CURVE = (("episode", np.int64), ("return", np.float64), ("return_raw", np.float64), ("steps", np.int64),
+          ("collided", np.bool_), ("cleared", np.bool_), ("scenario", str))
+
+_LIBRARIES = ("numpy", "gymnasium", "pettingzoo", "torch", "torchrl", "tensordict", "pgmpy", "rerun-sdk",
+              "matplotlib", "scipy", "pandas", "networkx", "tqdm")
+
+
+class RunError(ValueError):
+    """A run folder cannot be used: it exists with files, is not writable, or the run is finished."""
+
+
+# ----------------------------------------------------------------------------
+# output folders
+# ----------------------------------------------------------------------------
+
+def check_out_path(out: str | os.PathLike, *, what: str = "--out", directory: bool = True) -> Path:
+    """Raise :class:`RunError` unless ``out`` can be created or written: not empty, not
+    (for a folder) an existing file, no file among its parents, and the nearest existing
+    ancestor writable (tested by creating a file there, which also catches read-only
+    file systems). Nothing is created."""
+    if out is None or str(out).strip() == "":
+        raise RunError(f"{what} must not be empty")
+    p = Path(out)
+    if "\x00" in str(out):
+        raise RunError(f"{what} must not contain a NUL character")
+    if p.exists():
+        if directory and not p.is_dir():
+            raise RunError(f"{what} {str(p)!r} exists and is not a folder")
+        if not directory and p.is_dir():
+            raise RunError(f"{what} {str(p)!r} is a folder, expected a file name")
+    anc = p if (directory and p.is_dir()) else p.parent
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise RunError(f"{what} {str(p)!r}: its parent {str(anc)!r} is a file")
+    try:
+        fd, probe = tempfile.mkstemp(dir=anc, prefix=".aseq-write-test", suffix=".tmp")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise RunError(f"{what} {str(p)!r}: cannot write in {str(anc)!r} ({exc.strerror or exc})") from None
+    return p
+
+
+def prepare_out_dir(out: str | os.PathLike, *, resume: bool = False, force: bool = False) -> Path:
+    """Check and create a run folder before any work starts.
+
+    An existing folder with files is an error unless ``resume`` (continue in it) or
+    ``force`` (its previous run files, :data:`RUN_FILES` and ``recordings/``, are
+    removed, so old and new files never mix). Temporaries a killed run left are removed.
+    """
+    p = check_out_path(out)
+    if p.is_dir() and any(p.iterdir()) and not (resume or force):
+        raise RunError(f"--out {str(p)!r} already holds files; pass --resume DIR/checkpoint_last.npz to continue "
+                       f"that run, --force to replace it, or choose a new folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        if force and not resume:
+            for name in RUN_FILES:
+                (p / name).unlink(missing_ok=True)
+            rec = p / "recordings"
+            if rec.is_dir():
+                for f in rec.glob("*.rrd"):
+                    f.unlink()
+        clean_stale_temps(p)
+    except OSError as exc:
+        raise RunError(f"--out {str(p)!r}: {exc.strerror or exc}") from None
+    return p
+
+
+def clean_stale_temps(directory: Path) -> list[Path]:
+    """Remove the temporaries an interrupted atomic write left (``<run file>*.tmp``)."""
+    removed = []
+    for f in directory.glob("*.tmp"):
+        if f.is_file() and any(f.name.startswith(n) or f.name.startswith("." + n) for n in RUN_FILES):
+            f.unlink(missing_ok=True)
+            removed.append(f)
+    return removed
+
+
+def atomic_write_text(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path`` via a temporary in the same folder and ``os.replace``."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def environment_info() -> dict[str, Any]:
+    """Library versions and the platform, for every run's ``config.json`` (results differ
+    across library versions and numeric kernels; issue 12)."""
+    from importlib import metadata
+    libs = {}
+    for name in _LIBRARIES:
+        try:
+            libs[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            libs[name] = None
+    return {"python": sys.version.split()[0], "implementation": platform.python_implementation(),
+            "platform": platform.platform(), "machine": platform.machine(), "processor": platform.processor(),
+            "cpu_count": os.cpu_count(), "libraries": libs}
+
+
+# ----------------------------------------------------------------------------
+# the resumable state
+# ----------------------------------------------------------------------------
+
+@dataclass
+class RunState:
+    """What a run needs to continue exactly where it stopped (see the module docstring)."""
+
+    episodes_done: int = 0
+    curve: list[dict] = field(default_factory=list)
+    validations: list[dict] = field(default_factory=list)
+    best_q: np.ndarray | None = None
+    best_score: tuple | None = None
+    best_episode: int | None = None
+    seconds: float = 0.0
+    """training time of the episodes before this process (s)"""
+    rng_state: dict | None = None
+    """the exploration generator's ``bit_generator.state``"""
+    env_rng_state: dict | None = None
+    """the env's scenario generator's ``bit_generator.state``"""
+    q: np.ndarray | None = None
+    visits: np.ndarray | None = None
+
+    @property
+    def exact(self) -> bool:
+        """Does it carry the generator states (so the continuation equals an uninterrupted run)?"""
+        return self.rng_state is not None and self.env_rng_state is not None
+
+    # -- capture / restore ----------------------------------------------------
+
+    def capture(self, learner, env) -> None:
+        """Take the table, visit counts and generator states from a live learner and env."""
+        self.q = learner.table.q
+        self.visits = learner.table.visits
+        self.rng_state = learner.rng.bit_generator.state
+        self.env_rng_state = env.np_random.bit_generator.state
+
+    def restore(self, learner, env) -> None:
+        """Put visit counts and generator states back into a learner built on :attr:`q`."""
+        if self.visits is not None:
+            if self.visits.shape != learner.table.visits.shape:
+                raise CheckpointError(f"checkpoint visit counts have shape {self.visits.shape}, "
+                                      f"the table {learner.table.visits.shape}")
+            learner.table.visits[:] = self.visits
+        try:
+            if self.rng_state is not None:
+                learner.rng.bit_generator.state = self.rng_state
+            if self.env_rng_state is not None:
+                env.np_random.bit_generator.state = self.env_rng_state
+        except (TypeError, ValueError, KeyError) as exc:
+            raise CheckpointError(f"checkpoint generator state is invalid: {exc}") from None
+
+    # -- files ----------------------------------------------------------------
+
+    def save(self, path: Path, meta: dict) -> Path:
+        """Write ``checkpoint_last.npz`` (atomic; checksummed by :func:`save_checkpoint`)."""
+        arrays = {"visits": self.visits}
+        if self.best_q is not None:
+            arrays["best_q"] = self.best_q
+        for name, dtype in _CURVE:
+            col = [c[name] for c in self.curve]
+            arrays[f"curve_{name}"] = np.array(col, dtype=dtype) if col else np.zeros(0, dtype=dtype if dtype is not str else "<U1")
+        state = {"episodes_done": self.episodes_done, "validations": self.validations,
+                 "best_score": list(self.best_score) if self.best_score is not None else None,
+                 "best_episode": self.best_episode, "seconds": self.seconds,
+                 "rng_state": self.rng_state, "env_rng_state": self.env_rng_state}
+        return save_checkpoint(path, self.q, dict(meta, kind=STATE_KIND, episodes_done=self.episodes_done,
+                                                  run_state=state), arrays=arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, episodes: int) -> tuple["RunState", dict]:
+        """Read a checkpoint to resume from, for a run of ``episodes`` episodes.
+
+        A :data:`STATE_KIND` checkpoint gives the full state; an older or a plain table
+        checkpoint (``checkpoint.npz``) gives the table and ``episodes_done`` only (the
+        curve then starts at the resumed episode and the generators are re-seeded)."""
+        p = Path(path)
+        if p.is_dir():
+            p = p / "checkpoint_last.npz"
+        q, meta, arrays = load_checkpoint(p, arrays=True)
+        done = meta.get("episodes_done", 0)
+        if isinstance(done, bool) or not isinstance(done, int) or done < 0:
+            raise CheckpointError(f"checkpoint {str(p)!r}: episodes_done must be a non-negative integer, got {done!r}")
+        if done >= episodes:
+            raise RunError(f"the run in {str(p)!r} is finished: {done} of {episodes} episodes done; "
+                           f"pass a larger --episodes to continue it")
+        st = cls(episodes_done=done, q=q)
+        if meta.get("kind") != STATE_KIND:
+            return st, meta
+        raw = meta.get("run_state")
+        try:
+            if not isinstance(raw, dict) or raw.get("episodes_done") != done:
+                raise CheckpointError("its run state does not match episodes_done")
+            st.visits = arrays["visits"]
+            if st.visits.shape != q.shape or st.visits.dtype != np.int64:
+                raise CheckpointError("visit counts do not match the table")
+            st.best_q = arrays.get("best_q")
+            if st.best_q is not None and (st.best_q.shape != q.shape or not np.isfinite(st.best_q).all()):
+                raise CheckpointError("the selected table does not match the table or is not finite")
+            cols = {name: arrays[f"curve_{name}"] for name, _ in _CURVE}
+            if any(c.ndim != 1 or len(c) != done for c in cols.values()):
+                raise CheckpointError(f"the learning curve does not hold {done} episodes")
+            st.curve = [{"episode": int(e), "return": float(r), "return_raw": float(rr), "steps": int(s),
+                         "collided": bool(c), "cleared": bool(cl), "scenario": str(n)}
+                        for e, r, rr, s, c, cl, n in zip(*(cols[name] for name, _ in _CURVE))]
+            if [c["episode"] for c in st.curve] != list(range(done)):
+                raise CheckpointError("the learning curve's episodes are not 0 .. episodes_done - 1")
+            st.validations = list(raw.get("validations") or [])
+            score = raw.get("best_score")
+            st.best_score = tuple(float(x) for x in score) if score is not None else None
+            st.best_episode = raw.get("best_episode")
+            st.seconds = float(raw.get("seconds", 0.0))
+            st.rng_state, st.env_rng_state = raw.get("rng_state"), raw.get("env_rng_state")
+            if not (isinstance(st.rng_state, dict) and isinstance(st.env_rng_state, dict)):
+                raise CheckpointError("the generator states are missing")
+        except (KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, CheckpointError):
+                raise CheckpointError(f"checkpoint {str(p)!r}: {exc}") from None
+            raise CheckpointError(f"checkpoint {str(p)!r}: its run state is invalid ({exc})") from None
+        return st, meta
+
+
+def read_json(path: Path) -> Any:
+    """JSON from ``path`` or None when it is missing or unreadable."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
