@@ -310,6 +310,9 @@ def save_checkpoint(path: str | Path, q: np.ndarray, meta: dict, *, arrays: dict
             f.write(buf.getvalue())
             f.flush()
             os.fsync(f.fileno())
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give what open() would
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

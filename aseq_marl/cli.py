@@ -173,8 +173,15 @@ def _cmd_config(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line on stderr (and exit code 2), like every other CLI error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="aseq", description="ASEQ-MARL: autonomous-vehicle decisions against "
+    ap = _Parser(prog="aseq", description="ASEQ-MARL: autonomous-vehicle decisions against "
                                  "malicious drivers at unsignalized intersections (PettingZoo env, ASEQ "
                                  "Q-learning, rerun replay).",
                                  formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -147,8 +147,6 @@ class Config:
             raise ConfigError(f"{name} must not {verb} NaN")
         if not math.isfinite(value):
             raise ConfigError(f"{name} must not {verb} infinities, got {value}")
-        if abs(value) > MAX_MAGNITUDE:
-            raise ConfigError(f"{name} must be at most {MAX_MAGNITUDE:g} in magnitude, got {value:g}")
 
     def _check_order(self, low: str, high: str, unit: str = "") -> None:
         """Cross-field check of a range given by two fields: ``low <= high``."""
@@ -169,6 +167,8 @@ class Config:
                 raise ConfigError(f"{name} must be >= {low}{unit}, got {value}")
         if high is not None and not value <= high:
             raise ConfigError(f"{name} must be <= {high}{unit}, got {value}")
+        if isinstance(value, float) and abs(value) > MAX_MAGNITUDE:
+            raise ConfigError(f"{name} must be at most {MAX_MAGNITUDE:g} in magnitude, got {value:g}")
 
     @classmethod
     def from_dict(cls, data: typing.Mapping[str, Any] | None) -> "Config":
