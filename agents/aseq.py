@@ -342,6 +342,8 @@ def load_checkpoint(path: str | Path, *, arrays: bool = False):
         raise
     except Exception as exc:  # zip, npy or JSON corruption
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if "pickle" in text:
+            text = "not an .npz of plain arrays (pickled objects are never loaded)"
         raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or not a Q-table file: {text}") from None
     if meta.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"checkpoint {str(path)!r} has format {meta.get('format')!r}, expected {CHECKPOINT_FORMAT!r}")

@@ -112,6 +112,8 @@ def _cmd_eval(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from aseq_marl.experiments import reproduce
+    from aseq_marl.runs import check_out_path
+    check_out_path(args.out)
     path = reproduce(out_root=args.out, seeds=args.seeds, episodes=args.episodes,
                      random_eval=args.random_eval, quick=args.quick, workers=args.workers)
     print(f"report written to {path}")
@@ -119,17 +121,23 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_scenarios(args) -> int:
-    from envs.scenarios import dump_scenarios, random_suite
+    from aseq_marl.runs import atomic_write_text, check_out_path
+    from envs.scenarios import ScenarioError, dump_scenarios, random_suite
+    if args.out is not None:
+        check_out_path(args.out, directory=False)
     mix = {}
     for item in args.behaviors.split(","):
         name, _, w = item.partition(":")
-        mix[name.strip()] = float(w) if w else 1.0
+        try:
+            mix[name.strip()] = float(w) if w else 1.0
+        except ValueError:
+            raise ScenarioError(f"--behaviors: weight {w!r} of {name.strip()!r} is not a number") from None
     suite = random_suite(args.n, args.seed, target_speed_mps=(args.target_speed_min, args.target_speed_max),
                          arrival_gap_s=(-args.gap, args.gap), behaviors=mix, prefix=args.prefix)
     text = dump_scenarios(suite)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text)
+        atomic_write_text(Path(args.out), text)
         print(f"wrote {len(suite)} scenarios to {args.out}")
     else:
         print(text, end="")
@@ -138,6 +146,8 @@ def _cmd_scenarios(args) -> int:
 
 def _cmd_tom_fit(args) -> int:
     from aseq_marl.method.tom import fit_main
+    from aseq_marl.runs import check_out_path
+    check_out_path(args.out, directory=False)
     print(json.dumps(fit_main(args.out, args.episodes, args.seed), indent=2, default=str))
     return 0
 

@@ -249,6 +249,8 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
         builtin = resources.files("envs") / "scenarios" / f"{path}.toml"
         if builtin.is_file():
             return parse_scenarios(tomllib.loads(builtin.read_text()), f"built-in {path}")
+    if p.is_dir():
+        raise ScenarioError(f"scenario file {str(path)!r} is a folder, expected a TOML file")
     if not p.is_file():
         raise ScenarioError(f"scenario file {str(path)!r} does not exist (built-in: {', '.join(builtin_suites())})")
     try:
