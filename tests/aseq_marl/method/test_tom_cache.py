@@ -95,3 +95,17 @@ def test_a_cache_hit_is_the_same_model_without_a_refit(tmp_path, monkeypatch):
     monkeypatch.setattr(default, "fit", no_fit)
     m2 = tom.default_model(tmp_path, episodes=EP, seed=SEED)
     assert m2.to_dict() == m1.to_dict()
+
+
+def test_training_case_c_writes_nothing_into_the_current_folder(monkeypatch, tmp_path):
+    """A read-only checkout works: nothing but the run folder and the user cache is written."""
+    from aseq_marl.training import AgentConfig, train  # re-path when AgentConfig moves to agents.aseq
+    from envs.scenarios import load_scenarios
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    cfg = AgentConfig(ablation="C")
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=2, validate_every=0))
+    train(cfg, seed=0, out_dir=tmp_path / "run", progress=False, scenarios=load_scenarios("paper")[:1])
+    assert list(cwd.iterdir()) == []
+    assert (tmp_path / "run" / "train_summary.json").is_file()
