@@ -215,6 +215,15 @@ class RunState:
 
     # -- files ----------------------------------------------------------------
 
+    def write(self, out: Path, learner, env, meta: dict) -> None:
+        """Checkpoint a live run into ``out``: ``checkpoint_last.npz`` (this state) and
+        ``checkpoint.npz`` (the table selected so far, what ``aseq eval`` plays)."""
+        self.capture(learner, env)
+        self.save(out / "checkpoint_last.npz", meta)
+        selected = learner.table.q if self.best_q is None else self.best_q
+        save_checkpoint(out / "checkpoint.npz", selected, dict(meta, selected_episode=self.best_episode,
+                                                               validation_score=self.best_score))
+
     def save(self, path: Path, meta: dict) -> Path:
         """Write ``checkpoint_last.npz`` (atomic; checksummed by :func:`save_checkpoint`)."""
         arrays = {"visits": self.visits}

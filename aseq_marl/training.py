@@ -258,18 +258,7 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
         from tqdm import tqdm
         bar = tqdm(it, desc=f"train {cfg.ablation}", unit="ep", mininterval=0.5)
         it = bar
-
-    def checkpoint(done: int) -> None:
-        state.episodes_done, state.seconds = done, state.seconds + time.perf_counter() - t_mark[0]
-        t_mark[0] = time.perf_counter()
-        state.capture(learner, env)
-        meta = checkpoint_meta(cfg, seed, done)
-        state.save(out / "checkpoint_last.npz", meta)
-        q_sel = learner.table.q if state.best_q is None else state.best_q
-        save_checkpoint(out / "checkpoint.npz", q_sel, dict(meta, selected_episode=state.best_episode,
-                                                            validation_score=state.best_score))
-
-    t_mark = [t0]
+    seconds0 = state.seconds
     for ep in it:
         out_ep = learner.episode(learner.table.epsilon(ep))
         out_ep["episode"] = ep
@@ -283,17 +272,19 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
             if state.best_score is None or score < state.best_score:
                 state.best_q, state.best_score, state.best_episode = learner.table.q.copy(), score, ep + 1
         if out is not None and checkpoint_every and (ep + 1) % checkpoint_every == 0 and ep + 1 < n:
-            checkpoint(ep + 1)
+            state.episodes_done, state.seconds = ep + 1, seconds0 + time.perf_counter() - t0
+            state.write(out, learner, env, checkpoint_meta(cfg, seed, ep + 1))
         if bar is not None and ep % 200 == 0:
             recent = curve[-200:]
             bar.set_postfix(ret=f"{np.mean([c['return'] for c in recent]):.2f}",
                             coll=f"{np.mean([c['collided'] for c in recent]):.3f}")
-    seconds = state.seconds + time.perf_counter() - t_mark[0]
+    seconds = seconds0 + time.perf_counter() - t0
     plateau = plateau_episode([c["return"] for c in curve])
     result = TrainResult(learner.table.q if state.best_q is None else state.best_q, curve, seconds, plateau,
                          out, learner.table.q, state.best_episode, state.best_score, state.validations)
     if out is not None:
-        checkpoint(n)
+        state.episodes_done, state.seconds = n, seconds
+        state.write(out, learner, env, checkpoint_meta(cfg, seed, n))
         write_run(result, cfg, seed, n)
     return result
 
