@@ -293,6 +293,8 @@ def save_checkpoint(path: str | Path, q: np.ndarray, meta: dict, *, arrays: dict
     The file is written under a temporary name in the same folder and moved into place
     with ``os.replace``; ``meta["sha256"]`` holds :func:`_checksum` of the rest."""
     path = Path(path)
+    if not np.isfinite(q).all():
+        raise CheckpointError(f"refusing to write {str(path)!r}: the table holds non-finite values")
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.asarray(v) for k, v in (arrays or {}).items()}
     if {"q", "meta"} & set(arrays):

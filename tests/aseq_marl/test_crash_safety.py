@@ -361,3 +361,11 @@ def test_sigkill_mid_run_then_resume_equals_an_uninterrupted_run(tmp_path):
     same_run(tmp_path / "full", tmp_path / "cut")
     assert len(curve_rows(tmp_path / "cut")) == 60
     assert not list((tmp_path / "cut").glob("*.tmp"))
+
+
+def test_a_non_finite_table_is_never_written(tmp_path):
+    q = np.zeros((2, 3))
+    q[1, 2] = np.nan
+    with pytest.raises(CheckpointError, match="non-finite"):
+        save_checkpoint(tmp_path / "c.npz", q, {})
+    assert list(tmp_path.iterdir()) == []
