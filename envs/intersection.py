@@ -172,7 +172,7 @@ def _checked_actions(step):
     """``step`` refuses anything but a mapping of actions with one :class:`EnvError` line."""
     @functools.wraps(step)
     def checked(self, actions):
-        if not isinstance(actions, Mapping):
+        if type(actions) is not dict and not isinstance(actions, Mapping):  # dict first: the ABC check is slower
             raise EnvError(f"step() needs a mapping from agent name to action, got {type(actions).__name__}")
         return step(self, actions)
     return checked
