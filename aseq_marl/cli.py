@@ -213,9 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="JSON file with AgentConfig fields (unknown fields are errors)")
     p.add_argument("--resume", help="checkpoint to continue from (a run's checkpoint_last.npz, or its folder); "
                    "the continuation equals an uninterrupted run")
-    p.add_argument("--checkpoint-every", type=_int_arg(0), default=0, metavar="N",
-                   help="write checkpoint_last.npz (resumable) and checkpoint.npz every N episodes "
-                        "(default: only at the end)")
+    p.add_argument("--checkpoint-every", type=_int_arg(0), default=500, metavar="N",
+                   help="write checkpoint_last.npz (resumable) and checkpoint.npz atomically every N episodes; "
+                        "0: only at the end (default: %(default)s)")
     p.add_argument("--force", action="store_true", help="replace the run files of an existing --out folder")
     p.add_argument("--record-every", type=_int_arg(0), default=0, help="write a rerun recording every N episodes")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
