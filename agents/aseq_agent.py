@@ -63,20 +63,18 @@ ABLATIONS: dict[str, Ablation] = {
 class SuiteConfig(Config):
     """The seeded randomized training suite (:func:`envs.scenarios.random_suite`)."""
 
-    n: int = param(400, "scenarios", "number of scenarios", low=1)
-    seed: int = param(1, "-", "suite seed (independent of the training seed)", low=0)
+    n: int = param(400, "scenarios", "number of scenarios", low=1, high=100_000)
+    seed: int = param(1, "-", "suite seed (independent of the training seed)", low=0, high=2**63 - 1)
     malicious_fraction: float = param(0.7, "-", "share of malicious targets; the rest are lawful", low=0.0, high=1.0)
-    target_speed_min_mps: float = param(S.TARGET_SPEED_RANGE_MPS[0], "m/s", "lowest target speed", low=0.0)
-    target_speed_max_mps: float = param(S.TARGET_SPEED_RANGE_MPS[1], "m/s", "highest target speed", low=0.0)
-    gap_min_s: float = param(S.ARRIVAL_GAP_RANGE_S[0], "s", "earliest target arrival relative to the ego's", high=0.0)
-    gap_max_s: float = param(S.ARRIVAL_GAP_RANGE_S[1], "s", "latest target arrival relative to the ego's", low=0.0)
+    target_speed_min_mps: float = param(S.TARGET_SPEED_RANGE_MPS[0], "m/s", "lowest target speed", low=0.0, high=100.0)
+    target_speed_max_mps: float = param(S.TARGET_SPEED_RANGE_MPS[1], "m/s", "highest target speed", low=0.0, high=100.0)
+    gap_min_s: float = param(S.ARRIVAL_GAP_RANGE_S[0], "s", "earliest target arrival relative to the ego's", low=-60.0, high=0.0)
+    gap_max_s: float = param(S.ARRIVAL_GAP_RANGE_S[1], "s", "latest target arrival relative to the ego's", low=0.0, high=60.0)
     file: str | None = param(None, "-", "a scenario TOML file (or built-in suite name) to train on instead of the "
                              "random suite — any behaviour mix; it is also the validation suite")
 
     def check(self) -> None:
-        if self.target_speed_min_mps > self.target_speed_max_mps:
-            raise ConfigError(f"{self._name('target_speed_min_mps')} ({self.target_speed_min_mps}) must be <= "
-                              f"{self._name('target_speed_max_mps')} ({self.target_speed_max_mps})")
+        self._check_order("target_speed_min_mps", "target_speed_max_mps", "m/s")
 
     def scenarios(self):
         if self.file is not None:

@@ -46,14 +46,36 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _int_arg(low: int):
+    """An argparse type: an integer >= ``low`` (``--episodes 0`` is an error, not "the default")."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
 def _agent_config(args):
     from agents.aseq_agent import AgentConfig
+    from aseq_marl.model.config import ConfigError
     cfg = AgentConfig()
-    if getattr(args, "config", None):
-        cfg = AgentConfig.from_file_dict(json.loads(Path(args.config).read_text()))
+    if getattr(args, "config", None) is not None:
+        try:
+            data = json.loads(Path(args.config).read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"config file {args.config!r} is not valid JSON: {exc}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"config file {args.config!r} must hold a JSON object of AgentConfig fields "
+                              f"(or a run's config.json), got {json.dumps(data)[:40]}")
+        cfg = AgentConfig.from_file_dict(data)
     if getattr(args, "ablation", None):
         cfg = cfg.with_ablation(args.ablation)
-    if getattr(args, "episodes", None):
+    if getattr(args, "episodes", None) is not None:
         cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=args.episodes))
     if getattr(args, "train_scenarios", None):
         cfg = cfg.replace(suite=cfg.suite.replace(file=str(Path(args.train_scenarios).resolve())
@@ -66,21 +88,30 @@ def _agent_config(args):
 
 
 def _cmd_train(args) -> int:
+    from aseq_marl import runs
     from aseq_marl.training import train
     cfg = _agent_config(args)
+    runs.check_out_path(args.out)  # before any work (train checks the folder's content)
     on_episode = None
     if args.record_every:
         from aseq_marl.experiments import recorder_callback
         on_episode = recorder_callback(Path(args.out) / "recordings", args.record_every, cfg, args.seed)
     res = train(cfg, seed=args.seed, out_dir=args.out, progress=not args.quiet, resume=args.resume,
-                on_episode=on_episode)
+                on_episode=on_episode, checkpoint_every=args.checkpoint_every, force=args.force)
     print(json.dumps({"out": str(args.out), "episodes": cfg.qlearning.episodes, "seconds": round(res.seconds, 2),
                       "plateau_episode": res.plateau_episode}, indent=2))
     return 0
 
 
 def _cmd_eval(args) -> int:
-    from aseq_marl.experiments import evaluate_policy
+    from aseq_marl import runs
+    from aseq_marl.experiments import check_policy_spec, evaluate_policy
+    runs.check_out_path(args.out, directory=False)
+    if args.record is not None:
+        runs.check_out_path(args.record, what="--record")
+    note = check_policy_spec(args.policy)
+    if note:
+        print(f"aseq eval: warning: {note}", file=sys.stderr)
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
                               seed=args.seed, oracle_ratio=not args.no_oracle)
     print(json.dumps(summary["summary"], indent=2))
@@ -100,6 +131,8 @@ def _cmd_baselines(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from aseq_marl.experiments import reproduce
+    from aseq_marl.runs import check_out_path
+    check_out_path(args.out)
     path = reproduce(out_root=args.out, seeds=args.seeds, episodes=args.episodes,
                      random_eval=args.random_eval, quick=args.quick, workers=args.workers)
     print(f"report written to {path}")
@@ -107,11 +140,17 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_scenarios(args) -> int:
-    from envs.scenarios import dump_scenarios, random_suite
+    from aseq_marl.runs import atomic_write_text, check_out_path
+    from envs.scenarios import ScenarioError, dump_scenarios, random_suite
+    if args.out is not None:
+        check_out_path(args.out, directory=False)
     mix = {}
     for item in args.behaviors.split(","):
         name, _, w = item.partition(":")
-        mix[name.strip()] = float(w) if w else 1.0
+        try:
+            mix[name.strip()] = float(w) if w else 1.0
+        except ValueError:
+            raise ScenarioError(f"--behaviors: weight {w!r} of {name.strip()!r} is not a number") from None
     suite = random_suite(args.n, args.seed, target_speed_mps=(args.target_speed_min, args.target_speed_max),
                          arrival_gap_s=(-args.gap, args.gap), behaviors=mix, prefix=args.prefix)
     from agents.registry import check_scenarios
@@ -119,7 +158,7 @@ def _cmd_scenarios(args) -> int:
     text = dump_scenarios(suite)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text)
+        atomic_write_text(Path(args.out), text)
         print(f"wrote {len(suite)} scenarios to {args.out}")
     else:
         print(text, end="")
@@ -127,7 +166,9 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_tom_fit(args) -> int:
+    from aseq_marl.runs import check_out_path
     from aseq_marl.tom_fit import fit_main
+    check_out_path(args.out, directory=False)
     print(json.dumps(fit_main(args.out, args.episodes, args.seed), indent=2, default=str))
     return 0
 
@@ -163,8 +204,15 @@ def _cmd_config(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line on stderr (and exit code 2), like every other CLI error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="aseq", description="ASEQ-MARL: autonomous-vehicle decisions against "
+    ap = _Parser(prog="aseq", description="ASEQ-MARL: autonomous-vehicle decisions against "
                                  "malicious drivers at unsignalized intersections (PettingZoo env, ASEQ "
                                  "Q-learning, rerun replay).",
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -180,16 +228,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train an ASEQ ego")
     p.add_argument("--out", required=True, help="run directory to write")
-    p.add_argument("--seed", type=int, default=0, help="training seed (default: %(default)s)")
+    p.add_argument("--seed", type=_int_arg(0), default=0, help="training seed (default: %(default)s)")
     p.add_argument("--ablation", choices=["A", "B", "C"], help="paper case (default: C, full ASEQ)")
-    p.add_argument("--episodes", type=int, help="training budget (default: the config's)")
+    p.add_argument("--episodes", type=_int_arg(1), help="training budget (default: the config's)")
     p.add_argument("--config", help="JSON file with AgentConfig fields (unknown fields are errors)")
-    p.add_argument("--resume", help="checkpoint to continue from (a run's checkpoint_last.npz)")
+    p.add_argument("--resume", help="checkpoint to continue from (a run's checkpoint_last.npz, or its folder); "
+                   "the continuation equals an uninterrupted run")
+    p.add_argument("--checkpoint-every", type=_int_arg(0), default=500, metavar="N",
+                   help="write checkpoint_last.npz (resumable) and checkpoint.npz atomically every N episodes; "
+                        "0: only at the end (default: %(default)s)")
+    p.add_argument("--force", action="store_true", help="replace the run files of an existing --out folder")
     p.add_argument("--scenarios", dest="train_scenarios",
                    help="scenario TOML file or built-in suite to train on (config: suite.file; default: the random suite)")
     p.add_argument("--tom-model", help="fitted ToM network from 'aseq tom fit' (config: tom.model_file)")
     p.add_argument("--tom-order", type=int, help="the ego's ToM order (config: tom.order; must fit the ablation)")
-    p.add_argument("--record-every", type=int, default=0, help="write a rerun recording every N episodes")
+    p.add_argument("--record-every", type=_int_arg(0), default=0, help="write a rerun recording every N episodes")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)
 
@@ -199,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run directory from 'aseq train', a checkpoint .npz, 'oracle', or a scripted ego name")
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument("--record", help="directory for one rerun .rrd per scenario")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_int_arg(0), default=0)
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle crossing-time ratio")
     p.set_defaults(func=_cmd_eval)
 
@@ -218,15 +271,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="the paper's experiments -> logs/<run>/report.md")
     p.add_argument("--out", default="logs", help="parent directory of the run (default: %(default)s)")
-    p.add_argument("--seeds", type=int, default=3, help="training seeds per ablation (default: %(default)s)")
-    p.add_argument("--episodes", type=int, default=None, help="training budget per run (default: the config's)")
-    p.add_argument("--random-eval", type=int, default=200, help="random malicious scenarios to evaluate on (default: %(default)s)")
+    p.add_argument("--seeds", type=_int_arg(1), default=3, help="training seeds per ablation (default: %(default)s)")
+    p.add_argument("--episodes", type=_int_arg(1), default=None, help="training budget per run (default: the config's)")
+    p.add_argument("--random-eval", type=_int_arg(0), default=200, help="random malicious scenarios to evaluate on (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="tiny budgets, to check the pipeline")
-    p.add_argument("--workers", type=int, default=None, help="parallel training processes (default: CPU cores)")
+    p.add_argument("--workers", type=_int_arg(1), default=None, help="parallel training processes (default: CPU cores)")
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("scenarios", help="generate a seeded randomized scenario suite (TOML)")
-    p.add_argument("--n", type=int, default=200, help="number of scenarios (default: %(default)s)")
+    p.add_argument("--n", type=_int_arg(1), default=200, help="number of scenarios (default: %(default)s)")
     p.add_argument("--seed", type=int, default=EVAL_SUITE_SEED, help="suite seed (default: %(default)s)")
     p.add_argument("--behaviors", default="malicious", help="behaviour mix, e.g. 'malicious:0.7,lawful:0.3' (default: %(default)s)")
     p.add_argument("--target-speed-min", type=float, default=10.0, help="m/s (default: %(default)s)")
@@ -240,7 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     tsub = p.add_subparsers(dest="tom_command", required=True)
     f = tsub.add_parser("fit", help="fit the Bayesian network from simulated, labelled history")
     f.add_argument("--out", required=True, help="JSON model file to write")
-    f.add_argument("--episodes", type=int, default=400, help="history episodes (default: %(default)s)")
+    f.add_argument("--episodes", type=_int_arg(1), default=400, help="history episodes (default: %(default)s)")
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=_cmd_tom_fit)
 
@@ -260,15 +313,36 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 500 else text[:500] + " ..."
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. Every project error (all are ``ValueError`` subclasses: config,
+    scenario, checkpoint, run-folder and env errors) and every ``OSError`` ends as one
+    line on stderr and exit code 2; an unexpected exception as one line and exit code 3
+    (``ASEQ_TRACEBACK=1`` shows its traceback); Ctrl-C as one line and 130."""
+    import os
     args = build_parser().parse_args(argv)
-    from aseq_marl.model.config import ConfigError
-    from envs.scenarios import ScenarioError
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, ScenarioError, ValueError, FileNotFoundError) as exc:
-        print(f"aseq {args.command}: error: {exc}", file=sys.stderr)
+    except OSError as exc:
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) and str(exc.filename) not in str(exc.strerror) else ""
+        print(f"aseq {args.command}: error: {exc.strerror or _one_line(exc)}{where}", file=sys.stderr)
         return 2
+    except ValueError as exc:
+        print(f"aseq {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"aseq {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: still one line unless asked
+        if os.environ.get("ASEQ_TRACEBACK"):
+            raise
+        print(f"aseq {args.command}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+              f"(ASEQ_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":
