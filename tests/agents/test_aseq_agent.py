@@ -103,21 +103,21 @@ def test_schema_2_checkpoints_keep_their_meaning():
 
 @pytest.mark.slow
 def test_a_longer_run_learns_the_random_suite():
-    """3,000 episodes of full ASEQ on the default randomized suite (≈ 1 min): on 40 held-out
-    random malicious scenarios the selected table does better than the untrained one, which
-    brakes to a standstill (ties -> strongest brake) and times out everywhere."""
+    """Full ASEQ at its default budget on the default randomized suite: on 40 held-out random
+    malicious scenarios the selected table crosses where the untrained one (ties -> strongest
+    brake) stops and times out everywhere, with at most one collision. (3,000 episodes were not
+    enough: the selected table still stopped everywhere, and collided on the held-out suite.)"""
     from envs.scenarios import random_suite
     cfg = AgentConfig(ablation="C")
-    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=3000, validate_every=1000))
     res = train(cfg, seed=0, progress=False)
     held_out = random_suite(40, seed=99, prefix="held")
     env = IntersectionEnv(scenarios=held_out, config=cfg.env)
 
-    def score(q):
+    def outcomes(q):
         learner = make_learner(cfg, env, seed=0, q=q)
         outs = [learner.episode(0.0, learn=False, scenario=sc.name, rewards=False) for sc in held_out]
-        return 5 * sum(o["collided"] for o in outs) + sum(not o["cleared"] and not o["collided"] for o in outs)
+        return sum(o["collided"] for o in outs), sum(not o["cleared"] and not o["collided"] for o in outs)
 
-    untrained = score(None)
-    assert untrained == 40
-    assert score(res.q) < untrained / 2
+    assert outcomes(None) == (0, 40)
+    collisions, timeouts = outcomes(res.q)
+    assert collisions <= 1 and timeouts <= 4
