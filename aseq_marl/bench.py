@@ -1,28 +1,69 @@
-"""Throughput benchmark of the intersection env (GitHub issue #2).
+"""Every benchmark of the project, behind ``aseq bench`` (issues #2, #8, #12).
 
-:func:`bench_env` drives one :mod:`envs.intersection_v0` parallel env on one
-core through the PettingZoo parallel API with uniformly random actions and
-reports steps per second, resets included. The actions are drawn up front
-from a seeded numpy generator, so what is timed is the env (and the minimal
-loop any caller needs), not action sampling::
+Each benchmark is a function returning a flat ``dict`` of figures for *one*
+repetition; :func:`run_benchmark` runs it once to warm up (imports, caches,
+the ToM model), once under :mod:`tracemalloc` for the peak memory, then
+``repeats`` times, and reports the **median** of every numeric figure.
+Timings are never asserted in tests; they are printed.
 
-    python -m aseq_marl.bench            # 200,000 steps
-    python -m aseq_marl.bench 20000 3    # steps, seed
+================  =============================================================
+name              what one repetition measures
+================  =============================================================
+``env``           env steps/s through the PettingZoo parallel API, one env, one
+                  core, random actions; and simulated seconds per CPU-second
+``train``         wall time of 200 ASEQ (case C) training episodes
+``reward``        the ASEQ reward per step: bimatrix look-ahead, game solve
+                  (eq15–eq17), ToM update (eq18), all of eq19
+``game``          :func:`aseq_marl.method.game.solve_game` on random games
+``tom``           ToM queries: pgmpy VE, the numpy table, evidence, filter
+``decision``      greedy decision latency (belief update + argmax)
+``oracle``        the oracle's planning time per scenario (paper suite)
+``recording``     cost of a rerun recording per step, against the episode's
+``highway_env``   highway-env's ``intersection-v0`` beside ours: the ratio of
+                  simulated seconds per CPU-second (extra ``bench``)
+================  =============================================================
 
-The goal of issue #2 is at least 30,000 steps/s.
+Hooks: :data:`BENCHMARKS` maps a name to a zero-argument-callable returning a
+dict of figures (keyword arguments optional). Other modules plug in with one
+line each, e.g. ``BENCHMARKS["batched_env"] = bench_batched`` (the batched
+kernel) or ``BENCHMARKS["torchrl_ppo"] = bench_ppo`` (torchrl baselines);
+:func:`register` does the same with a check. ``aseq bench NAME`` runs one,
+``aseq bench`` all, ``--json`` prints one JSON object.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import os
+import statistics
 import sys
 import time
+import tracemalloc
+from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
+Figures = dict[str, Any]
 
-def bench_env(steps: int = 200_000, seed: int = 0) -> dict:
+
+def _check_steps(steps, name: str = "steps") -> int:
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"{name} must be a positive integer, got {steps!r}")
+    return steps
+
+
+# -----------------------------------------------------------------------------
+# env: steps/s and simulated seconds per CPU-second
+# -----------------------------------------------------------------------------
+
+def bench_env(steps: int = 200_000, seed: int = 0) -> Figures:
     """Steps per second of one intersection env through the parallel API.
+
+    The actions are drawn up front from a seeded numpy generator, so what is
+    timed is the env (and the minimal loop any caller needs), not action
+    sampling; resets are included.
 
     Parameters
     ----------
@@ -31,14 +72,16 @@ def bench_env(steps: int = 200_000, seed: int = 0) -> dict:
 
     Returns
     -------
-    dict with ``steps``, ``seconds`` (wall time of the loop, resets included),
-    ``steps_per_s`` and ``episodes`` (episodes finished or started within the loop).
+    dict with ``steps``, ``seconds`` (wall time of the loop), ``steps_per_s``,
+    ``episodes`` (finished or started within the loop), ``cpu_seconds``
+    (process CPU time of the loop) and ``sim_s_per_cpu_s`` (simulated
+    seconds, ``steps * dt``, per CPU-second).
     """
     from envs import intersection_v0
 
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    _check_steps(steps)
     env = intersection_v0.parallel_env()
+    dt = float(env.config.world.dt_s)
     agents = tuple(env.possible_agents)
     rng = np.random.default_rng(seed)
     # one column per agent, each within its own action space; Python ints so the
@@ -48,6 +91,7 @@ def bench_env(steps: int = 200_000, seed: int = 0) -> dict:
     episodes = 1
     step = env.step
     reset = env.reset
+    c0 = time.process_time()
     t0 = time.perf_counter()
     for i in range(steps):
         if not env.agents:
@@ -60,17 +104,633 @@ def bench_env(steps: int = 200_000, seed: int = 0) -> dict:
             actions = {a: cols[agents.index(a)][i] for a in live}
         step(actions)
     seconds = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     env.close()
-    return {"steps": steps, "seconds": seconds, "steps_per_s": steps / seconds, "episodes": episodes}
+    return {"steps": steps, "seconds": seconds, "steps_per_s": steps / seconds, "episodes": episodes,
+            "cpu_seconds": cpu, "sim_s_per_cpu_s": steps * dt / max(cpu, 1e-9)}
+
+
+# -----------------------------------------------------------------------------
+# the ASEQ learner: training, reward, decisions
+# -----------------------------------------------------------------------------
+
+def _agent_cfg(episodes: int):
+    from aseq_marl.training import AgentConfig  # the lead moves it to agents.aseq
+    cfg = AgentConfig(ablation="C")
+    return cfg.replace(qlearning=cfg.qlearning.replace(episodes=episodes))
+
+
+def bench_train(episodes: int = 200, seed: int = 0) -> Figures:
+    """Seconds for ``episodes`` training episodes of the full ASEQ (case C) on one core.
+
+    The ToM model is fitted or loaded beforehand and model selection is off;
+    one validation pass (the greedy table on the validation suite, no rewards)
+    is timed separately (``validation_pass_s``).
+    """
+    import torch
+    torch.set_num_threads(1)
+    from aseq_marl.method import tom
+    from aseq_marl.training import Learner, Validator, train
+    from envs.intersection import IntersectionEnv
+
+    _check_steps(episodes, "episodes")
+    cfg = _agent_cfg(episodes)
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(validate_every=0))
+    tom.default_model(cfg=cfg.tom)  # fit or load the cached network outside the timing
+    res = train(cfg, seed=seed, progress=False)
+    steps = sum(c["steps"] for c in res.curve)
+    learner = Learner(cfg, IntersectionEnv(scenarios=cfg.suite.scenarios(), config=cfg.env), seed, res.q)
+    val = Validator(cfg, learner)
+    t0 = time.perf_counter()
+    val.evaluate()
+    t_val = time.perf_counter() - t0
+    return {"episodes": episodes, "seconds": res.seconds, "steps": steps,
+            "us_per_step": 1e6 * res.seconds / max(steps, 1),
+            "validation_pass_s": t_val, "validation_episodes": cfg.qlearning.validation_scenarios}
+
+
+def bench_reward(n: int = 2000, seed: int = 0) -> Figures:
+    """Microseconds per step of each part of the ASEQ reward (eq15–eq19) on states of random play."""
+    from aseq_marl.method.game import solve_game
+    from aseq_marl.method.reward import bimatrix
+    from aseq_marl.training import Learner
+    from envs.intersection import IntersectionEnv
+
+    _check_steps(n, "n")
+    cfg = _agent_cfg(1)
+    env = IntersectionEnv(config=cfg.env)
+    learner = Learner(cfg, env, seed)
+    rng = np.random.default_rng(seed)
+    states, obs_list = [], []
+    obs, _ = env.reset(seed=seed)
+    while len(states) < n:
+        if "target" not in env.agents or "ego" not in env.agents:
+            obs, _ = env.reset()
+        states.append((env.vehicles["ego"], env.vehicles["target"]))
+        obs_list.append(obs["ego"])
+        obs, *_ = env.step({a: int(rng.integers(3, 10)) for a in env.agents})
+    rw = learner.reward
+    t0 = time.perf_counter()
+    mats = [bimatrix(env.world, e, t, rw.ego_payoff, rw.target_payoff) for e, t in states]
+    t1 = time.perf_counter()
+    for A, B in mats:
+        solve_game(A, B, (3, 6), rw.ego_acc, rw.target_acc)
+    t2 = time.perf_counter()
+    learner.belief.reset()
+    for o in obs_list:
+        learner.belief.update(o)
+    t3 = time.perf_counter()
+    for e, t in states:
+        rw.step(e, t, (3, 6), 0.5)
+    t4 = time.perf_counter()
+
+    def per(a, b):
+        return 1e6 * (b - a) / n
+
+    return {"steps": n, "bimatrix_us": per(t0, t1), "game_solve_us": per(t1, t2), "tom_update_us": per(t2, t3),
+            "reward_total_us": per(t3, t4)}
+
+
+def bench_decision(n: int = 20000, seed: int = 0) -> Figures:
+    """Greedy decision latency: belief update (eq18) + discretisation + argmax, in µs."""
+    from aseq_marl.training import Learner
+    from envs.intersection import IntersectionEnv
+
+    _check_steps(n, "n")
+    cfg = _agent_cfg(1)
+    env = IntersectionEnv(config=cfg.env)
+    learner = Learner(cfg, env, seed)
+    obs, _ = env.reset(seed=seed)
+    o = obs["ego"]
+    learner.belief.reset()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        p = learner.belief.update(o)
+        learner.table.greedy(learner.disc.index(o, p))
+    dt = time.perf_counter() - t0
+    return {"decisions": n, "us_per_decision": 1e6 * dt / n}
+
+
+# -----------------------------------------------------------------------------
+# the method's parts: game (eq15–eq17), ToM (eq18)
+# -----------------------------------------------------------------------------
+
+def bench_game(n_games: int = 2000, n: int = 10, seed: int = 0) -> Figures:
+    """Time :func:`~aseq_marl.method.game.solve_game` on random ``n x n`` games.
+
+    Payoffs are i.i.d. uniform on ``[-1, 1]`` from ``default_rng(seed)``;
+    accelerations are ``linspace(-6, 3, n)`` and the played action is uniform.
+
+    Returns ``us_per_game_pure`` / ``us_per_game_mixed`` (mean µs per game with /
+    without a pure equilibrium, NaN if none of that kind), ``frac_no_pure``,
+    ``worst_regret`` (largest regret of any returned equilibrium),
+    ``n_approximate`` (games that fell back to the approximate solver),
+    ``n_games`` and ``n``.
+    """
+    from aseq_marl.method.game import solve_game
+
+    _check_steps(n_games, "n_games")
+    rng = np.random.default_rng(seed)
+    accels = np.linspace(-6.0, 3.0, n)
+    times: dict[bool, list[float]] = {True: [], False: []}
+    worst = 0.0
+    n_approx = 0
+    for _ in range(n_games):
+        A = rng.uniform(-1.0, 1.0, (n, n))
+        B = rng.uniform(-1.0, 1.0, (n, n))
+        played = (int(rng.integers(n)), int(rng.integers(n)))
+        start = time.perf_counter()
+        out = solve_game(A, B, played, accels, accels)
+        times[out.pure_exists].append(time.perf_counter() - start)
+        worst = max(worst, max(e.regret for e in out.equilibria))
+        n_approx += any(e.method == "approximate" for e in out.equilibria)
+
+    def mean_us(ts):
+        return 1e6 * float(np.mean(ts)) if ts else math.nan
+
+    return {"us_per_game_pure": mean_us(times[True]), "us_per_game_mixed": mean_us(times[False]),
+            "frac_no_pure": len(times[False]) / n_games, "worst_regret": worst, "n_approximate": n_approx,
+            "n_games": n_games, "n": n}
+
+
+def bench_tom(n: int = 2000, seed: int = 0, model=None) -> Figures:
+    """Per-query times in µs of the ToM belief (eq18): pgmpy variable elimination,
+    the numpy posterior table, evidence extraction and one filter update.
+    ``model`` defaults to :func:`aseq_marl.method.tom.default_model`."""
+    from aseq_marl.method.tom import BeliefFilter, default_model
+    from envs import observation as O
+
+    _check_steps(n, "n")
+    model = model or default_model()
+    rng = np.random.default_rng(seed)
+    evs = [tuple(int(rng.integers(k)) for k in model.shape) for _ in range(n)]
+    model.posterior_pgmpy(evs[0])
+    n_ve = max(n // 10, 50)
+    t = time.perf_counter()
+    for e in evs[:n_ve]:
+        model.posterior_pgmpy(e)
+    ve = (time.perf_counter() - t) / n_ve * 1e6
+    t = time.perf_counter()
+    for e in evs:
+        model.posterior(e)
+    tab = (time.perf_counter() - t) / n * 1e6
+    obs = O.make(other_speed=13.2, other_accel=0.0, other_to_conflict=30.0, own_to_conflict=25.0,
+                 own_time_to_conflict=2.5, other_time_to_conflict=2.3)
+    t = time.perf_counter()
+    for _ in range(n):
+        model.evidence(obs)
+    ev_us = (time.perf_counter() - t) / n * 1e6
+    filt = BeliefFilter(model)
+    t = time.perf_counter()
+    for _ in range(n):
+        filt.update(obs)
+    up = (time.perf_counter() - t) / n * 1e6
+    return {"ve_query_us": ve, "table_query_us": tab, "evidence_us": ev_us, "filter_update_us": up}
+
+
+# -----------------------------------------------------------------------------
+# the oracle
+# -----------------------------------------------------------------------------
+
+def bench_oracle(scenarios: str = "paper", seed: int = 0, limit: int | None = None) -> Figures:
+    """Planning time of :func:`agents.oracle.plan_crossing` per scenario of ``scenarios``
+    (reset excluded), against each scenario's scripted target.
+
+    Returns ``scenarios`` (count), ``ms_per_scenario`` (mean), ``ms_max``,
+    ``expanded_per_scenario`` (search nodes) and ``crossed`` (scenarios with a
+    collision-free crossing)."""
+    from agents.oracle import plan_crossing
+    from envs.intersection import IntersectionEnv
+
+    env = IntersectionEnv(scenarios=scenarios)
+    names = [sc.name for sc in env.scenarios][:limit]
+    times, expanded, crossed = [], 0, 0
+    for name in names:
+        env.reset(seed=seed, options={"scenario": name})
+        t0 = time.perf_counter()
+        plan = plan_crossing(env)  # against the scenario's own scripted target
+        times.append(time.perf_counter() - t0)
+        expanded += plan.expanded
+        crossed += plan.crossing_time_s is not None
+    n = max(len(names), 1)
+    return {"scenarios": len(names), "ms_per_scenario": 1e3 * sum(times) / n, "ms_max": 1e3 * max(times, default=0.0),
+            "expanded_per_scenario": expanded / n, "crossed": crossed}
+
+
+# -----------------------------------------------------------------------------
+# recording
+# -----------------------------------------------------------------------------
+
+class _SyntheticDiagnostics:
+    """An ego policy with ASEQ-shaped ``diagnostics`` (Q-values, belief, rewards,
+    bimatrix, equilibria), made up from a seeded generator: the logging cost
+    of a real ASEQ episode without the agent."""
+
+    def __init__(self, base, acc_ego, acc_target, seed: int = 0, orders: int = 2):
+        self.base, self.acc_e, self.acc_t = base, np.asarray(acc_ego, float), np.asarray(acc_target, float)
+        self.rng = np.random.default_rng(seed)
+        self.orders = orders
+        self.diagnostics: dict = {}
+        self._t = 0
+
+    def reset(self, seed=None):
+        self._t = 0
+        if hasattr(self.base, "reset"):
+            self.base.reset(seed)
+
+    def act(self, obs):
+        self._action = int(self.base.act(obs))
+        return self._action
+
+    def after_step(self, actions, obs, rewards, infos):
+        rng, n, m = self.rng, len(self.acc_e), len(self.acc_t)
+        self._t += 1
+        p = 1.0 / (1.0 + math.exp(-(self._t - 15) / 4.0))
+        eq = np.stack([rng.choice(self.acc_e, size=2), rng.choice(self.acc_t, size=2)], axis=1)
+        played = np.array([self.acc_e[self._action], float(infos.get("target", {}).get("accel", 0.0))])
+        self.diagnostics = {
+            "q_values": rng.normal(size=n), "p_malicious": p,
+            "beliefs": np.clip(p + rng.normal(scale=0.05, size=self.orders), 0, 1),
+            "R_ToM": rng.random(), "R_Game": rng.random(), "R": rng.random(),
+            "game_distance": float(np.abs(eq[0] - played).sum()),
+            "payoff_ego": rng.normal(size=(n, m)), "payoff_target": rng.normal(size=(n, m)),
+            "equilibria": eq, "nearest": eq[0], "played": played,
+            "decision": f"a = {self.acc_e[self._action]:+g} m/s^2"}
+
+
+def _slice_log(log, steps: int):
+    from dataclasses import replace
+    k = steps + 1
+    return replace(log, time_s=log.time_s[:k],
+                   vehicles={a: {c: v[:k] for c, v in cols.items()} for a, cols in log.vehicles.items()},
+                   actions={a: v[:steps] for a, v in log.actions.items()},
+                   extras={key: col[:steps] for key, col in log.extras.items()},
+                   collided=log.collided and steps == log.steps, truncated=log.truncated and steps == log.steps)
+
+
+def _per_call_log(log, path: Path, series: int = 10) -> None:
+    """The slow way, for comparison: ``series`` ``rr.log`` Scalars calls a step."""
+    import uuid
+
+    import rerun as rr
+
+    from aseq_marl.recording.constants import SIM_TIME, STEP
+    from envs.world import AGENTS
+    rec = rr.RecordingStream("aseq_marl_bench", recording_id=uuid.uuid4())
+    rec.save(path)
+    cols = [(a, c) for a in AGENTS for c in ("speed", "accel", "TTC", "U", "reward")][:series]
+    try:
+        for k in range(1, log.steps + 1):
+            rec.set_time(STEP, sequence=k)
+            rec.set_time(SIM_TIME, duration=float(log.time_s[k]))
+            for a, c in cols:
+                rec.log(f"plots/{c}/{a}", rr.Scalars(float(log.vehicles[a][c][k])))
+    finally:
+        rec.disconnect()
+
+
+def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
+                    directory: str | os.PathLike | None = None) -> Figures:
+    """Cost of recording: logging time per step, its share of the episode's compute, and file size.
+
+    Runs episodes of ``scenario`` (a yielding scripted ego wrapped in
+    synthetic ASEQ-shaped diagnostics, so every entity is written) until
+    ``steps`` env steps are done; times :func:`aseq_marl.episode.run_episode`
+    (the compute) and :func:`aseq_marl.recording.record_episode` (the
+    logging) separately.
+
+    Returns
+    -------
+    dict with ``steps``, ``episodes``, ``steps_per_episode``,
+    ``episode_us_per_step`` (compute), ``logging_us_per_step`` (everything
+    ``record_episode`` does, per-file work included), ``logging_fraction``
+    (logging / compute; the goal of issue #12 is at most 1),
+    ``logging_marginal_us_per_step`` and ``marginal_bytes_per_100_steps``
+    (what one more step costs: an episode against its first step alone),
+    ``fixed_ms_per_file`` and ``fixed_bytes_per_file`` (a one-step episode:
+    geometry, blueprint, chunk headers, footer), ``bytes_per_100_steps``
+    (file size over steps), and ``per_call_us_per_step``: 10 ``rr.log``
+    calls a step, for comparison.
+    """
+    import tempfile
+
+    from agents.scripted import make_ego_policy
+    from aseq_marl.episode import run_episode
+    from aseq_marl.recording import record_episode
+    from envs import intersection_v0
+
+    _check_steps(steps)
+    env = intersection_v0.parallel_env()
+    acc_e, acc_t = env.accelerations("ego"), env.accelerations("target")
+    ego = _SyntheticDiagnostics(make_ego_policy("yielding", acc_e), acc_e, acc_t, seed=seed)
+    total = episodes = 0
+    t_episode = t_record = 0.0
+    size = 0
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        tmp = Path(tmp)
+        # the first recording of a process imports rerun's blueprint machinery (~0.5 s): not a per-step cost
+        warm = run_episode(env, {"ego": ego}, seed=seed, scenario=scenario)
+        record_episode(warm, env.world, tmp / "warm_up.rrd")
+        while total < steps:
+            t0 = time.perf_counter()
+            log = run_episode(env, {"ego": ego}, seed=seed + episodes, scenario=scenario)
+            t1 = time.perf_counter()
+            out = record_episode(log, env.world, tmp / f"ep{episodes}.rrd")
+            t2 = time.perf_counter()
+            t_episode += t1 - t0
+            t_record += t2 - t1
+            size += out.stat().st_size
+            total += log.steps
+            episodes += 1
+        # marginal cost and size of a step: the warm-up episode against its first step alone
+        one = _slice_log(warm, 1)
+        reps = 5
+        t_full = t_one = 0.0
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            full_file = record_episode(warm, env.world, tmp / "full.rrd")
+            t1 = time.perf_counter()
+            one_file = record_episode(one, env.world, tmp / "one_step.rrd")
+            t2 = time.perf_counter()
+            t_full += (t1 - t0) / reps
+            t_one += (t2 - t1) / reps
+        marginal_bytes = (full_file.stat().st_size - one_file.stat().st_size) / max(warm.steps - 1, 1)
+        fixed_bytes = one_file.stat().st_size
+        t3 = time.perf_counter()
+        _per_call_log(warm, tmp / "per_call.rrd")
+        t_per_call = time.perf_counter() - t3
+    env.close()
+    return {"steps": total, "episodes": episodes, "steps_per_episode": total / episodes,
+            "episode_us_per_step": 1e6 * t_episode / total,
+            "logging_us_per_step": 1e6 * t_record / total,
+            "logging_fraction": t_record / t_episode,
+            "logging_marginal_us_per_step": 1e6 * (t_full - t_one) / max(warm.steps - 1, 1),
+            "fixed_ms_per_file": 1e3 * t_one,
+            "bytes_per_100_steps": 100.0 * size / total,
+            "marginal_bytes_per_100_steps": 100.0 * marginal_bytes,
+            "fixed_bytes_per_file": fixed_bytes,
+            "per_call_us_per_step": 1e6 * t_per_call / warm.steps}
+
+
+# -----------------------------------------------------------------------------
+# highway-env side by side (optional extra "bench")
+# -----------------------------------------------------------------------------
+
+HIGHWAY_POLICY_HZ = 10
+"""highway-env decision frequency (Hz) in the comparison: our decision interval, dt = 0.1 s."""
+HIGHWAY_SIMULATION_HZ = 10
+"""highway-env simulation frequency (Hz): one simulation step per decision, as our env integrates
+one kinematic step per decision (its swept collision test has no highway-env counterpart)."""
+
+
+def highway_config() -> dict:
+    """highway-env ``intersection-v0`` configured as close to our world as it allows:
+    two vehicles (the ego and highway-env's one "challenger", no other traffic:
+    ``initial_vehicle_count=0``, ``spawn_probability=0``), decisions every 0.1 s,
+    longitudinal actions only (its default for this env), no rendering."""
+    return {"initial_vehicle_count": 0, "spawn_probability": 0.0, "controlled_vehicles": 1,
+            "policy_frequency": HIGHWAY_POLICY_HZ, "simulation_frequency": HIGHWAY_SIMULATION_HZ,
+            "offscreen_rendering": True, "real_time_rendering": False, "duration": 13}
+
+
+def highway_env_version() -> str | None:
+    """The installed highway-env version, or None when the extra ``bench`` is not installed."""
+    try:
+        from importlib.metadata import PackageNotFoundError, version
+        return version("highway-env")
+    except PackageNotFoundError:
+        return None
+
+
+def bench_highway_steps(steps: int = 2000, seed: int = 0, config: dict | None = None) -> Figures:
+    """highway-env ``intersection-v0`` alone: env steps/s and simulated seconds per CPU-second,
+    seeded random actions, resets included. Raises ImportError without highway-env."""
+    import gymnasium as gym
+    import highway_env  # noqa: F401 - registers the envs
+
+    _check_steps(steps)
+    cfg = highway_config() if config is None else dict(config)
+    env = gym.make("intersection-v0", config=cfg, render_mode=None)
+    uw = env.unwrapped
+    sim_dt = 1.0 / float(uw.config["policy_frequency"])
+    n_vehicles = []
+    rng = np.random.default_rng(seed)
+    acts = rng.integers(env.action_space.n, size=steps).tolist()
+    env.reset(seed=seed)
+    n_vehicles.append(len(uw.road.vehicles))
+    episodes = 1
+    c0 = time.process_time()
+    t0 = time.perf_counter()
+    for i in range(steps):
+        _, _, term, trunc, _ = env.step(acts[i])
+        if term or trunc:
+            env.reset()
+            episodes += 1
+    seconds = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    env.close()
+    return {"steps": steps, "steps_per_s": steps / seconds, "cpu_seconds": cpu, "episodes": episodes,
+            "sim_s_per_step": sim_dt, "sim_s_per_cpu_s": steps * sim_dt / max(cpu, 1e-9),
+            "vehicles": n_vehicles[0]}
+
+
+def bench_highway_env(steps: int = 2000, our_steps: int = 50_000, seed: int = 0) -> Figures:
+    """Ours against highway-env's ``intersection-v0`` (:func:`highway_config`) in the same run.
+
+    ``ratio`` = our simulated seconds per CPU-second / highway-env's (issue
+    #12's goal: at least 100). Without highway-env installed the figures say
+    so (``installed: False``, ``ratio: None``) instead of failing.
+    """
+    version = highway_env_version()
+    if version is None:
+        return {"installed": False, "ratio": None,
+                "note": "highway-env is not installed: pip install -e '.[bench]'"}
+    ours = bench_env(our_steps, seed)
+    theirs = bench_highway_steps(steps, seed)
+    return {"installed": True, "version": version, "ratio": ours["sim_s_per_cpu_s"] / theirs["sim_s_per_cpu_s"],
+            "ours_sim_s_per_cpu_s": ours["sim_s_per_cpu_s"], "highway_sim_s_per_cpu_s": theirs["sim_s_per_cpu_s"],
+            "ours_steps_per_s": ours["steps_per_s"], "highway_steps_per_s": theirs["steps_per_s"],
+            "highway_vehicles": theirs["vehicles"], "highway_policy_hz": HIGHWAY_POLICY_HZ,
+            "highway_simulation_hz": HIGHWAY_SIMULATION_HZ}
+
+
+# -----------------------------------------------------------------------------
+# the registry and the runner
+# -----------------------------------------------------------------------------
+
+BENCHMARKS: dict[str, Callable[..., Figures]] = {
+    "env": bench_env,
+    "train": bench_train,
+    "reward": bench_reward,
+    "game": bench_game,
+    "tom": bench_tom,
+    "decision": bench_decision,
+    "oracle": bench_oracle,
+    "recording": bench_recording,
+    "highway_env": bench_highway_env,
+}
+"""Benchmark name -> function returning a dict of figures for one repetition.
+Plug-in hooks, one line each (the functions live with their code):
+``BENCHMARKS["batched_env"] = ...`` for the batched kernel's steps/s,
+``BENCHMARKS["torchrl_<algo>"] = ...`` for the torchrl baselines' frames/s."""
+
+QUICK: dict[str, dict] = {
+    "env": {"steps": 3000}, "train": {"episodes": 5}, "reward": {"n": 100}, "game": {"n_games": 100},
+    "tom": {"n": 200}, "decision": {"n": 500}, "oracle": {"limit": 2}, "recording": {"steps": 100},
+    "highway_env": {"steps": 50, "our_steps": 2000},
+}
+"""Small sizes for ``aseq bench --quick`` (checks that every benchmark runs; figures are noisy)."""
+
+DEFAULT_REPEATS = 5
+"""Timed repetitions of each benchmark; the median of each figure is reported."""
+REPEATS: dict[str, int] = {"train": 3, "recording": 3, "highway_env": 3}
+"""Fewer repetitions for the long ones (seconds each)."""
+
+
+def register(name: str, fn: Callable[..., Figures], *, quick: dict | None = None, repeats: int | None = None) -> None:
+    """Add a benchmark (the hook for other modules); a name may not be taken twice."""
+    if not name or not isinstance(name, str) or name in BENCHMARKS:
+        raise ValueError(f"benchmark name {name!r} is empty or already registered")
+    if not callable(fn):
+        raise ValueError(f"benchmark {name!r}: {fn!r} is not callable")
+    BENCHMARKS[name] = fn
+    if quick is not None:
+        QUICK[name] = dict(quick)
+    if repeats is not None:
+        REPEATS[name] = int(repeats)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def median_figures(runs: list[Figures]) -> Figures:
+    """The median of every numeric figure over ``runs``; other values from the first run.
+    Non-finite values are left out of the median (a NaN figure stays NaN only if all are)."""
+    if not runs:
+        raise ValueError("median_figures needs at least one run")
+    out: Figures = {}
+    for key, first in runs[0].items():
+        vals = [r.get(key) for r in runs]
+        if all(_is_number(v) for v in vals):
+            finite = [float(v) for v in vals if math.isfinite(float(v))]
+            out[key] = statistics.median(finite) if finite else math.nan
+            if all(isinstance(v, (int, np.integer)) for v in vals) and float(out[key]).is_integer():
+                out[key] = int(out[key])
+        else:
+            out[key] = first
+    return out
+
+
+def run_benchmark(name: str, *, repeats: int | None = None, warmup: int = 1, memory: bool = True,
+                  quick: bool = False, **kwargs) -> Figures:
+    """Run one benchmark of :data:`BENCHMARKS`: ``warmup`` untimed runs, one run under
+    :mod:`tracemalloc` (``peak_memory_mib``: peak of the Python heap, numpy arrays
+    included, native libraries' own allocations not), then ``repeats`` runs whose
+    figures are reduced to their medians (``repeats`` is added to the figures)."""
+    if name not in BENCHMARKS:
+        raise ValueError(f"unknown benchmark {name!r}; choose from {', '.join(BENCHMARKS)}")
+    repeats = REPEATS.get(name, DEFAULT_REPEATS) if repeats is None else repeats
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be a positive integer, got {repeats!r}")
+    if isinstance(warmup, bool) or not isinstance(warmup, int) or warmup < 0:
+        raise ValueError(f"warmup must be a non-negative integer, got {warmup!r}")
+    fn = BENCHMARKS[name]
+    args = {**(QUICK.get(name, {}) if quick else {}), **kwargs}
+    for _ in range(warmup):
+        fn(**args)
+    peak = None
+    if memory:
+        was = tracemalloc.is_tracing()
+        if not was:
+            tracemalloc.start()
+        tracemalloc.reset_peak()
+        try:
+            first = fn(**args)
+            peak = tracemalloc.get_traced_memory()[1] / 2**20
+        finally:
+            if not was:
+                tracemalloc.stop()
+        if first.get("installed") is False:  # an optional benchmark that is not installed: nothing to time
+            return {**first, "repeats": 0}
+    runs = [fn(**args) for _ in range(repeats)]
+    out = median_figures(runs)
+    out["repeats"] = repeats
+    if peak is not None:
+        out["peak_memory_mib"] = peak
+    return out
+
+
+def machine() -> dict:
+    """The machine the figures come from: core count, platform, library versions."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+    libs = {}
+    for lib in ("numpy", "pettingzoo", "gymnasium", "rerun-sdk", "torch", "highway-env", "ray"):
+        try:
+            libs[lib] = version(lib)
+        except PackageNotFoundError:
+            libs[lib] = None
+    return {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+            "processor": platform.processor() or platform.machine(), "libraries": libs}
+
+
+def run_all(names: list[str] | None = None, *, repeats: int | None = None, warmup: int = 1, quick: bool = False,
+            on_result: Callable[[str, Figures], None] | None = None) -> dict:
+    """Run ``names`` (default: all of :data:`BENCHMARKS`, in order) and return
+    ``{"machine": ..., name: figures, ...}``; ``on_result(name, figures)`` after each."""
+    names = list(BENCHMARKS) if not names else list(names)
+    for n in names:
+        if n not in BENCHMARKS:
+            raise ValueError(f"unknown benchmark {n!r}; choose from {', '.join(BENCHMARKS)}")
+    out: dict = {"machine": machine()}
+    for n in names:
+        out[n] = run_benchmark(n, repeats=repeats, warmup=warmup, quick=quick)
+        if on_result is not None:
+            on_result(n, out[n])
+    if "highway_env" not in out and set(names) == set(BENCHMARKS):
+        out["highway_env"] = {"installed": False, "ratio": None}
+    return out
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return str(v)
+        return f"{v:.4g}" if abs(v) < 1e4 else f"{v:,.0f}"
+    return str(v)
+
+
+def format_table(result: dict) -> str:
+    """A plain-text table: one line per figure (``benchmark  figure  value``)."""
+    rows = []
+    m = result.get("machine")
+    if m:
+        rows.append(("machine", "cpu_count", str(m["cpu_count"])))
+        rows.append(("machine", "platform", m["platform"]))
+    for name, figs in result.items():
+        if name == "machine":
+            continue
+        for key, v in figs.items():
+            rows.append((name, key, _fmt(v)))
+    w0 = max((len(r[0]) for r in rows), default=0)
+    w1 = max((len(r[1]) for r in rows), default=0)
+    lines = [f"{'benchmark':{w0}s}  {'figure':{w1}s}  value", "-" * (w0 + w1 + 12)]
+    prev = None
+    for a, b, c in rows:
+        lines.append(f"{a if a != prev else '':{w0}s}  {b:{w1}s}  {c}")
+        prev = a
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> dict:
-    """Run :func:`bench_env` (``argv``: optional steps and seed) and print the result as JSON."""
-    argv = sys.argv[1:] if argv is None else argv
-    steps = int(argv[0]) if argv else 200_000
-    seed = int(argv[1]) if len(argv) > 1 else 0
-    result = bench_env(steps, seed)
-    print(json.dumps(result, indent=2))
+    """``python -m aseq_marl.bench [NAME ...] [--json] [--quick]``: the same as ``aseq bench``."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    as_json = "--json" in argv
+    quick = "--quick" in argv
+    names = [a for a in argv if not a.startswith("--")]
+    result = run_all(names or None, quick=quick)
+    print(json.dumps(result, indent=2, default=float) if as_json else format_table(result))
     return result
 
 

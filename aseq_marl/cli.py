@@ -9,7 +9,8 @@ reproduce  the paper's experiments (cases A–D over seeds) -> logs/<run>/report
 scenarios  generate a seeded randomized scenario suite as TOML
 tom fit    fit the theory-of-mind Bayesian network from simulated history
 replay     open / serve / summarize a rerun recording
-bench      benchmarks (env steps/s, training, reward cost, decision latency, recording)
+bench      benchmarks (env steps/s, training, reward, game, ToM, decisions, oracle, recording, highway-env)
+sweep      a grid of train/eval jobs on a process pool or Ray -> one table with mean ± 95 % CI
 config     print every config field with its default and unit
 """
 
@@ -119,19 +120,22 @@ def _cmd_replay(args) -> int:
 def _cmd_bench(args) -> int:
     import torch
     torch.set_num_threads(1)
-    from aseq_marl import bench, bench_aseq, recording
-    runs = {
-        "env": bench.bench_env,
-        "train": bench_aseq.bench_train,
-        "reward": bench_aseq.bench_reward,
-        "decision": bench_aseq.bench_decision,
-        "recording": recording.bench_recording,
-    }
-    names = list(runs) if args.what == "all" else [args.what]
-    out = {}
-    for name in names:
-        out[name] = runs[name]()
-        print(json.dumps({name: out[name]}), flush=True)
+    from aseq_marl import bench
+
+    def show(name, figures):
+        if not args.json:
+            print(bench.format_table({name: figures}).split("\n", 2)[-1], flush=True)
+
+    if not args.json:
+        m = bench.machine()
+        print(f"machine: {m['cpu_count']} cores, {m['platform']}, python {m['python']}", flush=True)
+    result = bench.run_all(args.names or None, repeats=args.repeats, warmup=args.warmup, quick=args.quick,
+                           on_result=show)
+    if args.json:
+        print(json.dumps(result, indent=2, default=float))
+    elif result.get("highway_env", {}).get("ratio") is not None:
+        print(f"ours / highway-env intersection-v0, simulated seconds per CPU-second: "
+              f"{result['highway_env']['ratio']:.1f}x")
     return 0
 
 
@@ -213,8 +217,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=9090)
     p.set_defaults(func=_cmd_replay)
 
-    p = sub.add_parser("bench", help="benchmarks, printed as JSON")
-    p.add_argument("what", nargs="?", default="all", choices=["all", "env", "train", "reward", "decision", "recording"])
+    p = sub.add_parser("bench", help="benchmarks: a table of medians, or one JSON object")
+    p.add_argument("names", nargs="*", metavar="NAME",
+                   help="benchmarks to run (default: all): env train reward game tom decision oracle recording "
+                        "highway_env, and any registered in aseq_marl.bench.BENCHMARKS")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--repeats", type=int, default=None, help="timed repetitions, median reported (default: per benchmark)")
+    p.add_argument("--warmup", type=int, default=1, help="untimed warm-up runs (default: %(default)s)")
+    p.add_argument("--quick", action="store_true", help="tiny sizes, to check that every benchmark runs")
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("config", help="list config fields, defaults and units")

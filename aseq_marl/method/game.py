@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import math
 import operator
-import time
 from dataclasses import dataclass
 from itertools import combinations
 
@@ -51,7 +50,6 @@ __all__ = [
     "nearest_equilibrium",
     "game_reward",
     "solve_game",
-    "benchmark",
 ]
 
 _PIVOT_EPS = 1e-12  # a tableau entry must exceed this to be a pivot
@@ -727,54 +725,3 @@ def solve_game(
     k, dist = _nearest(points, ego[i], target[j])
     reward = game_reward(dist, delta, form)
     return GameOutcome(eqs, k, dist, reward, pure_idx is not None)
-
-
-# ---------------------------------------------------------------------------
-# Benchmark
-# ---------------------------------------------------------------------------
-
-
-def benchmark(n_games: int = 2000, n: int = 10, seed: int = 0) -> dict:
-    """Time :func:`solve_game` on random ``n x n`` games.
-
-    Payoffs are i.i.d. uniform on ``[-1, 1]`` from
-    ``np.random.default_rng(seed)``; accelerations are ``linspace(-6, 3, n)``
-    and the played action is uniform.
-
-    Returns
-    -------
-    dict
-        ``us_per_game_pure`` / ``us_per_game_mixed``: mean microseconds per
-        game with / without a pure equilibrium (NaN if none of that kind);
-        ``frac_no_pure``: share of games without a pure equilibrium;
-        ``worst_regret``: largest regret of any returned equilibrium;
-        ``n_approximate``: games that fell back to the approximate solver;
-        ``n_games``, ``n``.
-    """
-    rng = np.random.default_rng(seed)
-    accels = np.linspace(-6.0, 3.0, n)
-    times = {True: [], False: []}
-    worst = 0.0
-    n_approx = 0
-    for _ in range(n_games):
-        A = rng.uniform(-1.0, 1.0, (n, n))
-        B = rng.uniform(-1.0, 1.0, (n, n))
-        played = (int(rng.integers(n)), int(rng.integers(n)))
-        start = time.perf_counter()
-        out = solve_game(A, B, played, accels, accels)
-        times[out.pure_exists].append(time.perf_counter() - start)
-        worst = max(worst, max(e.regret for e in out.equilibria))
-        n_approx += any(e.method == "approximate" for e in out.equilibria)
-
-    def mean_us(ts):
-        return 1e6 * float(np.mean(ts)) if ts else float("nan")
-
-    return {
-        "us_per_game_pure": mean_us(times[True]),
-        "us_per_game_mixed": mean_us(times[False]),
-        "frac_no_pure": len(times[False]) / n_games if n_games else float("nan"),
-        "worst_regret": worst,
-        "n_approximate": n_approx,
-        "n_games": n_games,
-        "n": n,
-    }

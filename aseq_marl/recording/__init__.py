@@ -16,7 +16,7 @@ entity's per-step data is built as columns and sent with one
 :class:`EpisodeRecorder` records *while* an episode runs and still writes a
 complete file (with an ``exception`` event) when the episode raises;
 :func:`summarize_recording` reads a file back (``aseq replay --print``);
-:func:`bench_recording` measures the cost. Open a file with
+:func:`aseq_marl.bench.bench_recording` (``aseq bench recording``) measures the cost. Open a file with
 ``aseq replay PATH`` (:mod:`aseq_marl.replay`) or ``rerun PATH``.
 
 Timelines
@@ -109,7 +109,6 @@ from __future__ import annotations
 # _Writer (the tests use them)
 from dataclasses import replace as replace
 
-from aseq_marl.recording.bench import bench_recording
 from aseq_marl.recording.columns import tensor_array
 from aseq_marl.recording.constants import (
     BELIEF_THRESHOLD,
@@ -147,7 +146,6 @@ __all__ = [
     "TTC_PLOT_CAP_S",
     "EntityData",
     "EpisodeRecorder",
-    "bench_recording",
     "conflict_zone",
     "format_summary",
     "outlines",

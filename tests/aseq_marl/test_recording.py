@@ -447,21 +447,6 @@ def test_format_summary(crash):
     assert "collision" in text and "q_values/ego" in text and "decisions not shown" in text
 
 
-def test_bench_recording_small():
-    """The benchmark runs and reports every figure. Timings are not asserted (noisy
-    machines): the marginal cost is a difference of two timings and may even come out
-    negative under load; only sizes, which are deterministic, must be positive."""
-    import math
-    out = R.bench_recording(steps=40)
-    assert out["steps"] >= 40
-    for key in ("logging_us_per_step", "episode_us_per_step", "logging_fraction",
-                "logging_marginal_us_per_step", "per_call_us_per_step"):
-        assert math.isfinite(out[key]), key
-    assert out["bytes_per_100_steps"] > 0
-    with pytest.raises(ValueError):
-        R.bench_recording(steps=0)
-
-
 # -----------------------------------------------------------------------------
 # aseq replay
 # -----------------------------------------------------------------------------

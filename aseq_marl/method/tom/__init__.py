@@ -122,7 +122,7 @@ from aseq_marl.method.tom.default import DEFAULT_SEED as DEFAULT_SEED
 from aseq_marl.method.tom.default import default_model, fit_main
 from aseq_marl.method.tom.discretiser import Discretiser, evidence
 from aseq_marl.method.tom.estimation import fit
-from aseq_marl.method.tom.evaluation import benchmark, evaluate
+from aseq_marl.method.tom.evaluation import evaluate
 from aseq_marl.method.tom.history import (
     DEFAULT_BEHAVIORS,
     DEFAULT_EGO_POLICIES,
@@ -159,5 +159,4 @@ __all__ = [
     "default_model",
     "fit_main",
     "evaluate",
-    "benchmark",
 ]

@@ -1,15 +1,12 @@
-"""Accuracy of a fitted model on a held-out history (:func:`evaluate`) and query timings (:func:`benchmark`)."""
+"""Accuracy of a fitted model on a held-out history (:func:`evaluate`); query timings are ``aseq bench tom``."""
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 
 from aseq_marl.method.tom.belief import BeliefFilter
 from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
 from aseq_marl.method.tom.network import ToMModel
-from envs import observation as O
 
 
 def evaluate(model: ToMModel, history_df, cfg: ToMConfig | None = None) -> dict[str, float]:
@@ -47,31 +44,3 @@ def evaluate(model: ToMModel, history_df, cfg: ToMConfig | None = None) -> dict[
             "filter_accuracy": float(np.mean((beliefs > 0.5) == (y == 1))),
             "final_accuracy": final_ok / max(n_ep, 1),
             "scored_episodes": n_ep}
-
-
-def benchmark(model: ToMModel, n: int = 2000, seed: int = 0) -> dict[str, float]:
-    """Per-query times in µs: pgmpy VE, the numpy table, evidence extraction, a filter update."""
-    rng = np.random.default_rng(seed)
-    evs = [tuple(int(rng.integers(k)) for k in model.shape) for _ in range(n)]
-    model.posterior_pgmpy(evs[0])
-    n_ve = max(n // 10, 50)
-    t = time.perf_counter()
-    for e in evs[:n_ve]:
-        model.posterior_pgmpy(e)
-    ve = (time.perf_counter() - t) / n_ve * 1e6
-    t = time.perf_counter()
-    for e in evs:
-        model.posterior(e)
-    tab = (time.perf_counter() - t) / n * 1e6
-    obs = O.make(other_speed=13.2, other_accel=0.0, other_to_conflict=30.0, own_to_conflict=25.0,
-                 own_time_to_conflict=2.5, other_time_to_conflict=2.3)
-    t = time.perf_counter()
-    for _ in range(n):
-        model.evidence(obs)
-    ev_us = (time.perf_counter() - t) / n * 1e6
-    filt = BeliefFilter(model)
-    t = time.perf_counter()
-    for _ in range(n):
-        filt.update(obs)
-    up = (time.perf_counter() - t) / n * 1e6
-    return {"ve_query_us": ve, "table_query_us": tab, "evidence_us": ev_us, "filter_update_us": up}

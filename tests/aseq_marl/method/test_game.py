@@ -483,10 +483,3 @@ def test_solve_game_validation():
         solve_game(A, B, (0, 0), ACC2, [0.0, np.nan])
     with pytest.raises(ValueError, match="i="):
         nearest_equilibrium(5, 0, equilibria(A, B), ACC2, ACC2)
-
-
-def test_benchmark_smoke():
-    res = game.benchmark(n_games=60, n=6, seed=1)
-    assert set(res) >= {"us_per_game_pure", "us_per_game_mixed", "frac_no_pure", "worst_regret"}
-    assert 0.0 <= res["frac_no_pure"] <= 1.0
-    assert res["worst_regret"] <= 1e-7 and res["n_approximate"] == 0
