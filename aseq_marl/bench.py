@@ -538,7 +538,10 @@ def bench_highway_env(steps: int = 2000, our_steps: int = 50_000, seed: int = 0)
     """Ours against highway-env's ``intersection-v0`` (:func:`highway_config`) in the same run.
 
     ``ratio`` = our simulated seconds per CPU-second / highway-env's (issue
-    #12's goal: at least 100). Without highway-env installed the figures say
+    #12's goal: at least 100), highway-env deciding every 0.1 s like ours;
+    ``ratio_at_highway_default_hz`` is the same against highway-env's default
+    frequencies (1 Hz decisions, 15 simulation steps each), which observe less
+    often per simulated second. Without highway-env installed the figures say
     so (``installed: False``, ``ratio: None``) instead of failing.
     """
     version = highway_env_version()
@@ -547,11 +550,17 @@ def bench_highway_env(steps: int = 2000, our_steps: int = 50_000, seed: int = 0)
                 "note": "highway-env is not installed: pip install -e '.[bench]'"}
     ours = bench_env(our_steps, seed)
     theirs = bench_highway_steps(steps, seed)
+    # highway-env's own frequencies (1 Hz decisions, 15 simulation steps each): fewer observations
+    # per simulated second, so a lower ratio; reported beside the matched one
+    default = bench_highway_steps(max(steps // 10, 1), seed, {**highway_config(), "policy_frequency": 1,
+                                                              "simulation_frequency": 15})
     return {"installed": True, "version": version, "ratio": ours["sim_s_per_cpu_s"] / theirs["sim_s_per_cpu_s"],
+            "ratio_at_highway_default_hz": ours["sim_s_per_cpu_s"] / default["sim_s_per_cpu_s"],
             "ours_sim_s_per_cpu_s": ours["sim_s_per_cpu_s"], "highway_sim_s_per_cpu_s": theirs["sim_s_per_cpu_s"],
             "ours_steps_per_s": ours["steps_per_s"], "highway_steps_per_s": theirs["steps_per_s"],
             "highway_vehicles": theirs["vehicles"], "highway_policy_hz": HIGHWAY_POLICY_HZ,
-            "highway_simulation_hz": HIGHWAY_SIMULATION_HZ}
+            "highway_simulation_hz": HIGHWAY_SIMULATION_HZ,
+            "highway_default_hz_sim_s_per_cpu_s": default["sim_s_per_cpu_s"]}
 
 
 # -----------------------------------------------------------------------------
