@@ -139,6 +139,17 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from aseq_marl.sweep import run_sweep, table_markdown
+    res = run_sweep(args.file, out=args.out, backend=args.backend, workers=args.workers, address=args.address,
+                    progress=not args.quiet)
+    print(table_markdown(res["table"]), end="")
+    run = res["run"]
+    print(f"{run['jobs']} jobs on {run['backend']} ({run['workers']} workers) in {run['wall_s']:.1f} s "
+          f"({run['jobs_per_s']:.3g} jobs/s)" + (f"; written to {args.out}" if args.out else ""))
+    return 0
+
+
 def _cmd_config(args) -> int:
     from aseq_marl.training import AgentConfig
     for name, default, unit, doc in AgentConfig.describe():
@@ -226,6 +237,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup", type=int, default=1, help="untimed warm-up runs (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="tiny sizes, to check that every benchmark runs")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("sweep", help="a grid of train/eval jobs -> one table with mean ± 95 % CI")
+    p.add_argument("file", help="sweep file (.toml or .json; see aseq_marl.sweep)")
+    p.add_argument("--out", help="new or empty folder for sweep.json, results.{csv,md,json}, jobs.json, run.json")
+    p.add_argument("--backend", default="local", choices=["local", "ray"],
+                   help="local process pool or Ray (extra: pip install -e '.[ray]') (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=None, help="parallel jobs (default: CPU cores)")
+    p.add_argument("--address", default=None, help="Ray: join this running cluster instead of starting one")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("config", help="list config fields, defaults and units")
     p.set_defaults(func=_cmd_config)

@@ -1,0 +1,151 @@
+"""Sweeps (aseq_marl.sweep, ``aseq sweep``; issue #12): the file, the jobs, the
+execution layer on both backends, aggregation and output."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from aseq_marl import sweep as S
+from aseq_marl.model.config import ConfigError
+
+TINY = {
+    "name": "tiny",
+    "seeds": [0, 1],
+    "suites": ["paper", "random:2:5"],
+    "train": {"base": {"qlearning": {"episodes": 2, "validate_every": 0}, "suite": {"n": 3}},
+              "grid": {"ablation": ["A", "B"]}},
+    "eval": {"policies": ["constant"]},
+}
+
+
+def _square(x):
+    return x * x
+
+
+def _add(a, b):
+    return a + b
+
+
+def test_grid_points_are_the_product_in_file_order():
+    assert S.grid_points({}) == [{}]
+    pts = S.grid_points({"a": [1, 2], "b.c": ["x", "y", "z"]})
+    assert len(pts) == 6 and pts[0] == {"a": 1, "b.c": "x"} and pts[1] == {"a": 1, "b.c": "y"}
+
+
+def test_parse_resolves_every_config_and_makes_seeded_jobs(tmp_path):
+    sw = S.parse_sweep({**TINY, "train": {**TINY["train"], "grid": {"ablation": ["A"], "qlearning.alpha": [0.1, 0.3]}}})
+    cfgs = sw["train"]["configs"]
+    assert [c["qlearning"]["alpha"] for c in cfgs] == [0.1, 0.3]
+    assert all(c["qlearning"]["episodes"] == 2 and c["suite"]["n"] == 3 for c in cfgs)  # base merged, not replaced
+    assert cfgs[0]["qlearning"]["gamma"] == S.parse_sweep(TINY)["train"]["configs"][0]["qlearning"]["gamma"]
+    jobs = S.make_jobs(sw, tmp_path)
+    assert [j["index"] for j in jobs] == list(range(len(jobs))) and len(jobs) == (2 + 1) * 2
+    assert [(j["kind"], j["seed"]) for j in jobs][:2] == [("train", 0), ("train", 1)]
+    assert jobs[-1] == {**jobs[-1], "kind": "eval", "policy": "constant", "seed": 1, "eval_seed": 1}
+    assert jobs[0]["run_dir"].startswith(str(tmp_path / "runs"))
+    json.dumps(jobs)  # plain data, picklable for every backend
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"seeds": []}, "seeds"),
+    ({"seeds": [0, 0]}, "duplicates"),
+    ({"seeds": [1.5]}, "seeds"),
+    ({"suites": ["random:x:1"]}, "integers"),
+    ({"suites": ["no_such_suite"]}, "does not exist"),
+    ({"colour": 1}, "unknown sweep key 'colour'"),
+    ({"name": "../evil"}, "name"),
+    ({"train": {"grid": {"qlearning.alpha": [-1.0]}}}, "alpha"),
+    ({"train": {"grid": {"qlearning.nope": [1]}}}, "nope"),
+    ({"train": {"grid": {"ablation": []}}}, "non-empty list"),
+    ({"train": None, "eval": None}, "needs a 'train' table"),
+])
+def test_bad_sweeps_fail_early_naming_the_key(bad, match):
+    data = {**TINY, **bad}
+    data = {k: v for k, v in data.items() if v is not None}
+    with pytest.raises((ConfigError, FileNotFoundError, ValueError), match=match):
+        S.parse_sweep(data)
+
+
+def test_load_sweep_reads_toml_and_json(tmp_path):
+    (tmp_path / "s.toml").write_text('name = "t"\nseeds = [3]\n[eval]\npolicies = ["constant"]\n')
+    assert S.load_sweep(tmp_path / "s.toml")["seeds"] == [3]
+    (tmp_path / "s.json").write_text(json.dumps({"eval": {"policies": ["oracle"]}}))
+    assert S.load_sweep(tmp_path / "s.json")["eval"]["policies"] == ["oracle"]
+    (tmp_path / "bad.toml").write_text("name = ")
+    with pytest.raises(S.SweepError, match="cannot parse"):
+        S.load_sweep(tmp_path / "bad.toml")
+    with pytest.raises(FileNotFoundError):
+        S.load_sweep(tmp_path / "none.toml")
+
+
+def test_run_jobs_keeps_job_order_on_the_pool():
+    assert S.run_jobs([3, 1, 2], _square, workers=1) == [9, 1, 4]
+    assert S.run_jobs(list(range(7)), _square, workers=2) == [k * k for k in range(7)]
+    assert S.run_jobs([(_add, (1, 2)), (_add, (3, 4))], S._apply, workers=1) == [3, 7]
+    assert S.run_jobs([], _square) == []
+    with pytest.raises(S.SweepError, match="backend"):
+        S.run_jobs([1], _square, backend="dask")
+    with pytest.raises(S.SweepError, match="workers"):
+        S.run_jobs([1], _square, workers=0)
+    with pytest.raises(S.SweepError, match="address"):
+        S.run_jobs([1], _square, address="auto")
+
+
+def test_aggregate_mean_ci_over_seeds_in_job_order():
+    rows = lambda v: [{"suite": "s", **{m: v for m in S.METRICS}}]  # noqa: E731
+    res = [{"index": 1, "kind": "eval", "params": {"policy": "p"}, "seed": 1, "rows": rows(3.0)},
+           {"index": 0, "kind": "eval", "params": {"policy": "p"}, "seed": 0, "rows": rows(1.0)},
+           {"index": 2, "kind": "eval", "params": {"policy": "q"}, "seed": 0, "rows": rows(math.nan)}]
+    table = S.aggregate(res)
+    assert [r["param.policy"] for r in table] == ["p", "q"]
+    p = table[0]
+    assert p["n_seeds"] == 2 and p["collision_rate.mean"] == 2.0
+    assert p["collision_rate.ci95"] == pytest.approx(12.706 * math.sqrt(2) / math.sqrt(2), rel=1e-3)
+    assert table[1]["crossing_time_s.mean"] is None and table[1]["crossing_time_s.n"] == 0
+    assert S.aggregate(list(reversed(res))) == table  # scheduling does not matter
+    md = S.table_markdown(table)
+    assert "| eval | p | s | 2 | 2.000 ± 12.706" in md and "n/a" in md
+    assert S.table_csv(table).splitlines()[0].startswith("kind,param.policy,suite,n_seeds")
+
+
+def test_sweep_writes_its_folder_and_refuses_a_used_one(tmp_path):
+    sw = {**TINY, "train": None}
+    sw = {k: v for k, v in sw.items() if v is not None}
+    res = S.run_sweep(sw, out=tmp_path / "o", workers=1)
+    files = {p.name for p in (tmp_path / "o").iterdir()}
+    assert {"sweep.json", "results.csv", "results.md", "results.json", "jobs.json", "run.json"} <= files
+    assert json.loads((tmp_path / "o" / "results.json").read_text()) == res["table"]
+    assert json.loads((tmp_path / "o" / "sweep.json").read_text()) == S.parse_sweep(sw)
+    assert len(res["table"]) == 2 and all(r["n_seeds"] == 2 for r in res["table"])
+    with pytest.raises(S.SweepError, match="not empty"):
+        S.run_sweep(sw, out=tmp_path / "o", workers=1)
+
+
+def test_same_sweep_same_table_on_one_and_two_workers(tmp_path):
+    one = S.run_sweep(TINY, workers=1)["table"]
+    two = S.run_sweep(TINY, workers=2)["table"]
+    assert one == two and len(one) == (2 + 1) * 2
+
+
+def test_same_sweep_same_table_on_the_pool_and_on_ray(tmp_path):
+    pytest.importorskip("ray")
+    local = S.run_sweep(TINY, out=tmp_path / "local", workers=2)
+    ray = S.run_sweep(TINY, out=tmp_path / "ray", backend="ray", workers=2)
+    assert ray["run"]["backend"] == "ray"
+    assert local["table"] == ray["table"]
+    assert (tmp_path / "local" / "results.json").read_text() == (tmp_path / "ray" / "results.json").read_text()
+    import ray as ray_mod
+    assert not ray_mod.is_initialized()  # the local instance was shut down
+
+
+def test_cli_sweep(tmp_path, capsys):
+    from aseq_marl.cli import main
+    f = tmp_path / "s.toml"
+    f.write_text('name = "cli"\nseeds = [0]\nsuites = ["random:2:1"]\n[eval]\npolicies = ["constant", "yielding"]\n')
+    assert main(["sweep", str(f), "--out", str(tmp_path / "o"), "--workers", "1", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "| eval | constant | random:2:1 | 1 |" in out and "2 jobs on local" in out
+    assert main(["sweep", str(tmp_path / "missing.toml")]) == 2
