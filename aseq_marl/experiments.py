@@ -218,18 +218,10 @@ def _suite_metrics(policy: str, scenarios) -> list:
 
 
 def _pool_map(fn, jobs: list[tuple], workers: int, desc: str) -> list:
-    """Run ``fn(*job)`` for every job on a local process pool (or inline for 1 worker), with a progress bar."""
-    from tqdm import tqdm
-    if workers <= 1:
-        return [fn(*j) for j in tqdm(jobs, desc=desc, unit="job")]
-    import concurrent.futures as cf
-    import multiprocessing as mp
-    out = [None] * len(jobs)
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = {ex.submit(fn, *j): k for k, j in enumerate(jobs)}
-        for f in tqdm(cf.as_completed(futs), total=len(jobs), desc=desc, unit="job"):
-            out[futs[f]] = f.result()
-    return out
+    """Run ``fn(*job)`` for every job through the sweep layer's local pool (inline for 1 worker),
+    with a progress bar; results in job order."""
+    from aseq_marl.sweep import apply_args, run_jobs
+    return run_jobs([(fn, j) for j in jobs], apply_args, backend="local", workers=workers, desc=desc)
 
 
 def reproduce(out_root: str | Path = "logs", seeds: int = 3, episodes: int | None = None,

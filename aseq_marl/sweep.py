@@ -285,7 +285,7 @@ def run_job(job: Mapping[str, Any]) -> dict:
             "rows": rows, "seconds": time.perf_counter() - t0, **extra}
 
 
-def _apply(call: tuple) -> Any:
+def apply_args(call: tuple) -> Any:
     """``(fn, args)`` -> ``fn(*args)``: lets :func:`run_jobs` run positional-argument jobs."""
     fn, args = call
     return fn(*args)
@@ -537,6 +537,6 @@ def run_sweep(sweep: Mapping | str | os.PathLike, out: str | os.PathLike | None 
     return {"sweep": sweep, "table": table, "jobs": results, "run": run}
 
 
-__all__ = ["BACKENDS", "METRICS", "SweepError", "SweepOptions", "aggregate", "grid_points", "load_sweep",
+__all__ = ["BACKENDS", "METRICS", "SweepError", "SweepOptions", "aggregate", "apply_args", "grid_points", "load_sweep",
            "make_jobs", "parse_sweep", "ray_available", "resolve_suite", "run_job", "run_jobs", "run_sweep",
            "table_csv", "table_markdown"]

@@ -84,7 +84,7 @@ def test_load_sweep_reads_toml_and_json(tmp_path):
 def test_run_jobs_keeps_job_order_on_the_pool():
     assert S.run_jobs([3, 1, 2], _square, workers=1) == [9, 1, 4]
     assert S.run_jobs(list(range(7)), _square, workers=2) == [k * k for k in range(7)]
-    assert S.run_jobs([(_add, (1, 2)), (_add, (3, 4))], S._apply, workers=1) == [3, 7]
+    assert S.run_jobs([(_add, (1, 2)), (_add, (3, 4))], S.apply_args, workers=1) == [3, 7]
     assert S.run_jobs([], _square) == []
     with pytest.raises(S.SweepError, match="backend"):
         S.run_jobs([1], _square, backend="dask")
