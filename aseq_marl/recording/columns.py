@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Iterable
 
 import numpy as np
@@ -35,12 +36,24 @@ class _Timelines:
         self.times = pa.array(ns, pa.int64()).cast(pa.duration("ns"))
 
     def at(self, rows: np.ndarray) -> list[_IndexColumn]:
-        idx = pa.array(np.asarray(rows, dtype=np.int64))
+        rows = np.asarray(rows, dtype=np.int64)
+        n = len(rows)
+        if n and rows[-1] - rows[0] == n - 1 and (n < 3 or (np.diff(rows) == 1).all()):
+            # a contiguous range (most entities: every step, or steps 1..n): zero-copy slices
+            return [_IndexColumn(STEP, self.steps.slice(int(rows[0]), n)),
+                    _IndexColumn(SIM_TIME, self.times.slice(int(rows[0]), n))]
+        idx = pa.array(rows)
         return [_IndexColumn(STEP, self.steps.take(idx)), _IndexColumn(SIM_TIME, self.times.take(idx))]
 
 
 def _rgba(*colors) -> pa.Array:
-    """Colours as rerun's packed ``0xRRGGBBAA`` (bypasses rerun's slow per-call colour conversion)."""
+    """Colours as rerun's packed ``0xRRGGBBAA`` (bypasses rerun's slow per-call colour conversion).
+    Memoised: Arrow arrays are immutable, and the same few colours recur in every file."""
+    return _rgba_cached(tuple(tuple(int(v) for v in c) for c in colors))
+
+
+@functools.lru_cache(maxsize=256)
+def _rgba_cached(colors: tuple) -> pa.Array:
     packed = [(int(c[0]) << 24) | (int(c[1]) << 16) | (int(c[2]) << 8) | (int(c[3]) if len(c) > 3 else 255)
               for c in colors]
     return pa.array(packed, pa.uint32())

@@ -6,7 +6,9 @@ and :mod:`.blueprint`."""
 
 from __future__ import annotations
 
+import functools
 import warnings
+import weakref
 from contextlib import contextmanager
 from typing import Any, Iterable, Iterator, Mapping
 
@@ -23,6 +25,49 @@ from aseq_marl.recording.events import _EventsMixin
 from aseq_marl.recording.extract import _on_map
 from aseq_marl.recording.geometry import conflict_zone, outlines, road_lines, screen
 from envs.world import AGENTS
+
+
+@functools.lru_cache(maxsize=512)
+def _series_style(names: tuple, colors: tuple) -> list:
+    """The static ``SeriesLines`` names and colours of a plot entity, built once per style
+    (immutable Arrow data, shared by every file written in the process)."""
+    return [rr.components.NameBatch(pa.array(list(names), pa.utf8())).described(rr.SeriesLines.descriptor_names()),
+            rr.components.ColorBatch(_rgba(*colors)).described(rr.SeriesLines.descriptor_colors())]
+
+
+_GEOMETRY_CACHE: dict[int, tuple] = {}
+"""``id(world) -> (weakref to the world, its static map entities)``: every episode of an env
+draws the same map, so its archetypes are built once (a weakref guards against id reuse)."""
+
+
+def _geometry_archetypes(world) -> list[tuple[str, Any]]:
+    """The static map entities of ``world`` (road, lane markings, box, paths, conflict zone and point)."""
+    hit = _GEOMETRY_CACHE.get(id(world))
+    if hit is not None and hit[0]() is world:
+        return hit[1]
+
+    def lines(strips, color, radius, order):
+        return rr.LineStrips2D([screen(p) for p in strips], radii=radius, colors=_rgba(color), draw_order=order)
+
+    edges, centre, box = road_lines(world)
+    out = [("world/road", lines(edges, COLORS["road"], 0.08, 1.0)),
+           ("world/lane_markings", lines(centre, COLORS["marking"], 0.05, 1.0)),
+           ("world/box", lines([box], COLORS["box"], 0.05, 1.0))]
+    for a in AGENTS:
+        faint = [c // 2 + 60 for c in COLORS[a]]
+        out.append((f"world/paths/{a}", lines([world.paths[a].points(400)], faint, 0.04, 2.0)))
+    out.append(("world/conflict_zone", lines([conflict_zone(world)], COLORS["conflict"], 0.06, 3.0)))
+    out.append(("world/conflict_point", rr.Points2D(screen(np.array([world.conflict_xy])), radii=0.3,
+                                                    colors=_rgba(COLORS["conflict"]), labels=["conflict point"],
+                                                    draw_order=3.0)))
+    try:
+        ref = weakref.ref(world)
+    except TypeError:  # not weak-referenceable: build every time
+        return out
+    if len(_GEOMETRY_CACHE) > 64:
+        _GEOMETRY_CACHE.clear()
+    _GEOMETRY_CACHE[id(world)] = (ref, out)
+    return out
 
 
 class _Writer(_DiagnosticsMixin, _EventsMixin, _BlueprintMixin):
@@ -80,9 +125,7 @@ class _Writer(_DiagnosticsMixin, _EventsMixin, _BlueprintMixin):
             return
         if not keep.any():
             return
-        self.static(path, [
-            rr.components.NameBatch(pa.array(names, pa.utf8())).described(rr.SeriesLines.descriptor_names()),
-            rr.components.ColorBatch(_rgba(*(colors[n] for n in names))).described(rr.SeriesLines.descriptor_colors())])
+        self.static(path, _series_style(tuple(names), tuple(tuple(colors[n]) for n in names)))
         self.send(path, rows[keep], rr.Scalars.columns(scalars=mat[keep]))
 
     @contextmanager
@@ -108,22 +151,8 @@ class _Writer(_DiagnosticsMixin, _EventsMixin, _BlueprintMixin):
         self.meta()
 
     def geometry(self) -> None:
-        world = self.world
-
-        def lines(strips, color, radius, order):
-            return rr.LineStrips2D([screen(p) for p in strips], radii=radius, colors=_rgba(color), draw_order=order)
-
-        edges, centre, box = road_lines(world)
-        self.static("world/road", lines(edges, COLORS["road"], 0.08, 1.0))
-        self.static("world/lane_markings", lines(centre, COLORS["marking"], 0.05, 1.0))
-        self.static("world/box", lines([box], COLORS["box"], 0.05, 1.0))
-        for a in AGENTS:
-            faint = [c // 2 + 60 for c in COLORS[a]]
-            self.static(f"world/paths/{a}", lines([world.paths[a].points(400)], faint, 0.04, 2.0))
-        self.static("world/conflict_zone", lines([conflict_zone(world)], COLORS["conflict"], 0.06, 3.0))
-        self.static("world/conflict_point", rr.Points2D(screen(np.array([world.conflict_xy])), radii=0.3,
-                                                        colors=_rgba(COLORS["conflict"]), labels=["conflict point"],
-                                                        draw_order=3.0))
+        for path, archetype in _geometry_archetypes(self.world):
+            self.static(path, archetype)
 
     def vehicles(self) -> None:
         for a in AGENTS:
