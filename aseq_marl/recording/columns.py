@@ -121,3 +121,18 @@ def _trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     offs = _offsets(lengths)[:-1]
     idx = np.arange(int(lengths.sum())) - np.repeat(offs, lengths) + np.repeat(start, lengths)
     return idx, lengths
+
+
+_STYLES: dict[tuple, list] = {}
+
+
+def _style(key: tuple, build) -> list:
+    """A static archetype that is the same in every file (a vehicle's outline style, the
+    action grid, ...) as its component batches, converted once per process: rerun's
+    per-call conversion costs more than logging them (``key`` names it; ``build()`` makes it)."""
+    hit = _STYLES.get(key)
+    if hit is None:
+        if len(_STYLES) > 1024:
+            _STYLES.clear()
+        hit = _STYLES[key] = list(build().as_component_batches())
+    return hit

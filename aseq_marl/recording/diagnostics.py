@@ -9,7 +9,7 @@ import numpy as np
 import rerun as rr
 from rerun.components import TensorDataBatch
 
-from aseq_marl.recording.columns import _rgba, _utf8, tensor_array
+from aseq_marl.recording.columns import _rgba, _style, _utf8, tensor_array
 from aseq_marl.recording.constants import (
     _KNOWN_EXTRAS,
     _SERIES_COLORS,
@@ -134,7 +134,8 @@ class _DiagnosticsMixin:
         base = f"game/{agent}"
         acc_e, acc_t = self.acc["ego"], self.acc["target"]
         grid = np.stack(np.meshgrid(acc_e, acc_t, indexing="ij"), axis=-1).reshape(-1, 2)
-        self.static(f"{base}/actions", rr.Points2D(screen(grid), radii=0.06, colors=_rgba(COLORS["grid"])))
+        self.static(f"{base}/actions", _style(("actions", tuple(acc_e), tuple(acc_t)), lambda: rr.Points2D(
+            screen(grid), radii=0.06, colors=_rgba(COLORS["grid"]))))
         for name in ("payoff_ego", "payoff_target"):
             if name in extras:
                 r = _present(extras[name])
@@ -153,8 +154,8 @@ class _DiagnosticsMixin:
                 continue
             pts = [np.asarray(p, dtype=float).reshape(-1, 2) for p in r.values]
             color = COLORS["equilibrium" if name == "equilibria" else name]
-            self.static(f"{base}/{name}", rr.Points2D.from_fields(colors=_rgba(color), radii=[radius],
-                                                                   labels=[name.rstrip("a")]))
+            self.static(f"{base}/{name}", _style(("game points", name, tuple(color), radius), lambda: rr.Points2D.from_fields(
+                colors=_rgba(color), radii=[radius], labels=[name.rstrip("a")])))
             rows, present = _with_clears(r.steps, self.log.steps)
             lengths = np.zeros(len(rows), dtype=np.int64)
             lengths[present.astype(bool)] = [len(p) for p in pts]

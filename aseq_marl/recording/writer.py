@@ -18,7 +18,7 @@ import rerun as rr
 
 from aseq_marl.episode import EpisodeLog
 from aseq_marl.recording.blueprint import _BlueprintMixin
-from aseq_marl.recording.columns import _rgba, _strips, _Timelines, _trail_index
+from aseq_marl.recording.columns import _rgba, _strips, _style, _Timelines, _trail_index
 from aseq_marl.recording.constants import _SERIES_COLORS, COLORS, HEADING_LOOKAHEAD_S
 from aseq_marl.recording.diagnostics import _DiagnosticsMixin
 from aseq_marl.recording.events import _EventsMixin
@@ -60,6 +60,7 @@ def _geometry_archetypes(world) -> list[tuple[str, Any]]:
     out.append(("world/conflict_point", rr.Points2D(screen(np.array([world.conflict_xy])), radii=0.3,
                                                     colors=_rgba(COLORS["conflict"]), labels=["conflict point"],
                                                     draw_order=3.0)))
+    out = [(path, list(arch.as_component_batches())) for path, arch in out]
     try:
         ref = weakref.ref(world)
     except TypeError:  # not weak-referenceable: build every time
@@ -164,23 +165,22 @@ class _Writer(_DiagnosticsMixin, _EventsMixin, _BlueprintMixin):
             lengths = shown.astype(np.int64)
             all_rows = self.steps
             box = screen(outlines(x, y, h, veh.length_m, veh.width_m))
-            self.static(f"world/{a}/outline", rr.LineStrips2D.from_fields(colors=_rgba(COLORS[a]), radii=[0.1],
-                                                                           labels=[a], show_labels=True,
-                                                                           draw_order=10.0))
+            self.static(f"world/{a}/outline", _style(("outline", a, tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
+                colors=_rgba(COLORS[a]), radii=[0.1], labels=[a], show_labels=True, draw_order=10.0)))
             self.send(f"world/{a}/outline", all_rows,
                       [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(),
                                           _strips(box.reshape(-1, 2), np.full(len(rows), 5)), lengths=lengths)])
             reach = veh.length_m / 2 + speed * HEADING_LOOKAHEAD_S
             vec = np.stack([np.cos(h) * reach, np.sin(h) * reach], axis=1)
-            self.static(f"world/{a}/heading", rr.Arrows2D.from_fields(colors=_rgba(COLORS[a]), radii=[0.08],
-                                                                       draw_order=11.0))
+            self.static(f"world/{a}/heading", _style(("heading", tuple(COLORS[a])), lambda: rr.Arrows2D.from_fields(
+                colors=_rgba(COLORS[a]), radii=[0.08], draw_order=11.0)))
             self.send(f"world/{a}/heading", all_rows,
                       rr.Arrows2D.columns(origins=screen(np.stack([x, y], axis=1)),
                                           vectors=screen(vec)).partition(lengths))
             idx, tl = _trail_index(len(rows), self.trail_steps)
             pts = screen(np.stack([x, y], axis=1))[idx]
-            self.static(f"world/{a}/trail", rr.LineStrips2D.from_fields(colors=_rgba(COLORS[a]), radii=[0.05],
-                                                                         draw_order=9.0))
+            self.static(f"world/{a}/trail", _style(("trail", tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
+                colors=_rgba(COLORS[a]), radii=[0.05], draw_order=9.0)))
             self.send(f"world/{a}/trail", all_rows,
                       [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(), _strips(pts, tl), lengths=lengths)])
         k = self.collision_step()
