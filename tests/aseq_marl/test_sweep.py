@@ -149,3 +149,9 @@ def test_cli_sweep(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "| eval | constant | random:2:1 | 1 |" in out and "2 jobs on local" in out
     assert main(["sweep", str(tmp_path / "missing.toml")]) == 2
+
+
+def test_the_documented_example_sweep_parses():
+    from pathlib import Path
+    sw = S.load_sweep(Path(__file__).resolve().parents[2] / "docs" / "sweep_example.toml")
+    assert len(S.make_jobs(sw)) == 2 * 2 * 3 + 2 * 3
