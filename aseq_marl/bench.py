@@ -697,8 +697,6 @@ def run_all(names: list[str] | None = None, *, repeats: int | None = None, warmu
         out[n] = run_benchmark(n, repeats=repeats, warmup=warmup, quick=quick)
         if on_result is not None:
             on_result(n, out[n])
-    if "highway_env" not in out and set(names) == set(BENCHMARKS):
-        out["highway_env"] = {"installed": False, "ratio": None}
     return out
 
 
