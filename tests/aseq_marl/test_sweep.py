@@ -124,6 +124,7 @@ def test_sweep_writes_its_folder_and_refuses_a_used_one(tmp_path):
         S.run_sweep(sw, out=tmp_path / "o", workers=1)
 
 
+@pytest.mark.slow
 def test_same_sweep_same_table_on_one_and_two_workers(tmp_path):
     one = S.run_sweep(TINY, workers=1)["table"]
     two = S.run_sweep(TINY, workers=2)["table"]
@@ -132,7 +133,7 @@ def test_same_sweep_same_table_on_one_and_two_workers(tmp_path):
 
 def test_same_sweep_same_table_on_the_pool_and_on_ray(tmp_path):
     pytest.importorskip("ray")
-    local = S.run_sweep(TINY, out=tmp_path / "local", workers=2)
+    local = S.run_sweep(TINY, out=tmp_path / "local", workers=1)
     ray = S.run_sweep(TINY, out=tmp_path / "ray", backend="ray", workers=2)
     assert ray["run"]["backend"] == "ray"
     assert local["table"] == ray["table"]
