@@ -238,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="tiny sizes, to check that every benchmark runs")
     p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("sweep", help="a grid of train/eval jobs -> one table with mean ± 95 % CI")
+    p = sub.add_parser("sweep", help="a grid of train/eval jobs -> one table with mean ± 95 %% CI")
     p.add_argument("file", help="sweep file (.toml or .json; see aseq_marl.sweep)")
     p.add_argument("--out", help="new or empty folder for sweep.json, results.{csv,md,json}, jobs.json, run.json")
     p.add_argument("--backend", default="local", choices=["local", "ray"],

@@ -386,12 +386,20 @@ def _run_ray(jobs: list, fn, workers: int, address: str | None, desc: str | None
             ray.init(address=address, log_to_driver=False)
         else:
             # the workers of a local instance inherit this environment: let them import this checkout
+            # (the raylet started by ray.init inherits it; this process's environment is restored after)
             root = _project_root()
-            paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+            before = os.environ.get("PYTHONPATH")
+            paths = [p for p in (before or "").split(os.pathsep) if p]
             if root not in paths:
                 os.environ["PYTHONPATH"] = os.pathsep.join([root, *paths])
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                     configure_logging=False)
+            try:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                         configure_logging=False)
+            finally:
+                if before is None:
+                    os.environ.pop("PYTHONPATH", None)
+                else:
+                    os.environ["PYTHONPATH"] = before
         started = True
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(fn)

@@ -156,3 +156,13 @@ def test_the_documented_example_sweep_parses():
     from pathlib import Path
     sw = S.load_sweep(Path(__file__).resolve().parents[2] / "docs" / "sweep_example.toml")
     assert len(S.make_jobs(sw)) == 2 * 2 * 3 + 2 * 3
+
+
+def test_cli_help_lists_sweep_and_bench(capsys):
+    from aseq_marl.cli import main
+    for argv in (["--help"], ["sweep", "--help"], ["bench", "--help"]):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "sweep" in out and "--backend" in out and "--address" in out and "--json" in out
