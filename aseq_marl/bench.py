@@ -114,9 +114,14 @@ def bench_env(steps: int = 200_000, seed: int = 0) -> Figures:
 # the ASEQ learner: training, reward, decisions
 # -----------------------------------------------------------------------------
 
+def _aseq():
+    """The module of ``Learner`` and ``AgentConfig`` (moving to ``agents.aseq``: re-path here only)."""
+    from aseq_marl import training
+    return training
+
+
 def _agent_cfg(episodes: int):
-    from aseq_marl.training import AgentConfig  # the lead moves it to agents.aseq
-    cfg = AgentConfig(ablation="C")
+    cfg = _aseq().AgentConfig(ablation="C")
     return cfg.replace(qlearning=cfg.qlearning.replace(episodes=episodes))
 
 
@@ -130,7 +135,8 @@ def bench_train(episodes: int = 200, seed: int = 0) -> Figures:
     import torch
     torch.set_num_threads(1)
     from aseq_marl.method import tom
-    from aseq_marl.training import Learner, Validator, train
+    from aseq_marl.training import Validator, train
+    Learner = _aseq().Learner
     from envs.intersection import IntersectionEnv
 
     _check_steps(episodes, "episodes")
@@ -153,13 +159,12 @@ def bench_reward(n: int = 2000, seed: int = 0) -> Figures:
     """Microseconds per step of each part of the ASEQ reward (eq15–eq19) on states of random play."""
     from aseq_marl.method.game import solve_game
     from aseq_marl.method.reward import bimatrix
-    from aseq_marl.training import Learner
     from envs.intersection import IntersectionEnv
 
     _check_steps(n, "n")
     cfg = _agent_cfg(1)
     env = IntersectionEnv(config=cfg.env)
-    learner = Learner(cfg, env, seed)
+    learner = _aseq().Learner(cfg, env, seed)
     rng = np.random.default_rng(seed)
     states, obs_list = [], []
     obs, _ = env.reset(seed=seed)
@@ -193,13 +198,12 @@ def bench_reward(n: int = 2000, seed: int = 0) -> Figures:
 
 def bench_decision(n: int = 20000, seed: int = 0) -> Figures:
     """Greedy decision latency: belief update (eq18) + discretisation + argmax, in µs."""
-    from aseq_marl.training import Learner
     from envs.intersection import IntersectionEnv
 
     _check_steps(n, "n")
     cfg = _agent_cfg(1)
     env = IntersectionEnv(config=cfg.env)
-    learner = Learner(cfg, env, seed)
+    learner = _aseq().Learner(cfg, env, seed)
     obs, _ = env.reset(seed=seed)
     o = obs["ego"]
     learner.belief.reset()

@@ -80,6 +80,12 @@ MAX_JOBS = 100_000
 # the sweep file
 # -----------------------------------------------------------------------------
 
+def _agent_config_class():
+    """The ASEQ agent's config class (moving to ``agents.aseq``: re-path here only)."""
+    from aseq_marl.training import AgentConfig
+    return AgentConfig
+
+
 def _int_list(value, key: str) -> list[int]:
     if not isinstance(value, list) or not value:
         raise SweepError(f"sweep key '{key}' must be a non-empty list of integers, got {value!r}")
@@ -150,7 +156,7 @@ def parse_sweep(data: Mapping[str, Any], source: str = "sweep") -> dict:
             if not isinstance(vals, list) or not vals:
                 raise SweepError(f"train.grid key '{k}' must be a non-empty list of values, got {vals!r}")
         points = grid_points(grid)
-        from aseq_marl.training import AgentConfig  # the lead moves it to agents.aseq
+        AgentConfig = _agent_config_class()
         configs = []
         for point in points:
             overrides = dict(base)
@@ -267,8 +273,8 @@ def run_job(job: Mapping[str, Any]) -> dict:
     t0 = time.perf_counter()
     rows: list[dict] = []
     if job["kind"] == "train":
-        from aseq_marl.training import AgentConfig, train
-        cfg = AgentConfig.from_dict(job["config"])
+        from aseq_marl.training import train
+        cfg = _agent_config_class().from_dict(job["config"])
         with tempfile.TemporaryDirectory(prefix="aseq_sweep_") as tmp:
             run_dir = job.get("run_dir") or str(Path(tmp) / "run")
             res = train(cfg, seed=int(job["seed"]), out_dir=run_dir, progress=False)
@@ -525,7 +531,7 @@ def run_sweep(sweep: Mapping | str | os.PathLike, out: str | os.PathLike | None 
     if any(j["kind"] == "train" and j["config"].get("ablation") == "C" for j in jobs):
         # fit (or load) the default ToM network once, before the workers need it
         from aseq_marl.method import tom
-        from aseq_marl.training import AgentConfig
+        AgentConfig = _agent_config_class()
         for cfg in {json.dumps(j["config"]["tom"], sort_keys=True) for j in jobs if j["kind"] == "train"}:
             tom.default_model(cfg=AgentConfig.from_dict({"tom": json.loads(cfg)}).tom)
     t0 = time.perf_counter()
