@@ -294,3 +294,16 @@ def fit_main(out: str, episodes: int = 400, seed: int = 0, *, cfg: ToMConfig | N
     return {"file": str(path), "rows": int(len(hist)), "episodes": episodes, "seed": seed,
             "holdout_rows": int(len(hold)), "holdout_episodes": n_hold, "holdout_seed": hold_seed,
             **scores, "fit_seconds": round(fit_s, 3)}
+
+
+def default_model_file(cfg: ToMConfig | None = None) -> Path:
+    """A file holding the default model (the cache file when it is writable, else a
+    temporary copy): for code that takes a model by path, such as worker processes."""
+    cfg = cfg or ToMConfig()
+    model = default_model(cfg=cfg)
+    key = model.metadata.get("cache_key", "")
+    path = cache_root() / "tom" / f"tom_default_{key[:16]}.json"
+    if path.is_file():
+        return path
+    import tempfile
+    return model.save(Path(tempfile.mkdtemp(prefix="aseq-tom-")) / "tom_default.json")

@@ -95,6 +95,8 @@ class BaselineConfig(Config):
     frames_per_batch: int = param(1000, "frames", "frames per collector batch", low=1)
     torch_threads: int = param(1, "threads", "torch intra-op threads (1: fastest for small MLPs on few cores)", low=1)
     log_every_s: float = param(5.0, "s", "seconds between CSV log rows", low=0.0)
+    tom_model_file: str | None = param(None, "-", "fitted ToM network for reward='aseq' ('aseq baselines train' "
+                                       "fills in the default one)")
 
 
 def resolve_config(cls: type, data: dict | None = None, **base_changes) -> Config:
@@ -126,13 +128,18 @@ class _ASEQStepReward:
     eq19 from the pre-step states and the joint action, with the first-order ToM belief
     (eq18), shaped as in SPEC §5 (:meth:`ASEQReward.shaped`)."""
 
-    def __init__(self, env: IntersectionEnv):
+    def __init__(self, env: IntersectionEnv, tom_model):
         from aseq_marl.method import tom
         from aseq_marl.method.reward import ASEQReward, ASEQRewardConfig
         from aseq_marl.method.tom import ToMConfig
         from aseq_marl.model.payoffs import make_payoff
+        if tom_model is None:
+            raise ValueError("reward='aseq' needs a fitted ToM network: pass tom_model, or set tom_model_file "
+                             "('aseq baselines train' fills in the default one)")
+        if isinstance(tom_model, (str, Path)):
+            tom_model = tom.ToMModel.load(tom_model)
         tcfg = ToMConfig().replace(order=1)
-        self.belief = tom.make_belief(tom.default_model(cfg=tcfg), tcfg)
+        self.belief = tom.make_belief(tom_model.with_config(tcfg), tcfg)
         self.reward = ASEQReward(env.world, make_payoff("standard", env.config, "ego"), env.payoffs["target"],
                                  ASEQRewardConfig(), tcfg.epsilon)
         self.env = env
@@ -169,7 +176,7 @@ class EgoEnv(gymnasium.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, scenarios=None, config: EnvConfig | None = None, reward: str = "driving",
-                 driving: DrivingRewardConfig | None = None):
+                 driving: DrivingRewardConfig | None = None, tom_model=None):
         self.inner = IntersectionEnv(scenarios=scenarios, config=config)
         self.observation_space = self.inner.observation_space("ego")
         self.action_space = self.inner.action_space("ego")
@@ -177,7 +184,7 @@ class EgoEnv(gymnasium.Env):
             raise ValueError(f"reward must be 'driving' or 'aseq', got {reward!r}")
         self.reward_kind = reward
         self.driving = driving or DrivingRewardConfig()
-        self._aseq = _ASEQStepReward(self.inner) if reward == "aseq" else None
+        self._aseq = _ASEQStepReward(self.inner, tom_model) if reward == "aseq" else None
         self._targets: dict[str, Any] = {}
         self._obs: dict = {}
 
@@ -225,7 +232,8 @@ def make_env(cfg: BaselineConfig, scenarios=None, *, backend: str = "gym"):
     if backend != "gym":
         raise ValueError(f"make_env: backend {backend!r} is not available (only 'gym'; the batched env comes later)")
     from torchrl.envs import GymWrapper
-    ego = EgoEnv(scenarios if scenarios is not None else cfg.suite.scenarios(), cfg.env, cfg.reward, cfg.driving)
+    ego = EgoEnv(scenarios if scenarios is not None else cfg.suite.scenarios(), cfg.env, cfg.reward, cfg.driving,
+                 cfg.tom_model_file)
     return GymWrapper(ego, categorical_action_encoding=True, device="cpu")
 
 
@@ -386,7 +394,7 @@ def load_policy(run_dir: str | Path, env: IntersectionEnv) -> GreedyPolicy:
 def greedy_return(policy, scenarios, cfg: BaselineConfig, seed: int = 0) -> dict:
     """Mean return (the training reward) and outcome rates of ``policy`` on ``scenarios``,
     each played once on :class:`EgoEnv`."""
-    env = EgoEnv(scenarios, cfg.env, cfg.reward, cfg.driving)
+    env = EgoEnv(scenarios, cfg.env, cfg.reward, cfg.driving, cfg.tom_model_file)
     rets, coll, clear = [], 0, 0
     for sc in env.inner.scenarios:
         obs, _ = env.reset(seed=seed, options={"scenario": sc.name})

@@ -94,7 +94,7 @@ Example
 
 from __future__ import annotations
 
-from aseq_marl.method.tom.belief import BeliefFilter, BeliefModel, NoToM, benchmark, evaluate, make_belief, tom_reward
+from aseq_marl.method.tom.belief import BeliefFilter, BeliefModel, NoToM, evaluate, make_belief, tom_reward
 from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, STRUCTURES, ToMConfig
 from aseq_marl.method.tom.evidence import EvidenceBins, evidence
 from aseq_marl.method.tom.network import FORMAT, VERSION, ToMModel, fit
@@ -116,5 +116,4 @@ __all__ = [
     "make_belief",
     "tom_reward",
     "evaluate",
-    "benchmark",
 ]

@@ -177,8 +177,11 @@ def test_aseq_reward_option():
     """``reward="aseq"``: each step's reward is the shaped eq19 reward, R - 1 with R in (0, 1],
     plus the collision penalty on the collision step (building the ToM model takes ~20 s)."""
     from aseq_marl.method.reward import ASEQRewardConfig
+    from aseq_marl.tom_fit import default_model
     from envs.scenarios import load_scenarios
-    env = EgoEnv(load_scenarios("paper"), reward="aseq")
+    with pytest.raises(ValueError, match="needs a fitted ToM network"):
+        EgoEnv(load_scenarios("paper"), reward="aseq")
+    env = EgoEnv(load_scenarios("paper"), reward="aseq", tom_model=default_model())
     env.reset(seed=0, options={"scenario": "case_a"})
     rewards, done = [], False
     while not done:
