@@ -382,7 +382,7 @@ def _per_call_log(log, path: Path, series: int = 10) -> None:
 
     import rerun as rr
 
-    from aseq_marl.recording.constants import SIM_TIME, STEP
+    from aseq_marl.recording.scene import SIM_TIME, STEP
     from envs.world import AGENTS
     rec = rr.RecordingStream("aseq_marl_bench", recording_id=uuid.uuid4())
     rec.save(path)

@@ -72,7 +72,7 @@ def _record(log: EpisodeLog, env, directory: Path | None) -> str | None:
     if directory is None:
         return None
     from aseq_marl.recording import record_episode
-    from aseq_marl.recording.paths import recording_path
+    from aseq_marl.recording.recorder import recording_path
     path = recording_path(directory, log.scenario)  # refuses names that leave the folder
     directory.mkdir(parents=True, exist_ok=True)
     return str(record_episode(log, env.world, path,

@@ -105,12 +105,10 @@ one 1-D (or 2-D) tensor per row directly, and the tests read it back.
 
 from __future__ import annotations
 
-# importable here as before the split, though not in __all__: dataclasses.replace, _decode_column and
-# _Writer (the tests use them)
-from dataclasses import replace as replace
-
 from aseq_marl.recording.columns import tensor_array
-from aseq_marl.recording.constants import (
+from aseq_marl.recording.reader import EntityData, format_summary, read_recording, summarize_recording
+from aseq_marl.recording.recorder import EpisodeRecorder, record_episode
+from aseq_marl.recording.scene import (
     BELIEF_THRESHOLD,
     COLORS,
     HEADING_LOOKAHEAD_S,
@@ -121,17 +119,11 @@ from aseq_marl.recording.constants import (
     TABLE_MAX_CELLS,
     TRAIL_STEPS,
     TTC_PLOT_CAP_S,
+    conflict_zone,
+    outlines,
+    road_lines,
+    screen,
 )
-from aseq_marl.recording.geometry import conflict_zone, outlines, road_lines, screen
-from aseq_marl.recording.reader import (
-    EntityData,
-    format_summary,
-    read_recording,
-    summarize_recording,
-)
-from aseq_marl.recording.reader import _decode_column as _decode_column
-from aseq_marl.recording.recorder import EpisodeRecorder, record_episode
-from aseq_marl.recording.writer import _Writer as _Writer
 
 __all__ = [
     "BELIEF_THRESHOLD",

@@ -1,8 +1,10 @@
-"""Arrow columns for ``rr.send_columns``: timelines, packed colours, tensors, line strips."""
+"""Columns: an :class:`aseq_marl.episode.EpisodeLog` turned into the Arrow columns rerun sends
+(timelines, colours, strips, tensors; rows where a value is present)."""
 
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
@@ -10,10 +12,11 @@ import pyarrow as pa
 from rerun.components import LineStrip2DBatch, TensorDataBatch
 from rerun.encodings import Vec2DBatch
 
-from aseq_marl.recording.constants import SIM_TIME, STEP
+from aseq_marl.episode import EpisodeLog
+from aseq_marl.recording.scene import SIM_TIME, STEP
 
 
-class _IndexColumn:
+class IndexColumn:
     """A ready Arrow index column (rerun's ``TimeColumnLike`` protocol)."""
 
     def __init__(self, name: str, array: pa.Array):
@@ -26,7 +29,7 @@ class _IndexColumn:
         return self.array
 
 
-class _Timelines:
+class Timelines:
     """Both timelines of one episode, built once; :meth:`at` selects rows."""
 
     def __init__(self, steps: np.ndarray, times_s: np.ndarray):
@@ -35,25 +38,25 @@ class _Timelines:
         ns = np.round(np.asarray(times_s, dtype=float) * 1e9).astype(np.int64)
         self.times = pa.array(ns, pa.int64()).cast(pa.duration("ns"))
 
-    def at(self, rows: np.ndarray) -> list[_IndexColumn]:
+    def at(self, rows: np.ndarray) -> list[IndexColumn]:
         rows = np.asarray(rows, dtype=np.int64)
         n = len(rows)
         if n and rows[-1] - rows[0] == n - 1 and (n < 3 or (np.diff(rows) == 1).all()):
             # a contiguous range (most entities: every step, or steps 1..n): zero-copy slices
-            return [_IndexColumn(STEP, self.steps.slice(int(rows[0]), n)),
-                    _IndexColumn(SIM_TIME, self.times.slice(int(rows[0]), n))]
+            return [IndexColumn(STEP, self.steps.slice(int(rows[0]), n)),
+                    IndexColumn(SIM_TIME, self.times.slice(int(rows[0]), n))]
         idx = pa.array(rows)
-        return [_IndexColumn(STEP, self.steps.take(idx)), _IndexColumn(SIM_TIME, self.times.take(idx))]
+        return [IndexColumn(STEP, self.steps.take(idx)), IndexColumn(SIM_TIME, self.times.take(idx))]
 
 
-def _rgba(*colors) -> pa.Array:
+def rgba(*colors) -> pa.Array:
     """Colours as rerun's packed ``0xRRGGBBAA`` (bypasses rerun's slow per-call colour conversion).
     Memoised: Arrow arrays are immutable, and the same few colours recur in every file."""
-    return _rgba_cached(tuple(tuple(int(v) for v in c) for c in colors))
+    return rgba_cached(tuple(tuple(int(v) for v in c) for c in colors))
 
 
 @functools.lru_cache(maxsize=256)
-def _rgba_cached(colors: tuple) -> pa.Array:
+def rgba_cached(colors: tuple) -> pa.Array:
     packed = [(int(c[0]) << 24) | (int(c[1]) << 16) | (int(c[2]) << 8) | (int(c[3]) if len(c) > 3 else 255)
               for c in colors]
     return pa.array(packed, pa.uint32())
@@ -74,7 +77,7 @@ def tensor_array(rows: Iterable[np.ndarray], dim_names: tuple[str, ...] | None =
     n = len(rows)
     ndims = np.array([r.ndim for r in rows], dtype=np.int64)
     shape_values = np.concatenate([np.asarray(r.shape, dtype=np.uint64) for r in rows]) if n else np.zeros(0, np.uint64)
-    shape = pa.ListArray.from_arrays(pa.array(_offsets(ndims)), pa.array(shape_values, pa.uint64()),
+    shape = pa.ListArray.from_arrays(pa.array(offsets(ndims)), pa.array(shape_values, pa.uint64()),
                                      type=dtype.field("shape").type)
     names_type = dtype.field("names").type
     if dim_names is None:
@@ -87,7 +90,7 @@ def tensor_array(rows: Iterable[np.ndarray], dim_names: tuple[str, ...] | None =
     sizes = np.array([r.size for r in rows], dtype=np.int64)
     flat = np.concatenate([r.ravel() for r in rows]) if n else np.zeros(0)
     children = [pa.nulls(0, type=f.type) for f in union]
-    children[f64] = pa.ListArray.from_arrays(pa.array(_offsets(sizes)), pa.array(flat, pa.float64()),
+    children[f64] = pa.ListArray.from_arrays(pa.array(offsets(sizes)), pa.array(flat, pa.float64()),
                                              type=union[f64].type)
     type_ids = pa.array(np.full(n, union.type_codes[f64], dtype=np.int8))
     value_offsets = pa.array(np.arange(n, dtype=np.int32))
@@ -97,28 +100,28 @@ def tensor_array(rows: Iterable[np.ndarray], dim_names: tuple[str, ...] | None =
     return pa.StructArray.from_arrays([shape, names, buffer], fields=list(dtype))
 
 
-def _utf8(texts: list[str]) -> pa.Array:
+def utf8(texts: list[str]) -> pa.Array:
     """Strings as Arrow utf8 (rerun takes it as is; its own conversion is per element)."""
     return pa.array([str(t) for t in texts], pa.utf8())
 
 
-def _offsets(lengths: np.ndarray) -> np.ndarray:
+def offsets(lengths: np.ndarray) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
 
 
-def _strips(points: np.ndarray, lengths: np.ndarray) -> LineStrip2DBatch:
+def strips(points: np.ndarray, lengths: np.ndarray) -> LineStrip2DBatch:
     """A batch of line strips: ``lengths[i]`` consecutive rows of ``points (M, 2)`` each."""
     inner = Vec2DBatch(np.asarray(points, dtype=np.float32).reshape(-1, 2)).as_arrow_array()
-    arr = pa.ListArray.from_arrays(pa.array(_offsets(lengths)), inner, type=LineStrip2DBatch._ARROW_DATATYPE)
+    arr = pa.ListArray.from_arrays(pa.array(offsets(lengths)), inner, type=LineStrip2DBatch._ARROW_DATATYPE)
     return LineStrip2DBatch(arr)
 
 
-def _trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+def trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Row indices of the trails ``[max(0, i-k+1), i]`` for ``i < n``, flat, and their lengths."""
     i = np.arange(n)
     start = np.maximum(i - k + 1, 0)
     lengths = i - start + 1
-    offs = _offsets(lengths)[:-1]
+    offs = offsets(lengths)[:-1]
     idx = np.arange(int(lengths.sum())) - np.repeat(offs, lengths) + np.repeat(start, lengths)
     return idx, lengths
 
@@ -126,7 +129,7 @@ def _trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
 _STYLES: dict[tuple, list] = {}
 
 
-def _style(key: tuple, build) -> list:
+def style(key: tuple, build) -> list:
     """A static archetype that is the same in every file (a vehicle's outline style, the
     action grid, ...) as its component batches, converted once per process: rerun's
     per-call conversion costs more than logging them (``key`` names it; ``build()`` makes it)."""
@@ -136,3 +139,56 @@ def _style(key: tuple, build) -> list:
             _STYLES.clear()
         hit = _STYLES[key] = list(build().as_component_batches())
     return hit
+
+
+@dataclass
+class Rows:
+    """Per-step diagnostics of one key: the steps that have a value, and the values."""
+
+    steps: np.ndarray
+    values: list
+
+
+def on_map(log: EpisodeLog, agent: str) -> np.ndarray:
+    """The states in which ``agent`` is drawn: while alive, and the state in
+    which it left the map (``EpisodeLog.on_map`` where the log has it)."""
+    if hasattr(log, "on_map"):
+        return np.asarray(log.on_map(agent), dtype=bool)
+    alive = log.vehicles[agent]["alive"].astype(bool)
+    return alive | np.concatenate([[True], alive[:-1]])
+
+
+def present_rows(col: list) -> Rows:
+    idx = [i for i, v in enumerate(col) if v is not None]
+    return Rows(np.asarray(idx, dtype=np.int64) + 1, [col[i] for i in idx])
+
+
+def with_clears(steps: np.ndarray, last: int) -> tuple[np.ndarray, np.ndarray]:
+    """``steps`` plus each step right after a run of them (up to ``last``), and
+    1 / 0 per row: present / a clearing row."""
+    steps = np.asarray(steps, dtype=np.int64)
+    after = np.setdiff1d(steps + 1, steps)
+    after = after[after <= last]
+    rows = np.union1d(steps, after)
+    return rows, np.isin(rows, steps).astype(np.int64)
+
+
+def as_scalar(v) -> float | None:
+    if isinstance(v, (bool, int, float, np.number, np.bool_)):
+        return float(v)
+    if isinstance(v, np.ndarray) and v.size == 1 and np.issubdtype(v.dtype, np.number):
+        return float(v.reshape(()))
+    return None
+
+
+def numbers(col: list) -> np.ndarray:
+    """A per-step scalar diagnostic as floats (NaN where missing); anything else is an error."""
+    out = np.full(len(col), np.nan)
+    for i, v in enumerate(col):
+        if v is None:
+            continue
+        x = as_scalar(v)
+        if x is None:
+            raise TypeError(f"expected a number at step {i + 1}, got {type(v).__name__}")
+        out[i] = x
+    return out

@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from aseq_marl.recording.constants import SIM_TIME, STEP
+from aseq_marl.recording.scene import SIM_TIME, STEP
 
 
 @dataclass
@@ -26,7 +26,7 @@ class EntityData:
     columns: dict[str, list] = field(default_factory=dict)
 
 
-def _decode_column(col: pa.Array) -> list:
+def decode_column(col: pa.Array) -> list:
     value_type = col.type.value_type if pa.types.is_list(col.type) else None
     if value_type is not None and pa.types.is_struct(value_type) and \
             {value_type.field(i).name for i in range(value_type.num_fields)} >= {"shape", "buffer"}:
@@ -63,7 +63,7 @@ def read_recording(path: str | os.PathLike) -> dict[str, EntityData]:
         data = out.setdefault(ent, EntityData())
         rb = chunk.to_record_batch()
         kinds = {f.name: (f.metadata or {}).get(b"rerun:kind", b"").decode() for f in rb.schema}
-        comps = {name: _decode_column(rb.column(name)) for name, kind in kinds.items() if kind == "data"}
+        comps = {name: decode_column(rb.column(name)) for name, kind in kinds.items() if kind == "data"}
         if chunk.is_static:
             for name, vals in comps.items():
                 data.static[name] = vals[-1] if vals else None

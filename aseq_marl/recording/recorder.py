@@ -1,4 +1,6 @@
-"""Writing recordings: :func:`record_episode` (a finished log) and :class:`EpisodeRecorder` (while it runs)."""
+"""Writing recordings: :func:`record_episode` (a finished log) and :class:`EpisodeRecorder` (while it runs).
+
+File names are checked to stay inside their folder (:func:`recording_path`)."""
 
 from __future__ import annotations
 
@@ -13,8 +15,8 @@ import numpy as np
 import rerun as rr
 
 from aseq_marl.episode import PART_COLUMNS, EpisodeLog
-from aseq_marl.recording.constants import TRAIL_STEPS, TTC_PLOT_CAP_S
-from aseq_marl.recording.writer import _Writer
+from aseq_marl.recording.scene import TRAIL_STEPS, TTC_PLOT_CAP_S
+from aseq_marl.recording.writer import EpisodeWriter
 from envs.world import AGENTS
 
 
@@ -66,7 +68,7 @@ def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, applicati
         try:
             rec.save(tmp)
             rec.send_recording_name(recording_name or f"{log.scenario} {path.stem}")
-            writer = _Writer(rec, log, world, accelerations, trail_steps=trail_steps, ttc_cap_s=ttc_cap_s,
+            writer = EpisodeWriter(rec, log, world, accelerations, trail_steps=trail_steps, ttc_cap_s=ttc_cap_s,
                              events=events, bimatrix_table=bimatrix_table)
             writer.write()
             rec.send_blueprint(writer.blueprint(), make_active=True, make_default=True)
@@ -203,3 +205,22 @@ class EpisodeRecorder:
             actions={a: np.asarray([r["actions"][a] for r in rows], dtype=int) for a in AGENTS},
             collided=collided, collision_time_s=rows[-1]["time_s"] if collided else None,
             cleared_time_s=cleared, truncated=truncated, extras=extras)
+
+
+class RecordingPathError(ValueError):
+    """A recording's file name would leave its folder or is not a plain name."""
+
+
+def recording_path(directory: str | os.PathLike, name: str, suffix: str = ".rrd") -> Path:
+    """``directory / (name + suffix)``, or :class:`RecordingPathError` if ``name`` is empty,
+    holds a separator, NUL or control character, is ``.``/``..``, or the resolved path
+    (symbolic links followed) is not directly inside the resolved ``directory``."""
+    if not isinstance(name, str) or not name or name in (".", ".."):
+        raise RecordingPathError(f"recording name {name!r} is not a plain file name")
+    if any(c in "/\\" or ord(c) < 0x20 or ord(c) == 0x7F for c in name):
+        raise RecordingPathError(f"recording name {name!r} holds a path separator or control character")
+    root = Path(directory).resolve()
+    path = (root / f"{name}{suffix}").resolve()
+    if path.parent != root:
+        raise RecordingPathError(f"recording {name!r} would be written outside {str(root)!r}")
+    return Path(directory) / f"{name}{suffix}"

@@ -1,12 +1,11 @@
-"""The writer: every entity's columns built from an episode log and sent (:class:`_Writer`).
-
-Vehicles, the map and the time series are here; the policy diagnostics, the
-events and the blueprint are the mixins of :mod:`.diagnostics`, :mod:`.events`
-and :mod:`.blueprint`."""
+"""The writer: every entity of one episode's recording built from its log and sent
+(:class:`EpisodeWriter`): vehicles, the map, the time series, the policy diagnostics, the
+events and the viewer's blueprint."""
 
 from __future__ import annotations
 
 import functools
+import math
 import warnings
 import weakref
 from contextlib import contextmanager
@@ -15,16 +14,46 @@ from typing import Any, Iterable, Iterator, Mapping
 import numpy as np
 import pyarrow as pa
 import rerun as rr
+import rerun.blueprint as rrb
+from rerun.components import TensorDataBatch
 
 from aseq_marl.episode import EpisodeLog
-from aseq_marl.recording.blueprint import _BlueprintMixin
-from aseq_marl.recording.columns import _rgba, _strips, _style, _Timelines, _trail_index
-from aseq_marl.recording.constants import _SERIES_COLORS, COLORS, HEADING_LOOKAHEAD_S
-from aseq_marl.recording.diagnostics import _DiagnosticsMixin
-from aseq_marl.recording.events import _EventsMixin
-from aseq_marl.recording.extract import _on_map
-from aseq_marl.recording.geometry import conflict_zone, outlines, road_lines, screen
+from aseq_marl.recording.columns import (
+    Rows,
+    Timelines,
+    as_scalar,
+    numbers,
+    on_map,
+    present_rows,
+    rgba,
+    strips,
+    style,
+    tensor_array,
+    trail_index,
+    utf8,
+    with_clears,
+)
+from aseq_marl.recording.scene import (
+    BELIEF_THRESHOLD,
+    COLORS,
+    HEADING_LOOKAHEAD_S,
+    KNOWN_EXTRAS,
+    LEVELS,
+    MAP_VIEW_MAX_M,
+    SERIES_COLORS,
+    SIM_TIME,
+    STOP_SPEED_MPS,
+    TABLE_MAX_CELLS,
+    conflict_zone,
+    outlines,
+    road_lines,
+    screen,
+)
 from envs.world import AGENTS
+
+
+def _fmt(a: float) -> str:
+    return f"{a:+.2f}" if math.isfinite(a) else str(a)
 
 
 @functools.lru_cache(maxsize=512)
@@ -32,7 +61,7 @@ def _series_style(names: tuple, colors: tuple) -> list:
     """The static ``SeriesLines`` names and colours of a plot entity, built once per style
     (immutable Arrow data, shared by every file written in the process)."""
     return [rr.components.NameBatch(pa.array(list(names), pa.utf8())).described(rr.SeriesLines.descriptor_names()),
-            rr.components.ColorBatch(_rgba(*colors)).described(rr.SeriesLines.descriptor_colors())]
+            rr.components.ColorBatch(rgba(*colors)).described(rr.SeriesLines.descriptor_colors())]
 
 
 _GEOMETRY_CACHE: dict[int, tuple] = {}
@@ -47,7 +76,7 @@ def _geometry_archetypes(world) -> list[tuple[str, Any]]:
         return hit[1]
 
     def lines(strips, color, radius, order):
-        return rr.LineStrips2D([screen(p) for p in strips], radii=radius, colors=_rgba(color), draw_order=order)
+        return rr.LineStrips2D([screen(p) for p in strips], radii=radius, colors=rgba(color), draw_order=order)
 
     edges, centre, box = road_lines(world)
     out = [("world/road", lines(edges, COLORS["road"], 0.08, 1.0)),
@@ -58,7 +87,7 @@ def _geometry_archetypes(world) -> list[tuple[str, Any]]:
         out.append((f"world/paths/{a}", lines([world.paths[a].points(400)], faint, 0.04, 2.0)))
     out.append(("world/conflict_zone", lines([conflict_zone(world)], COLORS["conflict"], 0.06, 3.0)))
     out.append(("world/conflict_point", rr.Points2D(screen(np.array([world.conflict_xy])), radii=0.3,
-                                                    colors=_rgba(COLORS["conflict"]), labels=["conflict point"],
+                                                    colors=rgba(COLORS["conflict"]), labels=["conflict point"],
                                                     draw_order=3.0)))
     out = [(path, list(arch.as_component_batches())) for path, arch in out]
     try:
@@ -71,7 +100,7 @@ def _geometry_archetypes(world) -> list[tuple[str, Any]]:
     return out
 
 
-class _Writer(_DiagnosticsMixin, _EventsMixin, _BlueprintMixin):
+class EpisodeWriter:
     """Builds every entity's columns from an :class:`EpisodeLog` and sends them."""
 
     def __init__(self, rec: rr.RecordingStream, log: EpisodeLog, world, accelerations, *, trail_steps: int,
@@ -83,13 +112,13 @@ class _Writer(_DiagnosticsMixin, _EventsMixin, _BlueprintMixin):
         self.ttc_cap_s = float(ttc_cap_s)
         self.steps = np.arange(log.steps + 1)
         self.times = np.asarray(log.time_s, dtype=float)
-        self.timelines = _Timelines(self.steps, self.times)
+        self.timelines = Timelines(self.steps, self.times)
         self.entities: dict[str, int] = {}
         self.events: list[tuple[int, str, str]] = [(int(s), str(lv), str(t)) for s, lv, t in events]
         self.problems: list[str] = []
         self.recorded_extras: list[str] = []
         self.skipped_extras: list[str] = []
-        self.shown = {a: _on_map(log, a) for a in AGENTS}
+        self.shown = {a: on_map(log, a) for a in AGENTS}
 
     # -- sending --------------------------------------------------------------
 
@@ -165,29 +194,29 @@ class _Writer(_DiagnosticsMixin, _EventsMixin, _BlueprintMixin):
             lengths = shown.astype(np.int64)
             all_rows = self.steps
             box = screen(outlines(x, y, h, veh.length_m, veh.width_m))
-            self.static(f"world/{a}/outline", _style(("outline", a, tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
-                colors=_rgba(COLORS[a]), radii=[0.1], labels=[a], show_labels=True, draw_order=10.0)))
+            self.static(f"world/{a}/outline", style(("outline", a, tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
+                colors=rgba(COLORS[a]), radii=[0.1], labels=[a], show_labels=True, draw_order=10.0)))
             self.send(f"world/{a}/outline", all_rows,
                       [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(),
-                                          _strips(box.reshape(-1, 2), np.full(len(rows), 5)), lengths=lengths)])
+                                          strips(box.reshape(-1, 2), np.full(len(rows), 5)), lengths=lengths)])
             reach = veh.length_m / 2 + speed * HEADING_LOOKAHEAD_S
             vec = np.stack([np.cos(h) * reach, np.sin(h) * reach], axis=1)
-            self.static(f"world/{a}/heading", _style(("heading", tuple(COLORS[a])), lambda: rr.Arrows2D.from_fields(
-                colors=_rgba(COLORS[a]), radii=[0.08], draw_order=11.0)))
+            self.static(f"world/{a}/heading", style(("heading", tuple(COLORS[a])), lambda: rr.Arrows2D.from_fields(
+                colors=rgba(COLORS[a]), radii=[0.08], draw_order=11.0)))
             self.send(f"world/{a}/heading", all_rows,
                       rr.Arrows2D.columns(origins=screen(np.stack([x, y], axis=1)),
                                           vectors=screen(vec)).partition(lengths))
-            idx, tl = _trail_index(len(rows), self.trail_steps)
+            idx, tl = trail_index(len(rows), self.trail_steps)
             pts = screen(np.stack([x, y], axis=1))[idx]
-            self.static(f"world/{a}/trail", _style(("trail", tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
-                colors=_rgba(COLORS[a]), radii=[0.05], draw_order=9.0)))
+            self.static(f"world/{a}/trail", style(("trail", tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
+                colors=rgba(COLORS[a]), radii=[0.05], draw_order=9.0)))
             self.send(f"world/{a}/trail", all_rows,
-                      [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(), _strips(pts, tl), lengths=lengths)])
+                      [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(), strips(pts, tl), lengths=lengths)])
         k = self.collision_step()
         if k is not None:
             e, t = self.log.vehicles["ego"], self.log.vehicles["target"]
             mid = np.array([[(e["x"][k] + t["x"][k]) / 2, (e["y"][k] + t["y"][k]) / 2]])
-            self.static("world/collision", rr.Points2D.from_fields(colors=_rgba(COLORS["collision"]), radii=[1.2],
+            self.static("world/collision", rr.Points2D.from_fields(colors=rgba(COLORS["collision"]), radii=[1.2],
                                                                     labels=["collision"], show_labels=True,
                                                                     draw_order=12.0))
             self.send("world/collision", np.array([k]), rr.Points2D.columns(positions=screen(mid)))
@@ -201,7 +230,318 @@ class _Writer(_DiagnosticsMixin, _EventsMixin, _BlueprintMixin):
             self.scalars(f"plots/accel/{a}", rows, np.where(shown, v["accel"], np.nan), a, color)
             self.scalars(f"plots/ttc/{a}", rows, np.minimum(v["TTC"], self.ttc_cap_s), a, color)
             for group, parts in (("weights", ("W_s", "W_e", "W_c")), ("parts", ("f_s", "f_e", "f_c"))):
-                self.scalar_group(f"plots/{group}/{a}", rows, {p: v[p] for p in parts}, _SERIES_COLORS)
+                self.scalar_group(f"plots/{group}/{a}", rows, {p: v[p] for p in parts}, SERIES_COLORS)
             self.scalars(f"plots/payoff/{a}", rows, v["U"], a, color)
             self.scalars(f"plots/reward/{a}", rows, v["reward"], a, color)
         self.scalars("plots/distance", rows, self.log.distance(), "distance", COLORS["conflict"])
+
+    def blueprint(self) -> rrb.Blueprint:
+        have = set(self.entities)
+
+        def under(prefix: str) -> bool:
+            return any(p == prefix or p.startswith(prefix + "/") for p in have)
+
+        def plot(name: str, origin: str, y_range=None) -> rrb.TimeSeriesView:
+            axis = rrb.ScalarAxis(range=y_range) if y_range is not None else None
+            return rrb.TimeSeriesView(name=name, origin=origin, axis_y=axis)
+
+        # wide enough that both vehicles are in view at the start, at most MAP_VIEW_MAX_M
+        start = [abs(self.log.vehicles[a][c][0]) for a in AGENTS for c in ("x", "y")]
+        view = float(np.clip(max(start) + 6.0, 4 * self.world.half_box, MAP_VIEW_MAX_M))
+        map_view = rrb.Spatial2DView(name="map", origin="world",
+                                     visual_bounds=rrb.VisualBounds2D(x_range=[-view, view], y_range=[-view, view]))
+        left = rrb.Vertical(map_view, rrb.TextLogView(name="events", origin="events"), row_shares=[3, 1])
+        main = [plot("speed (m/s)", "plots/speed"), plot("acceleration (m/s^2)", "plots/accel"),
+                plot(f"TTC (s, capped at {self.ttc_cap_s:g})", "plots/ttc", [0.0, self.ttc_cap_s])]
+        if under("plots/belief/ego"):
+            main.append(plot("P(malicious) and beliefs (ego)", "plots/belief/ego", [0.0, 1.0]))
+        # plots/reward and plots/parts are in the recording but not in a view (add one in the viewer)
+        more = [plot("payoff weights W_s, W_e, W_c (ego)", "plots/weights/ego"), plot("payoff U", "plots/payoff"),
+                plot("distance (m)", "plots/distance")]
+        if under("plots/aseq/ego"):
+            more.insert(0, plot("R_ToM, R_Game, R (ego)", "plots/aseq/ego"))
+        for prefix, name in (("plots/game_distance", "distance to the nearest equilibrium (m/s^2)"),
+                             ("plots/extras", "other diagnostics")):
+            if under(prefix):
+                more.append(plot(name, prefix))
+        middle = rrb.Vertical(*main, rrb.Tabs(*more), row_shares=[1] * len(main) + [1.3])
+        right: list = []
+        for a in AGENTS:
+            if under(f"q_values/{a}"):
+                right.append(rrb.BarChartView(name=f"Q-values ({a}) over a (m/s^2)", origin=f"q_values/{a}"))
+        games = []
+        for a in AGENTS:
+            base = f"game/{a}"
+            if not under(base):
+                continue
+            span = float(max(np.abs(self.acc["ego"]).max(), np.abs(self.acc["target"]).max())) + 1.0
+            games.append(rrb.Spatial2DView(
+                name=f"equilibria ({a}): x = a_ego, up = a_target", origin=base,
+                contents=[f"{base}/actions", f"{base}/equilibria", f"{base}/nearest", f"{base}/played"],
+                visual_bounds=rrb.VisualBounds2D(x_range=[-span, span], y_range=[-span, span])))
+            for name in ("payoff_ego", "payoff_target"):
+                if f"{base}/{name}" in have:
+                    games.append(rrb.TensorView(name=f"{name} ({a})", origin=f"{base}/{name}"))
+            if f"{base}/summary" in have:
+                games.append(rrb.TextDocumentView(name=f"game ({a})", origin=f"{base}/summary"))
+        if games:
+            right.append(rrb.Tabs(*games))
+        right.append(rrb.TextDocumentView(name="episode", origin="meta"))
+        layout = rrb.Horizontal(left, middle, rrb.Vertical(*right), column_shares=[2.2, 2.0, 1.6])
+        return rrb.Blueprint(layout, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                             rrb.TimePanel(state="expanded", timeline=SIM_TIME))
+
+    def step_of(self, t: float | None) -> int | None:
+        if t is None:
+            return None
+        return int(np.argmin(np.abs(self.times - t)))
+
+    def collision_step(self) -> int | None:
+        return self.step_of(self.log.collision_time_s) if self.log.collided else None
+
+    def episode_events(self) -> None:
+        log, world = self.log, self.world
+        other = {"ego": "target", "target": "ego"}
+        passed = {}
+        for a in AGENTS:
+            v = log.vehicles[a]
+            before = v["s"] < world.s_conflict[a]
+            cross = np.nonzero(before[:-1] & ~before[1:])[0]
+            if cross.size:
+                passed[a] = int(cross[0]) + 1
+                self.events.append((passed[a], "INFO", f"{a} passes the conflict point"))
+            moving = v["speed"] >= STOP_SPEED_MPS
+            stops = np.nonzero(moving[:-1] & ~moving[1:] & self.shown[a][1:])[0] + 1
+            for k in stops:
+                d = world.s_conflict[a] - v["s"][k]
+                where = f"{d:.1f} m before the conflict point" if d > 0 else f"{-d:.1f} m past the conflict point"
+                self.events.append((int(k), "INFO", f"{a} stops, {where}"))
+            k = self.step_of(log.cleared_time_s.get(a))
+            if k is not None:
+                self.events.append((k, "INFO", f"{a} clears the intersection"))
+        if not log.collided and passed:
+            first = min(passed, key=lambda a: passed[a])
+            second = other[first]
+            if passed.get(second, math.inf) > passed[first]:
+                self.events.append((passed[first], "INFO", f"{second} yields: {first} passes the conflict point first"))
+        k = self.collision_step()
+        if k is not None:
+            self.events.append((k, "ERROR", f"collision at t = {self.times[k]:.2f} s"))
+        if log.truncated:
+            self.events.append((log.steps, "WARN", f"time-out at t = {self.times[-1]:.2f} s"))
+
+    def text_events(self) -> None:
+        last = self.log.steps
+        events = [(min(max(s, 0), last), lv, t) for s, lv, t in self.events]
+        events += [(last, "ERROR", p) for p in self.problems]
+        events.sort(key=lambda e: e[0])  # stable: same-step events keep their order
+        if not events:
+            return
+        levels = [lv if lv in LEVELS else "INFO" for _, lv, _ in events]
+        self.send("events", np.array([e[0] for e in events]),
+                  rr.TextLog.columns(text=utf8([e[2] for e in events]), level=utf8(levels)))
+
+    def meta(self) -> None:
+        log = self.log
+        info = {"scenario": log.scenario, "dt_s": float(log.dt_s), "steps": int(log.steps),
+                "duration_s": float(self.times[-1]), "collided": bool(log.collided),
+                "collision_time_s": float("nan") if log.collision_time_s is None else float(log.collision_time_s),
+                "truncated": bool(log.truncated)}
+        for a in AGENTS:
+            t = log.cleared_time_s.get(a)
+            info[f"{a}_cleared_time_s"] = float("nan") if t is None else float(t)
+        doc = [f"# {log.scenario}", "",
+               f"- steps: {log.steps} (dt = {log.dt_s} s, {self.times[-1]:.2f} s)",
+               f"- collision: {'at t = %.2f s' % log.collision_time_s if log.collided else 'none'}",
+               f"- truncated (time-out): {log.truncated}"]
+        doc += [f"- {a} cleared: {log.cleared_time_s.get(a)}" for a in AGENTS]
+        doc.append(f"- diagnostics recorded: {', '.join(sorted(self.recorded_extras)) or 'none'}")
+        if self.skipped_extras:
+            doc.append(f"- diagnostics skipped (not scalar): {', '.join(sorted(self.skipped_extras))}")
+        if self.problems:
+            doc.append("- problems: " + "; ".join(self.problems))
+        self.static("meta", rr.AnyValues(**info))
+        self.rec.log("meta", rr.TextDocument("\n".join(doc), media_type="text/markdown"), static=True, strict=True)
+
+    def diagnostics(self, agent: str) -> None:
+        prefix = f"{agent}/"
+        extras = {k[len(prefix):]: col for k, col in self.log.extras.items() if k.startswith(prefix)}
+        if not extras:
+            return
+        if "q_values" in extras:
+            with self.guarded(f"{agent}/q_values"):
+                self.q_values(agent, present_rows(extras["q_values"]))
+        if "p_malicious" in extras or "beliefs" in extras:
+            with self.guarded(f"{agent}/p_malicious, beliefs"):
+                self.beliefs(agent, extras)
+        if any(k in extras for k in ("R_ToM", "R_Game", "R", "game_distance")):
+            with self.guarded(f"{agent}/R_ToM, R_Game, R, game_distance"):
+                self.aseq_rewards(agent, extras)
+        if any(k in extras for k in ("payoff_ego", "payoff_target", "equilibria", "nearest", "played")):
+            with self.guarded(f"{agent}/game"):
+                self.game(agent, extras)
+        if "decision" in extras:
+            with self.guarded(f"{agent}/decision"):
+                r = present_rows(extras["decision"])
+                self.send(f"events/{agent}/decision", r.steps,
+                          rr.TextLog.columns(text=utf8([f"{agent}: {d}" for d in r.values]),
+                                             level=utf8(["DEBUG"] * len(r.values))))
+        for name, col in extras.items():
+            key = f"{agent}/{name}"
+            if name in KNOWN_EXTRAS:
+                self.recorded_extras.append(key)
+                continue
+            r = present_rows(col)
+            vals = [as_scalar(x) for x in r.values]
+            if not r.values or any(x is None for x in vals):
+                self.skipped_extras.append(key)
+                continue
+            with self.guarded(key):
+                self.scalars(f"plots/extras/{agent}/{name}", r.steps, vals, name, COLORS[agent])
+                self.recorded_extras.append(key)
+
+    def q_values(self, agent: str, r: Rows) -> None:
+        if not r.values:
+            return
+        rows = [np.asarray(q, dtype=float).reshape(-1) for q in r.values]
+        abscissa = self.acc[agent]
+        if all(len(q) == len(abscissa) for q in rows):
+            widths = np.full(len(abscissa), 0.8 * (np.min(np.diff(abscissa)) if len(abscissa) > 1 else 1.0))
+            self.rec.log(f"q_values/{agent}",
+                         [TensorDataBatch(abscissa).described(rr.BarChart.descriptor_abscissa()),
+                          rr.components.LengthBatch(widths).described(rr.BarChart.descriptor_widths()),
+                          rr.components.ColorBatch(rgba(COLORS[agent])).described(rr.BarChart.descriptor_color())],
+                         static=True, strict=True)
+        self.send(f"q_values/{agent}", r.steps,
+                  [rr.ComponentColumn(rr.BarChart.descriptor_values(), TensorDataBatch(tensor_array(rows)))])
+
+    def beliefs(self, agent: str, extras: Mapping[str, list]) -> None:
+        """P(malicious), the belief of each ToM order (when several) and its 0.5 crossings."""
+        if "p_malicious" in extras:
+            vals = numbers(extras["p_malicious"])
+            steps = np.arange(1, len(vals) + 1)
+            self.scalars(f"plots/belief/{agent}/p_malicious", steps, vals, "P(malicious)",
+                         SERIES_COLORS["p_malicious"])
+            above = None
+            for step, p in zip(steps, vals):
+                if not math.isfinite(p):
+                    continue
+                now = p > BELIEF_THRESHOLD
+                if above is not None and now != above:
+                    word = "rises above" if now else "falls below"
+                    self.events.append((int(step), "WARN" if now else "INFO",
+                                        f"{agent}: P(malicious) {word} {BELIEF_THRESHOLD} ({p:.3f})"))
+                above = now
+        if "beliefs" in extras:
+            r = present_rows(extras["beliefs"])
+            rows = [np.asarray(b, dtype=float).reshape(-1) for b in r.values]
+            k = max((len(b) for b in rows), default=0)
+            if k < 2:
+                return  # a single order is P(malicious) itself
+            series = {f"order {j + 1}": [b[j] if j < len(b) else np.nan for b in rows] for j in range(k)}
+            colors = {f"order {j + 1}": (int(90 + 150 * j / (k - 1)), 120, int(255 - 150 * j / (k - 1)))
+                      for j in range(k)}
+            self.scalar_group(f"plots/belief/{agent}/orders", r.steps, series, colors)
+
+    def aseq_rewards(self, agent: str, extras: Mapping[str, list]) -> None:
+        """R_ToM, R_Game and R (eq19) in one plot; the game distance in its own."""
+        names = [k for k in ("R_ToM", "R_Game", "R") if k in extras]
+        if names:
+            series = {k: numbers(extras[k]) for k in names}
+            self.scalar_group(f"plots/aseq/{agent}", np.arange(1, len(series[names[0]]) + 1), series, SERIES_COLORS)
+        if "game_distance" in extras:
+            vals = numbers(extras["game_distance"])
+            self.scalars(f"plots/game_distance/{agent}", np.arange(1, len(vals) + 1), vals, "distance", COLORS[agent])
+
+    def game(self, agent: str, extras: Mapping[str, list]) -> None:
+        """The bimatrix (two tensors) and the equilibria in acceleration space.
+
+        Where a step has no game (e.g. the target has left) after one that
+        had, a row with no instances clears the view instead of leaving the
+        last game on screen.
+        """
+        base = f"game/{agent}"
+        acc_e, acc_t = self.acc["ego"], self.acc["target"]
+        grid = np.stack(np.meshgrid(acc_e, acc_t, indexing="ij"), axis=-1).reshape(-1, 2)
+        self.static(f"{base}/actions", style(("actions", tuple(acc_e), tuple(acc_t)), lambda: rr.Points2D(
+            screen(grid), radii=0.06, colors=rgba(COLORS["grid"]))))
+        for name in ("payoff_ego", "payoff_target"):
+            if name in extras:
+                r = present_rows(extras[name])
+                if r.values:
+                    mats = [np.atleast_2d(np.asarray(m, dtype=float)) for m in r.values]
+                    rows, lengths = with_clears(r.steps, self.log.steps)
+                    self.send(f"{base}/{name}", rows,
+                              [rr.ComponentColumn(rr.Tensor.descriptor_data(),
+                                                  TensorDataBatch(tensor_array(mats, ("ego action", "target action"))),
+                                                  lengths=lengths)])
+        for name, radius in (("equilibria", 0.22), ("nearest", 0.32), ("played", 0.16)):
+            if name not in extras:
+                continue
+            r = present_rows(extras[name])
+            if not r.values:
+                continue
+            pts = [np.asarray(p, dtype=float).reshape(-1, 2) for p in r.values]
+            color = COLORS["equilibrium" if name == "equilibria" else name]
+            self.static(f"{base}/{name}", style(("game points", name, tuple(color), radius), lambda: rr.Points2D.from_fields(
+                colors=rgba(color), radii=[radius], labels=[name.rstrip("a")])))
+            rows, present = with_clears(r.steps, self.log.steps)
+            lengths = np.zeros(len(rows), dtype=np.int64)
+            lengths[present.astype(bool)] = [len(p) for p in pts]
+            self.send(f"{base}/{name}", rows,
+                      rr.Points2D.columns(positions=screen(np.vstack(pts))).partition(lengths))
+        self.summary_documents(agent, extras)
+
+    def summary_documents(self, agent: str, extras: Mapping[str, list]) -> None:
+        n = self.log.steps
+        get = {k: (extras[k] if k in extras else [None] * n) for k in
+               ("decision", "equilibria", "nearest", "played", "game_distance", "payoff_ego", "payoff_target")}
+        acc_e, acc_t = self.acc["ego"], self.acc["target"]
+        steps, docs = [], []
+        for i in range(n):
+            vals = {k: (col[i] if i < len(col) else None) for k, col in get.items()}
+            if all(v is None for v in vals.values()):
+                continue
+            lines = [f"**step {i + 1}**, t = {self.times[i + 1]:.2f} s"]
+            if vals["decision"] is not None:
+                lines.append(f"- decision: {vals['decision']}")
+            for key in ("nearest", "played"):
+                if vals[key] is not None:
+                    p = np.asarray(vals[key], dtype=float).reshape(-1)
+                    lines.append(f"- {key} (a_ego, a_target): ({_fmt(p[0])}, {_fmt(p[1])}) m/s^2")
+            if vals["game_distance"] is not None:
+                lines.append(f"- distance to the nearest equilibrium: {float(vals['game_distance']):.3f} m/s^2")
+            if vals["equilibria"] is not None:
+                eq = np.asarray(vals["equilibria"], dtype=float).reshape(-1, 2)
+                lines.append(f"- equilibria ({len(eq)}): " + ", ".join(f"({_fmt(a)}, {_fmt(b)})" for a, b in eq))
+            pe, pt = vals["payoff_ego"], vals["payoff_target"]
+            if self.bimatrix_table and pe is not None and pt is not None:
+                lines.append("")
+                lines.extend(self._bimatrix_table(np.atleast_2d(np.asarray(pe, float)),
+                                                  np.atleast_2d(np.asarray(pt, float)), acc_e, acc_t, vals["played"]))
+            steps.append(i + 1)
+            docs.append("\n".join(lines))
+        self.send(f"game/{agent}/summary", np.asarray(steps),
+                  rr.TextDocument.columns(text=utf8(docs), media_type=utf8(["text/markdown"] * len(docs))))
+
+    @staticmethod
+    def _bimatrix_table(pe, pt, acc_e, acc_t, played) -> list[str]:
+        if pe.shape != pt.shape or pe.size > TABLE_MAX_CELLS:
+            return [f"(bimatrix {pe.shape} / {pt.shape}: see the tensor views)"]
+        rows_acc = acc_e if len(acc_e) == pe.shape[0] else np.arange(pe.shape[0], dtype=float)
+        cols_acc = acc_t if len(acc_t) == pe.shape[1] else np.arange(pe.shape[1], dtype=float)
+        bold = None
+        if played is not None:
+            p = np.asarray(played, dtype=float).reshape(-1)
+            bold = (int(np.argmin(np.abs(rows_acc - p[0]))), int(np.argmin(np.abs(cols_acc - p[1]))))
+        out = ["payoffs u_ego / u_target; rows: a_ego, columns: a_target (m/s^2); **played**", "",
+               "| a_ego \\ a_target | " + " | ".join(f"{c:+g}" for c in cols_acc) + " |",
+               "|---" * (len(cols_acc) + 1) + "|"]
+        for r, a in enumerate(rows_acc):
+            cells = []
+            for c in range(len(cols_acc)):
+                cell = f"{pe[r, c]:.3g} / {pt[r, c]:.3g}"
+                cells.append(f"**{cell}**" if bold == (r, c) else cell)
+            out.append(f"| {a:+g} | " + " | ".join(cells) + " |")
+        return out
+

@@ -6,6 +6,7 @@ in strict mode, so anything rerun would warn about and drop fails the test.
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +19,8 @@ from agents.scripted import make_ego_policy
 from aseq_marl import recording as R
 from aseq_marl import replay
 from aseq_marl.episode import run_episode
+from aseq_marl.recording.reader import decode_column
+from aseq_marl.recording.writer import EpisodeWriter
 from envs import intersection_v0
 from envs.geometry import rectangle_corners
 
@@ -323,7 +326,7 @@ def test_tensor_array_roundtrip():
     rows = [np.arange(3.0), np.arange(5.0) - 2, np.ones((2, 3))]
     arr = R.tensor_array(rows)
     assert len(arr) == 3 and arr.type == rr.components.TensorDataBatch._ARROW_DATATYPE
-    decoded = R._decode_column(__import__("pyarrow").ListArray.from_arrays([0, 1, 2, 3], arr))
+    decoded = decode_column(__import__("pyarrow").ListArray.from_arrays([0, 1, 2, 3], arr))
     for got, want in zip(decoded, rows):
         np.testing.assert_array_equal(got[0], want)
 
@@ -407,7 +410,7 @@ def test_failed_write_leaves_no_partial_file(env, tmp_path, monkeypatch, crash):
     def broken(self):
         raise OSError("disk full (simulated)")
 
-    monkeypatch.setattr(R._Writer, "vehicles", broken)
+    monkeypatch.setattr(EpisodeWriter, "vehicles", broken)
     with pytest.raises(OSError, match="disk full"):
         R.record_episode(log, env.world, path)
     with pytest.raises(OSError):
@@ -418,7 +421,7 @@ def test_failed_write_leaves_no_partial_file(env, tmp_path, monkeypatch, crash):
 
 def test_malformed_diagnostic_is_reported_not_fatal(env, tmp_path, crash):
     log = crash[0]
-    bad = R.replace(log, extras={**log.extras, "ego/q_values": ["not a vector"] * log.steps,
+    bad = dataclasses.replace(log, extras={**log.extras, "ego/q_values": ["not a vector"] * log.steps,
                                  "ego/p_malicious": [np.zeros(3)] * log.steps})
     with pytest.warns(RuntimeWarning) as caught:
         path = R.record_episode(bad, env.world, tmp_path / "bad.rrd")

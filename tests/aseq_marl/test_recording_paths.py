@@ -7,7 +7,7 @@ import os
 import pytest
 
 from aseq_marl.cli import main
-from aseq_marl.recording.paths import RecordingPathError, recording_path
+from aseq_marl.recording.recorder import RecordingPathError, recording_path
 from envs.scenarios import EgoInit, Scenario, TargetInit
 
 
