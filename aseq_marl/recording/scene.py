@@ -25,8 +25,9 @@ BELIEF_THRESHOLD = 0.5
 """P(malicious) crossing this value is a text event"""
 STOP_SPEED_MPS = 0.05
 """a vehicle slower than this has stopped (m/s)"""
-MAP_VIEW_MAX_M = 80.0
-"""the map view opens showing at most this far from the centre (m)"""
+MAP_VIEW_MAX_M = 30.0
+"""half-width of the map view at most (m): the intersection and the vehicles around the conflict
+at a readable size (a 4.5 m car is ~7 % of the view); vehicles further out enter the frame as they approach"""
 TABLE_MAX_CELLS = 400
 """the markdown bimatrix table in ``game/<a>/summary`` is written up to this many cells"""
 
@@ -49,7 +50,7 @@ SERIES_COLORS = {
     "W_s": (230, 80, 60), "W_e": (60, 160, 230), "W_c": (90, 190, 90),
     "f_s": (230, 80, 60), "f_e": (60, 160, 230), "f_c": (90, 190, 90),
     "R_ToM": (170, 90, 220), "R_Game": (60, 170, 170), "R": (240, 240, 240),
-    "p_malicious": (240, 240, 240),
+    "p_malicious": (255, 150, 30),  # saturated orange: visible on the dark and the light theme
 }
 
 # diagnostics with a dedicated entity; any other scalar goes to plots/extras

@@ -245,7 +245,8 @@ class EpisodeWriter:
             axis = rrb.ScalarAxis(range=y_range) if y_range is not None else None
             return rrb.TimeSeriesView(name=name, origin=origin, axis_y=axis)
 
-        # wide enough that both vehicles are in view at the start, at most MAP_VIEW_MAX_M
+        # the intersection at a readable size: wide enough for the vehicles' start when they start
+        # close, at most MAP_VIEW_MAX_M (farther vehicles drive into the frame)
         start = [abs(self.log.vehicles[a][c][0]) for a in AGENTS for c in ("x", "y")]
         view = float(np.clip(max(start) + 6.0, 4 * self.world.half_box, MAP_VIEW_MAX_M))
         map_view = rrb.Spatial2DView(name="map", origin="world",
@@ -254,7 +255,8 @@ class EpisodeWriter:
         main = [plot("speed (m/s)", "plots/speed"), plot("acceleration (m/s^2)", "plots/accel"),
                 plot(f"TTC (s, capped at {self.ttc_cap_s:g})", "plots/ttc", [0.0, self.ttc_cap_s])]
         if under("plots/belief/ego"):
-            main.append(plot("P(malicious) and beliefs (ego)", "plots/belief/ego", [0.0, 1.0]))
+            # a margin around [0, 1]: a belief pinned at its floor or ceiling is not drawn on the frame's edge
+            main.append(plot("P(malicious) and beliefs (ego)", "plots/belief/ego", [-0.05, 1.05]))
         # plots/reward and plots/parts are in the recording but not in a view (add one in the viewer)
         more = [plot("payoff weights W_s, W_e, W_c (ego)", "plots/weights/ego"), plot("payoff U", "plots/payoff"),
                 plot("distance (m)", "plots/distance")]
