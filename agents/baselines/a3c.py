@@ -26,7 +26,7 @@ from aseq_marl.model.config import Config as _Config, param
 class A3CConfig(_Config):
     """A3C's run: the shared :class:`BaselineConfig` and the asynchronous workers."""
 
-    base: BaselineConfig = param(BaselineConfig(frames=150_000, lr=5e-4), "-", "shared run config")
+    base: BaselineConfig = param(BaselineConfig(frames=120_000, lr=5e-4), "-", "shared run config")
     workers: int = param(2, "processes", "asynchronous workers (2 on a 2-core machine)", low=1)
     rollout_frames: int = param(50, "frames", "frames per worker update (the n of the n-step return)", low=1)
     gae_lambda: float = param(1.0, "-", "GAE lambda (1: n-step returns, as in A3C)", low=0.0, high=1.0)

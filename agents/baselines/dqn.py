@@ -22,7 +22,7 @@ from aseq_marl.model.config import Config as _Config, param
 class DQNConfig(_Config):
     """DQN's run: the shared :class:`BaselineConfig` and the replay / target-network settings."""
 
-    base: BaselineConfig = param(BaselineConfig(frames=100_000, frames_per_batch=100, lr=1e-3), "-", "shared run config")
+    base: BaselineConfig = param(BaselineConfig(frames=80_000, frames_per_batch=100, lr=1e-3), "-", "shared run config")
     double_dqn: bool = param(True, "-", "double-DQN target (online net picks, target net evaluates)")
     buffer_frames: int = param(50_000, "frames", "replay capacity", low=1)
     batch_size: int = param(128, "frames", "minibatch size", low=1)
