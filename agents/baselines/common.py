@@ -502,7 +502,9 @@ def benchmark(seconds: float = 3.0, seed: int = 0) -> dict:
         mod = algo_module(algo)
         c = mod.Config().replace(base=mod.Config().base.replace(frames=4000, frames_per_batch=1000, seed=seed))
         if algo == "a3c":
-            c = c.replace(workers=1)
+            c = c.replace(workers=1)  # one core
+        if algo == "dqn":
+            c = c.replace(init_random_frames=500)  # measure learning, not the random warm-up
         t0 = time.perf_counter()
         mod.train(c, out_dir=None, progress=False)
         out[f"train_{algo}_fps"] = c.base.frames / (time.perf_counter() - t0)
