@@ -183,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="evaluate a policy on scenarios")
     _add_scenarios(p)
     p.add_argument("--policy", required=True,
-                   help="run directory from 'aseq train', a checkpoint .npz, 'oracle', or a scripted ego name")
+                   help="run directory from 'aseq train' or 'aseq baselines train', a checkpoint .npz, 'oracle', or a scripted ego name")
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument("--record", help="directory for one rerun .rrd per scenario")
     p.add_argument("--seed", type=int, default=0)
