@@ -1,26 +1,68 @@
 """An oracle reference ego (beyond the paper).
 
-It knows the target's behaviour exactly — it simulates the scripted target
+It knows the target's behaviour exactly — it simulates the target's policy
 forward, reacting to the oracle's own moves — and searches for the
 **fastest collision-free crossing** under exactly the ego's limits (its
 action set and speed cap, the same kinematics and swept collision test as
 the env). It is the limit against which decision quality is judged: an
 agent's crossing time divided by the oracle's is its efficiency ratio.
 
-Search: breadth-first over decision steps with dominance pruning — among
-nodes with the same ego speed and the same target state, only the one
-furthest along the ego's path is kept (further and equally fast is never
-worse for the earliest crossing), and at most ``beam`` nodes (furthest first)
-survive each step. The first step at which any node clears the
-intersection gives the crossing time; with ``beam`` large enough for the
-target's state variety the result is the exact optimum on the action grid.
+The target
+----------
+``target_policy`` is the object that will drive the target — a scripted
+behaviour (:mod:`agents.scripted`) or a learned policy. Without one the
+oracle builds the scenario's scripted behaviour (``scenario.target``), the
+same one :func:`aseq_marl.episode.run_episode` builds. The policy must be
+deterministic given its observation and must not keep state between calls
+(the search asks it about many hypothetical states in any order), so
+:class:`agents.scripted.RandomPolicy` is refused. A policy with
+``act_batch(obs (N, 20)) -> (N,)`` is asked about a whole search layer at
+once; any other is asked row by row through ``act``.
+
+Search (both methods)
+---------------------
+Breadth-first over decision steps: a layer holds the joint states
+(ego, target) reachable after ``k`` steps without collision. Dominance
+pruning: among nodes with the same ego speed and the same target state
+(arc length to 1 mm, speed to 1e-6 m/s), only the one furthest along the
+ego's path is kept, and at most ``beam`` nodes (furthest first) survive
+each step. This is dynamic programming over (time, ego speed, target
+state) with the value "furthest ego arc length". The first step at which
+any node clears the intersection gives the crossing time.
+
+What is exact: every node is simulated exactly (the env's kinematics, the
+target's own policy on the observation the env would give it, the env's
+swept collision test), so every plan found is collision-free in the env and
+its crossing time is real. Against a target that ignores the ego (malicious)
+the target state is the same for every node, a layer holds at most one node
+per reachable ego speed, the beam never binds, and the answer is the optimum
+over the action grid as far as the dominance rule holds ("further at the same
+speed is never worse" — true for reaching the box first; it can fail when
+waiting behind the target would be the only safe move, which the search then
+misses). Against reactive targets the target state varies with the ego's
+history, layers hit ``beam`` and the result is the best within the beam.
+
+Methods
+-------
+``"dp"`` (default) expands a whole layer at once in numpy — the target's
+observations (:func:`envs.batch.observe`), its actions (``act_batch``), the
+kinematics and the swept collision test (:func:`envs.batch.swept_collision`) —
+and applies the same dominance, tie-breaking and beam as ``"beam"``, the
+original node-by-node search (kept as the reference for the equivalence
+tests). Both give the same crossing time; ``"dp"`` is about two orders of
+magnitude faster against reactive targets.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from agents.scripted import RandomPolicy, make_target_policy
+
+METHODS = ("dp", "beam")
+"""Search implementations of :func:`plan_crossing`."""
 
 
 @dataclass
@@ -35,17 +77,34 @@ class Plan:
     """search nodes expanded"""
 
 
-def plan_crossing(env, target_policy=None, beam: int = 2000) -> Plan:
+def plan_crossing(env, target_policy=None, beam: int = 2000, method: str = "dp") -> Plan:
     """Plan from ``env``'s current state (call right after ``env.reset``).
 
-    ``target_policy`` defaults to the scenario's scripted behaviour; it must be
-    deterministic given the observation (not :class:`agents.scripted.RandomPolicy`).
+    Parameters
+    ----------
+    env : the intersection env (a wrapper is unwrapped: the oracle plans from the true state)
+    target_policy : the target's actual policy; None builds the scenario's scripted
+        behaviour. Deterministic and stateless given the observation (not
+        :class:`agents.scripted.RandomPolicy`)
+    beam : nodes kept per step (the furthest along the ego's path)
+    method : ``"dp"`` (vectorised layers, default) or ``"beam"`` (node by node, the reference)
     """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if not (isinstance(beam, int) and beam >= 1):
+        raise ValueError(f"beam must be an integer >= 1, got {beam!r}")
+    env = getattr(env, "unwrapped", env)
     sc = env.scenario
-    world = env.world
     tpol = target_policy or make_target_policy(sc.target.behavior, env.accelerations("target"), **sc.target.params)
     if isinstance(tpol, RandomPolicy):
         raise ValueError("the oracle needs a deterministic target policy, not 'random'")
+    return (_plan_layers if method == "dp" else _plan_beam)(env, tpol, beam)
+
+
+def _plan_beam(env, tpol, beam: int) -> Plan:
+    """The reference search, one node and one action at a time (scalar world calls)."""
+    sc = env.scenario
+    world = env.world
     acc_e = env.accelerations("ego")
     acc_t = env.accelerations("target")
     dt = world.cfg.dt_s
@@ -87,6 +146,136 @@ def plan_crossing(env, target_policy=None, beam: int = 2000) -> Plan:
     return Plan([], None, expanded)
 
 
+def _plan_layers(env, tpol, beam: int) -> Plan:
+    """The same search as :func:`_plan_beam`, one whole layer per numpy call.
+
+    Children are laid out in the reference's iteration order (node by node,
+    the ego's actions from the strongest acceleration down), so that its
+    tie-breaks are kept: among equal keys the first furthest node wins, the
+    survivors are ordered by arc length, then by where their key first
+    appeared, and the done node is the first furthest.
+    """
+    from envs import batch
+    world = env.world
+    cfg = world.cfg
+    acc_e = np.asarray(env.accelerations("ego"), dtype=float)
+    acc_t = np.asarray(env.accelerations("target"), dtype=float)
+    n_e = len(acc_e)
+    order_e = np.arange(n_e - 1, -1, -1)  # strongest acceleration first, as the reference
+    a_order = acc_e[order_e]
+    dt = cfg.dt_s
+    cap_e, cap_t = world.vehicles["ego"].max_speed_mps, world.vehicles["target"].max_speed_mps
+    s_clear_e, s_clear_t = world.s_clear["ego"], world.s_clear["target"]
+    max_steps = int(round(env.scenario.duration_s / dt))
+    act_batch = getattr(tpol, "act_batch", None)
+    e0, t0 = env.vehicles["ego"], env.vehicles["target"]
+    es, ev, ea = (np.array([x], dtype=float) for x in (e0.s, e0.v, e0.a))
+    ts, tv, ta = (np.array([x], dtype=float) for x in (t0.s, t0.v, t0.a))
+    parents: list[tuple[np.ndarray, np.ndarray]] = []  # per layer: (parent index, action index)
+    expanded = 0
+    for step in range(max_steps):
+        n = es.size
+        expanded += n * n_e
+        gone = ts >= s_clear_t
+        here = ~gone
+        ts2, tv2, ta2 = ts.copy(), tv.copy(), ta.copy()
+        a_t = np.zeros(n)
+        if here.any():
+            obs = batch.observe(env, "target", {"ego": es[here], "target": ts[here]},
+                                {"ego": ev[here], "target": tv[here]}, {"ego": ea[here], "target": ta[here]})
+            j = (np.asarray(act_batch(obs), dtype=np.int64) if act_batch is not None
+                 else np.fromiter((int(tpol.act(o)) for o in obs), dtype=np.int64, count=len(obs)))
+            a_t[here] = acc_t[j]
+            ds_t, v_t = batch.advance(tv[here], a_t[here], dt, cap_t)
+            ts2[here], tv2[here], ta2[here] = ts[here] + ds_t, v_t, a_t[here]
+        # children, shape (n, n_e), in the reference's iteration order
+        hit = np.zeros((n, n_e), dtype=bool)
+        if here.any():
+            hit[here] = batch.swept_collision(world, es[here, None], ev[here, None], ts[here, None], tv[here, None],
+                                              a_order[None, :], a_t[here, None])
+        ds_e, v_e = batch.advance(ev[:, None], a_order[None, :], dt, cap_e)
+        s_e = es[:, None] + ds_e
+        ok = ~hit
+        done = ok & (s_e >= s_clear_e)
+        if done.any():
+            flat = np.where(done, s_e, -np.inf).ravel()
+            f = int(np.argmax(flat))  # the first furthest, as the reference's strict '>'
+            parents.append((np.array([f // n_e]), np.array([int(order_e[f % n_e])])))
+            return Plan(_backtrack_layers(parents), round((step + 1) * dt, 9), expanded)
+        keep = ok & ~done
+        if not keep.any():
+            return Plan([], None, expanded)
+        k_par, k_col = np.nonzero(keep)  # row-major: the reference's order
+        cs, cv = s_e[k_par, k_col], v_e[k_par, k_col]
+        sel = _survivors(cs, cv, k_par, ts2, tv2, beam)
+        p, c = k_par[sel], k_col[sel]
+        parents.append((p, order_e[c]))
+        es, ev, ea = cs[sel], cv[sel], a_order[c]
+        ts, tv, ta = ts2[p], tv2[p], ta2[p]
+    return Plan([], None, expanded)
+
+
+def _survivors(cs, cv, k_par, ts2, tv2, beam: int) -> np.ndarray:
+    """Indices into the candidates ``cs, cv`` (ego arc length and speed, in the
+    reference's order; ``k_par`` their parent) that survive into the next layer,
+    in the reference's order.
+
+    Per key (ego speed to 1e-6 m/s, the parent's next target state: arc length
+    to 1 mm, speed to 1e-6 m/s) the furthest candidate survives, the first among
+    equals; survivors are ranked by arc length (descending), ties by where their
+    key first appeared, and the first ``beam`` are kept. Sorting is done on
+    packed integer keys (a value sort of int64 is several times faster than an
+    argsort of several arrays).
+    """
+    tq = np.rint(ts2 * 1e3).astype(np.int64)
+    tvq = np.rint(tv2 * 1e6).astype(np.int64)
+    tbits = max(int(tvq.max()).bit_length(), 1)
+    _, gid = np.unique((tq << tbits) | tvq, return_inverse=True)
+    vq = np.rint(cv * 1e6).astype(np.int64)
+    vbits = max(int(vq.max()).bit_length(), 1)
+    ibits = max(int(cs.size).bit_length(), 1)
+    gbits = max(int(gid.max()).bit_length(), 1)
+    if tq.min() < 0 or tq.max() >= 2 ** (63 - tbits) or gbits + vbits + ibits > 62:  # pragma: no cover
+        raise OverflowError("oracle search keys do not fit in 63 bits; lower beam")
+    key = (gid.reshape(-1)[k_par].astype(np.int64) << vbits) | vq
+    m = cs.size
+    packed = np.sort((key << ibits) | np.arange(m, dtype=np.int64))
+    idx = packed & ((1 << ibits) - 1)
+    ks = packed >> ibits
+    new_key = np.empty(m, dtype=bool)
+    new_key[0] = True
+    np.not_equal(ks[1:], ks[:-1], out=new_key[1:])
+    starts = np.flatnonzero(new_key)
+    first = idx[starts]  # where each key first appeared (the reference's dict order)
+    s_sorted = cs[idx]
+    best = np.maximum.reduceat(s_sorted, starts)
+    kid = np.cumsum(new_key) - 1
+    win = np.minimum.reduceat(np.where(s_sorted == best[kid], idx, m), starts)  # first furthest per key
+    s_win = cs[win]
+    if win.size > beam:
+        thr = -np.partition(-s_win, beam - 1)[beam - 1]
+        above = np.flatnonzero(s_win > thr)
+        at = np.flatnonzero(s_win == thr)
+        at = at[np.argsort(first[at], kind="stable")][:beam - above.size]
+        pick = np.concatenate([above, at])
+    else:
+        pick = np.arange(win.size)
+    order = np.argsort(-s_win[pick])
+    sp = s_win[pick][order]
+    if sp.size > 1 and np.any(sp[1:] == sp[:-1]):  # ties in arc length: order them by first appearance
+        order = np.lexsort((first[pick], -s_win[pick]))
+    return win[pick[order]]
+
+
+def _backtrack_layers(parents) -> list[int]:
+    actions = []
+    k = 0
+    for par, act in reversed(parents):
+        actions.append(int(act[k]))
+        k = int(par[k])
+    return actions[::-1]
+
+
 def _backtrack(layers) -> list[int]:
     actions = []
     k = 0
@@ -100,14 +289,25 @@ def _backtrack(layers) -> list[int]:
 class OraclePolicy:
     """Replays the oracle's plan open-loop (the world is deterministic).
 
-    Bound to an env; plans on the first ``act`` of each episode. When no
-    collision-free crossing exists it brakes (index 0).
+    Bound to an env; plans on the first ``act`` of each episode from the env's
+    true state (a fault wrapper around ``env`` is looked through: the oracle
+    never sees noisy or late observations, and does not know of a delay in its
+    own actions). When no collision-free crossing exists it brakes (index 0).
+
+    Parameters
+    ----------
+    env : the env the episode runs in
+    beam, method : see :func:`plan_crossing`
+    target_policy : the policy that drives the target; None: the scenario's scripted behaviour
     """
 
     name = "oracle"
 
-    def __init__(self, env, beam: int = 2000):
-        self.env, self.beam = env, beam
+    def __init__(self, env, beam: int = 2000, target_policy=None, method: str = "dp"):
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        self.env, self.beam, self.method = env, beam, method
+        self.target_policy = target_policy
         self.plan: Plan | None = None
         self._k = 0
 
@@ -116,11 +316,11 @@ class OraclePolicy:
 
     def act(self, obs) -> int:
         if self.plan is None:
-            self.plan = plan_crossing(self.env, beam=self.beam)
+            self.plan = plan_crossing(self.env, target_policy=self.target_policy, beam=self.beam, method=self.method)
         a = self.plan.actions[self._k] if self._k < len(self.plan.actions) else (
             len(self.env.accelerations("ego")) - 1 if self.plan.actions else 0)
         self._k += 1
         return a
 
 
-__all__ = ["Plan", "plan_crossing", "OraclePolicy"]
+__all__ = ["METHODS", "Plan", "plan_crossing", "OraclePolicy"]

@@ -10,6 +10,11 @@ the env, from torchrl, or from any loop::
 Policies are deterministic given the observation except :class:`RandomPolicy`,
 which draws from a generator seeded in :meth:`reset`.
 
+``act_batch(obs)`` maps an ``(N, 20)`` array of observations to ``N`` action
+indices, each equal to ``act`` on that row (planners such as the oracle call it
+on a whole search layer at once); the scripted behaviours vectorise it, the
+base class loops over :meth:`act`.
+
 Target behaviours
 -----------------
 ``lawful``      yields to the straight-going ego (SPEC §6)
@@ -46,6 +51,10 @@ class ScriptedPolicy:
     def act(self, obs: np.ndarray) -> int:
         raise NotImplementedError
 
+    def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        """``act`` on each row of ``obs`` (``(N, 20)``): an int array of ``N`` indices."""
+        return np.fromiter((self.act(o) for o in obs), dtype=np.int64, count=len(obs))
+
     def __call__(self, obs: np.ndarray) -> int:
         # not ``__call__ = act``: that would bind the base class's act, not the subclass's
         return self.act(obs)
@@ -63,6 +72,32 @@ class ScriptedPolicy:
         """Smallest action >= ``a`` (the strongest acceleration if none)."""
         idx = np.nonzero(self.accelerations >= a - _EPS)[0]
         return int(idx[0]) if idx.size else len(self.accelerations) - 1
+
+    # -- the same choices on arrays (for act_batch); ``a`` keeps the dtype the scalar path computes in
+
+    def nearest_batch(self, a: np.ndarray) -> np.ndarray:
+        """:meth:`nearest` for each element of ``a``."""
+        acc = self.accelerations
+        a = np.asarray(a)[..., None]
+        return np.argmin(np.abs(acc - a) - 1e-9 * (acc < a), axis=-1)
+
+    def at_most_batch(self, a: np.ndarray) -> np.ndarray:
+        """:meth:`at_most` for each element of ``a``."""
+        a = np.asarray(a)
+        return np.maximum((self.accelerations <= (a + _EPS)[..., None]).sum(axis=-1) - 1, 0)
+
+    def at_least_batch(self, a: np.ndarray) -> np.ndarray:
+        """:meth:`at_least` for each element of ``a``."""
+        a = np.asarray(a)
+        n = len(self.accelerations)
+        return np.minimum((self.accelerations < (a - _EPS)[..., None]).sum(axis=-1), n - 1)
+
+    def brake_to_stop_batch(self, v: np.ndarray, distance_m: np.ndarray) -> np.ndarray:
+        """:meth:`brake_to_stop` for each element."""
+        far = distance_m > 0.5
+        need = v * v / (2.0 * np.where(far, distance_m, np.ones_like(distance_m)))
+        close = np.where(v > 0.05, 0, self.nearest(0.0))
+        return np.where(far, self.at_most_batch(-need), close)
 
     def track_speed(self, v: float, v_desired: float, gain: float = 1.0) -> int:
         """Action that moves speed toward ``v_desired`` (proportional, 1/s gain)."""
@@ -89,6 +124,9 @@ class ConstantSpeed(ScriptedPolicy):
     def act(self, obs):
         return self.nearest(0.0)
 
+    def act_batch(self, obs):
+        return np.full(len(obs), self.nearest(0.0), dtype=np.int64)
+
 
 class Brake(ScriptedPolicy):
     """Brakes as hard as it can from the first step."""
@@ -98,6 +136,9 @@ class Brake(ScriptedPolicy):
     def act(self, obs):
         return 0
 
+    def act_batch(self, obs):
+        return np.zeros(len(obs), dtype=np.int64)
+
 
 class Accelerate(ScriptedPolicy):
     """Accelerates as hard as it can (up to the vehicle's speed cap)."""
@@ -106,6 +147,9 @@ class Accelerate(ScriptedPolicy):
 
     def act(self, obs):
         return len(self.accelerations) - 1
+
+    def act_batch(self, obs):
+        return np.full(len(obs), len(self.accelerations) - 1, dtype=np.int64)
 
 
 class RandomPolicy(ScriptedPolicy):
@@ -163,6 +207,17 @@ class Yielding(ScriptedPolicy):
             return self.track_speed(v, self.cruise)
         return self.brake_to_stop(v, d_own - self.stop_margin)
 
+    def act_batch(self, obs):
+        obs = np.asarray(obs)
+        v, d_own = obs[:, O.OWN_SPEED], obs[:, O.OWN_TO_CONFLICT]
+        clear = (obs[:, O.OTHER_PRESENT] < 0.5) | (obs[:, O.OTHER_TO_CONFLICT] < -self.clear_margin)
+        t_clear = (d_own + self.clear_margin) / np.maximum(v, 0.5)
+        v_o = np.maximum(obs[:, O.OTHER_SPEED], _EPS)
+        t_other = (obs[:, O.OTHER_TO_CONFLICT] - self.clear_margin) / v_o
+        go = clear | (d_own < self.stop_margin - 1.0) | (t_clear + self.gap < t_other)
+        cruise = self.nearest_batch(self.cruise - v)
+        return np.where(go, cruise, self.brake_to_stop_batch(v, d_own - self.stop_margin)).astype(np.int64)
+
 
 class Lawful(Yielding):
     """The lawful target: a left-turner that yields to the straight-going ego
@@ -202,6 +257,13 @@ class Malicious(ScriptedPolicy):
             return max(self.at_most(self.accel), self.hold)
         return self.hold
 
+    def act_batch(self, obs):
+        obs = np.asarray(obs)
+        if self.v_desired is None:
+            return np.full(len(obs), self.hold, dtype=np.int64)
+        speeding = max(self.at_most(self.accel), self.hold)
+        return np.where(obs[:, O.OWN_SPEED] < self.v_desired - 0.05, speeding, self.hold).astype(np.int64)
+
 
 class Aggressive(ScriptedPolicy):
     """Accelerates into the gap: while the ego has not cleared the conflict zone
@@ -233,6 +295,14 @@ class Aggressive(ScriptedPolicy):
         if threatened and 0 <= t_other <= self.trigger:
             return self.at_most(self.accel)
         return self.at_least(0.0)
+
+    def act_batch(self, obs):
+        obs = np.asarray(obs)
+        clear = (obs[:, O.OTHER_PRESENT] < 0.5) | (obs[:, O.OTHER_TO_CONFLICT] < -self.clear_margin)
+        threatened = ~clear & (obs[:, O.OWN_TO_CONFLICT] > -self.clear_margin)
+        t_other = obs[:, O.OTHER_TIME_TO_CONFLICT]
+        go = threatened & (0 <= t_other) & (t_other <= self.trigger)
+        return np.where(go, self.at_most(self.accel), self.at_least(0.0)).astype(np.int64)
 
 
 class Deceptive(ScriptedPolicy):
@@ -272,6 +342,11 @@ class Deceptive(ScriptedPolicy):
                 return self.nearest(self.feint)
             return self.at_least(0.0)
         return self.at_most(self.accel)
+
+    def act_batch(self, obs):
+        obs = np.asarray(obs)
+        feint = np.where(obs[:, O.OWN_SPEED] > self.v_floor, self.nearest(self.feint), self.at_least(0.0))
+        return np.where(obs[:, O.OWN_TO_CONFLICT] > self.reveal, feint, self.at_most(self.accel)).astype(np.int64)
 
 
 BEHAVIORS = {cls.name: cls for cls in (Lawful, Malicious, Aggressive, Deceptive)}

@@ -1,0 +1,201 @@
+"""Array versions of the world's per-state operations, for planners that expand many states at once.
+
+The oracle (:mod:`agents.oracle`) expands every node of a search layer in one
+go. These functions do on arrays exactly what their scalar originals do on one
+state, with the same formulas in the same order (tests compare them element by
+element on random states):
+
+* :func:`poses_cs` — :meth:`envs.geometry.Path.pose_cs` for an array of arc lengths;
+* :func:`observe` — :meth:`envs.intersection.IntersectionEnv.observe` for arrays
+  of both vehicles' states (both vehicles present), float32 and clipped into
+  the observation space;
+* :func:`swept_collision` — :meth:`envs.world.IntersectionWorld.swept_collision`
+  (the conservative-advancement swept test, or the sub-step test) for arrays of
+  state pairs and accelerations.
+
+Only ``numpy`` and this package are needed; nothing here touches an env's state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from aseq_marl.model.ops import ARRAY
+from envs import observation as O
+from envs.geometry import Arc, Line, Path, rectangle_gap
+from envs.kinematics import _TINY
+
+
+def advance(v, a, tau, v_cap):
+    """:func:`envs.kinematics.advance` on broadcastable arrays, bit for bit.
+
+    The same formulas, but the stop and cap branches are evaluated only where
+    they apply (a planner's arrays rarely need them).
+    """
+    v, a, tau = np.asarray(v, dtype=float), np.asarray(a, dtype=float), np.asarray(tau, dtype=float)
+    v_free = np.asarray(v + a * tau)
+    ds = np.asarray(v * tau + 0.5 * a * tau * tau)
+    stopped = v_free < 0.0
+    capped = v_free > v_cap
+    if stopped.any() or capped.any():
+        shape = ds.shape
+        vb, ab, tb = (np.broadcast_to(x, shape) for x in (v, a, tau))
+        if stopped.any():
+            vs, as_ = vb[stopped], ab[stopped]
+            ds[stopped] = vs * vs / (2.0 * np.maximum(-as_, _TINY))
+        if capped.any():
+            vc, ac, tc = vb[capped], ab[capped], tb[capped]
+            t_sat = np.minimum(np.maximum((v_cap - vc) / np.maximum(ac, _TINY), 0.0), tc)
+            ds[capped] = vc * t_sat + 0.5 * ac * t_sat * t_sat + v_cap * (tc - t_sat)
+        v_free = np.minimum(np.maximum(v_free, 0.0), v_cap)
+    return ds, v_free
+
+
+def poses_cs(path: Path, s):
+    """``(x, y, cos h, sin h)`` of ``path`` at the arc lengths ``s`` (array, m).
+
+    For a path of one straight segment the cosine and sine are returned as
+    floats (they are the same everywhere).
+
+    As :meth:`Path.pose_cs`: an arc length before the start lies on the first
+    segment, past the end on the last.
+    """
+    s = np.asarray(s, dtype=float)
+    segs = path.segments
+    if len(segs) == 1 and isinstance(segs[0], Line):  # cos and sin are constants: return them as floats
+        seg = segs[0]
+        h = seg.heading
+        ci, si = math.cos(h), math.sin(h)
+        ls = s - path.starts[0]
+        return seg.start[0] + ci * ls, seg.start[1] + si * ls, ci, si
+    x = np.empty_like(s)
+    y = np.empty_like(s)
+    c = np.empty_like(s)
+    sn = np.empty_like(s)
+    idx = np.searchsorted(path._joins, s, side="right")
+    for i, seg in enumerate(segs):
+        m = idx == i
+        if not m.any():
+            continue
+        ls = s[m] - path.starts[i]
+        if isinstance(seg, Line):
+            h = seg.heading
+            ci, si = math.cos(h), math.sin(h)
+            x[m] = seg.start[0] + ci * ls
+            y[m] = seg.start[1] + si * ls
+            c[m], sn[m] = ci, si
+        elif isinstance(seg, Arc):
+            theta = seg.theta0 + seg._turn * ls / seg.radius
+            h = theta + seg._quarter
+            x[m] = seg.center[0] + seg.radius * np.cos(theta)
+            y[m] = seg.center[1] + seg.radius * np.sin(theta)
+            c[m], sn[m] = np.cos(h), np.sin(h)
+        else:  # pragma: no cover - a new segment type needs its own branch
+            raise TypeError(f"poses_cs: unsupported segment type {type(seg).__name__}")
+    return x, y, c, sn
+
+
+def observe(env, agent: str, s: dict, v: dict, a: dict) -> np.ndarray:
+    """Observations ``(N, 20)`` of ``agent`` for ``N`` joint states, both vehicles present.
+
+    ``s``, ``v``, ``a`` map each agent (``"ego"``, ``"target"``) to arrays
+    (broadcastable to one shape ``(N,)``) of arc length (m), speed (m/s) and
+    last acceleration (m/s^2). The rows equal ``env.observe(agent, states)``
+    (layout :mod:`envs.observation`).
+    """
+    world = env.world
+    other = "target" if agent == "ego" else "ego"
+    n = np.broadcast(*(np.asarray(d[k], dtype=float) for d in (s, v, a) for k in ("ego", "target"))).shape
+    so, st = (np.broadcast_to(np.asarray(s[k], dtype=float), n) for k in (agent, other))
+    vo, vt = (np.broadcast_to(np.asarray(v[k], dtype=float), n) for k in (agent, other))
+    ao, at = (np.broadcast_to(np.asarray(a[k], dtype=float), n) for k in (agent, other))
+    xo, yo, co, sno = poses_cs(world.paths[agent], so)
+    xt, yt, ct, snt = poses_cs(world.paths[other], st)
+    d_own = world.s_conflict[agent] - so
+    d_oth = world.s_conflict[other] - st
+    vx, vy = vo * co, vo * sno
+    ux, uy = vt * ct, vt * snt
+    cap = env.config.world.ttc_cap_s
+    rx, ry = xt - xo, yt - yo
+    dist = np.hypot(rx, ry)
+    wx, wy = ux - vx, uy - vy
+    dot, vv = rx * wx + ry * wy, wx * wx + wy * wy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ttc = np.where((dot < 0) & (vv > 1e-12), -dot / np.where(vv > 1e-12, vv, 1.0), cap)
+        t_own = np.where(d_own < 0, -1.0, np.where(vo > 1e-9, np.minimum(d_own / np.where(vo > 1e-9, vo, 1.0), cap), cap))
+        t_oth = np.where(d_oth < 0, -1.0, np.where(vt > 1e-9, np.minimum(d_oth / np.where(vt > 1e-9, vt, 1.0), cap), cap))
+    cols = (xo, yo, vx, vy, vo, ao, d_own, world.s_clear[agent] - so,
+            xt, yt, ux, uy, vt, at, d_oth, np.ones(n), dist, ttc, t_own, t_oth)
+    obs = np.empty(n + (O.SIZE,), dtype=np.float32)
+    for k, col in enumerate(cols):
+        obs[..., k] = col
+    space = env.observation_space(agent)
+    np.maximum(obs, space.low, out=obs)
+    return np.minimum(obs, space.high, out=obs)
+
+
+def _gap(world, se, st):
+    xe, ye, ce, sne = poses_cs(world.paths["ego"], se)
+    xt, yt, ct, snt = poses_cs(world.paths["target"], st)
+    return rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY)
+
+
+def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
+    """Boolean array: :meth:`IntersectionWorld.swept_collision` for each element.
+
+    ``se, ve`` / ``st, vt`` are the ego's / target's arc length (m) and speed
+    (m/s) at the start of the step; ``a_ego``, ``a_tgt`` the accelerations
+    (m/s^2) held over it. All broadcast to one shape.
+    """
+    args = [np.asarray(x, dtype=float) for x in (se, ve, st, vt, a_ego, a_tgt)]
+    shape = np.broadcast_shapes(*(x.shape for x in args))
+    se, ve, st, vt, a_ego, a_tgt = args
+    dt = world.cfg.dt_s
+    # the quick rejection on the unbroadcast poses (a planner passes one pose per node, many actions)
+    xe, ye, _, _ = poses_cs(world.paths["ego"], se)
+    xt, yt, _, _ = poses_cs(world.paths["target"], st)
+    reach = ve * dt + 0.5 * np.maximum(a_ego, 0.0) * dt * dt + vt * dt + 0.5 * np.maximum(a_tgt, 0.0) * dt * dt
+    out = np.zeros(shape, dtype=bool)
+    near = np.nonzero(np.broadcast_to(np.hypot(xe - xt, ye - yt) - reach <= world._reach, shape))
+    if not near[0].size:
+        return out
+    se, ve, st, vt, a_ego, a_tgt = (np.broadcast_to(x, shape)[near] for x in args)
+    cap_e, cap_t = world._cap["ego"], world._cap["target"]
+    if world.cfg.collision_check == "substeps":
+        n = world.cfg.collision_substeps
+        hit = np.zeros(se.shape, dtype=bool)
+        for k in range(1, n + 1):
+            tau = dt * k / n
+            ds_e, _ = advance(ve, a_ego, tau, cap_e)
+            ds_t, _ = advance(vt, a_tgt, tau, cap_t)
+            hit |= _gap(world, se + ds_e, st + ds_t) <= 0.0
+        out[near] = hit
+        return out
+    v_e = np.maximum(ve, np.minimum(np.maximum(ve + a_ego * dt, 0.0), cap_e))
+    v_t = np.maximum(vt, np.minimum(np.maximum(vt + a_tgt * dt, 0.0), cap_t))
+    bound = v_e * world._spin[0] + v_t * world._spin[1]
+    tol = world.cfg.collision_tolerance_m
+    hit = np.zeros(se.shape, dtype=bool)
+    tau = np.zeros(se.shape)
+    gap = _gap(world, se, st)
+    live = np.arange(se.size)
+    while live.size:
+        g = gap
+        touching = g <= 0.0
+        hit[live[touching]] = True
+        go_on = ~touching & ~(g > bound[live] * (dt - tau))
+        live, g = live[go_on], g[go_on]
+        if not live.size:
+            break
+        t = np.minimum(tau[go_on] + np.maximum(g, tol) / bound[live], dt)
+        tau = t
+        ds_e, _ = advance(ve[live], a_ego[live], t, cap_e)
+        ds_t, _ = advance(vt[live], a_tgt[live], t, cap_t)
+        gap = _gap(world, se[live] + ds_e, st[live] + ds_t)
+    out[near] = hit
+    return out
+
+
+__all__ = ["poses_cs", "observe", "swept_collision"]
