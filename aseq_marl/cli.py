@@ -73,8 +73,11 @@ def _cmd_train(args) -> int:
 
 def _cmd_eval(args) -> int:
     from aseq_marl.experiments import evaluate_policy
+    from envs.faults import parse_faults
+    faults = parse_faults(args.faults)
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
-                              seed=args.seed, oracle_ratio=not args.no_oracle)
+                              seed=args.seed, oracle_ratio=not args.no_oracle, faults=faults,
+                              progress=not args.quiet)
     print(json.dumps(summary["summary"], indent=2))
     return 0
 
@@ -176,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", help="directory for one rerun .rrd per scenario")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle crossing-time ratio")
+    p.add_argument("--faults", help="ego sensing/actuation faults, e.g. 'noise=0.5,latency=1,drop=0.1,delay=1' "
+                                    "(noise: std in m and m/s; latency, delay: steps; drop: probability)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("reproduce", help="the paper's experiments -> logs/<run>/report.md")

@@ -51,37 +51,83 @@ def _record(log: EpisodeLog, env, directory: Path | None) -> str | None:
                               accelerations={a: env.accelerations(a) for a in ("ego", "target")}))
 
 
-def run_suite(policy_spec: str, scenarios, seed: int = 0, record_dir: Path | None = None):
-    """Logs and metrics of ``policy_spec`` on every scenario."""
-    env = IntersectionEnv(scenarios=scenarios)
+def run_suite(policy_spec: str, scenarios, seed: int = 0, record_dir: Path | None = None, faults=None,
+              on_episode=None, progress: str | None = None):
+    """Logs and metrics of ``policy_spec`` on every scenario.
+
+    ``faults`` (an :class:`envs.faults.FaultConfig`) wraps the env in the
+    ego's sensing/actuation faults; ``on_episode(metrics)`` is called as each
+    episode finishes; ``progress`` is a progress-bar label (None: no bar).
+    """
+    from envs.faults import apply_faults
+    env = apply_faults(IntersectionEnv(scenarios=scenarios), faults)
     policy = make_policy(policy_spec, env)
     logs, metrics = [], []
+    bar = None
+    if progress is not None:
+        from tqdm import tqdm
+        bar = tqdm(total=len(env.scenarios), desc=progress, unit="scenario", leave=False)
     for sc in env.scenarios:
         log = run_episode(env, {"ego": policy}, seed=seed, scenario=sc.name)
         _record(log, env, record_dir)
         logs.append(log)
         metrics.append(episode_metrics(log))
+        if on_episode is not None:
+            on_episode(metrics[-1])
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
     return logs, metrics
 
 
 def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = None, record_dir=None,
-                    seed: int = 0, oracle_ratio: bool = True) -> dict:
-    """Evaluate and (optionally) write ``out`` JSON: ``{"scenarios": [...], "summary": {...}}``."""
+                    seed: int = 0, oracle_ratio: bool = True, faults=None, progress: bool = False) -> dict:
+    """Evaluate and (optionally) write ``out`` JSON: ``{"scenarios": [...], "summary": {...}}``.
+
+    With ``out``, each episode's metrics are appended to ``out`` with suffix
+    ``.jsonl`` as it finishes (one JSON object per line, with ``"policy"``:
+    the evaluated policy, then ``"oracle"`` for the reference runs); ``out``
+    itself is written at the end. ``faults`` (an :class:`envs.faults.FaultConfig`)
+    applies to the evaluated policy; the oracle reference of the crossing-time
+    ratio always runs fault-free (it is the ideal). ``progress`` shows a bar.
+    """
     suite = load_scenarios(scenarios) if isinstance(scenarios, (str, Path)) else list(scenarios)
-    _, metrics = run_suite(policy, suite, seed, Path(record_dir) if record_dir else None)
-    rows = [m.to_dict() for m in metrics]
-    summary = summarize(metrics)
-    if oracle_ratio and policy != "oracle":
-        _, om = run_suite("oracle", suite, seed)
-        ratios = [m.crossing_time_s / o.crossing_time_s for m, o in zip(metrics, om)
-                  if m.crossing_time_s and o.crossing_time_s]
-        for row, o in zip(rows, om):
-            row["oracle_crossing_time_s"] = o.crossing_time_s
-        mean, ci, n = mean_ci(ratios)
-        summary["crossing_time_ratio_to_oracle"] = {"mean": mean, "ci95": ci, "n": n}
-    result = {"policy": policy, "scenarios": rows, "summary": summary}
+    lines = None
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
+        lines = open(Path(out).with_suffix(".jsonl"), "w")
+
+    def writer(name):
+        if lines is None:
+            return None
+
+        def emit(m):
+            lines.write(json.dumps({"policy": name, **m.to_dict()}) + "\n")
+            lines.flush()
+        return emit
+
+    try:
+        _, metrics = run_suite(policy, suite, seed, Path(record_dir) if record_dir else None, faults=faults,
+                               on_episode=writer(policy), progress=policy if progress else None)
+        rows = [m.to_dict() for m in metrics]
+        summary = summarize(metrics)
+        if oracle_ratio and policy != "oracle":
+            _, om = run_suite("oracle", suite, seed, on_episode=writer("oracle"),
+                              progress="oracle" if progress else None)
+            ratios = [m.crossing_time_s / o.crossing_time_s for m, o in zip(metrics, om)
+                      if m.crossing_time_s and o.crossing_time_s]
+            for row, o in zip(rows, om):
+                row["oracle_crossing_time_s"] = o.crossing_time_s
+            mean, ci, n = mean_ci(ratios)
+            summary["crossing_time_ratio_to_oracle"] = {"mean": mean, "ci95": ci, "n": n}
+    finally:
+        if lines is not None:
+            lines.close()
+    result = {"policy": policy, "scenarios": rows, "summary": summary}
+    if faults is not None and faults.active:
+        result["faults"] = faults.to_dict()
+    if out is not None:
         Path(out).write_text(json.dumps(result, indent=2))
     return result
 
