@@ -44,3 +44,122 @@ def test_oracle_rejects_random_target():
     env.reset()
     with pytest.raises(ValueError, match="deterministic"):
         plan_crossing(env, target_policy=RandomPolicy(env.accelerations("target")))
+
+
+# -- the vectorised search ('dp') against the node-by-node reference ('beam') --------------------------
+
+import numpy as np  # noqa: E402
+
+from agents.scripted import BEHAVIORS, ConstantSpeed, make_target_policy  # noqa: E402
+from envs.scenarios import load_scenarios, random_suite  # noqa: E402
+
+
+def _both(sc, beam, target_policy=None):
+    env = IntersectionEnv(scenarios=sc)
+    env.reset()
+    return (plan_crossing(env, target_policy=target_policy, beam=beam, method="dp"),
+            plan_crossing(env, target_policy=target_policy, beam=beam, method="beam"))
+
+
+def _replay(sc, plan, target_policy=None):
+    """Play the plan open-loop in the env; the episode's metrics."""
+    env = IntersectionEnv(scenarios=sc)
+    pols = {"ego": _Replay(plan.actions, len(env.accelerations("ego")))}
+    if target_policy is not None:
+        pols["target"] = target_policy
+    return episode_metrics(run_episode(env, pols))
+
+
+class _Replay:
+    def __init__(self, actions, n):
+        self.actions, self.n, self.k = actions, n, 0
+
+    def act(self, obs):
+        a = self.actions[self.k] if self.k < len(self.actions) else self.n - 1
+        self.k += 1
+        return a
+
+
+@pytest.mark.parametrize("sc", load_scenarios("paper"), ids=lambda s: s.name)
+def test_dp_equals_beam_on_the_paper_cases(sc):
+    fast, ref = _both(sc, beam=2000)
+    assert fast.crossing_time_s == ref.crossing_time_s is not None
+    assert fast.actions == ref.actions and fast.expanded == ref.expanded
+    m = _replay(sc, fast)
+    assert not m.collided and m.crossing_time_s == pytest.approx(fast.crossing_time_s)
+
+
+MIXED = random_suite(12, 31, behaviors={b: 1.0 for b in BEHAVIORS}, prefix="eq")
+
+
+@pytest.mark.parametrize("sc", MIXED, ids=lambda s: f"{s.name}_{s.target.behavior}")
+def test_dp_equals_beam_on_a_random_suite_of_every_behaviour(sc):
+    # a narrower beam keeps the reference fast; the pruning is the same at any width
+    fast, ref = _both(sc, beam=150)
+    assert fast.crossing_time_s == ref.crossing_time_s
+    assert fast.actions == ref.actions
+    if fast.crossing_time_s is not None:
+        m = _replay(sc, fast)
+        assert not m.collided and m.crossing_time_s == pytest.approx(fast.crossing_time_s)
+
+
+def test_the_suite_covers_every_behaviour():
+    assert {s.target.behavior for s in MIXED} == set(BEHAVIORS)
+
+
+@pytest.mark.slow
+def test_dp_equals_beam_full_width_on_50_mixed_scenarios():
+    for sc in random_suite(50, 7, behaviors={b: 1.0 for b in BEHAVIORS}, prefix="mix"):
+        fast, ref = _both(sc, beam=2000)
+        assert fast.crossing_time_s == ref.crossing_time_s, sc.name
+        if fast.crossing_time_s is not None:
+            assert not _replay(sc, fast).collided
+
+
+class _NoBatch:
+    """A deterministic target without ``act_batch`` (as a learned policy may be): asked row by row."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def act(self, obs):
+        return self.inner.act(obs)
+
+
+def test_plans_against_the_given_target_policy():
+    # against the scenario's malicious target (holds 13.2 m/s) the ego must let it pass first
+    sc = Scenario("x", EgoInit(40.0, 10.0), TargetInit(45.0, 13.2, behavior="malicious"))
+    env = IntersectionEnv(scenarios=sc)
+    env.reset()
+    acc_t = env.accelerations("target")
+    # the actual driver brakes to a stop before the box: the ego can go first, at full acceleration
+    braking = make_target_policy("lawful", acc_t, cruise_speed_mps=0.0)
+    default = plan_crossing(env, beam=300)
+    given = plan_crossing(env, target_policy=braking, beam=300)
+    assert given.crossing_time_s < default.crossing_time_s
+    assert set(given.actions) == {len(env.accelerations('ego')) - 1}
+    assert plan_crossing(env, target_policy=_NoBatch(braking), beam=300).actions == given.actions
+    assert plan_crossing(env, target_policy=_NoBatch(braking), beam=300, method="beam").actions == given.actions
+    m = _replay(sc, given, target_policy=make_target_policy("lawful", acc_t, cruise_speed_mps=0.0))
+    assert not m.collided and m.crossing_time_s == pytest.approx(given.crossing_time_s)
+
+
+def test_oracle_policy_uses_its_target_policy_and_method():
+    sc = Scenario("x", EgoInit(40.0, 10.0), TargetInit(52.8, 13.2, behavior="malicious"))
+    env = IntersectionEnv(scenarios=sc)
+    tp = ConstantSpeed(env.accelerations("target"))
+    m = episode_metrics(run_episode(env, {"ego": OraclePolicy(env, target_policy=tp, method="beam", beam=300),
+                                          "target": ConstantSpeed(env.accelerations("target"))}))
+    assert not m.collided and m.crossing_time_s is not None
+    with pytest.raises(ValueError, match="method"):
+        OraclePolicy(env, method="astar")
+    env.reset()
+    with pytest.raises(ValueError, match="method"):
+        plan_crossing(env, method="astar")
+
+
+def test_no_crossing_is_reported_as_none():
+    # the target sits in the box for the whole (short) episode: nobody can cross
+    sc = Scenario("blocked", EgoInit(20.0, 5.0), TargetInit(0.0, 0.0, behavior="malicious"), duration_s=3.0)
+    fast, ref = _both(sc, beam=200)
+    assert fast.crossing_time_s is None and ref.crossing_time_s is None and fast.actions == []

@@ -1,0 +1,63 @@
+"""act_batch of the scripted policies equals act row by row, on random and on real observations."""
+
+import numpy as np
+import pytest
+
+from agents.scripted import BEHAVIORS, EGO_POLICIES, make_ego_policy, make_target_policy
+from envs import observation as O
+from envs.intersection import IntersectionEnv
+
+ACC = IntersectionEnv().accelerations("target")
+
+
+def _random_obs(n=3000, seed=0):
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-30, 60, (n, O.SIZE)).astype(np.float32)
+    obs[:, O.OWN_SPEED] = rng.uniform(0, 20, n)
+    obs[:, O.OTHER_SPEED] = rng.uniform(0, 20, n)
+    obs[:, O.OTHER_PRESENT] = rng.random(n) < 0.9
+    obs[:, O.OTHER_TIME_TO_CONFLICT] = rng.uniform(-1, 10, n)
+    obs[:100, O.OWN_SPEED] = 0.0
+    obs[100:200, O.OWN_TO_CONFLICT] = rng.uniform(-1, 8, 100)  # around the stop line and the brake-to-stop branch
+    return obs
+
+
+def _rollout_obs():
+    env = IntersectionEnv()
+    out = []
+    for scenario in ("case_a", "case_d_50"):
+        obs, _ = env.reset(options={"scenario": scenario})
+        pol = make_target_policy("lawful", ACC)
+        while env.agents:
+            out.append(obs["target"])
+            obs, *_ = env.step({a: (pol.act(obs[a]) if a == "target" else 8) for a in env.agents})
+    return np.array(out)
+
+
+PARAMS = {"malicious": [{}, {"overspeed": 0.25}], "lawful": [{}, {"safety_gap_s": 0.0, "cruise_speed_mps": 8.0}],
+          "aggressive": [{}, {"trigger_time_s": 2.0}], "deceptive": [{}, {"reveal_distance_m": 5.0}]}
+
+
+@pytest.mark.parametrize("name", sorted(BEHAVIORS))
+def test_target_act_batch_equals_act(name):
+    for params in PARAMS[name]:
+        pol = make_target_policy(name, ACC, **params)
+        for obs in (_random_obs(), _rollout_obs()):
+            got = pol.act_batch(obs)
+            assert got.dtype == np.int64 and got.shape == (len(obs),)
+            np.testing.assert_array_equal(got, [pol.act(o) for o in obs])
+
+
+@pytest.mark.parametrize("name", sorted(set(EGO_POLICIES) - {"random"}))
+def test_ego_act_batch_equals_act(name):
+    pol = make_ego_policy(name, ACC)
+    obs = _random_obs(500)
+    np.testing.assert_array_equal(pol.act_batch(obs), [pol.act(o) for o in obs])
+
+
+def test_choice_helpers_on_arrays():
+    pol = make_target_policy("malicious", ACC)
+    a = np.linspace(-8, 5, 200, dtype=np.float32)
+    np.testing.assert_array_equal(pol.nearest_batch(a), [pol.nearest(x) for x in a])
+    np.testing.assert_array_equal(pol.at_most_batch(a), [pol.at_most(x) for x in a])
+    np.testing.assert_array_equal(pol.at_least_batch(a), [pol.at_least(x) for x in a])

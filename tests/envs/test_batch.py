@@ -1,0 +1,70 @@
+"""envs.batch: the array versions equal the world's scalar operations element by element."""
+
+import numpy as np
+import pytest
+
+from aseq_marl.model.config import EnvConfig, WorldConfig
+from aseq_marl.model.ops import ARRAY
+from envs import batch
+from envs.intersection import IntersectionEnv
+from envs.kinematics import VehicleState, advance
+
+
+def _states(env, n=4000, seed=0):
+    """Random joint states, half of them within 8 m of the conflict point (where collisions happen)."""
+    rng = np.random.default_rng(seed)
+    w = env.world
+    se = rng.uniform(0, w.s_end["ego"], n)
+    st = rng.uniform(0, w.s_end["target"], n)
+    se[: n // 2] = w.s_conflict["ego"] + rng.uniform(-8, 8, n // 2)
+    st[: n // 2] = w.s_conflict["target"] + rng.uniform(-8, 8, n // 2)
+    ve, vt = rng.uniform(0, 12, n), rng.uniform(0, 25, n)
+    ve[:50], vt[50:100] = 0.0, 0.0
+    ae, at = (rng.integers(-6, 4, n).astype(float) for _ in range(2))
+    return se, ve, ae, st, vt, at
+
+
+@pytest.mark.parametrize("agent", ["ego", "target"])
+def test_observe_equals_env_observe(agent):
+    env = IntersectionEnv()
+    env.reset()
+    se, ve, ae, st, vt, at = _states(env, 1500)
+    got = batch.observe(env, agent, {"ego": se, "target": st}, {"ego": ve, "target": vt}, {"ego": ae, "target": at})
+    ref = np.array([env.observe(agent, {"ego": VehicleState(se[k], ve[k], ae[k]),
+                                        "target": VehicleState(st[k], vt[k], at[k])}) for k in range(len(se))])
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, ref)
+
+
+@pytest.mark.parametrize("check", ["swept", "substeps"])
+def test_swept_collision_equals_the_world_test(check):
+    env = IntersectionEnv(config=EnvConfig(world=WorldConfig(collision_check=check)))
+    se, ve, ae, st, vt, at = _states(env)
+    got = batch.swept_collision(env.world, se, ve, st, vt, ae, at)
+    ref = np.array([env.world.swept_collision(VehicleState(se[k], ve[k]), VehicleState(st[k], vt[k]), ae[k], at[k])
+                    for k in range(len(se))])
+    assert ref.sum() > 100  # the sample holds real collisions
+    np.testing.assert_array_equal(got, ref)
+
+
+def test_swept_collision_broadcasts_nodes_against_actions():
+    env = IntersectionEnv()
+    se, ve, _, st, vt, at = _states(env, 300)
+    acc = np.array(env.accelerations("ego"))
+    grid = batch.swept_collision(env.world, se[:, None], ve[:, None], st[:, None], vt[:, None], acc[None, :],
+                                 at[:, None])
+    flat = batch.swept_collision(env.world, np.repeat(se, len(acc)), np.repeat(ve, len(acc)), np.repeat(st, len(acc)),
+                                 np.repeat(vt, len(acc)), np.tile(acc, len(se)), np.repeat(at, len(acc)))
+    np.testing.assert_array_equal(grid.ravel(), flat)
+
+
+def test_advance_is_bit_for_bit_the_kinematics():
+    rng = np.random.default_rng(1)
+    v = rng.uniform(0, 12, 5000)
+    v[:100] = 0.0
+    a = rng.integers(-6, 4, 5000).astype(float)
+    for tau in (0.1, rng.uniform(0, 0.1, 5000)):
+        ds, v2 = batch.advance(v, a, tau, 12.0)
+        ds_ref, v_ref = advance(v, a, tau, 12.0, ARRAY)
+        np.testing.assert_array_equal(ds, ds_ref)
+        np.testing.assert_array_equal(v2, v_ref)
