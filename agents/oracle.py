@@ -164,6 +164,8 @@ def _plan_layers(env, tpol, beam: int) -> Plan:
     order_e = np.arange(n_e - 1, -1, -1)  # strongest acceleration first, as the reference
     a_order = acc_e[order_e]
     dt = cfg.dt_s
+    a_dt = (a_order * dt)[None, :]  # the same products, in the same order, as envs.kinematics.advance
+    half_a_dt2 = (0.5 * a_order * dt * dt)[None, :]
     cap_e, cap_t = world.vehicles["ego"].max_speed_mps, world.vehicles["target"].max_speed_mps
     s_clear_e, s_clear_t = world.s_clear["ego"], world.s_clear["target"]
     max_steps = int(round(env.scenario.duration_s / dt))
@@ -193,8 +195,12 @@ def _plan_layers(env, tpol, beam: int) -> Plan:
         if here.any():
             hit[here] = batch.swept_collision(world, es[here, None], ev[here, None], ts[here, None], tv[here, None],
                                               a_order[None, :], a_t[here, None])
-        ds_e, v_e = batch.advance(ev[:, None], a_order[None, :], dt, cap_e)
-        s_e = es[:, None] + ds_e
+        # the ego's kinematics for every (node, action): batch.advance with the action terms hoisted
+        v_e = ev[:, None] + a_dt
+        s_e = es[:, None] + (ev[:, None] * dt + half_a_dt2)
+        if (v_e < 0.0).any() or (v_e > cap_e).any():
+            ds_e, v_e = batch.advance(ev[:, None], a_order[None, :], dt, cap_e)
+            s_e = es[:, None] + ds_e
         ok = ~hit
         done = ok & (s_e >= s_clear_e)
         if done.any():
