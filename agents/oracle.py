@@ -77,7 +77,8 @@ class Plan:
     """search nodes expanded"""
 
 
-def plan_crossing(env, target_policy=None, beam: int = 2000, method: str = "dp") -> Plan:
+def plan_crossing(env, target_policy=None, beam: int = 2000, method: str = "dp",
+                  max_jerk_mps3: float | None = None) -> Plan:
     """Plan from ``env``'s current state (call right after ``env.reset``).
 
     Parameters
@@ -88,20 +89,26 @@ def plan_crossing(env, target_policy=None, beam: int = 2000, method: str = "dp")
         :class:`agents.scripted.RandomPolicy`)
     beam : nodes kept per step (the furthest along the ego's path)
     method : ``"dp"`` (vectorised layers, default) or ``"beam"`` (node by node, the reference)
+    max_jerk_mps3 : comfort bound (m/s^3, None: none): from one step to the next the
+        ego's acceleration may change by at most ``max_jerk_mps3 * dt`` (the first step
+        is measured from the scenario's ``ego.accel_mps2``), so the plan's RMS jerk is at
+        most this. The last acceleration then joins the dominance key.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if not (isinstance(beam, int) and beam >= 1):
         raise ValueError(f"beam must be an integer >= 1, got {beam!r}")
+    if max_jerk_mps3 is not None and not max_jerk_mps3 > 0:
+        raise ValueError(f"max_jerk_mps3 must be > 0 m/s^3 or None, got {max_jerk_mps3!r}")
     env = getattr(env, "unwrapped", env)
     sc = env.scenario
     tpol = target_policy or make_target_policy(sc.target.behavior, env.accelerations("target"), **sc.target.params)
     if isinstance(tpol, RandomPolicy):
         raise ValueError("the oracle needs a deterministic target policy, not 'random'")
-    return (_plan_layers if method == "dp" else _plan_beam)(env, tpol, beam)
+    return (_plan_layers if method == "dp" else _plan_beam)(env, tpol, beam, max_jerk_mps3)
 
 
-def _plan_beam(env, tpol, beam: int) -> Plan:
+def _plan_beam(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Plan:
     """The reference search, one node and one action at a time (scalar world calls)."""
     sc = env.scenario
     world = env.world
@@ -110,6 +117,7 @@ def _plan_beam(env, tpol, beam: int) -> Plan:
     dt = world.cfg.dt_s
     s_clear_e, s_clear_t = world.s_clear["ego"], world.s_clear["target"]
     max_steps = int(round(sc.duration_s / dt))
+    da_max = None if max_jerk_mps3 is None else max_jerk_mps3 * dt + 1e-9
     # node: (ego state, target state, parent index, action)
     layers: list[list[tuple]] = [[(env.vehicles["ego"], env.vehicles["target"], -1, -1)]]
     expanded = 0
@@ -125,6 +133,8 @@ def _plan_beam(env, tpol, beam: int) -> Plan:
                 t2 = world.advance("target", t, acc_t[j])
             for i in range(len(acc_e) - 1, -1, -1):
                 expanded += 1
+                if da_max is not None and abs(acc_e[i] - e.a) > da_max:
+                    continue
                 if not t_gone and world.swept_collision(e, t, acc_e[i], acc_t[j]):
                     continue
                 e2 = world.advance("ego", e, acc_e[i])
@@ -134,6 +144,8 @@ def _plan_beam(env, tpol, beam: int) -> Plan:
                         done_node = node
                     continue
                 key = (round(e2.v, 6), round(t2.s, 3), round(t2.v, 6))
+                if da_max is not None:
+                    key += (i,)
                 if key not in best or e2.s > best[key][0].s:
                     best[key] = node
         if done_node is not None:
@@ -146,7 +158,7 @@ def _plan_beam(env, tpol, beam: int) -> Plan:
     return Plan([], None, expanded)
 
 
-def _plan_layers(env, tpol, beam: int) -> Plan:
+def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Plan:
     """The same search as :func:`_plan_beam`, one whole layer per numpy call.
 
     Children are laid out in the reference's iteration order (node by node,
@@ -202,6 +214,8 @@ def _plan_layers(env, tpol, beam: int) -> Plan:
             ds_e, v_e = batch.advance(ev[:, None], a_order[None, :], dt, cap_e)
             s_e = es[:, None] + ds_e
         ok = ~hit
+        if max_jerk_mps3 is not None:
+            ok &= np.abs(a_order[None, :] - ea[:, None]) <= max_jerk_mps3 * dt + 1e-9
         done = ok & (s_e >= s_clear_e)
         if done.any():
             flat = np.where(done, s_e, -np.inf).ravel()
@@ -213,7 +227,7 @@ def _plan_layers(env, tpol, beam: int) -> Plan:
             return Plan([], None, expanded)
         k_par, k_col = np.nonzero(keep)  # row-major: the reference's order
         cs, cv = s_e[k_par, k_col], v_e[k_par, k_col]
-        sel = _survivors(cs, cv, k_par, ts2, tv2, beam)
+        sel = _survivors(cs, cv, k_par, ts2, tv2, beam, None if max_jerk_mps3 is None else order_e[k_col])
         p, c = k_par[sel], k_col[sel]
         parents.append((p, order_e[c]))
         es, ev, ea = cs[sel], cv[sel], a_order[c]
@@ -221,7 +235,7 @@ def _plan_layers(env, tpol, beam: int) -> Plan:
     return Plan([], None, expanded)
 
 
-def _survivors(cs, cv, k_par, ts2, tv2, beam: int) -> np.ndarray:
+def _survivors(cs, cv, k_par, ts2, tv2, beam: int, extra=None) -> np.ndarray:
     """Indices into the candidates ``cs, cv`` (ego arc length and speed, in the
     reference's order; ``k_par`` their parent) that survive into the next layer,
     in the reference's order.
@@ -244,7 +258,13 @@ def _survivors(cs, cv, k_par, ts2, tv2, beam: int) -> np.ndarray:
     if tq.min() < 0 or tq.max() >= 2 ** (63 - tbits) or gbits + vbits + ibits > 62:  # pragma: no cover
         raise OverflowError("oracle search keys do not fit in 63 bits; lower beam")
     key = (gid.reshape(-1)[k_par].astype(np.int64) << vbits) | vq
+    if extra is not None:  # a further small non-negative integer joins the key (the action under a jerk bound)
+        ebits = max(int(extra.max()).bit_length(), 1)
+        key = (key << ebits) | extra.astype(np.int64)
+        gbits += ebits
     m = cs.size
+    if gbits + vbits + ibits > 62:  # pragma: no cover
+        raise OverflowError("oracle search keys do not fit in 63 bits; lower beam")
     packed = np.sort((key << ibits) | np.arange(m, dtype=np.int64))
     idx = packed & ((1 << ibits) - 1)
     ks = packed >> ibits
@@ -303,17 +323,19 @@ class OraclePolicy:
     Parameters
     ----------
     env : the env the episode runs in
-    beam, method : see :func:`plan_crossing`
+    beam, method, max_jerk_mps3 : see :func:`plan_crossing`
     target_policy : the policy that drives the target; None: the scenario's scripted behaviour
     """
 
     name = "oracle"
 
-    def __init__(self, env, beam: int = 2000, target_policy=None, method: str = "dp"):
+    def __init__(self, env, beam: int = 2000, target_policy=None, method: str = "dp",
+                 max_jerk_mps3: float | None = None):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         self.env, self.beam, self.method = env, beam, method
         self.target_policy = target_policy
+        self.max_jerk_mps3 = max_jerk_mps3
         self.plan: Plan | None = None
         self._k = 0
 
@@ -322,7 +344,8 @@ class OraclePolicy:
 
     def act(self, obs) -> int:
         if self.plan is None:
-            self.plan = plan_crossing(self.env, target_policy=self.target_policy, beam=self.beam, method=self.method)
+            self.plan = plan_crossing(self.env, target_policy=self.target_policy, beam=self.beam, method=self.method,
+                                      max_jerk_mps3=self.max_jerk_mps3)
         a = self.plan.actions[self._k] if self._k < len(self.plan.actions) else (
             len(self.env.accelerations("ego")) - 1 if self.plan.actions else 0)
         self._k += 1

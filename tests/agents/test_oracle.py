@@ -163,3 +163,28 @@ def test_no_crossing_is_reported_as_none():
     sc = Scenario("blocked", EgoInit(20.0, 5.0), TargetInit(0.0, 0.0, behavior="malicious"), duration_s=3.0)
     fast, ref = _both(sc, beam=200)
     assert fast.crossing_time_s is None and ref.crossing_time_s is None and fast.actions == []
+
+
+@pytest.mark.parametrize("sc", load_scenarios("paper")[:1] + MIXED[:4], ids=lambda s: f"{s.name}_{s.target.behavior}")
+def test_jerk_bounded_oracle(sc):
+    env = IntersectionEnv(scenarios=sc)
+    env.reset()
+    free = plan_crossing(env, beam=150)
+    fast = plan_crossing(env, beam=150, max_jerk_mps3=10.0)
+    ref = plan_crossing(env, beam=150, method="beam", max_jerk_mps3=10.0)
+    assert fast.actions == ref.actions and fast.crossing_time_s == ref.crossing_time_s
+    if fast.crossing_time_s is None:
+        return
+    assert fast.crossing_time_s >= free.crossing_time_s  # a bound can only cost time
+    acc = np.array(env.accelerations("ego"))[fast.actions]
+    jumps = np.abs(np.diff(np.concatenate([[sc.ego.accel_mps2], acc])))
+    assert jumps.max() <= 1.0 + 1e-9  # 10 m/s^3 x 0.1 s
+    m = _replay(sc, fast)
+    assert not m.collided and m.crossing_time_s == pytest.approx(fast.crossing_time_s)
+
+
+def test_jerk_bound_must_be_positive():
+    env = IntersectionEnv()
+    env.reset()
+    with pytest.raises(ValueError, match="max_jerk_mps3"):
+        plan_crossing(env, max_jerk_mps3=0.0)
