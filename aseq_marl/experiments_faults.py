@@ -141,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--levels", default=";".join(DEFAULT_LEVELS), help="fault levels separated by ';'")
     ap.add_argument("--seed", type=int, default=0, help="episode seed (default: %(default)s)")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--no-baselines", action="store_true", help="only the --policy ones (no oracle, yielding, constant)")
     ap.add_argument("--out", help="markdown file to write (a .json with the rows goes beside it)")
     args = ap.parse_args(argv)
     policies = {}
@@ -150,7 +151,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"--policy: expected NAME=SPEC, got {item!r}", file=sys.stderr)
             return 2
         policies[name] = spec
-    policies.update({p: p for p in ("oracle", "yielding", "constant") if p not in policies.values()})
+    if not args.no_baselines:
+        policies.update({p: p for p in ("oracle", "yielding", "constant") if p not in policies.values()})
+    if not policies:
+        print("no policies to evaluate", file=sys.stderr)
+        return 2
     t0 = time.time()
     rows = fault_table(policies, args.levels.split(";"), n=args.n, seed=args.seed, workers=args.workers)
     wall = time.time() - t0
