@@ -190,23 +190,29 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
     for step in range(max_steps):
         n = es.size
         expanded += n * n_e
-        gone = ts >= s_clear_t
-        here = ~gone
-        ts2, tv2, ta2 = ts.copy(), tv.copy(), ta.copy()
-        a_t = np.zeros(n)
-        if here.any():
-            obs = batch.observe(env, "target", {"ego": es[here], "target": ts[here]},
-                                {"ego": ev[here], "target": tv[here]}, {"ego": ea[here], "target": ta[here]})
+        here = ts < s_clear_t  # the target is still in play (once it has cleared it is frozen and harmless)
+        all_here = bool(here.all())
+        if all_here or here.any():
+            sub = slice(None) if all_here else here
+            obs = batch.observe(env, "target", {"ego": es[sub], "target": ts[sub]},
+                                {"ego": ev[sub], "target": tv[sub]}, {"ego": ea[sub], "target": ta[sub]})
             j = (np.asarray(act_batch(obs), dtype=np.int64) if act_batch is not None
                  else np.fromiter((int(tpol.act(o)) for o in obs), dtype=np.int64, count=len(obs)))
-            a_t[here] = acc_t[j]
-            ds_t, v_t = batch.advance(tv[here], a_t[here], dt, cap_t)
-            ts2[here], tv2[here], ta2[here] = ts[here] + ds_t, v_t, a_t[here]
-        # children, shape (n, n_e), in the reference's iteration order
-        hit = np.zeros((n, n_e), dtype=bool)
-        if here.any():
-            hit[here] = batch.swept_collision(world, es[here, None], ev[here, None], ts[here, None], tv[here, None],
-                                              a_order[None, :], a_t[here, None])
+            a_here = acc_t[j]
+            ds_t, v_t = batch.advance(tv[sub], a_here, dt, cap_t)
+            # children, shape (n, n_e), in the reference's iteration order
+            hit_here = batch.swept_collision(world, es[sub, None], ev[sub, None], ts[sub, None], tv[sub, None],
+                                             a_order[None, :], a_here[:, None])
+            if all_here:
+                ts2, tv2, ta2, hit = ts + ds_t, v_t, a_here, hit_here
+            else:
+                ts2, tv2, ta2 = ts.copy(), tv.copy(), ta.copy()
+                ts2[here], tv2[here], ta2[here] = ts[here] + ds_t, v_t, a_here
+                hit = np.zeros((n, n_e), dtype=bool)
+                hit[here] = hit_here
+        else:
+            ts2, tv2, ta2 = ts, tv, ta
+            hit = np.zeros((n, n_e), dtype=bool)
         # the ego's kinematics for every (node, action): batch.advance with the action terms hoisted
         v_e = ev[:, None] + a_dt
         s_e = es[:, None] + (ev[:, None] * dt + half_a_dt2)
@@ -225,8 +231,10 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
         keep = ok & ~done
         if not keep.any():
             return Plan([], None, expanded)
-        k_par, k_col = np.nonzero(keep)  # row-major: the reference's order
-        cs, cv = s_e[k_par, k_col], v_e[k_par, k_col]
+        flat = np.flatnonzero(keep)  # row-major: the reference's order
+        k_par = flat // n_e
+        k_col = flat - k_par * n_e
+        cs, cv = s_e.ravel()[flat], v_e.ravel()[flat]
         sel = _survivors(cs, cv, k_par, ts2, tv2, beam, None if max_jerk_mps3 is None else order_e[k_col])
         p, c = k_par[sel], k_col[sel]
         parents.append((p, order_e[c]))

@@ -107,10 +107,12 @@ def observe(env, agent: str, s: dict, v: dict, a: dict) -> np.ndarray:
     """
     world = env.world
     other = "target" if agent == "ego" else "ego"
-    n = np.broadcast(*(np.asarray(d[k], dtype=float) for d in (s, v, a) for k in ("ego", "target"))).shape
-    so, st = (np.broadcast_to(np.asarray(s[k], dtype=float), n) for k in (agent, other))
-    vo, vt = (np.broadcast_to(np.asarray(v[k], dtype=float), n) for k in (agent, other))
-    ao, at = (np.broadcast_to(np.asarray(a[k], dtype=float), n) for k in (agent, other))
+    cols_in = [np.asarray(d[k], dtype=float) for d in (s, v, a) for k in (agent, other)]
+    n = cols_in[0].shape
+    if any(c.shape != n for c in cols_in):
+        n = np.broadcast_shapes(*(c.shape for c in cols_in))
+        cols_in = [np.broadcast_to(c, n) for c in cols_in]
+    so, st, vo, vt, ao, at = cols_in
     xo, yo, co, sno = poses_cs(world.paths[agent], so)
     xt, yt, ct, snt = poses_cs(world.paths[other], st)
     d_own = world.s_conflict[agent] - so
@@ -161,7 +163,7 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     near = np.nonzero(np.broadcast_to(np.hypot(xe - xt, ye - yt) - reach <= world._reach, shape))
     if not near[0].size:
         return out
-    se, ve, st, vt, a_ego, a_tgt = (np.broadcast_to(x, shape)[near] for x in args)
+    se, ve, st, vt, a_ego, a_tgt = (x[near] if x.shape == shape else np.broadcast_to(x, shape)[near] for x in args)
     cap_e, cap_t = world._cap["ego"], world._cap["target"]
     if world.cfg.collision_check == "substeps":
         n = world.cfg.collision_substeps
