@@ -49,8 +49,17 @@ observations (:func:`envs.batch.observe`), its actions (``act_batch``), the
 kinematics and the swept collision test (:func:`envs.batch.swept_collision`) —
 and applies the same dominance, tie-breaking and beam as ``"beam"``, the
 original node-by-node search (kept as the reference for the equivalence
-tests). Both give the same crossing time; ``"dp"`` is about two orders of
-magnitude faster against reactive targets.
+tests). Both give the same plans (equal on all 55 scenarios of
+``python -m aseq_marl.bench_oracle``); ``"dp"`` is about 25-35x faster against
+reactive targets (lawful, aggressive), where layers are full, and about 10x
+against malicious and deceptive ones, where layers are small and the fixed
+cost per numpy call dominates (the swept test's conservative advancement
+iterates per layer until its slowest element resolves).
+
+Comfort: ``max_jerk_mps3`` bounds the change of acceleration between steps
+(issue 11). With the default 1 m/s^2 action grid and dt = 0.1 s any bound in
+[10, 20) m/s^3 allows changes of one grid step per decision; the RMS jerk of a
+plan is then ``10 m/s^3 x sqrt(fraction of steps that change)``.
 """
 
 from __future__ import annotations
