@@ -175,7 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenarios(p)
     p.add_argument("--policy", required=True,
                    help="run directory from 'aseq train', a checkpoint .npz, 'oracle', or a scripted ego name")
-    p.add_argument("--out", required=True, help="JSON file to write")
+    p.add_argument("--out", required=True,
+                   help="JSON file to write at the end; each episode is appended to the same name with .jsonl as it finishes")
     p.add_argument("--record", help="directory for one rerun .rrd per scenario")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle crossing-time ratio")

@@ -81,12 +81,18 @@ def run_suite(policy_spec: str, scenarios, seed: int = 0, record_dir: Path | Non
     return logs, metrics
 
 
+def episode_lines_path(out: str | Path) -> Path:
+    """Where :func:`evaluate_policy` streams per-episode JSON lines for the result file ``out``."""
+    out = Path(out)
+    return out.with_name(out.stem + ".episodes.jsonl") if out.suffix == ".jsonl" else out.with_suffix(".jsonl")
+
+
 def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = None, record_dir=None,
                     seed: int = 0, oracle_ratio: bool = True, faults=None, progress: bool = False) -> dict:
     """Evaluate and (optionally) write ``out`` JSON: ``{"scenarios": [...], "summary": {...}}``.
 
-    With ``out``, each episode's metrics are appended to ``out`` with suffix
-    ``.jsonl`` as it finishes (one JSON object per line, with ``"policy"``:
+    With ``out``, each episode's metrics are appended to
+    :func:`episode_lines_path` (``out`` with suffix ``.jsonl``) as it finishes (one JSON object per line, with ``"policy"``:
     the evaluated policy, then ``"oracle"`` for the reference runs); ``out``
     itself is written at the end. ``faults`` (an :class:`envs.faults.FaultConfig`)
     applies to the evaluated policy; the oracle reference of the crossing-time
@@ -96,7 +102,7 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
     lines = None
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
-        lines = open(Path(out).with_suffix(".jsonl"), "w")
+        lines = open(episode_lines_path(out), "w")
 
     def writer(name):
         if lines is None:

@@ -57,3 +57,10 @@ def test_fault_table_rows_and_markdown():
     assert by["constant", "noise=1"]["crossing_times_s"] == by["constant", "none"]["crossing_times_s"]
     md = format_fault_table(rows)
     assert md.count("\n") == 4 and "| delay=2 |" in md and "oracle: collisions / 6" in md
+
+
+def test_episode_lines_never_overwrite_the_result(tmp_path):
+    from aseq_marl.experiments import episode_lines_path
+    assert episode_lines_path(tmp_path / "r.json") == tmp_path / "r.jsonl"
+    assert episode_lines_path(tmp_path / "r") == tmp_path / "r.jsonl"
+    assert episode_lines_path(tmp_path / "r.jsonl") == tmp_path / "r.episodes.jsonl"
