@@ -179,23 +179,27 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     v_t = np.maximum(vt, np.minimum(np.maximum(vt + a_tgt * dt, 0.0), cap_t))
     bound = v_e * world._spin[0] + v_t * world._spin[1]
     tol = world.cfg.collision_tolerance_m
-    hit = np.zeros(se.shape, dtype=bool)
-    tau = np.zeros(se.shape)
     gap = _gap(world, se, st)
-    live = np.arange(se.size)
+    hit = gap <= 0.0
+    live = np.flatnonzero(~hit & ~(gap > bound * dt))
+    if live.size:
+        # overlapping at the step's end: the advancement below is bound to reach a contact (it
+        # stops early only when no contact is possible before the end), so decide those at once
+        ds_e, _ = advance(ve[live], a_ego[live], dt, cap_e)
+        ds_t, _ = advance(vt[live], a_tgt[live], dt, cap_t)
+        end = _gap(world, se[live] + ds_e, st[live] + ds_t) <= 0.0
+        hit[live[end]] = True
+        live = live[~end]
+    g, tau = gap[live], np.zeros(live.size)
     while live.size:
-        g = gap
-        touching = g <= 0.0
-        hit[live[touching]] = True
-        go_on = ~touching & ~(g > bound[live] * (dt - tau))
-        live, g = live[go_on], g[go_on]
-        if not live.size:
-            break
-        t = np.minimum(tau[go_on] + np.maximum(g, tol) / bound[live], dt)
-        tau = t
+        t = np.minimum(tau + np.maximum(g, tol) / bound[live], dt)
         ds_e, _ = advance(ve[live], a_ego[live], t, cap_e)
         ds_t, _ = advance(vt[live], a_tgt[live], t, cap_t)
-        gap = _gap(world, se[live] + ds_e, st[live] + ds_t)
+        g = _gap(world, se[live] + ds_e, st[live] + ds_t)
+        touching = g <= 0.0
+        hit[live[touching]] = True
+        go_on = ~touching & ~(g > bound[live] * (dt - t))
+        live, g, tau = live[go_on], g[go_on], t[go_on]
     out[near] = hit
     return out
 
