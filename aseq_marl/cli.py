@@ -113,8 +113,11 @@ def _cmd_eval(args) -> int:
     note = check_policy_spec(args.policy)
     if note:
         print(f"aseq eval: warning: {note}", file=sys.stderr)
+    from envs.faults import parse_faults
+    faults = parse_faults(args.faults)
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
-                              seed=args.seed, oracle_ratio=not args.no_oracle)
+                              seed=args.seed, oracle_ratio=not args.no_oracle, faults=faults,
+                              progress=not args.quiet)
     print(json.dumps(summary["summary"], indent=2))
     return 0
 
@@ -268,10 +271,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenarios(p)
     p.add_argument("--policy", required=True,
                    help="run directory from 'aseq train' or 'aseq baselines train', a checkpoint .npz, 'oracle', or a scripted ego name")
-    p.add_argument("--out", required=True, help="JSON file to write")
+    p.add_argument("--out", required=True,
+                   help="JSON file to write at the end; each episode is appended to the same name with .jsonl as it finishes")
     p.add_argument("--record", help="directory for one rerun .rrd per scenario")
     p.add_argument("--seed", type=_int_arg(0), default=0)
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle crossing-time ratio")
+    p.add_argument("--faults", help="ego sensing/actuation faults, e.g. 'noise=0.5,latency=1,drop=0.1,delay=1' "
+                                    "(noise: std in m and m/s; latency, delay: steps; drop: probability)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("baselines", help="torchrl baselines (DQN, PG, A3C, PPO): train, bench")

@@ -21,4 +21,7 @@ def test_shared_adam_state_is_in_shared_memory():
 
 
 def test_learns(learns):
-    learns("a3c", {"base": {"frames": 4000, "lr": 1e-3}, "workers": 2})
+    """One asynchronous worker: with two, the interleaving of Hogwild updates depends on the
+    machine's load, and so does the learned policy (a loaded CI machine once missed the margin);
+    one worker keeps the learning check deterministic. The two-worker path is the smoke test's."""
+    learns("a3c", {"base": {"frames": 4000, "lr": 1e-3}, "workers": 1})
