@@ -151,6 +151,24 @@ class Path:
                 x[m], y[m], h[m] = xi, yi, hi
         return x, y, h
 
+    def poses_cs(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorised :meth:`pose_cs` without the heading: ``(x, y, cos h, sin h)`` for an
+        array of arc lengths (any shape). A straight segment's cosine and sine are its cached
+        ones, as in the scalar :meth:`pose_cs`, so both agree to the last bit there."""
+        s = np.asarray(s, dtype=float)
+        x, y, c, sn = (np.empty_like(s) for _ in range(4))
+        idx = np.searchsorted(self._joins, s, side="right") if len(self.segments) > 1 else None
+        for i, seg in enumerate(self.segments):
+            m = slice(None) if idx is None else idx == i
+            ls = s[m] - self.starts[i]
+            xi, yi, hi = seg.pose(ls, ARRAY)
+            x[m], y[m] = xi, yi
+            if isinstance(seg, Line):
+                c[m], sn[m] = seg._cos, seg._sin
+            else:
+                c[m], sn[m] = np.cos(hi), np.sin(hi)
+        return x, y, c, sn
+
     def points(self, n: int = 200) -> np.ndarray:
         """``(n, 2)`` points along the path, for drawing."""
         x, y, _ = self.poses(np.linspace(0.0, self.length, n))

@@ -1,0 +1,285 @@
+"""A batched world kernel: B intersection episodes stepped at once as numpy arrays.
+
+:class:`BatchedIntersection` is the array face of :class:`envs.intersection.IntersectionEnv`
+(the reference): the same world (:class:`envs.world.IntersectionWorld`), the same
+payoff models, the same scenarios and the same observation layout
+(:mod:`envs.observation`), for ``B`` independent episodes in lockstep. Nothing is
+written twice: the kinematics are :func:`envs.kinematics.advance` (eq1–eq4), the
+collision test is the world's conservative advancement on
+:func:`envs.geometry.rectangle_gap`, TTC is :func:`aseq_marl.model.payoffs.time_to_collision`
+(eq8) and the rewards are the payoff models' ``evaluate`` (eq5–eq14), all with the
+``ARRAY`` backend of :mod:`aseq_marl.model.ops`. ``tests/envs/test_batched.py`` checks
+that every transition equals the reference env's.
+
+State is held per slot ``b`` (one episode each) and per agent (row 0 the ego,
+row 1 the target, :data:`envs.world.AGENTS` order). An agent that is done (it
+cleared the box, collided or timed out) is masked exactly as the env removes it
+from ``agents``: it no longer moves, its actions are ignored, the other vehicle
+sees it as absent from the next step on. A slot whose agents are all done is
+inert until :meth:`BatchedIntersection.reset` starts a new episode in it; slots
+are reset individually, for continuous collection.
+
+Example
+-------
+>>> from envs.intersection import IntersectionEnv
+>>> kern = BatchedIntersection(IntersectionEnv(), batch_size=4)
+>>> obs = kern.reset(np.arange(4), np.zeros(4, dtype=int))
+>>> out = kern.step(np.full((2, 4), 6))
+>>> out.obs.shape
+(2, 4, 20)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from aseq_marl.model.ops import ARRAY
+from aseq_marl.model.payoffs import Kin, PayoffParts, time_to_collision
+from envs import observation as O
+from envs.geometry import rectangle_gap
+from envs.kinematics import VehicleState, advance
+from envs.world import AGENTS
+
+EGO, TARGET = 0, 1
+_ABSENT_XY = 1e6  # the reference env's pose of a vehicle that has left (envs.intersection._ABSENT)
+
+
+@dataclass
+class BatchStep:
+    """One step of B episodes; arrays are ``(2, B)`` (agent, slot) unless noted.
+
+    Entries of an agent that was not live this step (``live`` False) are
+    meaningless (zeros), as the env returns nothing for it."""
+
+    obs: np.ndarray
+    """(2, B, 20) float32 observations (layout :mod:`envs.observation`)"""
+    reward: np.ndarray
+    """each agent's payoff U plus the collision reward"""
+    terminated: np.ndarray
+    truncated: np.ndarray
+    cleared: np.ndarray
+    """the vehicle's rear has left the intersection box"""
+    collided: np.ndarray
+    """(B,) the footprints overlapped during this step"""
+    live: np.ndarray
+    """the agents that acted in this step (the env's ``agents`` before it)"""
+    accel: np.ndarray
+    """the acceleration each agent applied (m/s^2)"""
+    parts: tuple[PayoffParts, PayoffParts]
+    """each agent's payoff terms (arrays (B,)), as in the env's ``info``"""
+    time_s: np.ndarray
+    """(B,) episode time after the step (s)"""
+
+
+class BatchedIntersection:
+    """B episodes of ``env``'s world, payoffs and scenarios, stepped as arrays.
+
+    Parameters
+    ----------
+    env : the reference :class:`envs.intersection.IntersectionEnv`; its world,
+        payoff models, scenarios and observation bounds are used as they are
+        (the env itself is not stepped)
+    batch_size : number of slots B
+    """
+
+    def __init__(self, env, batch_size: int):
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.env = env
+        self.world = w = env.world
+        self.B = B = int(batch_size)
+        self.scenarios = list(env.scenarios)
+        self.payoffs = (env.payoffs["ego"], env.payoffs["target"])
+        self.acc = tuple(np.asarray(env.accelerations(a), dtype=float) for a in AGENTS)
+        self.dt = w.cfg.dt_s
+        self.cap = np.array([w.vehicles[a].max_speed_mps for a in AGENTS])[:, None]
+        self.s_conflict = np.array([w.s_conflict[a] for a in AGENTS])[:, None]
+        self.s_clear = np.array([w.s_clear[a] for a in AGENTS])[:, None]
+        self.ttc_cap = env.config.world.ttc_cap_s
+        self.collision_reward = env.config.world.collision_reward
+        self.obs_low = env.observation_space("ego").low
+        self.obs_high = env.observation_space("ego").high
+        init = [env._initial_states(sc) for sc in self.scenarios]
+        self._init = np.array([[[st[a].s, st[a].v, st[a].a] for a in AGENTS] for st in init])  # (n_sc, 2, 3)
+        self._duration = np.array([sc.duration_s for sc in self.scenarios])
+        self._times = [0.0]  # the env's clock: time_s = round(time_s + dt, 9) each step
+        self.s = np.zeros((2, B))
+        self.v = np.zeros((2, B))
+        self.a = np.zeros((2, B))
+        self.alive = np.zeros((2, B), dtype=bool)
+        self.steps = np.zeros(B, dtype=np.int64)
+        self.scenario = np.zeros(B, dtype=np.int64)
+        self.collided = np.zeros(B, dtype=bool)
+
+    # -- episodes -------------------------------------------------------------
+
+    def scenario_index(self, name: str) -> int:
+        for i, sc in enumerate(self.scenarios):
+            if sc.name == name:
+                return i
+        raise ValueError(f"scenario {name!r} is not one of this kernel's scenarios")
+
+    def reset(self, slots, scenarios) -> np.ndarray:
+        """Start new episodes in ``slots`` (indices) on the scenarios of the given
+        indices (into :attr:`scenarios`); returns their observations ``(2, len(slots), 20)``."""
+        slots = np.asarray(slots, dtype=np.int64)
+        sc = np.asarray(scenarios, dtype=np.int64)
+        init = self._init[sc]  # (k, 2, 3)
+        self.s[:, slots] = init[:, :, 0].T
+        self.v[:, slots] = init[:, :, 1].T
+        self.a[:, slots] = init[:, :, 2].T
+        self.alive[:, slots] = True
+        self.steps[slots] = 0
+        self.scenario[slots] = sc
+        self.collided[slots] = False
+        x, y, c, sn = self._frames()
+        present = np.ones((2, len(slots)), dtype=bool)
+        return self._observe(x[:, slots], y[:, slots], c[:, slots], sn[:, slots], self.s[:, slots],
+                             self.v[:, slots], self.a[:, slots], present)
+
+    def vehicle_state(self, agent: int, slot: int) -> VehicleState:
+        """Slot ``slot``'s state of agent ``agent`` (0 ego, 1 target) as the env holds it."""
+        return VehicleState(float(self.s[agent, slot]), float(self.v[agent, slot]), float(self.a[agent, slot]))
+
+    def _time(self, k: int) -> float:
+        while len(self._times) <= k:
+            self._times.append(round(self._times[-1] + self.dt, 9))
+        return self._times[k]
+
+    # -- geometry ---------------------------------------------------------------
+
+    def _frames(self, s=None):
+        s = self.s if s is None else s
+        out = [self.world.paths[a].poses_cs(s[i]) for i, a in enumerate(AGENTS)]
+        return tuple(np.stack([o[k] for o in out]) for k in range(4))
+
+    def _gap(self, x, y, c, sn):
+        return rectangle_gap(x[0], y[0], c[0], sn[0], x[1], y[1], c[1], sn[1], *self.world._halves, ops=ARRAY)
+
+    def swept_collision(self, acc: np.ndarray, both: np.ndarray) -> np.ndarray:
+        """:meth:`envs.world.IntersectionWorld.swept_collision` for every slot where
+        ``both`` agents are live, from the current (pre-step) states and
+        accelerations ``acc`` (2, B); the same skip test and the same conservative
+        advancement (or, with ``collision_check = "substeps"``, the world's own test per slot)."""
+        w, dt = self.world, self.dt
+        hit = np.zeros(self.B, dtype=bool)
+        idx = np.nonzero(both)[0]
+        if not idx.size:
+            return hit
+        s0, v0, a = self.s[:, idx], self.v[:, idx], acc[:, idx]
+        x, y, c, sn = self._frames(s0)
+        reach = (v0 * dt + 0.5 * np.maximum(a, 0.0) * dt * dt).sum(axis=0)
+        near = np.hypot(x[0] - x[1], y[0] - y[1]) - reach <= w._reach
+        idx, s0, v0, a = idx[near], s0[:, near], v0[:, near], a[:, near]
+        x, y, c, sn = x[:, near], y[:, near], c[:, near], sn[:, near]
+        if not idx.size:
+            return hit
+        if w.cfg.collision_check == "substeps":
+            for k, b in enumerate(idx):
+                hit[b] = w.swept_collision(VehicleState(s0[0, k], v0[0, k]), VehicleState(s0[1, k], v0[1, k]),
+                                           float(a[0, k]), float(a[1, k]))
+            return hit
+        cap = self.cap
+        # speed is monotone within the interval, so its bound is the larger end value
+        vb = np.maximum(v0, np.minimum(np.maximum(v0 + a * dt, 0.0), cap))
+        bound = vb[0] * w._spin[0] + vb[1] * w._spin[1]
+        tol = w.cfg.collision_tolerance_m
+        tau = np.zeros(idx.size)
+        gap = self._gap(x, y, c, sn)
+        todo = np.arange(idx.size)  # positions into idx still being advanced
+        while todo.size:
+            g = gap[todo]
+            touch = g <= 0.0
+            hit[idx[todo[touch]]] = True
+            todo = todo[~touch & ~(g > bound[todo] * (dt - tau[todo]))]
+            if not todo.size:
+                break
+            tau[todo] = np.minimum(tau[todo] + np.maximum(gap[todo], tol) / bound[todo], dt)
+            ds, _ = advance(v0[:, todo], a[:, todo], tau[todo], cap, ARRAY)
+            gap[todo] = self._gap(*self._frames(s0[:, todo] + ds))
+        return hit
+
+    # -- stepping -------------------------------------------------------------
+
+    def step(self, actions) -> BatchStep:
+        """Step every slot with a live agent by the action indices ``actions`` (2, B)
+        (entries of agents that are not live are ignored), as ``env.step`` does."""
+        actions = np.asarray(actions)
+        live = self.alive.copy()
+        B = self.B
+        acc = np.zeros((2, B))
+        for i in range(2):
+            n = len(self.acc[i])
+            act = actions[i]
+            bad = live[i] & ((act < 0) | (act >= n) | (act != np.round(act)))
+            if bad.any():
+                raise ValueError(f"invalid action(s) {act[bad].tolist()} for agent {AGENTS[i]!r}: expected integers "
+                                 f"in [0, {n - 1}] (Discrete({n}))")
+            acc[i] = np.where(live[i], self.acc[i][np.where(live[i], act, 0).astype(np.int64)], 0.0)
+        any_live = live.any(axis=0)
+        both = live[0] & live[1]
+        # with one vehicle left the env keeps its flag, which is False then (a collision ends both)
+        collided = self.swept_collision(acc, both)
+        self.collided = np.where(both, collided, self.collided)
+        prev = self.a.copy()
+        ds, v_new = advance(self.v, acc, self.dt, self.cap, ARRAY)
+        self.s = np.where(live, self.s + ds, self.s)
+        self.v = np.where(live, v_new, self.v)
+        self.a = np.where(live, acc, self.a)
+        self.steps = self.steps + any_live
+        time_s = np.array([self._time(int(k)) for k in self.steps])
+        x, y, c, sn = self._frames()
+        v = self.v
+        # a vehicle that is not live reads as absent (envs.intersection._ABSENT)
+        kin = [Kin(np.where(live[i], x[i], _ABSENT_XY), np.where(live[i], y[i], _ABSENT_XY),
+                   np.where(live[i], v[i] * c[i], 0.0), np.where(live[i], v[i] * sn[i], 0.0),
+                   np.where(live[i], v[i], 0.0), np.where(live[i], self.a[i], 0.0),
+                   np.where(live[i], prev[i], 0.0),
+                   np.where(live[i], self.s_clear[i] - self.s[i], 0.0)) for i in range(2)]
+        ttc = time_to_collision(kin[0], kin[1], ARRAY)  # symmetric: serves both payoffs
+        parts = (self.payoffs[0].evaluate(kin[0], kin[1], ARRAY, ttc),
+                 self.payoffs[1].evaluate(kin[1], kin[0], ARRAY, ttc))
+        parts = tuple(PayoffParts(*(np.broadcast_to(np.asarray(f, dtype=float), (B,)) for f in p)) for p in parts)
+        bonus = np.where(collided, self.collision_reward, 0.0)
+        reward = np.where(live, np.stack([parts[0].U, parts[1].U]) + bonus, 0.0)
+        cleared = live & (self.s >= self.s_clear)
+        timeout = time_s >= self._duration[self.scenario] - 1e-9
+        term = live & (collided | cleared)
+        trunc = live & timeout & ~term
+        # observed before removing anyone: a vehicle done in this step is still present in it
+        obs = self._observe(x, y, c, sn, self.s, self.v, self.a, np.stack([live[1], live[0]]))
+        self.alive = live & ~(term | trunc)
+        return BatchStep(obs, reward, term, trunc, cleared, collided, live, acc, parts, time_s)
+
+    # -- observations ---------------------------------------------------------
+
+    def _observe(self, x, y, c, sn, s, v, a, present) -> np.ndarray:
+        """Observations (2, k, 20) of both agents from arrays (2, k) — the env's ``_obs``
+        for each; ``present[i]``: whether agent i sees the other vehicle."""
+        cap = self.ttc_cap
+        d = self.s_conflict - s
+        vx, vy = v * c, v * sn
+        k = s.shape[1]
+        obs = np.empty((2, k, O.SIZE))
+        zero = np.zeros(k)
+        kin = [Kin(x[i], y[i], vx[i], vy[i], v[i], a[i], zero, zero) for i in range(2)]
+        ttc = np.minimum(time_to_collision(kin[0], kin[1], ARRAY), cap)
+        dist = np.hypot(x[1] - x[0], y[1] - y[0])
+        # time to the conflict point: -1 once past it, capped, the cap when stopped
+        t_conf = np.where(d < 0, -1.0, np.where(v > 1e-9, np.minimum(d / np.maximum(v, 1e-9), cap), cap))
+        for i, j in ((0, 1), (1, 0)):
+            o = obs[i]
+            o[:, O.OWN_X], o[:, O.OWN_Y], o[:, O.OWN_VX], o[:, O.OWN_VY] = x[i], y[i], vx[i], vy[i]
+            o[:, O.OWN_SPEED], o[:, O.OWN_ACCEL], o[:, O.OWN_TO_CONFLICT] = v[i], a[i], d[i]
+            o[:, O.OWN_TO_CLEAR] = self.s_clear[i] - s[i]
+            o[:, O.OTHER_X], o[:, O.OTHER_Y], o[:, O.OTHER_VX], o[:, O.OTHER_VY] = x[j], y[j], vx[j], vy[j]
+            o[:, O.OTHER_SPEED], o[:, O.OTHER_ACCEL], o[:, O.OTHER_TO_CONFLICT] = v[j], a[j], d[j]
+            o[:, O.OTHER_PRESENT] = present[i]
+            o[:, O.DISTANCE] = np.where(present[i], dist, O.FAR)
+            o[:, O.TTC] = np.where(present[i], ttc, cap)
+            o[:, O.OWN_TIME_TO_CONFLICT], o[:, O.OTHER_TIME_TO_CONFLICT] = t_conf[i], t_conf[j]
+        obs = obs.astype(np.float32)
+        np.maximum(obs, self.obs_low, out=obs)
+        return np.minimum(obs, self.obs_high, out=obs)

@@ -1,0 +1,131 @@
+"""The batched kernel (envs.batched) against the reference PettingZoo env, transition by transition."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from agents.scripted import make_target_policy
+from aseq_marl.model.config import EnvConfig
+from envs.batched import BatchedIntersection
+from envs.intersection import IntersectionEnv
+from envs.scenarios import load_scenarios, random_suite
+from envs.world import AGENTS
+
+RTOL, ATOL = 1e-9, 1e-9  # float64 parts; observations are float32 and compared to 1 ulp-ish below
+
+
+def _suite():
+    beh = {"malicious": 1.0, "lawful": 1.0, "aggressive": 1.0, "deceptive": 1.0}
+    return load_scenarios("paper") + random_suite(24, 3, behaviors=beh, arrival_gap_s=(-1.0, 1.0))
+
+
+def _rollout(env: IntersectionEnv, B: int, n_episodes: int, seed: int, scripted: bool):
+    """Step B reference envs and one kernel side by side; every episode slot is reset on its own
+    as soon as it ends. Returns counts of what was seen (to check the test covered it)."""
+    kern = BatchedIntersection(env, B)
+    rng = np.random.default_rng(seed)
+    refs = [IntersectionEnv(scenarios=env.scenarios, config=env.config) for _ in range(B)]
+    n_sc = len(env.scenarios)
+    started = 0
+    pols = [None] * B
+    seen = {"collided": 0, "cleared": 0, "truncated": 0, "steps": 0, "target_gone": 0}
+    ref_obs = [None] * B
+
+    def start(b):
+        nonlocal started
+        k = started % n_sc
+        started += 1
+        sc = env.scenarios[k]
+        ref_obs[b], _ = refs[b].reset(options={"scenario": sc.name})
+        pols[b] = make_target_policy(sc.target.behavior, env.accelerations("target"), **sc.target.params)
+        pols[b].reset(sc.seed)
+        return k
+
+    ks = [start(b) for b in range(B)]
+    obs = kern.reset(np.arange(B), ks)
+    for b in range(B):
+        for i, a in enumerate(AGENTS):
+            np.testing.assert_array_equal(obs[i, b], ref_obs[b][a])
+    active = np.ones(B, dtype=bool)
+    while active.any():
+        actions = np.zeros((2, B), dtype=np.int64)
+        for b in np.nonzero(active)[0]:
+            # random ego actions biased to accelerate (so collisions happen); scripted or random targets
+            actions[0, b] = rng.integers(10) if rng.random() < 0.6 else rng.integers(7, 10)
+            if "target" in refs[b].agents:
+                if scripted:
+                    actions[1, b] = pols[b].act(ref_obs[b]["target"])
+                else:
+                    actions[1, b] = rng.integers(10) if rng.random() < 0.5 else rng.integers(6, 10)
+        out = kern.step(actions)
+        for b in np.nonzero(active)[0]:
+            ref = refs[b]
+            live = list(ref.agents)
+            assert [a for i, a in enumerate(AGENTS) if out.live[i, b]] == live
+            o, r, te, tr, inf = ref.step({a: int(actions[AGENTS.index(a), b]) for a in live})
+            assert bool(out.collided[b]) == ref.collided
+            for a in live:
+                i = AGENTS.index(a)
+                np.testing.assert_allclose(out.obs[i, b], o[a], rtol=1e-6, atol=1e-5, err_msg=f"obs {a} slot {b}")
+                np.testing.assert_allclose(out.reward[i, b], r[a], rtol=RTOL, atol=ATOL)
+                assert bool(out.terminated[i, b]) == te[a] and bool(out.truncated[i, b]) == tr[a]
+                assert bool(out.cleared[i, b]) == inf[a]["cleared"]
+                assert out.time_s[b] == inf[a]["time_s"]
+                for f in out.parts[i]._fields:
+                    np.testing.assert_allclose(getattr(out.parts[i], f)[b], inf[a][f], rtol=RTOL, atol=ATOL,
+                                               err_msg=f"{f} of {a}")
+            for i, a in enumerate(AGENTS):  # the state itself, bit for bit
+                st = kern.vehicle_state(i, b)
+                assert (st.s, st.v, st.a) == (ref.vehicles[a].s, ref.vehicles[a].v, ref.vehicles[a].a)
+            ref_obs[b] = o
+            seen["steps"] += 1
+            seen["collided"] += ref.collided
+            seen["cleared"] += bool(inf["ego"]["cleared"]) if "ego" in inf else 0
+            seen["truncated"] += bool(tr.get("ego", False))
+            seen["target_gone"] += "ego" in ref.agents and "target" not in ref.agents
+            if not ref.agents:
+                if started < n_episodes:
+                    k = start(b)
+                    obs = kern.reset([b], [k])
+                    for i, a in enumerate(AGENTS):
+                        np.testing.assert_array_equal(obs[i, 0], ref_obs[b][a])
+                else:
+                    active[b] = False
+                    assert not kern.alive[:, b].any()
+    return seen
+
+
+@pytest.mark.parametrize("scripted", [True, False], ids=["scripted-targets", "random-targets"])
+def test_transitions_equal_the_reference_env(scripted):
+    env = IntersectionEnv(scenarios=_suite())
+    seen = _rollout(env, B=7, n_episodes=40, seed=11, scripted=scripted)
+    assert seen["collided"] > 0 and seen["cleared"] > 0
+    assert seen["target_gone"] > 0 or not scripted
+
+
+def test_truncation_and_substep_collisions_match():
+    short = [dataclasses.replace(s, duration_s=2.0) for s in load_scenarios("paper")]
+    env = IntersectionEnv(scenarios=short, config=EnvConfig().replace(
+        world=EnvConfig().world.replace(collision_check="substeps")))
+    seen = _rollout(env, B=3, n_episodes=8, seed=5, scripted=False)
+    assert seen["truncated"] > 0
+
+
+def test_invalid_action_names_the_agent():
+    kern = BatchedIntersection(IntersectionEnv(), 2)
+    kern.reset([0, 1], [0, 0])
+    with pytest.raises(ValueError, match="target"):
+        kern.step(np.array([[1, 1], [1, 12]]))
+
+
+def test_finished_slots_are_inert():
+    kern = BatchedIntersection(IntersectionEnv(), 2)
+    kern.reset([0], [0])  # slot 1 never started
+    before = (kern.s[:, 1].copy(), kern.v[:, 1].copy())
+    out = kern.step(np.full((2, 2), 9))
+    assert not out.live[:, 1].any() and (out.reward[:, 1] == 0).all()
+    np.testing.assert_array_equal(kern.s[:, 1], before[0])
+    np.testing.assert_array_equal(kern.v[:, 1], before[1])
