@@ -283,3 +283,27 @@ class BatchedIntersection:
         obs = obs.astype(np.float32)
         np.maximum(obs, self.obs_low, out=obs)
         return np.minimum(obs, self.obs_high, out=obs)
+
+
+def lookahead(world, agent: str, s, v, a_prev, axis: int) -> Kin:
+    """:meth:`envs.world.IntersectionWorld.lookahead` for k states at once: the
+    post-decision kinematics of ``agent`` for each of its actions from states
+    ``(s, v, a_prev)`` (arrays (k,)), shaped to broadcast into ``(k, n_ego, n_target)``
+    bimatrices (``axis=0``: ``(k, n, 1)``; ``axis=1``: ``(k, 1, m)``). Per state it takes
+    the same branch as the scalar method (plain constant acceleration when no action
+    reaches a stop or the cap within the step, else :func:`envs.kinematics.advance`)."""
+    acc = world.accelerations[agent]
+    dt, cap = world._dt, world._cap[agent]
+    lo, hi = world._a_range[agent]
+    s, v = np.asarray(s, dtype=float)[:, None], np.asarray(v, dtype=float)[:, None]
+    plain = (v + lo * dt >= 0.0) & (v + hi * dt <= cap)
+    ds_adv, v_adv = advance(v, acc[None, :], dt, cap, ARRAY)
+    ds = np.where(plain, v * dt + world._half_a_dt2[agent], ds_adv)
+    v1 = np.where(plain, v + world._a_dt[agent], v_adv)
+    s1 = s + ds
+    x, y, h = world.paths[agent].poses(s1)
+    block = (x, y, v1 * np.cos(h), v1 * np.sin(h), v1, world.s_clear[agent] - s1)
+    cols = [b[:, :, None] if axis == 0 else b[:, None, :] for b in block]
+    a = acc[None, :, None] if axis == 0 else acc[None, None, :]
+    ap = np.asarray(a_prev, dtype=float)[:, None, None]
+    return Kin(cols[0], cols[1], cols[2], cols[3], cols[4], a, ap, cols[5])

@@ -40,6 +40,8 @@ from itertools import combinations
 
 import numpy as np
 
+from aseq_marl.model.ops import SCALAR
+
 __all__ = [
     "Equilibrium",
     "GameOutcome",
@@ -51,6 +53,7 @@ __all__ = [
     "nearest_equilibrium",
     "game_reward",
     "solve_game",
+    "pure_distances",
     "benchmark",
 ]
 
@@ -644,7 +647,7 @@ def _sigmoid(x):
     return z / (1.0 + z)
 
 
-def game_reward(distance, delta, form: str = "stated") -> float:
+def game_reward(distance, delta, form: str = "stated", ops=SCALAR) -> float:
     """Game reward ``R_Game`` from the distance to ``Pi_Nash`` (eq15, eq17).
 
     Parameters
@@ -658,6 +661,7 @@ def game_reward(distance, delta, form: str = "stated") -> float:
         equal to 1 on an equilibrium and decreasing with distance (the
         intended reward). ``"literal"``: ``sigmoid(delta * distance)`` as
         printed in the paper, 0.5 at distance 0 and increasing.
+    ops : math backend; :data:`aseq_marl.model.ops.ARRAY` takes an array of distances
 
     Returns
     -------
@@ -665,15 +669,51 @@ def game_reward(distance, delta, form: str = "stated") -> float:
     """
     if form not in _FORMS:
         raise ValueError(f"form must be one of {_FORMS}, got {form!r}")
-    delta = float(delta)
-    distance = float(distance)
-    if not (math.isfinite(delta) and delta >= 0):
-        raise ValueError(f"delta must be a finite number >= 0, got {delta!r}")
-    if not (math.isfinite(distance) and distance >= 0):
-        raise ValueError(f"distance must be a finite number >= 0, got {distance!r}")
+    if ops is not SCALAR:  # an array of distances (the batched reward)
+        if not (math.isfinite(delta) and delta >= 0) or not np.all(distance >= 0):
+            raise ValueError(f"delta must be finite and >= 0 and distances >= 0, got delta={delta!r}")
+        sigmoid = ops.sigmoid
+    else:
+        delta = float(delta)
+        distance = float(distance)
+        if not (math.isfinite(delta) and delta >= 0):
+            raise ValueError(f"delta must be a finite number >= 0, got {delta!r}")
+        if not (math.isfinite(distance) and distance >= 0):
+            raise ValueError(f"distance must be a finite number >= 0, got {distance!r}")
+        sigmoid = _sigmoid
     if form == "stated":
-        return 2.0 * _sigmoid(-delta * distance)
-    return _sigmoid(delta * distance)
+        return 2.0 * sigmoid(-delta * distance)
+    return sigmoid(delta * distance)
+
+
+def pure_distances(A, B, played_i, played_j, ego_accels, target_accels, tol: float = 1e-9):
+    """:func:`solve_game`'s eq16 distance for k games at once, where a pure equilibrium exists.
+
+    Parameters
+    ----------
+    A, B : np.ndarray, shape (k, n, m)
+        Ego and target payoffs of k games.
+    played_i, played_j : integer arrays, shape (k,)
+        The joint action played in each game.
+    ego_accels, target_accels : accelerations of the actions (m/s^2).
+
+    Returns
+    -------
+    (distance, pure) : arrays (k,)
+        ``pure[g]``: game g has a pure equilibrium (the same best-response test as
+        :func:`pure_equilibria`); then ``distance[g]`` is the distance from the played
+        point to the nearest one, exactly as :func:`solve_game` computes it. Where
+        ``pure`` is False the distance is ``inf``: solve that game alone
+        (the mixed fallback).
+    """
+    ego = np.asarray(ego_accels, dtype=float)
+    target = np.asarray(target_accels, dtype=float)
+    col_best = A.max(axis=1)
+    row_best = B.max(axis=2)
+    eq = (A >= col_best[:, None, :] - tol) & (B >= row_best[:, :, None] - tol)
+    d = np.hypot(ego[None, :, None] - ego[played_i][:, None, None], target[None, None, :] - target[played_j][:, None, None])
+    dist = np.where(eq, d, np.inf).reshape(len(A), -1).min(axis=1)
+    return dist, eq.reshape(len(A), -1).any(axis=1)
 
 
 def solve_game(

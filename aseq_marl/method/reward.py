@@ -30,10 +30,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from aseq_marl.model.config import Config, param
-from aseq_marl.method.game import GameOutcome, equilibrium_points, solve_game
+from aseq_marl.method.game import GameOutcome, equilibrium_points, game_reward, pure_distances, solve_game
 from aseq_marl.model.ops import ARRAY
 from aseq_marl.model.payoffs import PayoffModel, time_to_collision
 from aseq_marl.method.tom import tom_reward
+from envs.batched import lookahead
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,36 @@ def bimatrix(world, ego_state, target_state, ego_payoff: PayoffModel,
     A = np.broadcast_to(ego_payoff.evaluate(ego, tgt, ARRAY, ttc).U, (n, m))
     B = np.broadcast_to(target_payoff.evaluate(tgt, ego, ARRAY, ttc).U, (n, m))
     return np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float)
+
+
+def bimatrix_batch(world, ego, target, ego_payoff: PayoffModel,
+                   target_payoff: PayoffModel) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`bimatrix` for k pairs of states in one pass.
+
+    ``ego`` and ``target`` are ``(s, v, a)`` triples of arrays (k,) — arc length,
+    speed and last acceleration of each pre-step state (as
+    :class:`envs.batched.BatchedIntersection` holds them). Returns ``(A, B)``, each
+    ``(k, n_ego, n_target)``, equal to :func:`bimatrix` of each pair.
+    """
+    e = lookahead(world, "ego", *ego, axis=0)
+    t = lookahead(world, "target", *target, axis=1)
+    shape = (e.v.shape[0], e.v.shape[1], t.v.shape[2])
+    ttc = time_to_collision(e, t, ARRAY)
+    A = np.broadcast_to(ego_payoff.evaluate(e, t, ARRAY, ttc).U, shape)
+    B = np.broadcast_to(target_payoff.evaluate(t, e, ARRAY, ttc).U, shape)
+    return np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float)
+
+
+@dataclass(frozen=True)
+class BatchReward:
+    """The terms of :class:`StepReward` for k steps at once (arrays (k,))."""
+
+    R_ToM: np.ndarray
+    R_Game: np.ndarray
+    R: np.ndarray
+    distance: np.ndarray
+    """eq16 distance to the nearest equilibrium (m/s^2)"""
+    pure_exists: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -126,17 +157,40 @@ class ASEQReward:
         A, B = bimatrix(self.world, ego_state, target_state, self.ego_payoff, self.target_payoff)
         c = self.cfg
         game = solve_game(A, B, played, self.ego_acc, self.target_acc, delta=c.delta, form=c.game_form)
-        if c.tom_while_conflict and not self.conflict_remains(ego_state, target_state):
+        if c.tom_while_conflict and not bool(self.conflict_remains(ego_state, target_state)):
             p_malicious = 0.0
         r_tom = tom_reward(float(self.ego_acc[played[0]]), p_malicious, self.epsilon)
         return StepReward(r_tom, game.reward, c.w1 * r_tom + c.w2 * game.reward, game, A, B)
+
+    def step_batch(self, ego, target, played_ego, played_target, p_malicious) -> BatchReward:
+        """:meth:`step` for k steps at once: ``ego``/``target`` are ``(s, v, a)``
+        triples of arrays (k,) of the pre-step states, ``played_*`` the action
+        indices and ``p_malicious`` the beliefs (k,). The bimatrices come from
+        :func:`bimatrix_batch`, the pure equilibria of all games from
+        :func:`aseq_marl.method.game.pure_distances`; only a game without a pure
+        equilibrium is solved alone (:func:`solve_game`'s mixed fallback)."""
+        c = self.cfg
+        pi, pj = np.asarray(played_ego, dtype=np.int64), np.asarray(played_target, dtype=np.int64)
+        A, B = bimatrix_batch(self.world, ego, target, self.ego_payoff, self.target_payoff)
+        dist, pure = pure_distances(A, B, pi, pj, self.ego_acc, self.target_acc)
+        for g in np.nonzero(~pure)[0]:
+            dist[g] = solve_game(A[g], B[g], (int(pi[g]), int(pj[g])), self.ego_acc, self.target_acc,
+                                 delta=c.delta, form=c.game_form).distance
+        r_game = game_reward(dist, c.delta, c.game_form, ARRAY)
+        p = np.asarray(p_malicious, dtype=float)
+        if c.tom_while_conflict:
+            p = np.where(self.conflict_remains(ego[0], target[0]), p, 0.0)
+        r_tom = tom_reward(self.ego_acc[pi], p, self.epsilon, ARRAY)
+        return BatchReward(r_tom, r_game, c.w1 * r_tom + c.w2 * r_game, dist, pure)
 
     def conflict_remains(self, ego_state, target_state) -> bool:
         """Neither vehicle is past its conflict window
         (:meth:`envs.world.IntersectionWorld.conflict_windows`)."""
         w = self.world
-        return (w.s_conflict["ego"] + self._after["ego"] > ego_state.s
-                and w.s_conflict["target"] + self._after["target"] > target_state.s)
+        s_e = getattr(ego_state, "s", ego_state)  # a VehicleState, or arc lengths (an array: the batch)
+        s_t = getattr(target_state, "s", target_state)
+        return ((w.s_conflict["ego"] + self._after["ego"] > s_e)
+                & (w.s_conflict["target"] + self._after["target"] > s_t))
 
     def shaped(self, R: float, collided: bool, cleared: bool, timed_out: bool) -> float:
         """The learning signal: ``R - baseline`` plus the terminal terms (SPEC §5)."""

@@ -46,6 +46,14 @@ class _ScalarOps:
     largest = staticmethod(max)
     """elementwise maximum of several values"""
 
+    @staticmethod
+    def sigmoid(z):
+        """logistic function, without overflow for any float"""
+        if z >= 0.0:
+            return 1.0 / (1.0 + math.exp(-z))
+        e = math.exp(z)
+        return e / (1.0 + e)
+
 
 class _ArrayOps:
     inf = np.inf
@@ -63,6 +71,12 @@ class _ArrayOps:
     def largest(*xs):
         """elementwise maximum of several (broadcastable) arrays"""
         return functools.reduce(np.maximum, xs)
+
+    @staticmethod
+    def sigmoid(z):
+        """logistic function, without overflow: the scalar branches, elementwise"""
+        e = np.exp(-np.abs(z))
+        return np.where(z >= 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
 
     @staticmethod
     def clip(x, lo, hi):
