@@ -1,0 +1,219 @@
+"""Batched Q-learning: B episodes of Algorithm 1 in lockstep on one shared table.
+
+:class:`BatchedLearner` drives the sequential learner's parts — its
+:class:`agents.aseq.Discretiser`, :class:`agents.aseq.QTable` (with its exploration
+generator), ASEQ reward, belief model and target policies — over ``B`` episode
+slots of the batched world kernel (:class:`envs.batched.BatchedIntersection`). Each
+lockstep step plays one decision in every running slot, steps the B worlds as
+arrays, evaluates the ASEQ reward (eq15–eq19) of all slots in one pass
+(:meth:`aseq_marl.method.reward.ASEQReward.step_batch`) and records each slot's
+transitions; a slot's λ-return update (eq20 with the off-line λ-return of
+:meth:`agents.aseq.QTable.update_episode`) is applied to the shared table as soon
+as its episode ends, and the slot starts the next episode of the schedule
+(continuous collection: B parallel actors).
+
+How lockstep batches change learning
+------------------------------------
+Algorithm 1 plays one episode at a time: episode ``e`` acts on the table that
+episodes ``0 .. e-1`` wrote. With B slots, episode ``e`` starts while up to
+``B - 1`` earlier episodes are still running, so it acts on a table that lacks
+their updates (a staleness of at most ``B - 1`` episodes, about ``B - 1``
+episodes' worth of learning); its own update is applied when it ends, on top of
+whatever the others wrote meanwhile (updates are never lost, only reordered).
+Each episode keeps its own ε from the linear schedule (by its episode number),
+the scenario draws happen in episode-start order from the env's generator and
+the exploration draws come from the table's one generator, in slot order within
+a step. Hence:
+
+* ``B = 1`` is exactly Algorithm 1 as :class:`aseq_marl.training.Learner` runs it —
+  the same scenario and exploration draws in the same order, the same updates —
+  and gives the same table (``tests/agents/test_batched.py``);
+* ``B > 1`` is the same algorithm with delayed updates: early in training, when
+  the table changes fastest, the B concurrent episodes explore with the same
+  stale greedy policy, so per-episode learning is slightly slower; the schedule
+  of ε, the number of updates and their targets are unchanged, so once the
+  table moves slowly (late training, the plateau) the difference vanishes.
+  With B much smaller than the budget (B = 64 of 20,000 episodes) the lag is
+  a fraction of a percent of the run.
+
+Model selection and evaluation (greedy, no learning) are unaffected: a greedy
+episode depends only on the table, so they give the same outcomes in a batch
+as one at a time (:meth:`BatchedLearner.play`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterator
+
+import numpy as np
+
+from agents.scripted import make_target_policy
+from aseq_marl.method.tom import tom_reward
+from envs.batched import BatchedIntersection
+
+
+def _clone_belief(belief):
+    """A fresh belief model of the same kind and settings (one per slot)."""
+    if hasattr(belief, "model"):
+        return type(belief)(belief.model, belief.cfg)
+    return type(belief)()
+
+
+@dataclass
+class _Slot:
+    """One running episode."""
+
+    episode: int
+    epsilon: float
+    scenario: object
+    policy: object
+    belief: object
+    obs_ego: np.ndarray
+    obs_target: np.ndarray
+    p: float
+    s: int
+    a: int = 0
+    held: int = 0
+    s_dec: int = 0
+    macro_r: float = 0.0
+    discount: float = 1.0
+    ret: float = 0.0
+    ret_raw: float = 0.0
+    steps: int = 0
+    cleared: bool = False
+    transitions: list = field(default_factory=list)
+
+
+class BatchedLearner:
+    """B lockstep episode slots around one sequential learner's table and models.
+
+    Parameters
+    ----------
+    learner : the sequential learner (:class:`aseq_marl.training.Learner`, to move to
+        :mod:`agents.aseq`); its env is the reference for the kernel and its
+        generator draws the scenarios, its table is shared and updated in place
+    batch_size : number of slots B (``qlearning.batch_size``)
+    """
+
+    def __init__(self, learner, batch_size: int):
+        self.learner = learner
+        self.B = int(batch_size)
+        self.kernel = BatchedIntersection(learner.env, self.B)
+        self._names = {sc.name: i for i, sc in enumerate(self.kernel.scenarios)}
+        self._beliefs = [learner.belief] + [_clone_belief(learner.belief) for _ in range(self.B - 1)]
+        self._policies: list[dict] = [learner._targets] + [{} for _ in range(self.B - 1)]
+        self._acc_ego = learner.env.accelerations("ego")
+
+    def _policy(self, b: int, sc):
+        cache = self._policies[b]
+        if sc.name not in cache:
+            cache[sc.name] = make_target_policy(sc.target.behavior, self.learner.env.accelerations("target"),
+                                                **sc.target.params)
+        pol = cache[sc.name]
+        pol.reset(sc.seed)
+        return pol
+
+    def _start(self, b: int, episode: int, epsilon: float, scenario: str | None) -> _Slot:
+        env = self.learner.env
+        if scenario is None:  # the env's own draw: the same generator and order as Learner.episode
+            env.reset()
+            sc = env.scenario
+        else:
+            sc = self.kernel.scenarios[self._names[scenario]]
+        obs = self.kernel.reset([b], [self._names[sc.name]])
+        belief = self._beliefs[b]
+        belief.reset()
+        p = belief.update(obs[0, 0])
+        return _Slot(episode, epsilon, sc, self._policy(b, sc), belief, obs[0, 0], obs[1, 0], p,
+                     self.learner.disc.index(obs[0, 0], p))
+
+    def train(self, start: int, stop: int) -> Iterator[tuple[int, dict]]:
+        """Training episodes ``start .. stop-1`` (ε of each from the table's schedule, scenarios
+        drawn by the env); yields ``(episode, outcome)`` as each ends (not in order when B > 1)."""
+        eps = self.learner.table.epsilon
+        return self._run(((ep, eps(ep), None) for ep in range(start, stop)), learn=True, rewards=True)
+
+    def play(self, scenarios: list[str], epsilon: float = 0.0, learn: bool = False,
+             rewards: bool = False) -> list[dict]:
+        """One episode on each named scenario, B at a time; outcomes in the given order."""
+        outs: dict[int, dict] = {}
+        for ep, out in self._run(((k, epsilon, name) for k, name in enumerate(scenarios)), learn, rewards):
+            outs[ep] = out
+        return [outs[k] for k in range(len(scenarios))]
+
+    def _run(self, schedule, learn: bool, rewards: bool) -> Iterator[tuple[int, dict]]:
+        """The lockstep loop of :meth:`aseq_marl.training.Learner.episode` over B slots."""
+        if learn and not rewards:
+            raise ValueError("BatchedLearner: learning needs the rewards")
+        L, kern, B = self.learner, self.kernel, self.B
+        table, disc, reward = L.table, L.disc, L.reward
+        w = reward.cfg
+        k_hold, gamma = L.cfg.qlearning.decision_steps, L.cfg.qlearning.gamma
+        lam = L.cfg.qlearning.trace_lambda
+        slots: list[_Slot | None] = [None] * B
+        schedule = iter(schedule)
+
+        def fill(b: int) -> None:
+            nxt = next(schedule, None)
+            slots[b] = None if nxt is None else self._start(b, *nxt)
+            if nxt is None:
+                kern.alive[:, b] = False  # retired: the kernel leaves the slot alone
+
+        for b in range(B):
+            fill(b)
+        actions = np.zeros((2, B), dtype=np.int64)
+        while any(sl is not None for sl in slots):
+            run = [b for b in range(B) if slots[b] is not None]
+            target_live = kern.alive[1].copy()
+            for b in run:
+                sl = slots[b]
+                if sl.held == 0:  # a new decision; it is held for k env steps (an SMDP transition)
+                    sl.a = table.act(sl.s, sl.epsilon)
+                    sl.s_dec, sl.macro_r, sl.discount = sl.s, 0.0, 1.0
+                actions[0, b] = sl.a
+                if target_live[b]:
+                    actions[1, b] = int(sl.policy.act(sl.obs_target))
+            pre = (kern.s.copy(), kern.v.copy(), kern.a.copy())
+            out = kern.step(actions)
+            for b in run:
+                sl = slots[b]
+                sl.obs_ego, sl.obs_target = out.obs[0, b], out.obs[1, b]
+                if target_live[b]:
+                    sl.p = sl.belief.update(sl.obs_ego)
+            R = np.zeros(B)
+            if rewards:
+                idx = np.array([b for b in run if target_live[b]], dtype=np.int64)
+                if idx.size:
+                    step = reward.step_batch(tuple(x[0, idx] for x in pre), tuple(x[1, idx] for x in pre),
+                                             actions[0, idx], actions[1, idx], [slots[b].p for b in idx])
+                    R[idx] = step.R
+                for b in run:
+                    if not target_live[b]:  # no opponent left: no conflict, the game term is at its maximum
+                        R[b] = w.w1 * tom_reward(float(self._acc_ego[slots[b].a]), 0.0, reward.epsilon) + w.w2
+            for b in run:
+                sl = slots[b]
+                cleared, timed_out = bool(out.cleared[0, b]), bool(out.truncated[0, b])
+                r = reward.shaped(float(R[b]), bool(kern.collided[b]), cleared, timed_out)
+                done = bool(out.terminated[0, b] or out.truncated[0, b])
+                sl.macro_r += sl.discount * r
+                sl.discount *= gamma
+                sl.held += 1
+                if done or sl.held == k_hold:
+                    s2 = disc.index(sl.obs_ego, sl.p) if not done else sl.s
+                    if learn and lam > 0.0:
+                        sl.transitions.append((sl.s_dec, sl.a, sl.macro_r, s2, done, sl.discount))
+                    elif learn:
+                        table.update(sl.s_dec, sl.a, sl.macro_r, s2, terminal=done, discount=sl.discount)
+                    sl.s, sl.held = s2, 0
+                sl.ret_raw += float(R[b])
+                sl.ret += r
+                sl.steps += 1
+                sl.cleared = cleared
+                if done:
+                    if sl.transitions:
+                        table.update_episode(sl.transitions, lam)
+                    yield sl.episode, {"return": sl.ret, "return_raw": sl.ret_raw, "steps": sl.steps,
+                                       "collided": bool(kern.collided[b]), "cleared": sl.cleared,
+                                       "scenario": sl.scenario.name}
+                    fill(b)

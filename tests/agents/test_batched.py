@@ -1,0 +1,61 @@
+"""Batched Q-learning (agents.batched): B = 1 is the sequential learner, bit for bit; B > 1 learns."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.batched import BatchedLearner
+from aseq_marl.training import AgentConfig, Learner, Validator  # re-path to agents.aseq when they move
+from envs.intersection import IntersectionEnv
+
+
+def _cfg(ablation: str, episodes: int, **ql):
+    cfg = AgentConfig(ablation=ablation)
+    cfg = cfg.replace(suite=cfg.suite.replace(n=40))
+    return cfg.replace(qlearning=cfg.qlearning.replace(episodes=episodes, validate_every=0, **ql))
+
+
+def _learner(cfg, seed):
+    env = IntersectionEnv(scenarios=cfg.suite.scenarios(), config=cfg.env)
+    learner = Learner(cfg, env, seed)
+    env.reset(seed=seed)  # as aseq_marl.training.train does
+    return learner
+
+
+@pytest.mark.parametrize("ablation,ql", [("C", {}), ("A", {"trace_lambda": 0.0, "decision_steps": 3}),
+                                         ("B", {"alpha_schedule": "visits"})])
+def test_batch_of_one_reproduces_the_sequential_learner(ablation, ql):
+    cfg, seed, n = _cfg(ablation, 40, **ql), 7, 40
+    seq = _learner(cfg, seed)
+    curve_seq = [seq.episode(seq.table.epsilon(ep)) for ep in range(n)]
+    bat = _learner(cfg, seed)
+    curve_bat = [out for _, out in BatchedLearner(bat, 1).train(0, n)]
+    assert [c["scenario"] for c in curve_bat] == [c["scenario"] for c in curve_seq]
+    assert [(c["steps"], c["collided"], c["cleared"]) for c in curve_bat] == \
+           [(c["steps"], c["collided"], c["cleared"]) for c in curve_seq]
+    np.testing.assert_array_equal(bat.table.visits, seq.table.visits)
+    np.testing.assert_allclose(bat.table.q, seq.table.q, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose([c["return"] for c in curve_bat], [c["return"] for c in curve_seq], rtol=1e-12)
+    # and the generators are in the same state: the same draws follow
+    assert bat.table.rng.random() == seq.table.rng.random()
+    assert bat.env.np_random.random() == seq.env.np_random.random()
+
+
+def test_batch_runs_every_episode_once_and_updates_the_table():
+    cfg = _cfg("C", 30)
+    learner = _learner(cfg, 3)
+    eps = [ep for ep, _ in BatchedLearner(learner, 8).train(0, 30)]
+    assert sorted(eps) == list(range(30))
+    assert np.count_nonzero(learner.table.q) > 0
+
+
+def test_batched_validation_equals_the_sequential_one():
+    cfg = _cfg("C", 60)
+    learner = _learner(cfg, 1)
+    for _ in BatchedLearner(learner, 16).train(0, 60):
+        pass
+    val = Validator(cfg, learner)
+    seq = [val.learner.episode(0.0, learn=False, scenario=name, rewards=False) for name in val.names]
+    bat = BatchedLearner(val.learner, 13).play(val.names)
+    assert bat == seq
