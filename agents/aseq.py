@@ -111,6 +111,7 @@ class QLearningConfig(Config):
     validation_collision_weight: float = param(5.0, "time-outs", "in model selection a collision counts as this many time-outs", low=0.0)
     validation_scenarios: int = param(60, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1)
     trace_lambda: float = param(0.95, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
+    batch_size: int = param(64, "episodes", "episodes run in lockstep on the shared table (agents.batched; 1 = Algorithm 1 one episode at a time, exactly); each episode's update lands when it ends", low=1, high=4096)
     decision_steps: int = param(1, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition", low=1, high=50)
 
 

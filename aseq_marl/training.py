@@ -233,29 +233,37 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
     n = cfg.qlearning.episodes
     curve = []
     t0 = time.perf_counter()
-    it = range(start, n)
+    if cfg.qlearning.batch_size > 1:  # B lockstep episodes on the shared table (agents.batched)
+        from agents.batched import BatchedLearner
+        it = BatchedLearner(learner, cfg.qlearning.batch_size).train(start, n)
+    else:
+        it = ((ep, learner.episode(learner.table.epsilon(ep))) for ep in range(start, n))
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(it, desc=f"train {cfg.ablation}", unit="ep", mininterval=0.5)
-        it = bar
-    for ep in it:
-        out = learner.episode(learner.table.epsilon(ep))
+        bar = tqdm(total=n - start, desc=f"train {cfg.ablation}", unit="ep", mininterval=0.5)
+    for ep, out in it:
         out["episode"] = ep
         curve.append(out)
+        done = start + len(curve)  # episodes finished (== ep + 1 one at a time; B > 1 ends them out of order)
+        if bar is not None:
+            bar.update(1)
         if on_episode is not None:
             on_episode(ep, learner)
-        if validator is not None and ((ep + 1) % cfg.qlearning.validate_every == 0 or ep + 1 == n):
+        if validator is not None and (done % cfg.qlearning.validate_every == 0 or done == n):
             ev = validator.evaluate()
             score = validator.score(ev)
-            validations.append(dict(ev, episode=ep + 1))
+            validations.append(dict(ev, episode=done))
             if best_score is None or score < best_score:
-                best_q, best_score, best_ep = learner.table.q.copy(), score, ep + 1
-        if bar is not None and ep % 200 == 0:
+                best_q, best_score, best_ep = learner.table.q.copy(), score, done
+        if bar is not None and done % 200 == 1:
             recent = curve[-200:]
             bar.set_postfix(ret=f"{np.mean([c['return'] for c in recent]):.2f}",
                             coll=f"{np.mean([c['collided'] for c in recent]):.3f}")
     seconds = time.perf_counter() - t0
+    if bar is not None:
+        bar.close()
+    curve.sort(key=lambda c: c["episode"])
     plateau = plateau_episode([c["return"] for c in curve])
     result = TrainResult(learner.table.q if best_q is None else best_q, curve, seconds, plateau,
                          Path(out_dir) if out_dir else None, learner.table.q, best_ep, best_score, validations)
@@ -278,9 +286,16 @@ class Validator:
         self.names = [sc.name for sc in suite]
         self.learner = Learner(cfg, IntersectionEnv(scenarios=suite, config=cfg.env), seed=0)
         self.learner.table = learner.table  # shared: evaluates the live table
+        self._batched = None
+        if cfg.qlearning.batch_size > 1:  # greedy episodes depend only on the table: same outcomes in a batch
+            from agents.batched import BatchedLearner
+            self._batched = BatchedLearner(self.learner, min(cfg.qlearning.batch_size, len(self.names)))
 
     def evaluate(self) -> dict:
-        outs = [self.learner.episode(0.0, learn=False, scenario=name, rewards=False) for name in self.names]
+        if self._batched is not None:
+            outs = self._batched.play(self.names)
+        else:
+            outs = [self.learner.episode(0.0, learn=False, scenario=name, rewards=False) for name in self.names]
         crossed = [o["steps"] for o in outs if o["cleared"]]
         return {"collisions": sum(o["collided"] for o in outs),
                 "timeouts": sum(not o["cleared"] and not o["collided"] for o in outs),

@@ -134,10 +134,9 @@ class BatchedIntersection:
         self.steps[slots] = 0
         self.scenario[slots] = sc
         self.collided[slots] = False
-        x, y, c, sn = self._frames()
-        present = np.ones((2, len(slots)), dtype=bool)
-        return self._observe(x[:, slots], y[:, slots], c[:, slots], sn[:, slots], self.s[:, slots],
-                             self.v[:, slots], self.a[:, slots], present)
+        s = self.s[:, slots]
+        return self._observe(*self._frames(s), s, self.v[:, slots], self.a[:, slots],
+                             np.ones((2, len(slots)), dtype=bool))
 
     def vehicle_state(self, agent: int, slot: int) -> VehicleState:
         """Slot ``slot``'s state of agent ``agent`` (0 ego, 1 target) as the env holds it."""
