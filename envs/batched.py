@@ -43,6 +43,7 @@ from envs.kinematics import VehicleState, advance
 from envs.world import AGENTS
 
 EGO, TARGET = 0, 1
+_STRAGGLERS = 4  # swept tests left to the scalar loop once this few pairs remain
 _ABSENT_XY = 1e6  # the reference env's pose of a vehicle that has left (envs.intersection._ABSENT)
 
 
@@ -150,9 +151,12 @@ class BatchedIntersection:
     # -- geometry ---------------------------------------------------------------
 
     def _frames(self, s=None):
+        """``(x, y, cos h, sin h)``, each (2, k), of both agents at arc lengths ``s`` (2, k)."""
         s = self.s if s is None else s
-        out = [self.world.paths[a].poses_cs(s[i]) for i, a in enumerate(AGENTS)]
-        return tuple(np.stack([o[k] for o in out]) for k in range(4))
+        out = np.empty((4,) + s.shape)
+        for i, a in enumerate(AGENTS):
+            out[:, i] = self.world.paths[a].poses_cs(s[i])
+        return out[0], out[1], out[2], out[3]
 
     def _gap(self, x, y, c, sn):
         return rectangle_gap(x[0], y[0], c[0], sn[0], x[1], y[1], c[1], sn[1], *self.world._halves, ops=ARRAY)
@@ -188,7 +192,7 @@ class BatchedIntersection:
         tau = np.zeros(idx.size)
         gap = self._gap(x, y, c, sn)
         todo = np.arange(idx.size)  # positions into idx still being advanced
-        while todo.size:
+        while todo.size > _STRAGGLERS:
             g = gap[todo]
             touch = g <= 0.0
             hit[idx[todo[touch]]] = True
@@ -198,6 +202,12 @@ class BatchedIntersection:
             tau[todo] = np.minimum(tau[todo] + np.maximum(gap[todo], tol) / bound[todo], dt)
             ds, _ = advance(v0[:, todo], a[:, todo], tau[todo], cap, ARRAY)
             gap[todo] = self._gap(*self._frames(s0[:, todo] + ds))
+        # the last few pairs (grazing ones take many advancement steps): the world's own scalar
+        # test from the start of the interval, cheaper than numpy calls on tiny arrays
+        for k in todo:
+            e, t = VehicleState(s0[0, k], v0[0, k]), VehicleState(s0[1, k], v0[1, k])
+            hit[idx[k]] = w._swept_collision(e, t, float(a[0, k]), float(a[1, k]), w.paths["ego"].pose_cs(e.s),
+                                             w.paths["target"].pose_cs(t.s))
         return hit
 
     # -- stepping -------------------------------------------------------------

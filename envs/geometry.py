@@ -156,17 +156,19 @@ class Path:
         array of arc lengths (any shape). A straight segment's cosine and sine are its cached
         ones, as in the scalar :meth:`pose_cs`, so both agree to the last bit there."""
         s = np.asarray(s, dtype=float)
-        x, y, c, sn = (np.empty_like(s) for _ in range(4))
+        x = y = c = sn = None
         idx = np.searchsorted(self._joins, s, side="right") if len(self.segments) > 1 else None
         for i, seg in enumerate(self.segments):
-            m = slice(None) if idx is None else idx == i
-            ls = s[m] - self.starts[i]
-            xi, yi, hi = seg.pose(ls, ARRAY)
-            x[m], y[m] = xi, yi
+            xi, yi, hi = seg.pose(s - self.starts[i], ARRAY)  # every segment on every s, then select
             if isinstance(seg, Line):
-                c[m], sn[m] = seg._cos, seg._sin
+                ci, si = seg._cos, seg._sin
             else:
-                c[m], sn[m] = np.cos(hi), np.sin(hi)
+                ci, si = np.cos(hi), np.sin(hi)
+            if x is None:
+                x, y, c, sn = xi, yi, np.broadcast_to(ci, s.shape), np.broadcast_to(si, s.shape)
+            else:
+                m = idx == i
+                x, y, c, sn = np.where(m, xi, x), np.where(m, yi, y), np.where(m, ci, c), np.where(m, si, sn)
         return x, y, c, sn
 
     def points(self, n: int = 200) -> np.ndarray:
