@@ -22,8 +22,9 @@ episodes' worth of learning); its own update is applied when it ends, on top of
 whatever the others wrote meanwhile (updates are never lost, only reordered).
 Each episode keeps its own ε from the linear schedule (by its episode number),
 the scenario draws happen in episode-start order from the env's generator and
-the exploration draws come from the table's one generator, in slot order within
-a step. Hence:
+the exploration draws come from the table's one generator (for B > 1 one vector
+of uniform draws per step over the deciding slots, in slot order, then the
+random actions of those that explore). Hence:
 
 * ``B = 1`` is exactly Algorithm 1 as :class:`aseq_marl.training.Learner` runs it —
   the same scenario and exploration draws in the same order, the same updates —
@@ -142,6 +143,16 @@ class BatchedLearner:
             outs[ep] = out
         return [outs[k] for k in range(len(scenarios))]
 
+    def _act(self, states: list[int], epsilons: list[float]) -> list[int]:
+        """:meth:`agents.aseq.QTable.act` for several states: one uniform draw per state, then
+        one action draw per exploring state (in order), greedy (first maximum) otherwise."""
+        table = self.learner.table
+        explore = table.rng.random(len(states)) < np.asarray(epsilons)
+        acts = table.q[states].argmax(axis=1)
+        if explore.any():
+            acts[explore] = table.rng.integers(table.n_actions, size=int(explore.sum()))
+        return acts.tolist()
+
     def _run(self, schedule, learn: bool, rewards: bool) -> Iterator[tuple[int, dict]]:
         """The lockstep loop of :meth:`aseq_marl.training.Learner.episode` over B slots."""
         if learn and not rewards:
@@ -166,11 +177,17 @@ class BatchedLearner:
         while any(sl is not None for sl in slots):
             run = [b for b in range(B) if slots[b] is not None]
             target_live = kern.alive[1].copy()
+            deciding = [slots[b] for b in run if slots[b].held == 0]
+            if B == 1:  # exactly Learner.episode's draws
+                for sl in deciding:
+                    sl.a = table.act(sl.s, sl.epsilon)
+            elif deciding:  # ε-greedy for all deciding slots with one vector of draws
+                for sl, a in zip(deciding, self._act([sl.s for sl in deciding], [sl.epsilon for sl in deciding])):
+                    sl.a = a
+            for sl in deciding:  # a new decision; it is held for k env steps (an SMDP transition)
+                sl.s_dec, sl.macro_r, sl.discount = sl.s, 0.0, 1.0
             for b in run:
                 sl = slots[b]
-                if sl.held == 0:  # a new decision; it is held for k env steps (an SMDP transition)
-                    sl.a = table.act(sl.s, sl.epsilon)
-                    sl.s_dec, sl.macro_r, sl.discount = sl.s, 0.0, 1.0
                 actions[0, b] = sl.a
                 if target_live[b]:
                     actions[1, b] = int(sl.policy.act(sl.obs_target))

@@ -119,13 +119,16 @@ def _cmd_replay(args) -> int:
 def _cmd_bench(args) -> int:
     import torch
     torch.set_num_threads(1)
-    from aseq_marl import bench, bench_aseq, recording
+    from aseq_marl import bench, bench_aseq, bench_batched, recording
     runs = {
         "env": bench.bench_env,
         "train": bench_aseq.bench_train,
         "reward": bench_aseq.bench_reward,
         "decision": bench_aseq.bench_decision,
         "recording": recording.bench_recording,
+        "env_batched": bench_batched.bench_env_batched,
+        "train_batched": bench_batched.bench_train_batched,
+        "reward_batched": bench_batched.bench_reward_batched,
     }
     names = list(runs) if args.what == "all" else [args.what]
     out = {}
@@ -214,7 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("bench", help="benchmarks, printed as JSON")
-    p.add_argument("what", nargs="?", default="all", choices=["all", "env", "train", "reward", "decision", "recording"])
+    p.add_argument("what", nargs="?", default="all", choices=["all", "env", "train", "reward", "decision", "recording",
+                                                                  "env_batched", "train_batched", "reward_batched"])
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("config", help="list config fields, defaults and units")
