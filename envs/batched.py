@@ -106,6 +106,7 @@ class BatchedIntersection:
         self._init = np.array([[[st[a].s, st[a].v, st[a].a] for a in AGENTS] for st in init])  # (n_sc, 2, 3)
         self._duration = np.array([sc.duration_s for sc in self.scenarios])
         self._times = [0.0]  # the env's clock: time_s = round(time_s + dt, 9) each step
+        self._times_arr = np.array(self._times)
         self.s = np.zeros((2, B))
         self.v = np.zeros((2, B))
         self.a = np.zeros((2, B))
@@ -144,8 +145,10 @@ class BatchedIntersection:
         return VehicleState(float(self.s[agent, slot]), float(self.v[agent, slot]), float(self.a[agent, slot]))
 
     def _time(self, k: int) -> float:
-        while len(self._times) <= k:
-            self._times.append(round(self._times[-1] + self.dt, 9))
+        if len(self._times) <= k:
+            while len(self._times) <= k:
+                self._times.append(round(self._times[-1] + self.dt, 9))
+            self._times_arr = np.array(self._times)
         return self._times[k]
 
     # -- geometry ---------------------------------------------------------------
@@ -238,7 +241,8 @@ class BatchedIntersection:
         self.v = np.where(live, v_new, self.v)
         self.a = np.where(live, acc, self.a)
         self.steps = self.steps + any_live
-        time_s = np.array([self._time(int(k)) for k in self.steps])
+        self._time(int(self.steps.max()))
+        time_s = self._times_arr[self.steps]
         x, y, c, sn = self._frames()
         v = self.v
         # a vehicle that is not live reads as absent (envs.intersection._ABSENT)
