@@ -230,6 +230,9 @@ class BatchedLearner:
                 if done:
                     if sl.transitions:
                         table.update_episode(sl.transitions, lam)
+                    # hooks such as train's on_episode read the learner's env.scenario as the episode's
+                    # (the env is only reset for its draws here, which set it again)
+                    L.env.scenario = sl.scenario
                     yield sl.episode, {"return": sl.ret, "return_raw": sl.ret_raw, "steps": sl.steps,
                                        "collided": bool(kern.collided[b]), "cleared": sl.cleared,
                                        "scenario": sl.scenario.name}
