@@ -639,12 +639,8 @@ def nearest_equilibrium(i, j, eqs, ego_accels, target_accels) -> tuple[int, floa
     return _nearest(points, ego[i], target[j])
 
 
-def _sigmoid(x):
-    """Logistic function without overflow for any float ``x``."""
-    if x >= 0:
-        return 1.0 / (1.0 + math.exp(-x))
-    z = math.exp(x)
-    return z / (1.0 + z)
+_sigmoid = SCALAR.sigmoid
+"""Logistic function without overflow for any float (one definition per backend, in ops)."""
 
 
 def game_reward(distance, delta, form: str = "stated", ops=SCALAR) -> float:
