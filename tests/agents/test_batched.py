@@ -13,7 +13,7 @@ from envs.intersection import IntersectionEnv
 def _cfg(ablation: str, episodes: int, **ql):
     cfg = AgentConfig(ablation=ablation)
     cfg = cfg.replace(suite=cfg.suite.replace(n=40))
-    return cfg.replace(qlearning=cfg.qlearning.replace(episodes=episodes, validate_every=0, **ql))
+    return cfg.replace(qlearning=cfg.qlearning.replace(**{"episodes": episodes, "validate_every": 0, **ql}))
 
 
 def _learner(cfg, seed):
@@ -59,3 +59,12 @@ def test_batched_validation_equals_the_sequential_one():
     seq = [val.learner.episode(0.0, learn=False, scenario=name, rewards=False) for name in val.names]
     bat = BatchedLearner(val.learner, 13).play(val.names)
     assert bat == seq
+
+
+def test_train_with_batches_keeps_the_curve_and_validation_schedule():
+    from aseq_marl.training import train
+    cfg = _cfg("B", 24, batch_size=8, validate_every=8, validation_scenarios=6)
+    res = train(cfg, seed=2, progress=False)
+    assert [c["episode"] for c in res.curve] == list(range(24))
+    assert [v["episode"] for v in res.validations] == [8, 16, 24]
+    assert res.selected_episode in (8, 16, 24)
