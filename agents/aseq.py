@@ -111,8 +111,15 @@ class QLearningConfig(Config):
     validation_collision_weight: float = param(5.0, "time-outs", "in model selection a collision counts as this many time-outs", low=0.0)
     validation_scenarios: int = param(60, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1)
     trace_lambda: float = param(0.95, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
-    batch_size: int = param(64, "episodes", "episodes run in lockstep on the shared table (agents.batched; 1 = Algorithm 1 one episode at a time, exactly); each episode's update lands when it ends", low=1, high=4096)
+    batch_size: int = param(64, "episodes", "episodes run in lockstep on the shared table (agents.batched; 1 = Algorithm 1 one episode at a time, exactly); each episode's update lands when it ends. Training uses at most 1 % of the budget (training_batch_size)", low=1, high=4096)
     decision_steps: int = param(1, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition", low=1, high=50)
+
+    @property
+    def training_batch_size(self) -> int:
+        """The lockstep batch training uses: ``batch_size``, but never more than 1 % of the
+        budget in flight (``episodes // 100``, at least 1), so a short run is not dominated by
+        the lag of its first batch (150 episodes run one at a time; 20,000 with B = 64)."""
+        return max(1, min(self.batch_size, self.episodes // 100))
 
 
 def state_shape(d: DiscretisationConfig, tom_order: int, n_actions: int) -> tuple[int, ...]:

@@ -233,9 +233,10 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
     n = cfg.qlearning.episodes
     curve = []
     t0 = time.perf_counter()
-    if cfg.qlearning.batch_size > 1:  # B lockstep episodes on the shared table (agents.batched)
+    batch = cfg.qlearning.training_batch_size
+    if batch > 1:  # B lockstep episodes on the shared table (agents.batched)
         from agents.batched import BatchedLearner
-        it = BatchedLearner(learner, cfg.qlearning.batch_size).train(start, n)
+        it = BatchedLearner(learner, batch).train(start, n)
     else:
         it = ((ep, learner.episode(learner.table.epsilon(ep))) for ep in range(start, n))
     bar = None

@@ -61,10 +61,19 @@ def test_batched_validation_equals_the_sequential_one():
     assert bat == seq
 
 
-def test_train_with_batches_keeps_the_curve_and_validation_schedule():
+def test_train_with_batches_keeps_the_curve_and_validation_schedule(monkeypatch):
+    from agents.aseq import QLearningConfig
     from aseq_marl.training import train
-    cfg = _cfg("B", 24, batch_size=8, validate_every=8, validation_scenarios=6)
+    monkeypatch.setattr(QLearningConfig, "training_batch_size", property(lambda self: 8))  # despite the tiny budget
+    cfg = _cfg("B", 24, validate_every=8, validation_scenarios=6)
     res = train(cfg, seed=2, progress=False)
     assert [c["episode"] for c in res.curve] == list(range(24))
     assert [v["episode"] for v in res.validations] == [8, 16, 24]
     assert res.selected_episode in (8, 16, 24)
+
+
+def test_training_batch_is_at_most_one_percent_of_the_budget():
+    from agents.aseq import QLearningConfig
+    assert QLearningConfig(episodes=150, batch_size=64).training_batch_size == 1
+    assert QLearningConfig(episodes=20000, batch_size=64).training_batch_size == 64
+    assert QLearningConfig(episodes=3000, batch_size=64).training_batch_size == 30
