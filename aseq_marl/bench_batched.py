@@ -58,22 +58,34 @@ def bench_env_batched(batch_sizes=(1, 64, 256), seconds: float = 2.0, seed: int 
     return out
 
 
-def bench_train_batched(episodes: int = 200, batch_sizes=(1, 64), seed: int = 0) -> dict:
-    """Seconds for ``episodes`` training episodes of case C through
-    :func:`aseq_marl.training.train` (no validation) for each ``qlearning.batch_size``."""
+def bench_train_batched(episodes: int = 200, batch_sizes=(1, 64, 256), seed: int = 0) -> dict:
+    """Seconds (wall and CPU) for ``episodes`` training episodes of case C (no validation):
+    B = 1 is :meth:`aseq_marl.training.Learner.episode` one at a time (Algorithm 1), larger B
+    :class:`agents.batched.BatchedLearner` on the same learner setup. (``train`` itself caps
+    the batch at 1 % of the budget, which would make a 200-episode run sequential.)"""
     import torch
     torch.set_num_threads(1)
+    from agents.batched import BatchedLearner
     from aseq_marl.method import tom
-    from aseq_marl.training import AgentConfig, train
+    from aseq_marl.training import AgentConfig, Learner  # re-path to agents.aseq when they move
+    from envs.intersection import IntersectionEnv
     cfg = AgentConfig(ablation="C")
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=episodes, validate_every=0))
     tom.default_model(cfg=cfg.tom)  # fit or load the cached network outside the timing
     out = {"episodes": episodes}
     for B in batch_sizes:
-        c = cfg.replace(qlearning=cfg.qlearning.replace(episodes=episodes, validate_every=0, batch_size=B))
-        res = train(c, seed=seed, progress=False)
-        steps = sum(r["steps"] for r in res.curve)
-        out[f"B{B}_seconds"] = round(res.seconds, 3)
-        out[f"B{B}_us_per_step"] = round(1e6 * res.seconds / max(steps, 1), 1)
+        env = IntersectionEnv(scenarios=cfg.suite.scenarios(), config=cfg.env)
+        learner = Learner(cfg, env, seed)
+        env.reset(seed=seed)
+        t0, c0 = time.perf_counter(), time.process_time()
+        if B == 1:
+            steps = sum(learner.episode(learner.table.epsilon(ep))["steps"] for ep in range(episodes))
+        else:
+            steps = sum(o["steps"] for _, o in BatchedLearner(learner, B).train(0, episodes))
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        out[f"B{B}_seconds"] = round(wall, 3)
+        out[f"B{B}_cpu_seconds"] = round(cpu, 3)
+        out[f"B{B}_us_per_step"] = round(1e6 * wall / max(steps, 1), 1)
     return out
 
 
