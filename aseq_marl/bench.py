@@ -591,16 +591,57 @@ Plug-in hooks, one line each (the functions live with their code):
 ``BENCHMARKS["batched_env"] = ...`` for the batched kernel's steps/s,
 ``BENCHMARKS["torchrl_<algo>"] = ...`` for the torchrl baselines' frames/s."""
 
+def bench_env_batched(**kw) -> Figures:
+    """The batched world kernel's steps/s for several batch sizes (:mod:`aseq_marl.bench_batched`)."""
+    from aseq_marl.bench_batched import bench_env_batched as f
+    return f(**kw)
+
+
+def bench_train_batched(**kw) -> Figures:
+    """ASEQ training time for 200 episodes, one at a time and in lockstep batches."""
+    from aseq_marl.bench_batched import bench_train_batched as f
+    return f(**kw)
+
+
+def bench_reward_batched(**kw) -> Figures:
+    """The full ASEQ reward per episode-step, amortised over a batch."""
+    from aseq_marl.bench_batched import bench_reward_batched as f
+    return f(**kw)
+
+
+def bench_baselines(**kw) -> Figures:
+    """The torchrl baselines: collection frames/s (wrapped and ego env) and training frames/s per algorithm."""
+    from agents.baselines.common import benchmark
+    out = benchmark(**kw)
+    return {k: v for k, v in _flatten(out).items()}
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+BENCHMARKS.update({"env_batched": bench_env_batched, "train_batched": bench_train_batched,
+                   "reward_batched": bench_reward_batched, "baselines": bench_baselines})
+
 QUICK: dict[str, dict] = {
     "env": {"steps": 3000}, "train": {"episodes": 5}, "reward": {"n": 100}, "game": {"n_games": 100},
     "tom": {"n": 200}, "decision": {"n": 500}, "oracle": {"limit": 2}, "recording": {"steps": 100},
     "highway_env": {"steps": 50, "our_steps": 2000},
+    "env_batched": {"batch_sizes": (1, 8), "seconds": 0.2}, "train_batched": {"episodes": 4, "batch_sizes": (1, 2)},
+    "reward_batched": {"n": 64, "batch_sizes": (8,)}, "baselines": {"seconds": 0.2},
 }
 """Small sizes for ``aseq bench --quick`` (checks that every benchmark runs; figures are noisy)."""
 
 DEFAULT_REPEATS = 5
 """Timed repetitions of each benchmark; the median of each figure is reported."""
-REPEATS: dict[str, int] = {"train": 3, "recording": 3, "highway_env": 3}
+REPEATS: dict[str, int] = {"train": 3, "recording": 3, "highway_env": 3, "env_batched": 3, "train_batched": 3,
+                           "reward_batched": 3, "baselines": 1}
 """Fewer repetitions for the long ones (seconds each)."""
 
 

@@ -99,6 +99,11 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
     checkpoint_every : with ``out_dir``, write ``checkpoint_last.npz`` and
         ``checkpoint.npz`` atomically every this many episodes (0: only at the end)
     force : replace the run files of an existing ``out_dir``
+
+    With ``qlearning.training_batch_size`` B > 1 the episodes run in lockstep
+    batches (:mod:`agents.batched`); a checkpoint taken mid-batch holds the
+    finished episodes only, so a resumed batched run restarts the episodes that
+    were in flight and equals an uninterrupted run only for B = 1.
     """
     from aseq_marl import runs
     if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every < 0:
@@ -119,34 +124,44 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
     state.restore(learner, env)
     validator = Validator(cfg, learner) if cfg.qlearning.validate_every else None
     curve = state.curve
+    n_before = len(curve)
     t0 = time.perf_counter()
-    it = range(start, n)
+    batch = cfg.qlearning.training_batch_size
+    if batch > 1:  # B lockstep episodes on the shared table (agents.batched)
+        from agents.batched import BatchedLearner
+        it = BatchedLearner(learner, batch).train(start, n)
+    else:
+        it = ((ep, learner.episode(learner.table.epsilon(ep))) for ep in range(start, n))
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(it, desc=f"train {cfg.ablation}", unit="ep", mininterval=0.5)
-        it = bar
+        bar = tqdm(total=n - start, desc=f"train {cfg.ablation}", unit="ep", mininterval=0.5)
     seconds0 = state.seconds
-    for ep in it:
-        out_ep = learner.episode(learner.table.epsilon(ep))
+    for ep, out_ep in it:
         out_ep["episode"] = ep
         curve.append(out_ep)
+        done = start + len(curve) - n_before  # episodes finished (== ep + 1 one at a time; B > 1 ends them out of order)
+        if bar is not None:
+            bar.update(1)
         if on_episode is not None:
             on_episode(ep, learner)
-        if validator is not None and ((ep + 1) % cfg.qlearning.validate_every == 0 or ep + 1 == n):
+        if validator is not None and (done % cfg.qlearning.validate_every == 0 or done == n):
             ev = validator.evaluate()
             score = validator.score(ev)
-            state.validations.append(dict(ev, episode=ep + 1))
+            state.validations.append(dict(ev, episode=done))
             if state.best_score is None or score < state.best_score:
-                state.best_q, state.best_score, state.best_episode = learner.table.q.copy(), score, ep + 1
-        if out is not None and checkpoint_every and (ep + 1) % checkpoint_every == 0 and ep + 1 < n:
-            state.episodes_done, state.seconds = ep + 1, seconds0 + time.perf_counter() - t0
-            state.write(out, learner, env, checkpoint_meta(cfg, seed, ep + 1))
-        if bar is not None and ep % 200 == 0:
+                state.best_q, state.best_score, state.best_episode = learner.table.q.copy(), score, done
+        if out is not None and checkpoint_every and done % checkpoint_every == 0 and done < n:
+            state.episodes_done, state.seconds = done, seconds0 + time.perf_counter() - t0
+            state.write(out, learner, env, checkpoint_meta(cfg, seed, done))
+        if bar is not None and done % 200 == 1:
             recent = curve[-200:]
             bar.set_postfix(ret=f"{np.mean([c['return'] for c in recent]):.2f}",
                             coll=f"{np.mean([c['collided'] for c in recent]):.3f}")
     seconds = seconds0 + time.perf_counter() - t0
+    if bar is not None:
+        bar.close()
+    curve.sort(key=lambda c: c["episode"])
     plateau = plateau_episode([c["return"] for c in curve])
     result = TrainResult(learner.table.q if state.best_q is None else state.best_q, curve, seconds, plateau,
                          out, learner.table.q, state.best_episode, state.best_score, state.validations)
@@ -172,9 +187,16 @@ class Validator:
         self.names = [sc.name for sc in suite]
         self.learner = Learner(cfg, IntersectionEnv(scenarios=suite, config=cfg.env), seed=0, tom_model=learner.tom_model)
         self.learner.table = learner.table  # shared: evaluates the live table
+        self._batched = None
+        if cfg.qlearning.batch_size > 1:  # greedy episodes depend only on the table: same outcomes in a batch
+            from agents.batched import BatchedLearner
+            self._batched = BatchedLearner(self.learner, min(cfg.qlearning.batch_size, len(self.names)))
 
     def evaluate(self) -> dict:
-        outs = [self.learner.episode(0.0, learn=False, scenario=name, rewards=False) for name in self.names]
+        if self._batched is not None:
+            outs = self._batched.play(self.names)
+        else:
+            outs = [self.learner.episode(0.0, learn=False, scenario=name, rewards=False) for name in self.names]
         crossed = [o["steps"] for o in outs if o["cleared"]]
         return {"collisions": sum(o["collided"] for o in outs),
                 "timeouts": sum(not o["cleared"] and not o["collided"] for o in outs),

@@ -147,6 +147,26 @@ class Path:
                 x[m], y[m], h[m] = xi, yi, hi
         return x, y, h
 
+    def poses_cs(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorised :meth:`pose_cs` without the heading: ``(x, y, cos h, sin h)`` for an
+        array of arc lengths (any shape). A straight segment's cosine and sine are its cached
+        ones, as in the scalar :meth:`pose_cs`, so both agree to the last bit there."""
+        s = np.asarray(s, dtype=float)
+        x = y = c = sn = None
+        idx = np.searchsorted(self._joins, s, side="right") if len(self.segments) > 1 else None
+        for i, seg in enumerate(self.segments):
+            xi, yi, hi = seg.pose(s - self.starts[i], ARRAY)  # every segment on every s, then select
+            if isinstance(seg, Line):
+                ci, si = seg._cos, seg._sin
+            else:
+                ci, si = np.cos(hi), np.sin(hi)
+            if x is None:
+                x, y, c, sn = xi, yi, np.broadcast_to(ci, s.shape), np.broadcast_to(si, s.shape)
+            else:
+                m = idx == i
+                x, y, c, sn = np.where(m, xi, x), np.where(m, yi, y), np.where(m, ci, c), np.where(m, si, sn)
+        return x, y, c, sn
+
     def points(self, n: int = 200) -> np.ndarray:
         """``(n, 2)`` points along the path, for drawing."""
         x, y, _ = self.poses(np.linspace(0.0, self.length, n))

@@ -17,17 +17,14 @@ import numpy as np
 from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
 from aseq_marl.method.tom.evidence import EvidenceBins
 from aseq_marl.model.config import ConfigError, EnvConfig
+from aseq_marl.model.ops import SCALAR
 
 
 def _logit(p: float) -> float:
     return math.log(p) - math.log1p(-p)
 
 
-def _sigmoid(z: float) -> float:
-    if z >= 0.0:
-        return 1.0 / (1.0 + math.exp(-z))
-    e = math.exp(z)
-    return e / (1.0 + e)
+_sigmoid = SCALAR.sigmoid  # the float backend's logistic (aseq_marl.model.ops), written once
 
 
 FORMAT = "aseq-tom-model"
