@@ -136,6 +136,23 @@ def _cmd_baselines(args) -> int:
     return 0
 
 
+def _cmd_compare(args) -> int:
+    from aseq_marl.compare import compare
+    from aseq_marl.runs import check_out_path
+    frameworks: dict[str, list[str]] = {}
+    for item in args.run:
+        name, sep, path = item.partition("=")
+        if not sep or not name.strip() or not path.strip():
+            raise ValueError(f"--run {item!r}: expected NAME=RUN_DIR (e.g. ASEQ=logs/run1)")
+        if not Path(path).exists():
+            raise ValueError(f"--run {item!r}: {path!r} does not exist")
+        frameworks.setdefault(name.strip(), []).append(path)
+    check_out_path(args.out)
+    path = compare(frameworks, args.out, n_malicious=args.n_malicious, n_other=args.n_other, progress=not args.quiet)
+    print(f"report written to {path}")
+    return 0
+
+
 def _cmd_reproduce(args) -> int:
     from aseq_marl.experiments import reproduce
     from aseq_marl.runs import check_out_path
@@ -293,6 +310,16 @@ def build_parser() -> argparse.ArgumentParser:
     b = bsub.add_parser("bench", help="collection and training frames/s on one core, as JSON")
     b.add_argument("--seconds", type=float, default=3.0, help="seconds per collection measurement")
     p.set_defaults(func=_cmd_baselines)
+
+    p = sub.add_parser("compare", help="every framework on the same scenarios -> a comparative table beside the paper's")
+    p.add_argument("--run", action="append", required=True, metavar="NAME=RUN_DIR",
+                   help="a trained run (aseq train or aseq baselines train); repeat a NAME for its seeds")
+    p.add_argument("--out", required=True, help="folder for report.md, results.json and the case C speed figure")
+    p.add_argument("--n-malicious", type=_int_arg(1), default=200, help="random malicious scenarios (default: %(default)s)")
+    p.add_argument("--n-other", type=_int_arg(1), default=100,
+                   help="random scenarios of each other behaviour (default: %(default)s)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("reproduce", help="the paper's experiments -> logs/<run>/report.md")
     p.add_argument("--out", default="logs", help="parent directory of the run (default: %(default)s)")
