@@ -26,7 +26,7 @@ the exploration draws come from the table's one generator (for B > 1 one vector
 of uniform draws per step over the deciding slots, in slot order, then the
 random actions of those that explore). Hence:
 
-* ``B = 1`` is exactly Algorithm 1 as :class:`aseq_marl.training.Learner` runs it —
+* ``B = 1`` is exactly Algorithm 1 as :class:`agents.aseq_agent.Learner` runs it —
   the same scenario and exploration draws in the same order, the same updates —
   and gives the same table (``tests/agents/test_batched.py``);
 * ``B > 1`` is the same algorithm with delayed updates: early in training, when
@@ -91,7 +91,7 @@ class BatchedLearner:
 
     Parameters
     ----------
-    learner : the sequential learner (:class:`aseq_marl.training.Learner`, to move to
+    learner : the sequential learner (:class:`agents.aseq_agent.Learner`, to move to
         :mod:`agents.aseq`); its env is the reference for the kernel and its
         generator draws the scenarios, its table is shared and updated in place
     batch_size : number of slots B (``qlearning.batch_size``)
@@ -154,7 +154,7 @@ class BatchedLearner:
         return acts.tolist()
 
     def _run(self, schedule, learn: bool, rewards: bool) -> Iterator[tuple[int, dict]]:
-        """The lockstep loop of :meth:`aseq_marl.training.Learner.episode` over B slots."""
+        """The lockstep loop of :meth:`agents.aseq_agent.Learner.episode` over B slots."""
         if learn and not rewards:
             raise ValueError("BatchedLearner: learning needs the rewards")
         L, kern, B = self.learner, self.kernel, self.B

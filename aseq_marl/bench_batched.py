@@ -60,7 +60,7 @@ def bench_env_batched(batch_sizes=(1, 64, 256), seconds: float = 2.0, seed: int 
 
 def bench_train_batched(episodes: int = 200, batch_sizes=(1, 64, 256), seed: int = 0) -> dict:
     """Seconds (wall and CPU) for ``episodes`` training episodes of case C (no validation):
-    B = 1 is :meth:`aseq_marl.training.Learner.episode` one at a time (Algorithm 1), larger B
+    B = 1 is :meth:`agents.aseq_agent.Learner.episode` one at a time (Algorithm 1), larger B
     :class:`agents.batched.BatchedLearner` on the same learner setup. (``train`` itself caps
     the batch at 1 % of the budget, which would make a 200-episode run sequential.)"""
     import torch

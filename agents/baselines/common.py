@@ -124,7 +124,7 @@ def driving_reward(cfg: DrivingRewardConfig, ds_m: float, da_mps2: float, collid
 
 
 class _ASEQStepReward:
-    """The ASEQ reward as the ASEQ learner computes it (:meth:`aseq_marl.training.Learner.episode`):
+    """The ASEQ reward as the ASEQ learner computes it (:meth:`agents.aseq_agent.Learner.episode`):
     eq19 from the pre-step states and the joint action, with the first-order ToM belief
     (eq18), shaped as in SPEC §5 (:meth:`ASEQReward.shaped`)."""
 
