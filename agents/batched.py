@@ -29,13 +29,19 @@ random actions of those that explore). Hence:
 * ``B = 1`` is exactly Algorithm 1 as :class:`aseq_marl.training.Learner` runs it —
   the same scenario and exploration draws in the same order, the same updates —
   and gives the same table (``tests/agents/test_batched.py``);
-* ``B > 1`` is the same algorithm with delayed updates: early in training, when
-  the table changes fastest, the B concurrent episodes explore with the same
-  stale greedy policy, so per-episode learning is slightly slower; the schedule
-  of ε, the number of updates and their targets are unchanged, so once the
-  table moves slowly (late training, the plateau) the difference vanishes.
-  With B much smaller than the budget (B = 64 of 20,000 episodes) the lag is
-  a fraction of a percent of the run.
+* ``B > 1`` is the same algorithm with delayed updates and correlated
+  exploration: the B concurrent episodes explore with the same stale greedy
+  policy. The ε schedule, the number of updates and their targets are
+  unchanged. Measured (case C, 20,000 episodes, seed 0): the training return
+  per 2,000 episodes lags B = 1 by about 1,000-2,000 episodes in the middle of
+  the run (episodes 6,000-12,000: -67/-51/-48 at B = 64 against -61/-45/-41) and
+  ends about 2 lower (-37 against -35); the plateau episode is about the same
+  (12,553 against 10,755 at B = 1; 10,079 and 11,074 for seeds 1 and 2 at B = 64).
+  Greedy on ``random_suite(200, 2024)`` (malicious): B = 1 0 collisions / 0
+  time-outs, crossing ratio to the oracle 1.37; B = 64 seeds 0/1/2: 0/1, 0/0, 0/0,
+  ratio 1.48 ± 0.04 over the three seeds (``aseq reproduce``).
+  :attr:`agents.aseq.QLearningConfig.training_batch_size` keeps at most 1 % of the
+  budget in flight, so short runs are not dominated by their first batch.
 
 Model selection and evaluation (greedy, no learning) are unaffected: a greedy
 episode depends only on the table, so they give the same outcomes in a batch
