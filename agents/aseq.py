@@ -52,8 +52,6 @@ import hashlib
 import io
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,6 +59,7 @@ import numpy as np
 
 from agents.margins import MarginGeometry, margins
 from aseq_marl.model.config import Config, ConfigError, param
+from aseq_marl.model.files import atomic_write_bytes
 from envs import observation as O
 
 CHECKPOINT_FORMAT = "aseq-qtable"
@@ -314,20 +313,7 @@ def save_checkpoint(path: str | Path, q: np.ndarray, meta: dict, *, arrays: dict
     meta["sha256"] = _checksum(meta, dict(arrays, q=q))
     buf = io.BytesIO()
     np.savez(buf, q=q, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give what open() would
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 

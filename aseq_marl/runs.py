@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from agents.aseq import CheckpointError, load_checkpoint, save_checkpoint
+from aseq_marl.model.files import atomic_write_text, default_file_mode  # noqa: F401 (part of this module's API)
 
 RUN_FILES = ("checkpoint.npz", "checkpoint_last.npz", "config.json", "learning_curve.csv", "learning_curve.png",
              "train_summary.json")
@@ -119,31 +120,6 @@ def clean_stale_temps(directory: Path) -> list[Path]:
             f.unlink(missing_ok=True)
             removed.append(f)
     return removed
-
-
-def atomic_write_text(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` via a temporary in the same folder and ``os.replace``."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, default_file_mode())  # mkstemp makes 0600; give what open() would
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def default_file_mode() -> int:
-    """The mode a plain ``open(path, "w")`` would give a new file (0666 less the umask)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
 
 
 def environment_info() -> dict[str, Any]:

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from agents.aseq_agent import AgentConfig, ASEQPolicy, Learner, check_compatible, checkpoint_meta, policy_from_checkpoint
+from agents.curves import plateau_index
 from aseq_marl.model.config import ConfigError
 from envs.intersection import IntersectionEnv
 
@@ -67,14 +68,8 @@ def plateau_episode(returns: list[float], window: int = 500, fraction: float = 0
     """Episode at which the learning curve has plateaued: the first episode where the
     moving average (``window`` episodes) has made ``fraction`` of its total change
     from its first to its last value. None if the curve is too short or flat."""
-    if len(returns) < 2 * window:
-        return None
-    ma = np.convolve(returns, np.ones(window) / window, mode="valid")
-    change = ma[-1] - ma[0]
-    if abs(change) < 1e-9:
-        return None
-    reached = np.nonzero((ma - ma[0]) / change >= fraction)[0]
-    return int(reached[0] + window) if reached.size else None
+    i = plateau_index(returns, window, fraction)
+    return None if i is None else i + 1
 
 
 def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *, progress: bool = True,

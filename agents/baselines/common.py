@@ -35,6 +35,7 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.aseq_agent import SuiteConfig  # the ASEQ training suite
+from agents.curves import plateau_index
 from agents.registry import make_target_policy
 from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
 from envs.intersection import IntersectionEnv
@@ -543,15 +544,9 @@ def finish(algo: str, cfg: Config, net, log: RunLog, out_dir, frames: int, state
 def plateau_frames(frames: list[int], returns: list[float], window: int = 200, fraction: float = 0.95) -> int | None:
     """Frames at which the learning curve plateaus: where the moving average of episode
     returns (``window`` episodes) first makes ``fraction`` of its total change (the rule of
-    :func:`aseq_marl.training.plateau_episode`, counted in frames). None if too short or flat."""
-    if len(returns) < 2 * window:
-        return None
-    ma = np.convolve(returns, np.ones(window) / window, mode="valid")
-    change = ma[-1] - ma[0]
-    if abs(change) < 1e-9:
-        return None
-    reached = np.nonzero((ma - ma[0]) / change >= fraction)[0]
-    return int(frames[reached[0] + window - 1]) if reached.size else None
+    :func:`agents.curves.plateau_index`, counted in frames). None if too short or flat."""
+    i = plateau_index(returns, window, fraction)
+    return None if i is None else int(frames[i])
 
 
 def ego_space(cfg: BaselineConfig) -> spaces.Box:
