@@ -450,7 +450,9 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
     # comparative table
     L += ["## Comparative table (paper's framework numbers beside ours)", "",
           "Our rows: case C initial condition (paper's Fig. 8 setting), mean ± 95 % CI over seeds. "
-          "The torchrl baselines (DQN, PG, A3C, PPO) are not built yet; the paper's rows are shown for reference.", "",
+          "The torchrl baselines (DQN, PG, A3C, PPO) are trained by `aseq baselines train` and compared with "
+          "these ASEQ runs and the oracle by `aseq compare --run ASEQ=<this run>/train_C_seed0 ... --out DIR`, "
+          "which writes its own report; the paper's rows are shown for reference.", "",
           "| framework | crossing time (s) | min speed (m/s) | comfort index | min distance (m) |", "|---|---|---|---|---|"]
     for k, (ct, mv, cf, md) in PAPER_TABLE.items():
         L.append(f"| {k} (paper) | {ct} | {mv} | {cf} | {md} |")
@@ -473,8 +475,8 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
         L += ["", "A deceptive target slows as if yielding, then accelerates: the case a first-order belief "
               "cannot handle (SPEC §4), which motivates higher ToM orders."]
     L += ["", "## Not covered by this run", "",
-          "- The comparative baselines (DQN, PG, A3C, PPO through torchrl) and the roundabout generalization "
-          "test are not built yet; the paper's numbers for them are quoted only.",
+          "- The torchrl baselines are not trained by this run (see `aseq compare`); the roundabout "
+          "generalization test is not built yet.",
           "- Cases A, B and C share one initial condition, so each ablation is also evaluated on the others' "
           "scenarios; the speed figures show each ablation on its own case.",
           "- Comfort is RMS jerk of the realised acceleration (SPEC §7); the paper does not define its index, "
