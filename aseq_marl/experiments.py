@@ -287,15 +287,22 @@ def _decision_figure(path: Path, run_dir: Path, t_s: float = 1.5) -> dict:
     return {"speed": float(v0), "x": float(x), "y": float(y), "chosen_accel": float(acc[int(np.argmax(q))]) if q is not None else None}
 
 
-def _train_and_eval(ab: str, seed: int, rdir: str, cfg_dict: dict) -> dict:
-    """One reproduction job (runs in a worker process): train, then evaluate on the paper cases."""
+def _train_and_eval(ab: str, seed: int, rdir: str, cfg_dict: dict, suites: dict | None = None) -> dict:
+    """One reproduction job (runs in a worker process): train, then evaluate on the paper cases
+    and on each of ``suites`` (name -> scenarios; the full ASEQ's random and behaviour suites)."""
     from agents.aseq_agent import AgentConfig
     from aseq_marl.training import train
     cfg = AgentConfig.from_dict(cfg_dict)
     res = train(cfg, seed=seed, out_dir=rdir, progress=False)
     logs, metrics = run_suite(rdir, load_scenarios("paper"), seed=seed)
     return {"ablation": ab, "seed": seed, "dir": Path(rdir), "paper_logs": logs, "paper_metrics": metrics,
-            "seconds": res.seconds, "plateau": res.plateau_episode}
+            "seconds": res.seconds, "plateau": res.plateau_episode,
+            "suites": {name: run_suite(rdir, sc)[1] for name, sc in (suites or {}).items()}}
+
+
+def _reproduce_job(kind: str, *args):
+    """A job of :func:`reproduce`'s single pool: ``("train", ...)`` or ``("suite", policy, scenarios)``."""
+    return _train_and_eval(*args) if kind == "train" else _suite_metrics(*args)
 
 
 def _suite_metrics(policy: str, scenarios) -> list:
@@ -334,20 +341,23 @@ def reproduce(out_root: str | Path = "logs", seeds: int = 3, episodes: int | Non
     tom_fit.default_model(cfg=base.tom)  # fit (or load) the ToM network once, before the workers need it
     paper = load_scenarios("paper")
     rand = random_suite(random_eval, EVAL_SUITE_SEED, prefix="eval")
-    jobs = [(ab, seed, str(run / f"train_{ab}_seed{seed}"), base.with_ablation(ab).to_dict())
-            for ab in ("A", "B", "C") for seed in range(seeds)]
-    done = _pool_map(_train_and_eval, jobs, workers, "train+eval")
-    results: dict[str, dict] = {ab: {"cfg": base.with_ablation(ab), "runs": []} for ab in ("A", "B", "C")}
-    for r in done:
-        results[r["ablation"]]["runs"].append(r)
-    # randomized malicious suite for the full ASEQ, and the oracle on the same scenarios
     others = behaviour_suites(min(random_eval, 100))
-    c_dirs = [str(r["dir"]) for r in results["C"]["runs"]]
-    evals = _pool_map(_suite_metrics, [(d, rand) for d in c_dirs] + [("oracle", rand), ("oracle", paper)]
-                      + [(d, suite) for suite in others.values() for d in c_dirs], workers, "evaluate")
-    rand_metrics, oracle_rand, oracle_paper = evals[:len(c_dirs)], evals[len(c_dirs)], evals[len(c_dirs) + 1]
-    rest = evals[len(c_dirs) + 2:]
-    behaviour_metrics = {b: rest[k * len(c_dirs):(k + 1) * len(c_dirs)] for k, b in enumerate(others)}
+    c_suites = {"random": rand, **others}
+    # one pool, no barrier between training and evaluation: the full ASEQ's runs (which also
+    # evaluate on the random and behaviour suites) first, the oracle's two suites last, to fill
+    # the slot the odd training job leaves free
+    jobs = [("train", ab, seed, str(run / f"train_{ab}_seed{seed}"), base.with_ablation(ab).to_dict(),
+             c_suites if ab == "C" else None)
+            for ab in ("C", "B", "A") for seed in range(seeds)]
+    jobs += [("suite", "oracle", rand), ("suite", "oracle", paper)]
+    done = _pool_map(_reproduce_job, jobs, workers, "train+evaluate")
+    oracle_rand, oracle_paper = done[-2], done[-1]
+    results: dict[str, dict] = {ab: {"cfg": base.with_ablation(ab), "runs": []} for ab in ("A", "B", "C")}
+    for r in sorted(done[:-2], key=lambda r: ("ABC".index(r["ablation"]), r["seed"])):
+        results[r["ablation"]]["runs"].append(r)
+    c_runs = results["C"]["runs"]
+    rand_metrics = [r["suites"]["random"] for r in c_runs]
+    behaviour_metrics = {b: [r["suites"][b] for r in c_runs] for b in others}
     cfg_out = {"base_agent_config": base.to_dict(), "seeds": seeds, "random_eval": random_eval, "quick": quick,
                "workers": workers}
     (run / "config.json").write_text(json.dumps(cfg_out, indent=2))
