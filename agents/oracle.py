@@ -177,7 +177,9 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
     survivors are ordered by arc length, then by where their key first
     appeared, and the done node is the first furthest.
     """
+    from aseq_marl.model.ops import ARRAY
     from envs import batch
+    from envs.kinematics import advance
     world = env.world
     cfg = world.cfg
     acc_e = np.asarray(env.accelerations("ego"), dtype=float)
@@ -209,7 +211,7 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
             j = (np.asarray(act_batch(obs), dtype=np.int64) if act_batch is not None
                  else np.fromiter((int(tpol.act(o)) for o in obs), dtype=np.int64, count=len(obs)))
             a_here = acc_t[j]
-            ds_t, v_t = batch.advance(tv[sub], a_here, dt, cap_t)
+            ds_t, v_t = advance(tv[sub], a_here, dt, cap_t, ARRAY)
             # children, shape (n, n_e), in the reference's iteration order
             hit_here = batch.swept_collision(world, es[sub, None], ev[sub, None], ts[sub, None], tv[sub, None],
                                              a_order[None, :], a_here[:, None])
@@ -223,11 +225,11 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
         else:
             ts2, tv2, ta2 = ts, tv, ta
             hit = np.zeros((n, n_e), dtype=bool)
-        # the ego's kinematics for every (node, action): batch.advance with the action terms hoisted
+        # the ego's kinematics for every (node, action): envs.kinematics.advance on arrays
         v_e = ev[:, None] + a_dt
         s_e = es[:, None] + (ev[:, None] * dt + half_a_dt2)
         if (v_e < 0.0).any() or (v_e > cap_e).any():
-            ds_e, v_e = batch.advance(ev[:, None], a_order[None, :], dt, cap_e)
+            ds_e, v_e = advance(ev[:, None], a_order[None, :], dt, cap_e, ARRAY)
             s_e = es[:, None] + ds_e
         ok = ~hit
         if max_jerk_mps3 is not None:

@@ -3,9 +3,9 @@
 The oracle (:mod:`agents.oracle`) expands every node of a search layer in one
 go. These functions do on arrays exactly what their scalar originals do on one
 state, with the same formulas in the same order (tests compare them element by
-element on random states):
+element on random states). The kinematics are :func:`envs.kinematics.advance` on the
+array backend and the poses :meth:`envs.geometry.Path.poses_cs`; nothing is written twice:
 
-* :func:`poses_cs` — :meth:`envs.geometry.Path.pose_cs` for an array of arc lengths;
 * :func:`observe` — :meth:`envs.intersection.IntersectionEnv.observe` for arrays
   of both vehicles' states (both vehicles present), float32 and clipped into
   the observation space;
@@ -18,83 +18,12 @@ Only ``numpy`` and this package are needed; nothing here touches an env's state.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from aseq_marl.model.ops import ARRAY
 from envs import observation as O
-from envs.geometry import Arc, Line, Path, rectangle_gap
-from envs.kinematics import _TINY
-
-
-def advance(v, a, tau, v_cap):
-    """:func:`envs.kinematics.advance` on broadcastable arrays, bit for bit.
-
-    The same formulas, but the stop and cap branches are evaluated only where
-    they apply (a planner's arrays rarely need them).
-    """
-    v, a, tau = np.asarray(v, dtype=float), np.asarray(a, dtype=float), np.asarray(tau, dtype=float)
-    v_free = np.asarray(v + a * tau)
-    ds = np.asarray(v * tau + 0.5 * a * tau * tau)
-    stopped = v_free < 0.0
-    capped = v_free > v_cap
-    if stopped.any() or capped.any():
-        shape = ds.shape
-        vb, ab, tb = (np.broadcast_to(x, shape) for x in (v, a, tau))
-        if stopped.any():
-            vs, as_ = vb[stopped], ab[stopped]
-            ds[stopped] = vs * vs / (2.0 * np.maximum(-as_, _TINY))
-        if capped.any():
-            vc, ac, tc = vb[capped], ab[capped], tb[capped]
-            t_sat = np.minimum(np.maximum((v_cap - vc) / np.maximum(ac, _TINY), 0.0), tc)
-            ds[capped] = vc * t_sat + 0.5 * ac * t_sat * t_sat + v_cap * (tc - t_sat)
-        v_free = np.minimum(np.maximum(v_free, 0.0), v_cap)
-    return ds, v_free
-
-
-def poses_cs(path: Path, s):
-    """``(x, y, cos h, sin h)`` of ``path`` at the arc lengths ``s`` (array, m).
-
-    For a path of one straight segment the cosine and sine are returned as
-    floats (they are the same everywhere).
-
-    As :meth:`Path.pose_cs`: an arc length before the start lies on the first
-    segment, past the end on the last.
-    """
-    s = np.asarray(s, dtype=float)
-    segs = path.segments
-    if len(segs) == 1 and isinstance(segs[0], Line):  # cos and sin are constants: return them as floats
-        seg = segs[0]
-        h = seg.heading
-        ci, si = math.cos(h), math.sin(h)
-        ls = s - path.starts[0]
-        return seg.start[0] + ci * ls, seg.start[1] + si * ls, ci, si
-    x = np.empty_like(s)
-    y = np.empty_like(s)
-    c = np.empty_like(s)
-    sn = np.empty_like(s)
-    idx = np.searchsorted(path._joins, s, side="right")
-    for i, seg in enumerate(segs):
-        m = idx == i
-        if not m.any():
-            continue
-        ls = s[m] - path.starts[i]
-        if isinstance(seg, Line):
-            h = seg.heading
-            ci, si = math.cos(h), math.sin(h)
-            x[m] = seg.start[0] + ci * ls
-            y[m] = seg.start[1] + si * ls
-            c[m], sn[m] = ci, si
-        elif isinstance(seg, Arc):
-            theta = seg.theta0 + seg._turn * ls / seg.radius
-            h = theta + seg._quarter
-            x[m] = seg.center[0] + seg.radius * np.cos(theta)
-            y[m] = seg.center[1] + seg.radius * np.sin(theta)
-            c[m], sn[m] = np.cos(h), np.sin(h)
-        else:  # pragma: no cover - a new segment type needs its own branch
-            raise TypeError(f"poses_cs: unsupported segment type {type(seg).__name__}")
-    return x, y, c, sn
+from envs.geometry import rectangle_gap
+from envs.kinematics import advance
 
 
 def observe(env, agent: str, s: dict, v: dict, a: dict) -> np.ndarray:
@@ -113,8 +42,8 @@ def observe(env, agent: str, s: dict, v: dict, a: dict) -> np.ndarray:
         n = np.broadcast_shapes(*(c.shape for c in cols_in))
         cols_in = [np.broadcast_to(c, n) for c in cols_in]
     so, st, vo, vt, ao, at = cols_in
-    xo, yo, co, sno = poses_cs(world.paths[agent], so)
-    xt, yt, ct, snt = poses_cs(world.paths[other], st)
+    xo, yo, co, sno = world.paths[agent].poses_cs(so)
+    xt, yt, ct, snt = world.paths[other].poses_cs(st)
     d_own = world.s_conflict[agent] - so
     d_oth = world.s_conflict[other] - st
     vx, vy = vo * co, vo * sno
@@ -139,8 +68,8 @@ def observe(env, agent: str, s: dict, v: dict, a: dict) -> np.ndarray:
 
 
 def _gap(world, se, st):
-    xe, ye, ce, sne = poses_cs(world.paths["ego"], se)
-    xt, yt, ct, snt = poses_cs(world.paths["target"], st)
+    xe, ye, ce, sne = world.paths["ego"].poses_cs(se)
+    xt, yt, ct, snt = world.paths["target"].poses_cs(st)
     return rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY)
 
 
@@ -156,8 +85,8 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     se, ve, st, vt, a_ego, a_tgt = args
     dt = world.cfg.dt_s
     # the quick rejection on the unbroadcast poses (a planner passes one pose per node, many actions)
-    xe, ye, _, _ = poses_cs(world.paths["ego"], se)
-    xt, yt, _, _ = poses_cs(world.paths["target"], st)
+    xe, ye, _, _ = world.paths["ego"].poses_cs(se)
+    xt, yt, _, _ = world.paths["target"].poses_cs(st)
     reach = ve * dt + 0.5 * np.maximum(a_ego, 0.0) * dt * dt + vt * dt + 0.5 * np.maximum(a_tgt, 0.0) * dt * dt
     out = np.zeros(shape, dtype=bool)
     near = np.nonzero(np.broadcast_to(np.hypot(xe - xt, ye - yt) - reach <= world._reach, shape))
@@ -170,8 +99,8 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
         hit = np.zeros(se.shape, dtype=bool)
         for k in range(1, n + 1):
             tau = dt * k / n
-            ds_e, _ = advance(ve, a_ego, tau, cap_e)
-            ds_t, _ = advance(vt, a_tgt, tau, cap_t)
+            ds_e, _ = advance(ve, a_ego, tau, cap_e, ARRAY)
+            ds_t, _ = advance(vt, a_tgt, tau, cap_t, ARRAY)
             hit |= _gap(world, se + ds_e, st + ds_t) <= 0.0
         out[near] = hit
         return out
@@ -185,16 +114,16 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     if live.size:
         # overlapping at the step's end: the advancement below is bound to reach a contact (it
         # stops early only when no contact is possible before the end), so decide those at once
-        ds_e, _ = advance(ve[live], a_ego[live], dt, cap_e)
-        ds_t, _ = advance(vt[live], a_tgt[live], dt, cap_t)
+        ds_e, _ = advance(ve[live], a_ego[live], dt, cap_e, ARRAY)
+        ds_t, _ = advance(vt[live], a_tgt[live], dt, cap_t, ARRAY)
         end = _gap(world, se[live] + ds_e, st[live] + ds_t) <= 0.0
         hit[live[end]] = True
         live = live[~end]
     g, tau = gap[live], np.zeros(live.size)
     while live.size:
         t = np.minimum(tau + np.maximum(g, tol) / bound[live], dt)
-        ds_e, _ = advance(ve[live], a_ego[live], t, cap_e)
-        ds_t, _ = advance(vt[live], a_tgt[live], t, cap_t)
+        ds_e, _ = advance(ve[live], a_ego[live], t, cap_e, ARRAY)
+        ds_t, _ = advance(vt[live], a_tgt[live], t, cap_t, ARRAY)
         g = _gap(world, se[live] + ds_e, st[live] + ds_t)
         touching = g <= 0.0
         hit[live[touching]] = True
@@ -204,4 +133,4 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     return out
 
 
-__all__ = ["poses_cs", "observe", "swept_collision"]
+__all__ = ["observe", "swept_collision"]

@@ -152,19 +152,23 @@ class Path:
         array of arc lengths (any shape). A straight segment's cosine and sine are its cached
         ones, as in the scalar :meth:`pose_cs`, so both agree to the last bit there."""
         s = np.asarray(s, dtype=float)
-        x = y = c = sn = None
-        idx = np.searchsorted(self._joins, s, side="right") if len(self.segments) > 1 else None
-        for i, seg in enumerate(self.segments):
-            xi, yi, hi = seg.pose(s - self.starts[i], ARRAY)  # every segment on every s, then select
+        if len(self.segments) == 1:
+            seg = self.segments[0]
+            x, y, h = seg.pose(s - self.starts[0], ARRAY)
+            c, sn = (seg._cos, seg._sin) if isinstance(seg, Line) else (np.cos(h), np.sin(h))
+            return x, y, np.broadcast_to(c, s.shape), np.broadcast_to(sn, s.shape)
+        x, y, c, sn = (np.empty(s.shape) for _ in range(4))
+        idx = np.searchsorted(self._joins, s, side="right")
+        for i, seg in enumerate(self.segments):  # each segment on the arc lengths that lie on it
+            m = idx == i
+            if not m.any():
+                continue
+            xi, yi, hi = seg.pose(s[m] - self.starts[i], ARRAY)
+            x[m], y[m] = xi, yi
             if isinstance(seg, Line):
-                ci, si = seg._cos, seg._sin
+                c[m], sn[m] = seg._cos, seg._sin
             else:
-                ci, si = np.cos(hi), np.sin(hi)
-            if x is None:
-                x, y, c, sn = xi, yi, np.broadcast_to(ci, s.shape), np.broadcast_to(si, s.shape)
-            else:
-                m = idx == i
-                x, y, c, sn = np.where(m, xi, x), np.where(m, yi, y), np.where(m, ci, c), np.where(m, si, sn)
+                c[m], sn[m] = np.cos(hi), np.sin(hi)
         return x, y, c, sn
 
     def points(self, n: int = 200) -> np.ndarray:

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from aseq_marl.model.ops import SCALAR
 
 _TINY = 1e-12
@@ -35,16 +37,18 @@ def advance(v, a, tau, v_cap, ops=SCALAR):
     (ds, v_new) : distance (m, never negative) and speed (m/s, in [0, v_cap]).
     """
     v_free = v + a * tau
+    ds_free = v * tau + 0.5 * a * tau * tau
+    stopped = v_free < 0.0
+    capped = v_free > v_cap
+    v_new = ops.clip(v_free, 0.0, v_cap)
+    if ops is not SCALAR and not (np.any(stopped) or np.any(capped)):
+        return ds_free, v_new  # arrays where nobody stops or saturates (a planner's usual layer)
     # braking to a stop inside the interval: ds = v^2 / (2|a|)
     ds_stop = v * v / (2.0 * ops.maximum(-a, _TINY))
     # saturating at the cap after t_sat = (v_cap - v) / a
     t_sat = ops.clip((v_cap - v) / ops.maximum(a, _TINY), 0.0, tau)
     ds_sat = v * t_sat + 0.5 * a * t_sat * t_sat + v_cap * (tau - t_sat)
-    ds_free = v * tau + 0.5 * a * tau * tau
-    stopped = v_free < 0.0
-    capped = v_free > v_cap
     ds = ops.where(stopped, ds_stop, ops.where(capped, ds_sat, ds_free))
-    v_new = ops.clip(v_free, 0.0, v_cap)
     return ds, v_new
 
 

@@ -4,10 +4,9 @@ import numpy as np
 import pytest
 
 from aseq_marl.model.config import EnvConfig, WorldConfig
-from aseq_marl.model.ops import ARRAY
 from envs import batch
 from envs.intersection import IntersectionEnv
-from envs.kinematics import VehicleState, advance
+from envs.kinematics import VehicleState
 
 
 def _states(env, n=4000, seed=0):
@@ -56,15 +55,3 @@ def test_swept_collision_broadcasts_nodes_against_actions():
     flat = batch.swept_collision(env.world, np.repeat(se, len(acc)), np.repeat(ve, len(acc)), np.repeat(st, len(acc)),
                                  np.repeat(vt, len(acc)), np.tile(acc, len(se)), np.repeat(at, len(acc)))
     np.testing.assert_array_equal(grid.ravel(), flat)
-
-
-def test_advance_is_bit_for_bit_the_kinematics():
-    rng = np.random.default_rng(1)
-    v = rng.uniform(0, 12, 5000)
-    v[:100] = 0.0
-    a = rng.integers(-6, 4, 5000).astype(float)
-    for tau in (0.1, rng.uniform(0, 0.1, 5000)):
-        ds, v2 = batch.advance(v, a, tau, 12.0)
-        ds_ref, v_ref = advance(v, a, tau, 12.0, ARRAY)
-        np.testing.assert_array_equal(ds, ds_ref)
-        np.testing.assert_array_equal(v2, v_ref)
