@@ -50,7 +50,7 @@ kinematics and the swept collision test (:func:`envs.batch.swept_collision`) —
 and applies the same dominance, tie-breaking and beam as ``"beam"``, the
 original node-by-node search (kept as the reference for the equivalence
 tests). Both give the same plans (equal on all 55 scenarios of
-``python -m aseq_marl.bench_oracle``); ``"dp"`` is about 25-35x faster against
+``aseq bench oracle_methods``); ``"dp"`` is about 25-35x faster against
 reactive targets (lawful, aggressive), where layers are full, and about 10x
 against malicious and deceptive ones, where layers are small and the fixed
 cost per numpy call dominates (the swept test's conservative advancement

@@ -21,13 +21,15 @@ name              what one repetition measures
 ``recording``     cost of a rerun recording per step, against the episode's
 ``highway_env``   highway-env's ``intersection-v0`` beside ours: the ratio of
                   simulated seconds per CPU-second (extra ``bench``)
+``env_batched``   the batched world kernel's episode-steps/s for several B
+``train_batched`` 200 ASEQ training episodes one at a time and in lockstep batches
+``reward_batched`` the full ASEQ reward per episode-step, scalar and batched
+``oracle_methods`` the oracle's vectorised search against the node-by-node one
+``baselines``     the torchrl baselines' collection and training frames/s
 ================  =============================================================
 
 Hooks: :data:`BENCHMARKS` maps a name to a zero-argument-callable returning a
-dict of figures (keyword arguments optional). Other modules plug in with one
-line each, e.g. ``BENCHMARKS["batched_env"] = bench_batched`` (the batched
-kernel) or ``BENCHMARKS["torchrl_ppo"] = bench_ppo`` (torchrl baselines);
-:func:`register` does the same with a check. ``aseq bench NAME`` runs one,
+dict of figures (keyword arguments optional); :func:`register` adds one, with a check. ``aseq bench NAME`` runs one,
 ``aseq bench`` all, ``--json`` prints one JSON object.
 """
 
@@ -572,41 +574,156 @@ def bench_highway_env(steps: int = 2000, our_steps: int = 50_000, seed: int = 0)
 
 
 # -----------------------------------------------------------------------------
-# the registry and the runner
+# the batched path: kernel, training and reward beside their sequential figures
 # -----------------------------------------------------------------------------
 
-BENCHMARKS: dict[str, Callable[..., Figures]] = {
-    "env": bench_env,
-    "train": bench_train,
-    "reward": bench_reward,
-    "game": bench_game,
-    "tom": bench_tom,
-    "decision": bench_decision,
-    "oracle": bench_oracle,
-    "recording": bench_recording,
-    "highway_env": bench_highway_env,
-}
-"""Benchmark name -> function returning a dict of figures for one repetition.
-Plug-in hooks, one line each (the functions live with their code):
-``BENCHMARKS["batched_env"] = ...`` for the batched kernel's steps/s,
-``BENCHMARKS["torchrl_<algo>"] = ...`` for the torchrl baselines' frames/s."""
-
-def bench_env_batched(**kw) -> Figures:
-    """The batched world kernel's steps/s for several batch sizes (:mod:`aseq_marl.bench_batched`)."""
-    from aseq_marl.bench_batched import bench_env_batched as f
-    return f(**kw)
+def _suite_env():
+    from agents.aseq_agent import AgentConfig
+    from envs.intersection import IntersectionEnv
+    cfg = AgentConfig()
+    return IntersectionEnv(scenarios=cfg.suite.scenarios(), config=cfg.env)
 
 
-def bench_train_batched(**kw) -> Figures:
-    """ASEQ training time for 200 episodes, one at a time and in lockstep batches."""
-    from aseq_marl.bench_batched import bench_train_batched as f
-    return f(**kw)
+def bench_env_batched(batch_sizes=(1, 64, 256), seconds: float = 2.0, seed: int = 0) -> dict:
+    """Episode-steps/s of the kernel for each B (random actions, finished slots reset at once,
+    on the training suite) and of the PettingZoo env stepped the same way."""
+    from envs.batched import BatchedIntersection
+    env = _suite_env()
+    n_sc = len(env.scenarios)
+    rng = np.random.default_rng(seed)
+    out = {}
+    steps, t0 = 0, time.perf_counter()
+    env.reset(seed=seed)
+    while time.perf_counter() - t0 < seconds:
+        if not env.agents:
+            env.reset()
+        env.step({a: int(rng.integers(10)) for a in env.agents})
+        steps += 1
+    out["env_steps_per_s (PettingZoo, one episode)"] = round(steps / (time.perf_counter() - t0))
+    for B in batch_sizes:
+        kern = BatchedIntersection(env, B)
+        kern.reset(np.arange(B), rng.integers(0, n_sc, B))
+        steps, calls, t0 = 0, 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            res = kern.step(rng.integers(0, 10, (2, B)))
+            steps += int(res.live.any(axis=0).sum())
+            calls += 1
+            done = np.nonzero(~kern.alive.any(axis=0))[0]
+            if done.size:
+                kern.reset(done, rng.integers(0, n_sc, done.size))
+        dt = time.perf_counter() - t0
+        out[f"kernel_B{B}_episode_steps_per_s"] = round(steps / dt)
+        out[f"kernel_B{B}_us_per_call"] = round(1e6 * dt / calls, 1)
+    return out
 
 
-def bench_reward_batched(**kw) -> Figures:
-    """The full ASEQ reward per episode-step, amortised over a batch."""
-    from aseq_marl.bench_batched import bench_reward_batched as f
-    return f(**kw)
+def bench_train_batched(episodes: int = 200, batch_sizes=(1, 64, 256), seed: int = 0) -> dict:
+    """Seconds (wall and CPU) for ``episodes`` training episodes of case C (no validation):
+    B = 1 is :meth:`agents.aseq_agent.Learner.episode` one at a time (Algorithm 1), larger B
+    :class:`agents.batched.BatchedLearner` on the same learner setup. (``train`` itself caps
+    the batch at 1 % of the budget, which would make a 200-episode run sequential.)"""
+    import torch
+    torch.set_num_threads(1)
+    from agents.aseq_agent import AgentConfig
+    from agents.batched import BatchedLearner
+    from aseq_marl import tom_fit as tom
+    from aseq_marl.training import make_learner as Learner
+    from envs.intersection import IntersectionEnv
+    cfg = AgentConfig(ablation="C")
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=episodes, validate_every=0))
+    tom.default_model(cfg=cfg.tom)  # fit or load the cached network outside the timing
+    out = {"episodes": episodes}
+    for B in batch_sizes:
+        env = IntersectionEnv(scenarios=cfg.suite.scenarios(), config=cfg.env)
+        learner = Learner(cfg, env, seed)
+        env.reset(seed=seed)
+        t0, c0 = time.perf_counter(), time.process_time()
+        if B == 1:
+            steps = sum(learner.episode(learner.table.epsilon(ep))["steps"] for ep in range(episodes))
+        else:
+            steps = sum(o["steps"] for _, o in BatchedLearner(learner, B).train(0, episodes))
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        out[f"B{B}_seconds"] = round(wall, 3)
+        out[f"B{B}_cpu_seconds"] = round(cpu, 3)
+        out[f"B{B}_us_per_step"] = round(1e6 * wall / max(steps, 1), 1)
+    return out
+
+
+def bench_reward_batched(n: int = 2048, batch_sizes=(64, 256), seed: int = 0) -> dict:
+    """µs per episode-step of the full ASEQ reward (eq15–eq19) on states of random
+    rollouts: :meth:`ASEQReward.step` one at a time, and :meth:`ASEQReward.step_batch`
+    over batches of each size; also the share of games without a pure equilibrium
+    (those take the per-game mixed solver in both paths)."""
+    from aseq_marl.method.reward import ASEQReward
+    from aseq_marl.model.payoffs import make_payoff
+    env = _suite_env()
+    rw = ASEQReward(env.world, make_payoff("standard", env.config, "ego"), env.payoffs["target"])
+    rng = np.random.default_rng(seed)
+    states = []
+    env.reset(seed=seed)
+    while len(states) < n:
+        if len(env.agents) < 2:
+            env.reset()
+        states.append((env.vehicles["ego"], env.vehicles["target"], int(rng.integers(10)), int(rng.integers(10))))
+        env.step({a: int(rng.integers(3, 10)) for a in env.agents})
+    p = rng.uniform(0.0, 1.0, n)
+    t0 = time.perf_counter()
+    for k, (e, t, i, j) in enumerate(states):
+        rw.step(e, t, (i, j), float(p[k]))
+    out = {"steps": n, "scalar_us_per_step": round(1e6 * (time.perf_counter() - t0) / n, 2)}
+    ego = tuple(np.array([getattr(s[0], f) for s in states]) for f in "sva")
+    tgt = tuple(np.array([getattr(s[1], f) for s in states]) for f in "sva")
+    pi, pj = np.array([s[2] for s in states]), np.array([s[3] for s in states])
+    mixed = 0
+    for B in batch_sizes:
+        t0 = time.perf_counter()
+        mixed = 0
+        for lo in range(0, n, B):
+            sl = slice(lo, lo + B)
+            res = rw.step_batch(tuple(x[sl] for x in ego), tuple(x[sl] for x in tgt), pi[sl], pj[sl], p[sl])
+            mixed += int((~res.pure_exists).sum())
+        out[f"batch_B{B}_us_per_step"] = round(1e6 * (time.perf_counter() - t0) / n, 2)
+    out["games_without_pure_equilibrium"] = round(mixed / n, 4)
+    return out
+
+
+# -----------------------------------------------------------------------------
+# the oracle's two methods, side by side
+# -----------------------------------------------------------------------------
+
+def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int = 2000) -> Figures:
+    """CPU seconds per scenario of :func:`agents.oracle.plan_crossing` with ``method="dp"``
+    (vectorised) and ``"beam"`` (node by node), interleaved on each scenario so both see
+    the same load, on the paper cases and ``n`` seeded random scenarios of every scripted
+    behaviour; with the speed-up and how many plans (and crossing times) agree."""
+    from agents.oracle import plan_crossing
+    from agents.scripted import BEHAVIORS
+    from envs.intersection import IntersectionEnv
+    from envs.scenarios import load_scenarios, random_suite
+
+    suite = load_scenarios("paper") + random_suite(n, seed, behaviors={b: 1.0 for b in BEHAVIORS}, prefix="mix")
+    rows = []
+    for sc in suite:
+        env = IntersectionEnv(scenarios=sc)
+        env.reset()
+        row = {"group": "paper" if not sc.name.startswith("mix") else sc.target.behavior}
+        for method in ("dp", "beam"):
+            t0 = time.process_time()
+            plan = plan_crossing(env, beam=beam, method=method)
+            row[method] = (time.process_time() - t0, plan.crossing_time_s, plan.actions)
+        rows.append(row)
+    out: Figures = {"scenarios": len(rows)}
+    for group in ("paper", *BEHAVIORS, "all"):
+        sel = [r for r in rows if group in ("all", r["group"])]
+        if not sel:
+            continue
+        dp, bm = sum(r["dp"][0] for r in sel), sum(r["beam"][0] for r in sel)
+        out[f"{group}_dp_s_per_scenario"] = dp / len(sel)
+        out[f"{group}_beam_s_per_scenario"] = bm / len(sel)
+        out[f"{group}_speedup"] = bm / max(dp, 1e-12)
+        out[f"{group}_same_plan"] = sum(r["dp"][2] == r["beam"][2] for r in sel)
+        out[f"{group}_same_crossing"] = sum(r["dp"][1] == r["beam"][1] for r in sel)
+    return out
 
 
 def bench_baselines(**kw) -> Figures:
@@ -626,22 +743,44 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
-BENCHMARKS.update({"env_batched": bench_env_batched, "train_batched": bench_train_batched,
-                   "reward_batched": bench_reward_batched, "baselines": bench_baselines})
+# -----------------------------------------------------------------------------
+# the registry and the runner
+# -----------------------------------------------------------------------------
+
+BENCHMARKS: dict[str, Callable[..., Figures]] = {
+    "env": bench_env,
+    "train": bench_train,
+    "reward": bench_reward,
+    "game": bench_game,
+    "tom": bench_tom,
+    "decision": bench_decision,
+    "oracle": bench_oracle,
+    "recording": bench_recording,
+    "highway_env": bench_highway_env,
+    "env_batched": bench_env_batched,
+    "train_batched": bench_train_batched,
+    "reward_batched": bench_reward_batched,
+    "oracle_methods": bench_oracle_methods,
+    "baselines": bench_baselines,
+}
+"""Benchmark name -> function returning a dict of figures for one repetition.
+Plug-in hooks, one line each (the functions live with their code):
+``register(name, fn)`` for a benchmark that lives with its own code."""
 
 QUICK: dict[str, dict] = {
     "env": {"steps": 3000}, "train": {"episodes": 5}, "reward": {"n": 100}, "game": {"n_games": 100},
     "tom": {"n": 200}, "decision": {"n": 500}, "oracle": {"limit": 2}, "recording": {"steps": 100},
     "highway_env": {"steps": 50, "our_steps": 2000},
     "env_batched": {"batch_sizes": (1, 8), "seconds": 0.2}, "train_batched": {"episodes": 4, "batch_sizes": (1, 2)},
-    "reward_batched": {"n": 64, "batch_sizes": (8,)}, "baselines": {"seconds": 0.2},
+    "reward_batched": {"n": 64, "batch_sizes": (8,)}, "oracle_methods": {"n": 2, "beam": 200},
+    "baselines": {"seconds": 0.2},
 }
 """Small sizes for ``aseq bench --quick`` (checks that every benchmark runs; figures are noisy)."""
 
 DEFAULT_REPEATS = 5
 """Timed repetitions of each benchmark; the median of each figure is reported."""
 REPEATS: dict[str, int] = {"train": 3, "recording": 3, "highway_env": 3, "env_batched": 3, "train_batched": 3,
-                           "reward_batched": 3, "baselines": 1}
+                           "reward_batched": 3, "oracle_methods": 1, "baselines": 1}
 """Fewer repetitions for the long ones (seconds each)."""
 
 

@@ -151,3 +151,18 @@ def test_cli_bench_all_quick(capsys):
     assert main(["bench", "--json", "--quick", "--repeats", "1"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(bench.BENCHMARKS) <= set(out) and "ratio" in out["highway_env"]
+
+
+def test_env_and_reward_benchmarks_report_figures():
+    env = bench.bench_env_batched(batch_sizes=(4,), seconds=0.05)
+    assert env["kernel_B4_episode_steps_per_s"] > 0 and env["env_steps_per_s (PettingZoo, one episode)"] > 0
+    rw = bench.bench_reward_batched(n=48, batch_sizes=(16,))
+    assert rw["batch_B16_us_per_step"] > 0 and rw["scalar_us_per_step"] > 0
+    assert 0.0 <= rw["games_without_pure_equilibrium"] <= 1.0
+
+
+def test_oracle_methods_agree_and_report_figures():
+    r = bench.bench_oracle_methods(n=2, beam=200)
+    assert r["scenarios"] == 7
+    assert r["all_same_plan"] == 7 and r["all_same_crossing"] == 7
+    assert r["all_dp_s_per_scenario"] > 0 and r["all_beam_s_per_scenario"] > 0
