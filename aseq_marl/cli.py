@@ -214,8 +214,12 @@ def _cmd_bench(args) -> int:
     if not args.json:
         m = bench.machine()
         print(f"machine: {m['cpu_count']} cores, {m['platform']}, python {m['python']}", flush=True)
-    result = bench.run_all(args.names or None, repeats=args.repeats, warmup=args.warmup, quick=args.quick,
-                           on_result=show)
+    import contextlib
+    # with --json, stdout holds the one JSON object only: what the benchmarked libraries print
+    # while they run (torchrl's logger writes to stdout) goes to stderr
+    with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
+        result = bench.run_all(args.names or None, repeats=args.repeats, warmup=args.warmup, quick=args.quick,
+                               on_result=show)
     if args.json:
         print(json.dumps(result, indent=2, default=float))
     elif result.get("highway_env", {}).get("ratio") is not None:
