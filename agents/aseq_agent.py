@@ -14,7 +14,11 @@ ablation *sets* the fields it owns when they are left unset (``tom.order`` and
 explicit value is rejected with a :class:`aseq_marl.model.config.ConfigError`,
 so a saved ``config.json`` always says what ran.
 
-The first-order ToM needs a fitted :class:`aseq_marl.method.tom.ToMModel`. This
+ToM of order k >= 1 needs a fitted :class:`aseq_marl.method.tom.ToMModel`
+(order 1 is the paper's belief, k >= 2 the level-k belief of
+:mod:`aseq_marl.method.tom.levelk`, which wraps it; any ablation with ToM, i.e. C,
+takes any order >= 1: ``tom.order = 2`` with ablation ``C`` is case C with a
+second-order belief, and an order >= 1 with ablation A or B is an error). This
 layer does not fit one (fitting runs simulated episodes, which is experiment
 work): pass it as ``tom_model``; :func:`aseq_marl.tom_fit.default_model` builds
 the default one.
@@ -96,7 +100,8 @@ class AgentConfig(Config):
                           "C + first-order ToM", choices=tuple(ABLATIONS))
     env: EnvConfig = param(EnvConfig(), "-", "the world and payoffs (standard.adaptive_weights: set by the ablation)")
     reward: ASEQRewardConfig = param(ASEQRewardConfig(), "-", "eq15–eq19 and the shaping of SPEC §5")
-    tom: tom.ToMConfig = param(tom.ToMConfig(), "-", "theory-of-mind model (order: set by the ablation)")
+    tom: tom.ToMConfig = param(tom.ToMConfig(), "-", "theory-of-mind model (order: set by the ablation when unset; "
+                               "an ablation with ToM takes any order >= 1)")
     discretisation: DiscretisationConfig = param(DiscretisationConfig(), "-", "tabular state")
     qlearning: QLearningConfig = param(QLearningConfig(), "-", "eq20 hyper-parameters and budget")
     suite: SuiteConfig = param(SuiteConfig(), "-", "training scenarios")
@@ -334,8 +339,12 @@ class ASEQPolicy:
         if "ego" in obs:
             self.player.observe(obs["ego"], target_seen=live or "target" in self.env.agents, done=done)
         acc_e = self.env.accelerations("ego")
-        d = {"q_values": self._q, "p_malicious": float(self.player.p), "action": a,
+        beliefs = tuple(self.player.belief.beliefs)
+        # p_malicious: the order-1 belief (eq18 at order 1); beliefs: every order's, the last enters eq18
+        d = {"q_values": self._q, "p_malicious": float(beliefs[0]) if beliefs else 0.0, "action": a,
              "decision": f"{'brake' if acc_e[a] < 0 else 'accelerate' if acc_e[a] > 0 else 'hold'} {acc_e[a]:+.0f} m/s^2"}
+        if len(beliefs) > 1:
+            d["beliefs"] = np.asarray(beliefs, dtype=float)
         rw = self.learner.reward
         if live and "target" in actions:
             sr = rw.step(pre_e, pre_t, (a, actions["target"]), self.player.p)

@@ -62,6 +62,8 @@ from envs.batched import BatchedIntersection
 
 def _clone_belief(belief):
     """A fresh belief model of the same kind and settings (one per slot)."""
+    if hasattr(belief, "clone"):
+        return belief.clone()
     if hasattr(belief, "model"):
         return type(belief)(belief.model, belief.cfg)
     return type(belief)()

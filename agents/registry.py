@@ -85,5 +85,5 @@ def check_scenarios(scenarios: Iterable) -> None:
                                 f"{b!r}: {exc}") from None
 
 
-for _cls in scripted.BEHAVIORS.values():
+for _cls in (*scripted.BEHAVIORS.values(), *scripted.LEVEL_K_BEHAVIORS.values()):
     register_behavior(_cls.name, _cls)

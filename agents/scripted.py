@@ -20,7 +20,13 @@ Target behaviours
 ``lawful``      yields to the straight-going ego (SPEC §6)
 ``malicious``   the paper's: never yields, never decelerates; optional speeding
 ``aggressive``  accelerates into the gap in front of the ego
-``deceptive``   slows as if yielding, then accelerates through
+``deceptive``   slows as if yielding, then accelerates through (it exploits an order-1 ego: the
+                feint lowers P(malicious); see :mod:`aseq_marl.method.tom.levelk`)
+
+Targets that reason at an order (registered too, kept apart from the paper's four)
+------------------------------------------------------------------------------------
+``reactive``    a level-1 driver: from the ego's observed deceleration it believes the ego
+                yields or not, and goes if it believes the ego yields, else yields as ``lawful``
 """
 
 from __future__ import annotations
@@ -349,9 +355,63 @@ class Deceptive(ScriptedPolicy):
         return np.where(obs[:, O.OWN_TO_CONFLICT] > self.reveal, feint, self.at_most(self.accel)).astype(np.int64)
 
 
+class Reactive(Yielding):
+    """A belief-dependent target (level 1, an order-1 reasoner about the ego, SPEC §4):
+    it yields only if it believes the ego will not.
+
+    Its belief that the ego yields comes from the ego's observed motion: the ego
+    counts as yielding while it is before its conflict point and decelerating
+    (``<= yield_accel_mps2``) or stopped (``<= stopped_speed_mps``) — the same
+    evidence the ego's order-2 model simulates (:func:`aseq_marl.method.tom.ego_yielding`).
+    The belief is the last step's (memoryless), so the policy is a function of
+    its observation and the oracle's search plans against it exactly. Believing
+    the ego yields, it goes: it holds its speed or accelerates toward
+    ``cruise_speed_mps`` (never brakes); otherwise it behaves as ``lawful``
+    (:class:`Yielding`, whose parameters it takes too).
+
+    Parameters
+    ----------
+    yield_accel_mps2 : at or below this ego acceleration the ego is yielding (m/s^2, <= 0)
+    stopped_speed_mps : at or below this ego speed the ego is yielding (m/s)
+    (the rest: see :class:`Yielding`)
+    """
+
+    name = "reactive"
+
+    def __init__(self, accelerations, yield_accel_mps2: float = -0.5, stopped_speed_mps: float = 0.5,
+                 cruise_speed_mps: float = 12.0, safety_gap_s: float = 1.0, stop_margin_m: float = 6.0,
+                 clear_margin_m: float = 4.0):
+        super().__init__(accelerations, cruise_speed_mps, safety_gap_s, stop_margin_m, clear_margin_m)
+        if not yield_accel_mps2 <= 0:
+            raise ValueError(f"yield_accel_mps2 must be <= 0, got {yield_accel_mps2}")
+        if not stopped_speed_mps >= 0:
+            raise ValueError(f"stopped_speed_mps must be >= 0, got {stopped_speed_mps}")
+        self.ego_yield_a, self.ego_stop_v = yield_accel_mps2, stopped_speed_mps
+
+    def believes_ego_yields(self, obs) -> bool:
+        """The target's (one-step) belief: the ego, not yet at its conflict point, decelerates or stands."""
+        return bool(obs[O.OTHER_PRESENT] >= 0.5 and obs[O.OTHER_TO_CONFLICT] > 0.0 and
+                    (obs[O.OTHER_ACCEL] <= self.ego_yield_a or obs[O.OTHER_SPEED] <= self.ego_stop_v))
+
+    def act(self, obs):
+        if self.believes_ego_yields(obs):
+            return self.nearest(max(0.0, self.cruise - obs[O.OWN_SPEED]))
+        return super().act(obs)
+
+    def act_batch(self, obs):
+        obs = np.asarray(obs)
+        believes = ((obs[:, O.OTHER_PRESENT] >= 0.5) & (obs[:, O.OTHER_TO_CONFLICT] > 0.0) &
+                    ((obs[:, O.OTHER_ACCEL] <= self.ego_yield_a) | (obs[:, O.OTHER_SPEED] <= self.ego_stop_v)))
+        go = self.nearest_batch(np.maximum(0.0, self.cruise - obs[:, O.OWN_SPEED]))
+        return np.where(believes, go, super().act_batch(obs)).astype(np.int64)
+
+
 BEHAVIORS = {cls.name: cls for cls in (Lawful, Malicious, Aggressive, Deceptive)}
-"""The scripted target behaviours (names -> classes); :mod:`agents.registry` registers them
+"""The scripted target behaviours of SPEC §6 (names -> classes); :mod:`agents.registry` registers them
 and is where new behaviours are added."""
+
+LEVEL_K_BEHAVIORS = {cls.name: cls for cls in (Reactive,)}
+"""Scripted targets that reason about the ego (ToM order 1 on the target's side); registered too."""
 
 EGO_POLICIES = {cls.name: cls for cls in (ConstantSpeed, Brake, Accelerate, Yielding, RandomPolicy)}
 """Scripted ego policies -> classes (``yielding`` is a cautious ego)."""

@@ -1,4 +1,4 @@
-"""First-order theory of mind: a belief about the target's intent (paper eq18, SPEC §4).
+"""Theory of mind of order k: a belief about the target's intent (paper eq18) and level-k above it (SPEC §4).
 
 The ego infers ``P_malicious``, the probability that the target vehicle
 intends to act maliciously (not yield, speed, accelerate into the gap), and
@@ -69,11 +69,13 @@ Pipeline
 
 5. **Order.** :func:`make_belief` builds the belief model for ``order``:
    0 = none (:class:`NoToM`, belief 0, so ``R_ToM`` = 0.5 is constant; the
-   paper's Case B), 1 = :class:`BeliefFilter` (Case C, the paper). Orders 2+
-   (the ego models the target's belief about the ego, level-k; SPEC §4) are
-   planned: any class with ``order``, ``reset()``, ``update(ego_obs) ->
-   float`` and ``belief`` satisfies :class:`BeliefModel`, so an order-2 model
-   can wrap an order-1 one without changing callers.
+   paper's Case B), 1 = :class:`BeliefFilter` (Case C, the paper), k >= 2 =
+   :class:`LevelKBelief` (:mod:`aseq_marl.method.tom.levelk`): the ego also
+   models the target's belief about the ego (level-k / cognitive hierarchy);
+   it wraps the order-1 filter and its ``belief`` — what eq18 uses — is the
+   order-k probability that the target will not yield. Any class with
+   ``order``, ``reset()``, ``update(ego_obs) -> float``, ``belief``,
+   ``beliefs`` (every order's) and ``clone()`` satisfies :class:`BeliefModel`.
 
 The measurements behind the defaults are in ``docs/model.md`` (ToM).
 
@@ -95,8 +97,9 @@ Example
 from __future__ import annotations
 
 from aseq_marl.method.tom.belief import BeliefFilter, BeliefModel, NoToM, evaluate, make_belief, tom_reward
-from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, STRUCTURES, ToMConfig
+from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, MAX_ORDER, STRUCTURES, ToMConfig
 from aseq_marl.method.tom.evidence import EvidenceBins, evidence
+from aseq_marl.method.tom.levelk import LevelKBelief, ego_yielding, target_yielding
 from aseq_marl.method.tom.network import FORMAT, VERSION, ToMModel, fit
 
 __all__ = [
@@ -113,6 +116,10 @@ __all__ = [
     "BeliefModel",
     "NoToM",
     "BeliefFilter",
+    "LevelKBelief",
+    "MAX_ORDER",
+    "ego_yielding",
+    "target_yielding",
     "make_belief",
     "tom_reward",
     "evaluate",

@@ -1,5 +1,5 @@
 """Beliefs over an episode: the :class:`BeliefModel` protocol, order 0 (:class:`NoToM`) and order 1
-(:class:`BeliefFilter`), :func:`make_belief`, the ToM reward of eq18 (:func:`tom_reward`), and the
+(:class:`BeliefFilter`), :func:`make_belief` (orders >= 2: :mod:`aseq_marl.method.tom.levelk`), the ToM reward of eq18 (:func:`tom_reward`), and the
 accuracy of a fitted model's filter on a held-out history (:func:`evaluate`)."""
 
 from __future__ import annotations
@@ -17,7 +17,11 @@ from envs import observation as O
 
 @runtime_checkable
 class BeliefModel(Protocol):
-    """What the ego's reward needs from a theory-of-mind model of any order."""
+    """What the ego's reward needs from a theory-of-mind model of any order.
+
+    ``belief`` is the probability that enters eq18 (``P_malicious`` at order 1, the order-k
+    probability that the target will not yield at order k >= 2); ``beliefs`` holds the belief
+    of every order 1..k (empty at order 0), for diagnostics and recordings."""
 
     order: int
 
@@ -25,11 +29,18 @@ class BeliefModel(Protocol):
         """Start of an episode: back to the prior."""
 
     def update(self, ego_obs) -> float:
-        """Take one step's ego observation; return the new ``P_malicious``."""
+        """Take one step's ego observation; return the new :attr:`belief`."""
 
     @property
     def belief(self) -> float:
-        """The current ``P_malicious``."""
+        """The current belief of this model's order (the ``P`` of eq18)."""
+
+    @property
+    def beliefs(self) -> tuple[float, ...]:
+        """The current belief of every order 1..k."""
+
+    def clone(self) -> "BeliefModel":
+        """A fresh model with the same settings (one per episode slot of a batched learner)."""
 
 
 class NoToM:
@@ -46,6 +57,13 @@ class NoToM:
     @property
     def belief(self) -> float:
         return 0.0
+
+    @property
+    def beliefs(self) -> tuple[float, ...]:
+        return ()
+
+    def clone(self) -> "NoToM":
+        return NoToM()
 
 
 class BeliefFilter:
@@ -114,21 +132,31 @@ class BeliefFilter:
         return self._p
 
     @property
+    def beliefs(self) -> tuple[float, ...]:
+        return (self._p,)
+
+    def clone(self) -> "BeliefFilter":
+        return BeliefFilter(self.model, self.cfg)
+
+    @property
     def log_odds(self) -> float:
         """The current belief in log-odds."""
         return self._l
 
 
 def make_belief(model: ToMModel | None, cfg: ToMConfig | None = None) -> BeliefModel:
-    """The belief model of ``cfg.order``: 0 -> :class:`NoToM`, 1 -> :class:`BeliefFilter`."""
+    """The belief model of ``cfg.order``: 0 -> :class:`NoToM`, 1 -> :class:`BeliefFilter`,
+    k >= 2 -> :class:`aseq_marl.method.tom.levelk.LevelKBelief` (which wraps the order-1 filter)."""
     cfg = cfg or (model.config if model is not None else ToMConfig())
-    if cfg.resolved_order == 0:
+    k = cfg.resolved_order
+    if k == 0:
         return NoToM()
-    if cfg.resolved_order == 1:
-        if model is None:
-            raise ValueError("ToM order 1 needs a fitted ToMModel (see default_model() or 'aseq tom fit')")
+    if model is None:
+        raise ValueError(f"ToM order {k} needs a fitted ToMModel (see default_model() or 'aseq tom fit')")
+    if k == 1:
         return BeliefFilter(model, cfg)
-    raise ValueError(f"ToM order {cfg.order} is not implemented (0 and 1 are; 2+ is planned, SPEC §4)")
+    from aseq_marl.method.tom.levelk import LevelKBelief
+    return LevelKBelief(model, cfg)
 
 
 def tom_reward(a_ego: float, p_malicious: float, epsilon: float, ops=SCALAR) -> float:

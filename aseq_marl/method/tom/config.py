@@ -23,20 +23,23 @@ _MODEL_FIELDS = ("speed_ratio_edges", "accel_edges", "to_conflict_edges", "time_
 """ToMConfig fields that define the network; a belief's config must match its model's"""
 
 
+MAX_ORDER = 9
+"""the highest ToM order a config accepts (the level-k recursion costs O(k^2) per step)"""
+
+
 def _increasing(values: tuple[float, ...]) -> bool:
     return all(b > a for a, b in zip(values, values[1:]))
 
 
 @dataclass(frozen=True)
 class ToMConfig(Config):
-    """First-order theory of mind: evidence bins, network fitting, belief filter, eq18.
-
-    Orders 2 and higher (level-k, SPEC §4) are planned; ``order`` accepts 0..1 now.
-    """
+    """Theory of mind: evidence bins, network fitting, the order-1 filter, the level-k belief of
+    orders >= 2 (:mod:`aseq_marl.method.tom.levelk`) and eq18."""
 
     order: int | None = param(None, "-", "ToM order: 0 = none (cases A, B; R_ToM constant 0.5), 1 = first-order belief "
-                              "about the target's intent (Case C); null (default): the agent's ablation sets it, 1 "
-                              "without one; 2+ (level-k, SPEC §4) is planned", low=0, high=1)
+                              "about the target's intent (Case C, P_malicious); k >= 2 = level-k: the ego also models "
+                              "the target's belief about the ego, and eq18 uses P(the target will not yield) of order k; "
+                              "null (default): the agent's ablation sets it, 1 without one", low=0, high=MAX_ORDER)
     model_file: str | None = param(None, "-", "a fitted network ('aseq tom fit --out FILE') to use; null: the default "
                                    "network, fitted on a seeded history and cached")
     epsilon: float = param(1.0, "1/(m/s^2)", "sensitivity of R_ToM = sigmoid(-epsilon a_ego P_malicious) (eq18)",
@@ -73,12 +76,26 @@ class ToMConfig(Config):
     clear_margin_m: float = param(4.0, "m", "the ego has cleared the conflict zone once this far past the conflict "
                                   "point (for 'yielding')", low=0.0)
 
+    prior_ego_yields: float = param(0.5, "-", "order >= 2: the simulated target's prior belief that the ego yields (Q)",
+                                    low=0.0, high=1.0, low_open=True)
+    ego_yield_llr: float = param(3.0, "-", "order >= 2: log-likelihood ratio one step of the ego yielding (or not) "
+                                 "adds to (or takes from) the simulated target's belief Q", low=0.0, low_open=True)
+    ego_evidence_memory: float = param(0.5, "-", "order >= 2: factor m on Q's log-odds before each step's evidence "
+                                       "(1 = plain sum over the history, 0 = the last step only)", low=0.0, high=1.0)
+    level_evidence_weight: float = param(0.3, "-", "order >= 2: weight of each step's likelihood in the update of the "
+                                         "level weights (adaptive level-k; < 1 tempers correlated steps)",
+                                         low=0.0, high=1.0, low_open=True)
+    level_floor: float = param(0.05, "-", "order >= 2: share of the uniform distribution mixed into the level weights "
+                               "each step (a level that was wrong can win back)", low=0.0, high=0.5)
+
     def check(self) -> None:
         if not self.belief_floor <= self.prior_malicious <= self.belief_ceiling:
             raise ConfigError(f"{self._name('prior_malicious')} ({self.prior_malicious}) must lie within "
                               f"[belief_floor, belief_ceiling] = [{self.belief_floor}, {self.belief_ceiling}]")
         if self.belief_ceiling >= 1.0:
             raise ConfigError(f"{self._name('belief_ceiling')} must be < 1, got {self.belief_ceiling}")
+        if self.prior_ego_yields >= 1.0:
+            raise ConfigError(f"{self._name('prior_ego_yields')} must be < 1, got {self.prior_ego_yields}")
         if self.prior_malicious >= 1.0:
             raise ConfigError(f"{self._name('prior_malicious')} must be < 1, got {self.prior_malicious}")
         for name in ("speed_ratio_edges", "accel_edges", "to_conflict_edges", "time_gap_edges"):
