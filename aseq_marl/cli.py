@@ -6,6 +6,7 @@ simulate   scripted episodes, per-scenario metrics as JSON
 train      train an ASEQ ego (progress bar; checkpoint, config, learning curve)
 eval       evaluate a policy (run dir, checkpoint, or built-in name) on scenarios
 reproduce  the paper's experiments (cases A–D over seeds) -> logs/<run>/report.md
+tom-order  train the ego at each ToM order, evaluate it on each target type -> DIR/report.md
 baselines  torchrl baselines: ``baselines train --algo {dqn,pg,a3c,ppo}``, ``baselines bench``
 scenarios  generate a seeded randomized scenario suite as TOML
 tom fit    fit the theory-of-mind Bayesian network from simulated history
@@ -159,6 +160,16 @@ def _cmd_reproduce(args) -> int:
     check_out_path(args.out)
     path = reproduce(out_root=args.out, seeds=args.seeds, episodes=args.episodes,
                      random_eval=args.random_eval, quick=args.quick, workers=args.workers)
+    print(f"report written to {path}")
+    return 0
+
+
+def _cmd_tom_order(args) -> int:
+    from aseq_marl.runs import check_out_path
+    from aseq_marl.tom_order import run
+    check_out_path(args.out)
+    path = run(args.orders, args.targets, args.out, seeds=args.seeds, episodes=args.episodes, n_eval=args.eval_n,
+               n_train=args.train_n, workers=args.workers, progress=not args.quiet)
     print(f"report written to {path}")
     return 0
 
@@ -333,6 +344,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="tiny budgets, to check the pipeline")
     p.add_argument("--workers", type=_int_arg(1), default=None, help="parallel training processes (default: CPU cores)")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("tom-order", help="train the ego at each ToM order and evaluate it on each target type -> report")
+    p.add_argument("--orders", type=_int_arg(0), nargs="+", default=[0, 1, 2, 3], help="ToM orders (default: %(default)s)")
+    p.add_argument("--targets", nargs="+", default=["lawful", "malicious", "aggressive", "deceptive", "reactive"],
+                   help="registered target behaviours (any name of agents.registry, e.g. 'learned') or scenario "
+                        "files (.toml); trained on as one mix, evaluated one by one (default: %(default)s)")
+    p.add_argument("--seeds", type=_int_arg(1), default=3, help="training seeds per order (default: %(default)s)")
+    p.add_argument("--episodes", type=_int_arg(1), default=None, help="training budget per run (default: the config's)")
+    p.add_argument("--eval-n", type=_int_arg(1), default=100, help="held-out scenarios per target (default: %(default)s)")
+    p.add_argument("--train-n", type=_int_arg(1), default=400, help="scenarios of the mixed training suite (default: %(default)s)")
+    p.add_argument("--workers", type=_int_arg(1), default=None, help="parallel jobs (default: CPU cores)")
+    p.add_argument("--out", required=True, help="new or empty folder for report.md, tom_order.png, results.json, runs/")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_tom_order)
 
     p = sub.add_parser("scenarios", help="generate a seeded randomized scenario suite (TOML)")
     p.add_argument("--n", type=_int_arg(1), default=200, help="number of scenarios (default: %(default)s)")

@@ -79,3 +79,28 @@ def test_training_batch_is_at_most_one_percent_of_the_budget():
     assert QLearningConfig(episodes=150, batch_size=64).training_batch_size == 1
     assert QLearningConfig(episodes=20000, batch_size=64).training_batch_size == 64
     assert QLearningConfig(episodes=3000, batch_size=64).training_batch_size == 30
+
+
+@pytest.mark.parametrize("order", [2, 3])
+def test_batch_of_one_reproduces_the_sequential_learner_at_higher_tom_orders(order):
+    """The level-k belief (aseq_marl.method.tom.levelk) in the lockstep slots: B = 1 is Algorithm 1 exactly."""
+    cfg = _cfg("C", 30)
+    cfg = cfg.replace(tom=cfg.tom.replace(order=order))
+    seq = _learner(cfg, 5)
+    curve_seq = [seq.episode(seq.table.epsilon(ep)) for ep in range(30)]
+    bat = _learner(cfg, 5)
+    assert type(bat.belief).__name__ == "LevelKBelief" and bat.belief.order == order
+    curve_bat = [out for _, out in BatchedLearner(bat, 1).train(0, 30)]
+    assert [(c["scenario"], c["steps"], c["collided"]) for c in curve_bat] == \
+           [(c["scenario"], c["steps"], c["collided"]) for c in curve_seq]
+    np.testing.assert_allclose(bat.table.q, seq.table.q, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose([c["return"] for c in curve_bat], [c["return"] for c in curve_seq], rtol=1e-12)
+
+
+def test_batched_slots_get_their_own_level_k_belief():
+    cfg = _cfg("C", 10)
+    cfg = cfg.replace(tom=cfg.tom.replace(order=2))
+    bat = BatchedLearner(_learner(cfg, 1), 4)
+    assert len({id(b) for b in bat._beliefs}) == 4
+    assert all(b.order == 2 and b.cfg == cfg.tom for b in bat._beliefs)
+    assert all(sum(1 for _ in bat.train(0, 8)) for _ in range(1))
