@@ -171,7 +171,7 @@ class LevelKBelief:
         for m in range(1, k + 1):
             if m >= 2:
                 tgt[m - 1] = _mix(we[:m - 1], ego[:m - 1])  # E(m-1)
-            T[m] = _mix(wt[:m], tgt[:m])
+            T[m] = tgt[0] if m == 1 else _mix(wt[:m], tgt[:m])  # T(1) is P_1 exactly
             if m <= k - 2:
                 ego[m] = T[m]
         self._tgt, self._ego = tgt, ego

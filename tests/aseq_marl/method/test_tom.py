@@ -359,7 +359,7 @@ def test_filter_rejects_a_config_with_other_bins(model):
 # -- config -------------------------------------------------------------------------
 
 @pytest.mark.parametrize("changes, field", [
-    ({"order": 2}, "order"),
+    ({"order": 10}, "order"),
     ({"order": -1}, "order"),
     ({"epsilon": 0.0}, "epsilon"),
     ({"epsilon": -1.0}, "epsilon"),
