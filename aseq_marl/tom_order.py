@@ -39,6 +39,8 @@ import numpy as np
 
 from aseq_marl.metrics import mean_ci
 
+RESULT_FILE = "tom_order_result.json"
+"""a finished (order, seed) job's outcomes, in its run folder"""
 TRAIN_SUITE_SEED = 4101
 """seed of the mixed training suite (the validation suite is the same file: see SuiteConfig.file)"""
 EVAL_SUITE_SEED = 5301
@@ -88,16 +90,25 @@ def _outcomes(metrics) -> dict:
 
 
 def _train_job(order: int, seed: int, cfg_dict: dict, run_dir: str, evals: dict) -> dict:
-    """One (order, seed): train, then play every held-out suite (runs in a worker)."""
+    """One (order, seed): train, then play every held-out suite (runs in a worker). The result is
+    also written to ``run_dir/RESULT_FILE``; a run folder that holds one with the same config and
+    targets is not run again (an interrupted experiment continues where it stopped)."""
     from agents.aseq_agent import AgentConfig
     from aseq_marl.experiments import run_suite
+    from aseq_marl.runs import atomic_write_text, read_json
     from aseq_marl.training import train
+    done = Path(run_dir) / RESULT_FILE
+    if done.is_file():
+        prev = read_json(done)
+        if isinstance(prev, dict) and prev.get("config") == cfg_dict and sorted(prev.get("targets", {})) == sorted(evals):
+            return prev
     cfg = AgentConfig.from_dict(cfg_dict)
-    res = train(cfg, seed=seed, out_dir=run_dir, progress=False)
+    res = train(cfg, seed=seed, out_dir=run_dir, progress=False, force=True)
     out = {"order": order, "seed": seed, "train_seconds": res.seconds, "plateau_episode": res.plateau_episode,
            "selected_episode": res.selected_episode, "targets": {}}
     for name, suite in evals.items():
         out["targets"][name] = _outcomes(run_suite(run_dir, suite, seed=seed)[1])
+    atomic_write_text(done, json.dumps(_clean({**out, "config": cfg_dict})))
     return out
 
 
@@ -223,8 +234,13 @@ def plot(rows: list[dict], orders: list[int], targets: list[str], path: Path) ->
 
 
 def run(orders: list[int], targets: list[str], out: str | Path, *, seeds: int = 3, episodes: int | None = None,
-        n_eval: int = 100, n_train: int = 400, workers: int | None = None, progress: bool = True) -> Path:
-    """Train and evaluate every order over ``seeds`` seeds; write the report. Returns its path."""
+        n_eval: int = 100, n_train: int = 400, workers: int | None = None, progress: bool = True,
+        resume: bool = False) -> Path:
+    """Train and evaluate every order over ``seeds`` seeds; write the report. Returns its path.
+
+    ``resume``: ``out`` may hold an interrupted experiment; its finished (order, seed) jobs
+    (:data:`RESULT_FILE`) are kept if their config and targets are the same. Jobs run orders
+    1 and 2 first (the comparison of the goal), then the others."""
     import os
 
     from aseq_marl import runs as R
@@ -238,15 +254,16 @@ def run(orders: list[int], targets: list[str], out: str | Path, *, seeds: int = 
     if not targets or len(set(targets)) != len(targets):
         raise ConfigError(f"--targets must be distinct and non-empty, got {targets}")
     t0 = time.time()
-    out = R.prepare_out_dir(out)
+    out = R.prepare_out_dir(out, resume=resume)
     train, evals, held = _target_suites(list(targets), n_train, n_eval)
     train_file = out / "train_suite.toml"
     R.atomic_write_text(train_file, dump_scenarios(train))
     cfgs = {k: order_config(k, episodes, str(train_file.resolve())) for k in orders}
     if any(k >= 1 for k in orders):
         tom_fit.default_model(cfg=cfgs[max(orders)].tom)  # fit (or load) the network once, before the workers
+    first = [k for k in (1, 2) if k in orders]
     jobs = [("train", k, s, cfgs[k].to_dict(), str(out / "runs" / f"order{k}_seed{s}"), evals)
-            for k in orders for s in range(seeds)]
+            for k in first + [k for k in orders if k not in first] for s in range(seeds)]
     jobs += [("oracle", name, suite) for name, suite in evals.items()]
     workers = workers or os.cpu_count() or 1
     done = run_jobs([(_job, j) for j in jobs], apply_args, backend="local", workers=workers,
