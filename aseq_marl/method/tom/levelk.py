@@ -131,6 +131,8 @@ class LevelKBelief:
         self.order = k
         self.model, self.cfg = model, cfg
         self.first = BeliefFilter(model, cfg)
+        self._consts = (-cfg.clear_margin_m, cfg.yield_accel_mps2, cfg.stopped_speed_mps, cfg.level_evidence_weight,
+                        cfg.level_floor, cfg.ego_evidence_memory, cfg.ego_yield_llr)
         self._q0 = _logit(cfg.prior_ego_yields)
         self._lo, self._hi = _logit(cfg.belief_floor), _logit(cfg.belief_ceiling)
         self.reset()
@@ -178,19 +180,21 @@ class LevelKBelief:
         self._T = tuple(T[1:])
 
     def update(self, ego_obs) -> float:
-        if ego_obs[O.OTHER_PRESENT] < 0.5:
+        o = ego_obs.tolist() if hasattr(ego_obs, "tolist") else list(ego_obs)  # floats: fast scalar access
+        if o[O.OTHER_PRESENT] < 0.5:
             return self._T[-1]
-        c = self.cfg
-        ty = target_yielding(ego_obs, c)
-        if ty is not None:  # how well did each level predict the target's step just taken?
-            self.log_w_target = _score(self.log_w_target, self._tgt, 1 - ty, c.level_evidence_weight, c.level_floor)
-        ey = ego_yielding(ego_obs, c)
-        if ey is not None:
+        clear, ya, sv, lam, floor, mem, llr = self._consts
+        own_d, other_d = o[O.OWN_TO_CONFLICT], o[O.OTHER_TO_CONFLICT]
+        if other_d > 0.0 and own_d >= clear:  # target_yielding(): scored while a conflict remains
+            ty = o[O.OTHER_ACCEL] <= ya or o[O.OTHER_SPEED] <= sv
+            self.log_w_target = _score(self.log_w_target, self._tgt, not ty, lam, floor)
+        if own_d > 0.0 and other_d >= clear:  # ego_yielding()
+            ey = o[O.OWN_ACCEL] <= ya or o[O.OWN_SPEED] <= sv
             if self.order > 2:
-                self.log_w_ego = _score(self.log_w_ego, self._ego, ey, c.level_evidence_weight, c.level_floor)
-            lq = c.ego_evidence_memory * self._lq + (c.ego_yield_llr if ey else -c.ego_yield_llr)
+                self.log_w_ego = _score(self.log_w_ego, self._ego, ey, lam, floor)
+            lq = mem * self._lq + (llr if ey else -llr)
             self._lq = self._lo if lq < self._lo else (self._hi if lq > self._hi else lq)
-        self.first.update(ego_obs)
+        self.first.update(o)
         self._levels()
         return self._T[-1]
 
