@@ -169,7 +169,8 @@ def _cmd_tom_order(args) -> int:
     from aseq_marl.tom_order import run
     check_out_path(args.out)
     path = run(args.orders, args.targets, args.out, seeds=args.seeds, episodes=args.episodes, n_eval=args.eval_n,
-               n_train=args.train_n, workers=args.workers, progress=not args.quiet, resume=args.resume)
+               n_train=args.train_n, workers=args.workers, progress=not args.quiet,
+               resume=args.resume or args.collect, collect=args.collect, oracle=not args.no_oracle)
     print(f"report written to {path}")
     return 0
 
@@ -357,6 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_int_arg(1), default=None, help="parallel jobs (default: CPU cores)")
     p.add_argument("--out", required=True, help="new or empty folder for report.md, tom_order.png, results.json, runs/")
     p.add_argument("--resume", action="store_true", help="--out holds an interrupted tom-order run: keep its finished jobs")
+    p.add_argument("--collect", action="store_true", help="train nothing: the report from the finished jobs in --out")
+    p.add_argument("--no-oracle", action="store_true", help="skip the oracle (no crossing-time ratio)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_tom_order)
 

@@ -143,12 +143,15 @@ def summarize(runs: list[dict], oracle: dict[str, dict], orders: list[int], targ
     for t in targets:
         for k in orders:
             per = sorted((r for r in runs if r["order"] == k), key=lambda r: r["seed"])
+            if not per:
+                continue
             cells = [r["targets"][t] for r in per]
             coll = [c["collisions"] for c in cells]
             tout = [c["timeouts"] for c in cells]
             ct = [float(np.mean([x for x in c["crossing_times_s"] if x])) if any(c["crossing_times_s"]) else math.nan
                   for c in cells]
-            ratio = [float(np.mean(r)) if (r := _ratios(c["crossing_times_s"], oracle[t]["crossing_times_s"]))
+            ratio = [float(np.mean(r)) if t in oracle and (r := _ratios(c["crossing_times_s"],
+                                                                             oracle[t]["crossing_times_s"]))
                      else math.nan for c in cells]
             rows.append({"target": t, "order": k, "seeds": [r["seed"] for r in per], "episodes": cells[0]["episodes"],
                          "collisions": coll, "timeouts": tout, "crossing_time_s": ct, "ratio_to_oracle": ratio,
@@ -199,6 +202,8 @@ def table_markdown(rows: list[dict], oracle: dict[str, dict], held: dict[str, bo
         L.append(f"| {name} | {r['order']} | {' / '.join(map(str, r['collisions']))} of {r['episodes']} | "
                  f"{_cell(r['collisions_mean_ci'], 1)} | {_cell(r['timeouts_mean_ci'], 1)} | "
                  f"{_cell(r['crossing_time_s_mean_ci'])} | {_cell(r['ratio_to_oracle_mean_ci'], 3)} |")
+    if not oracle:
+        return "\n".join(L + ["", "(no oracle runs: --no-oracle)"])
     L += ["", "| target | oracle collisions | oracle crossing time (s) |", "|---|---|---|"]
     for t, o in oracle.items():
         ct = [x for x in o["crossing_times_s"] if x]
@@ -214,6 +219,7 @@ def plot(rows: list[dict], orders: list[int], targets: list[str], path: Path) ->
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     by = {(r["target"], r["order"]): r for r in rows}
+    orders = [k for k in orders if any(r["order"] == k for r in rows)]
     for i, t in enumerate(targets):
         for ax, key in ((axes[0], "collisions_mean_ci"), (axes[1], "ratio_to_oracle_mean_ci")):
             m = np.array([by[(t, k)][key][0] for k in orders], dtype=float)
@@ -235,12 +241,14 @@ def plot(rows: list[dict], orders: list[int], targets: list[str], path: Path) ->
 
 def run(orders: list[int], targets: list[str], out: str | Path, *, seeds: int = 3, episodes: int | None = None,
         n_eval: int = 100, n_train: int = 400, workers: int | None = None, progress: bool = True,
-        resume: bool = False) -> Path:
+        resume: bool = False, collect: bool = False, oracle: bool = True) -> Path:
     """Train and evaluate every order over ``seeds`` seeds; write the report. Returns its path.
 
     ``resume``: ``out`` may hold an interrupted experiment; its finished (order, seed) jobs
     (:data:`RESULT_FILE`) are kept if their config and targets are the same. Jobs run orders
-    1 and 2 first (the comparison of the goal), then the others."""
+    1 and 2 first (the comparison of the goal), then the others. ``collect``: train nothing, write
+    the report from the finished jobs in ``out`` (the report names the missing ones). ``oracle``:
+    play the oracle for the crossing-time ratio (False: the ratio column is empty)."""
     import os
 
     from aseq_marl import runs as R
@@ -264,27 +272,34 @@ def run(orders: list[int], targets: list[str], out: str | Path, *, seeds: int = 
     first = [k for k in (1, 2) if k in orders]
     jobs = [("train", k, s, cfgs[k].to_dict(), str(out / "runs" / f"order{k}_seed{s}"), evals)
             for k in first + [k for k in orders if k not in first] for s in range(seeds)]
-    jobs += [("oracle", name, suite) for name, suite in evals.items()]
+    missing = []
+    if collect:
+        missing = [f"order {j[1]} seed {j[2]}" for j in jobs if not (Path(j[4]) / RESULT_FILE).is_file()]
+        jobs = [j for j in jobs if (Path(j[4]) / RESULT_FILE).is_file()]
+    if oracle:
+        jobs += [("oracle", name, suite) for name, suite in evals.items()]
     workers = workers or os.cpu_count() or 1
     done = run_jobs([(_job, j) for j in jobs], apply_args, backend="local", workers=workers,
                     desc="tom-order" if progress else None)
     runs_ = [d for d in done if "order" in d]
-    oracle = {d["target"]: d for d in done if "target" in d}
+    oracle_runs = {d["target"]: d for d in done if "target" in d}
     names = list(evals)
-    rows = summarize(runs_, oracle, list(orders), names)
+    rows = summarize(runs_, oracle_runs, list(orders), names)
     plot(rows, list(orders), names, out / "tom_order.png")
     seconds = time.time() - t0
     ep = cfgs[orders[0]].qlearning.episodes
     R.atomic_write_text(out / "results.json", json.dumps(_clean(
         {"orders": list(orders), "targets": names, "seeds": seeds, "episodes": ep, "n_eval": n_eval,
-         "n_train": len(train), "held_out": held, "rows": rows, "runs": runs_, "oracle": oracle,
+         "n_train": len(train), "held_out": held, "rows": rows, "runs": runs_, "oracle": oracle_runs,
+         "missing": missing,
          "seconds": seconds, "workers": workers}), indent=2))
     L = ["# ToM order against target type", "",
          f"Each order trained {seeds} seeds × {ep} episodes on one mixed suite of {len(train)} scenarios "
          f"({', '.join(names)} in equal shares; `train_suite.toml`), then played greedily on {n_eval} held-out "
          f"scenarios per target (the same for every order and seed). Order 0 is case B, order k ≥ 1 is case C "
          f"with `tom.order = k`. Mean ± 95 % CI over seeds; wall time {seconds / 60:.1f} min on {workers} workers.",
-         "", table_markdown(rows, oracle, held), "", "## Goal (issue 10), order 2 against order 1", "",
+         *([f"Not finished (left out of the table): {', '.join(missing)}."] if missing else []),
+         "", table_markdown(rows, oracle_runs, held), "", "## Goal (issue 10), order 2 against order 1", "",
          *goal_check(rows), "", "![ToM order](tom_order.png)", "", "## Training", "",
          "| order | seed | train seconds | plateau episode | selected episode |", "|---|---|---|---|---|"]
     for r in sorted(runs_, key=lambda r: (r["order"], r["seed"])):

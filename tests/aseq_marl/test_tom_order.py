@@ -67,6 +67,13 @@ def test_a_tiny_real_run_writes_the_report_table_and_plot(tmp_path, capsys):
     assert main(args + ["--resume"]) == 0
     assert (out / "runs" / "order2_seed0" / "checkpoint.npz").stat().st_mtime_ns == before
     assert json.loads((out / "results.json").read_text())["rows"] == res["rows"]
+    # --collect trains nothing: the report from the finished jobs, naming the missing ones
+    collect = list(args)
+    collect[collect.index("--orders") + 1:collect.index("--orders") + 3] = ["0", "1", "2"]
+    assert main(collect + ["--collect", "--no-oracle"]) == 0
+    assert not (out / "runs" / "order1_seed0" / "checkpoint.npz").exists()
+    report = (out / "report.md").read_text()
+    assert "Not finished (left out of the table): order 1 seed 0" in report and "| deceptive | 2 |" in report and "| deceptive | 1 |" not in report
 
 
 @pytest.mark.parametrize("extra,needle", [(["--targets", "kamikaze"], "kamikaze"),
