@@ -112,9 +112,21 @@ def _train_job(order: int, seed: int, cfg_dict: dict, run_dir: str, evals: dict)
     return out
 
 
-def _oracle_job(name: str, suite: list) -> dict:
+def _oracle_job(name: str, suite: list, path: str | None = None) -> dict:
+    """The oracle on one held-out suite; with ``path``, kept there and reused when it holds the
+    same scenarios (the oracle is deterministic)."""
     from aseq_marl.experiments import run_suite
-    return {"target": name, **_outcomes(run_suite("oracle", suite)[1])}
+    from aseq_marl.runs import atomic_write_text, read_json
+    names = [sc.name for sc in suite]
+    if path is not None and Path(path).is_file():
+        prev = read_json(Path(path))
+        if isinstance(prev, dict) and prev.get("scenarios") == names:
+            return prev
+    out = {"target": name, **_outcomes(run_suite("oracle", suite)[1])}
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(Path(path), json.dumps(_clean({**out, "scenarios": names})))
+    return out
 
 
 def _job(kind: str, *args):
@@ -277,7 +289,7 @@ def run(orders: list[int], targets: list[str], out: str | Path, *, seeds: int = 
         missing = [f"order {j[1]} seed {j[2]}" for j in jobs if not (Path(j[4]) / RESULT_FILE).is_file()]
         jobs = [j for j in jobs if (Path(j[4]) / RESULT_FILE).is_file()]
     if oracle:
-        jobs += [("oracle", name, suite) for name, suite in evals.items()]
+        jobs += [("oracle", name, suite, str(out / "oracle" / f"{name}.json")) for name, suite in evals.items()]
     workers = workers or os.cpu_count() or 1
     done = run_jobs([(_job, j) for j in jobs], apply_args, backend="local", workers=workers,
                     desc="tom-order" if progress else None)
