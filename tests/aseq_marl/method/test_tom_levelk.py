@@ -255,3 +255,20 @@ def test_the_state_bins_the_order_k_belief(model):
     obs = O.make(other_speed=12.0, other_to_conflict=30.0, own_speed=10.0, own_to_conflict=25.0,
                  own_time_to_conflict=2.5, other_time_to_conflict=2.5)
     assert d2.index(obs, 0.9) != d2.index(obs, 0.1)
+
+
+def test_a_recording_of_an_order_two_ego_draws_every_orders_belief(model, tmp_path):
+    """The belief panel of the recording holds P(malicious) and one line per order (T(1), T(2))."""
+    from aseq_marl import recording as R
+    cfg = AgentConfig.from_dict({"ablation": "C", "tom": {"order": 2}, "suite": {"n": 4}})
+    suite = random_suite(1, 91, behaviors={"reactive": 1.0})
+    env = intersection_v0.parallel_env(scenarios=suite)
+    q = np.random.default_rng(1).normal(size=(cfg_states(cfg, env), len(env.accelerations("ego"))))
+    log = run_episode(env, {"ego": ASEQPolicy(cfg, q, env, tom_model=model)}, seed=0, scenario=suite[0].name)
+    beliefs = np.array(log.extras["ego/beliefs"], dtype=float)
+    assert beliefs.shape == (log.steps, 2)
+    np.testing.assert_array_equal(beliefs[:, 0], log.extras["ego/p_malicious"])
+    data = R.read_recording(R.record_episode(log, env.world, tmp_path / "order2.rrd"))
+    orders = data["plots/belief/ego/orders"]
+    assert orders.static["SeriesLines:names"] == ["order 1", "order 2"]
+    np.testing.assert_array_equal(np.array(list(orders.columns["Scalars:scalars"]), dtype=float), beliefs)
