@@ -87,3 +87,26 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys, extra, needle):
 
 def test_clean_makes_strict_json():
     assert tom_order._clean({"a": [math.nan, 1.0, (math.inf, 2)]}) == {"a": [None, 1.0, [None, 2]]}
+
+
+def test_any_registered_behaviour_or_scenario_file_is_a_target(tmp_path):
+    """A behaviour registered later (e.g. 'learned') plugs in by name; a scenario file is a target too."""
+    from agents import registry
+    from agents.scripted import Lawful
+    from envs.scenarios import dump_scenarios, random_suite
+
+    class Shy(Lawful):
+        name = "shy_test"
+
+    registry.register_behavior("shy_test", Shy)
+    try:
+        f = tmp_path / "mine.toml"
+        f.write_text(dump_scenarios(random_suite(3, 5, behaviors={"aggressive": 1.0}, prefix="mine")))
+        train, evals, held = tom_order._target_suites(["shy_test", "lawful", str(f)], 10, 4)
+        assert set(evals) == {"shy_test", "lawful", "mine"} and held == {"shy_test": True, "lawful": True, "mine": False}
+        assert {sc.target.behavior for sc in evals["shy_test"]} == {"shy_test"} and len(evals["lawful"]) == 4
+        assert {sc.target.behavior for sc in train} == {"shy_test", "lawful", "aggressive"} and len(train) == 13
+        names = {sc.name for sc in train}
+        assert not names & {sc.name for sc in evals["lawful"]}  # held out
+    finally:
+        registry._BEHAVIORS.pop("shy_test", None)
