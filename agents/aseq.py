@@ -189,6 +189,36 @@ class Discretiser:
                 tgt_t = self._time_bin(t_t)
         return ego_t, tgt_t
 
+    def index_batch(self, obs: np.ndarray, belief=0.0) -> np.ndarray:
+        """:meth:`index` of each row of ``obs`` (``(N, 20)``), vectorised for ``scheme='kinematic'``
+        (bisect_right is ``searchsorted(side='right')``); the margin scheme loops over :meth:`index`."""
+        obs = np.asarray(obs)
+        belief = np.broadcast_to(np.asarray(belief, dtype=float), (len(obs),))
+        c = self.cfg
+        if c.scheme == "margins":
+            return np.fromiter((self.index(o, float(b)) for o, b in zip(obs, belief)), dtype=np.int64, count=len(obs))
+        right = lambda edges, x: np.searchsorted(np.asarray(edges, dtype=float), x, side="right")  # noqa: E731
+        f = lambda k: obs[:, k].astype(float)  # noqa: E731
+        if self._by_distance:
+            d_e = f(O.OWN_TO_CONFLICT)
+            ego_t = np.where(d_e < 0, self._ne, right(c.distance_edges_m, d_e))
+        else:
+            t_e = f(O.OWN_TIME_TO_CONFLICT)
+            ego_t = np.where(t_e < 0, self._ne, right(c.time_edges_s, t_e))
+        t_t = f(O.OTHER_TIME_TO_CONFLICT)
+        if self._by_gap:
+            t_e = f(O.OWN_TIME_TO_CONFLICT)
+            moving = right(c.gap_edges_s, t_t - np.where(t_e >= 0, t_e, 0.0))
+        else:
+            moving = right(c.time_edges_s, t_t)
+        tgt_t = np.where((f(O.OTHER_PRESENT) < 0.5) | (t_t < 0), self._nt,
+                         np.where(f(O.OTHER_SPEED) < c.stopped_speed_mps, self._nt + 1, moving))
+        v = right(c.speed_edges_mps, f(O.OWN_SPEED))
+        a = right(c.accel_edges_mps2, f(O.OWN_ACCEL))
+        b = right(c.belief_edges, belief) if self.use_belief else 0
+        m = self._mult
+        return (ego_t * m[0] + tgt_t * m[1] + v * m[2] + a * m[3] + b * m[4]).astype(np.int64)
+
     def index(self, obs: np.ndarray, belief: float = 0.0) -> int:
         """Flat state index of one ego observation (layout :mod:`envs.observation`)."""
         c = self.cfg

@@ -23,13 +23,18 @@ A factory is called as ``factory(accelerations, **params)`` and returns a
 policy (``reset(seed)``, ``act(obs) -> int``, :mod:`agents.policy`). Unknown
 parameters must raise ``TypeError`` or ``ValueError``; :func:`check_scenarios`
 turns that into a :class:`envs.scenarios.ScenarioError` naming the scenario and field.
+A factory may carry ``check_params(**params)``, which :func:`check_scenarios` calls
+instead of building the policy on a probe action set.
+
+Besides the scripted behaviours, ``learned`` plays a learned target's checkpoint
+(:mod:`agents.learned_target`): ``target = { ..., behavior = "learned", checkpoint = "PATH" }``.
 """
 
 from __future__ import annotations
 
 from typing import Any, Callable, Iterable
 
-from agents import scripted
+from agents import learned_target, scripted
 from envs.scenarios import ScenarioError
 
 _BEHAVIORS: dict[str, Callable[..., Any]] = {}
@@ -78,6 +83,13 @@ def check_scenarios(scenarios: Iterable) -> None:
         if b not in _BEHAVIORS:
             raise ScenarioError(f"scenario {sc.name!r}: field 'target.behavior' is {b!r}, which is not a known "
                                 f"behaviour (known: {', '.join(_BEHAVIORS)})")
+        check = getattr(_BEHAVIORS[b], "check_params", None)
+        if check is not None:  # a factory that checks its own parameters (e.g. verifies a file)
+            try:
+                check(**dict(sc.target.params))
+            except (TypeError, ValueError) as exc:
+                raise ScenarioError(f"scenario {sc.name!r}: behaviour {b!r}: {exc}") from None
+            continue
         try:
             make_target(sc.target, _PROBE_ACTIONS)
         except (TypeError, ValueError) as exc:
@@ -87,3 +99,4 @@ def check_scenarios(scenarios: Iterable) -> None:
 
 for _cls in scripted.BEHAVIORS.values():
     register_behavior(_cls.name, _cls)
+register_behavior("learned", learned_target.learned_behavior)

@@ -122,6 +122,27 @@ def _cmd_eval(args) -> int:
     return 0
 
 
+def _cmd_adversary_train(args) -> int:
+    from dataclasses import replace
+
+    from aseq_marl import runs
+    from aseq_marl.adversary import AdversaryConfig, iterated_best_response
+    runs.check_out_path(args.out)
+    cfg = AdversaryConfig()
+    if args.config:
+        cfg = AdversaryConfig.from_dict(runs.read_json(Path(args.config)) or {})
+    over = {k: v for k, v in (("generations", args.generations), ("ego_episodes", args.ego_episodes),
+                              ("eval_scenarios", args.eval_scenarios), ("workers", args.workers)) if v is not None}
+    cfg = replace(cfg, **over) if over else cfg
+    if args.target_episodes is not None:
+        cfg = replace(cfg, target=replace(cfg.target, qlearning=replace(cfg.target.qlearning, episodes=args.target_episodes)))
+    cfg = AdversaryConfig.from_dict(cfg.to_dict())  # validated, errors name the field
+    report = iterated_best_response(args.out, cfg, seed=args.seed, ego=args.ego, progress=not args.quiet,
+                                    force=args.force)
+    print(json.dumps({"out": str(args.out), "goals": report["goals"], "seconds": round(report["seconds"], 1)}, indent=2))
+    return 0
+
+
 def _cmd_baselines(args) -> int:
     from agents.baselines import common
     if args.baselines_command == "bench":
@@ -314,6 +335,23 @@ def build_parser() -> argparse.ArgumentParser:
     b = bsub.add_parser("bench", help="collection and training frames/s on one core, as JSON")
     b.add_argument("--seconds", type=float, default=3.0, help="seconds per collection measurement")
     p.set_defaults(func=_cmd_baselines)
+
+    p = sub.add_parser("adversary", help="learned adversarial targets: iterated best response against the ASEQ ego")
+    asub = p.add_subparsers(dest="adversary_command", required=True)
+    a = asub.add_parser("train", help="G generations: a target against the current ego, then the ego against the "
+                        "target pool and the scripted suite -> DIR/generation_<g>/{target,ego}, DIR/report.md")
+    a.add_argument("--out", required=True, help="folder to write")
+    a.add_argument("--generations", type=_int_arg(1), help="generations G (default: the config's, 2)")
+    a.add_argument("--seed", type=_int_arg(0), default=0, help="seed of suites and training (default: %(default)s)")
+    a.add_argument("--quiet", action="store_true", help="no progress bars")
+    a.add_argument("--config", help="JSON file with AdversaryConfig fields (aseq_marl/adversary.py)")
+    a.add_argument("--ego", help="start from this 'aseq train' run folder instead of training the default ego")
+    a.add_argument("--target-episodes", type=_int_arg(1), help="each target's training budget (config: target.qlearning.episodes)")
+    a.add_argument("--ego-episodes", type=_int_arg(1), help="each ego's training budget (default: the default config's)")
+    a.add_argument("--eval-scenarios", type=_int_arg(1), help="scenarios per evaluation suite (default: 100)")
+    a.add_argument("--workers", type=_int_arg(1), help="parallel evaluation processes (default: 2)")
+    a.add_argument("--force", action="store_true", help="replace the files of an existing --out folder")
+    a.set_defaults(func=_cmd_adversary_train)
 
     p = sub.add_parser("compare", help="every framework on the same scenarios -> a comparative table beside the paper's")
     p.add_argument("--run", action="append", required=True, metavar="NAME=RUN_DIR",

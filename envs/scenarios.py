@@ -12,7 +12,11 @@ Minimal form (every other field has a default)::
 Optional fields: ``description`` (text), ``seed`` (int, for stochastic
 behaviours), ``ego.accel_mps2`` / ``target.accel_mps2`` (the acceleration of the
 step before the episode, m/s^2, which the comfort term compares against) and
-``target.params`` (a table of the behaviour's parameters).
+``target.params`` (a table of the behaviour's parameters) and ``target.checkpoint``
+(a path, for a learned target: ``behavior = "learned", checkpoint = "PATH"``). A
+relative checkpoint path is resolved against the scenario file's folder; the
+resolved path is passed to the behaviour as its ``checkpoint`` parameter (it
+lands in ``target.params``; the file is read and verified by the agents layer).
 
 A target's ``behavior`` is an opaque name here: the worlds know no policies.
 The agents layer owns the names (:mod:`agents.registry`, where the scripted
@@ -103,6 +107,8 @@ class Scenario:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["target"]["params"] = dict(self.target.params)
+        if "checkpoint" in d["target"]["params"]:  # written as the target's own field (resolved on load)
+            d["target"]["checkpoint"] = d["target"]["params"].pop("checkpoint")
         if d["seed"] is None:
             del d["seed"]
         return d
@@ -145,7 +151,7 @@ def check_name(name: Any, where: str = "field 'name'") -> str:
 
 _SCENARIO_FIELDS = {"name", "world", "duration_s", "ego", "target", "seed", "description"}
 _EGO_FIELDS = {"distance_to_conflict_m", "speed_mps", "accel_mps2"}
-_TARGET_FIELDS = _EGO_FIELDS | {"behavior", "params"}
+_TARGET_FIELDS = _EGO_FIELDS | {"behavior", "params", "checkpoint"}
 
 
 def _number(where: str, value: Any, *, low: float | None = 0.0, high: float | None = None, unit: str = "") -> float:
@@ -180,8 +186,11 @@ def _vehicle(name: str, raw: Any, allowed: set[str]) -> dict[str, Any]:
     }
 
 
-def scenario_from_dict(raw: Any, index: int = 0) -> Scenario:
-    """Validate one scenario table; raise :class:`ScenarioError` naming the field."""
+def scenario_from_dict(raw: Any, index: int = 0, base_dir: str | Path | None = None) -> Scenario:
+    """Validate one scenario table; raise :class:`ScenarioError` naming the field.
+
+    ``base_dir``: the folder a relative ``target.checkpoint`` is resolved against
+    (the scenario file's; None: the current folder)."""
     label = f"scenario #{index + 1}"
     if not isinstance(raw, Mapping):
         raise ScenarioError(f"{label} must be a table, got {raw!r}")
@@ -215,6 +224,14 @@ def scenario_from_dict(raw: Any, index: int = 0) -> Scenario:
         for key, value in params.items():
             if not isinstance(value, (bool, int, float, str)):
                 raise ScenarioError(f"field 'target.params.{key}' must be a number, a boolean or a string, got {value!r}")
+        if "checkpoint" in traw:
+            ck = traw["checkpoint"]
+            if not isinstance(ck, str) or not ck.strip() or "\x00" in ck:
+                raise ScenarioError(f"field 'target.checkpoint' must be a non-empty path string, got {ck!r}")
+            if "checkpoint" in params:
+                raise ScenarioError("field 'target.checkpoint' is given twice (also as 'target.params.checkpoint')")
+            p = Path(ck).expanduser()
+            params = dict(params, checkpoint=str(p if p.is_absolute() else Path(base_dir or ".") / p))
         seed = raw.get("seed")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
             raise ScenarioError(f"field 'seed' must be a non-negative integer, got {seed!r}")
@@ -227,8 +244,10 @@ def scenario_from_dict(raw: Any, index: int = 0) -> Scenario:
                     world=world, duration_s=duration, seed=seed, description=desc)
 
 
-def parse_scenarios(data: Mapping[str, Any], source: str = "<data>") -> list[Scenario]:
-    """Validate a parsed TOML document ``{"scenario": [...]}``."""
+def parse_scenarios(data: Mapping[str, Any], source: str = "<data>",
+                    base_dir: str | Path | None = None) -> list[Scenario]:
+    """Validate a parsed TOML document ``{"scenario": [...]}`` (``base_dir``: see
+    :func:`scenario_from_dict`)."""
     try:
         if not isinstance(data, Mapping):
             raise ScenarioError(f"expected a table of [[scenario]] tables, got {type(data).__name__}")
@@ -240,7 +259,7 @@ def parse_scenarios(data: Mapping[str, Any], source: str = "<data>") -> list[Sce
             raise ScenarioError("no [[scenario]] tables found")
         if len(raw) > MAX_SCENARIOS:
             raise ScenarioError(f"{len(raw)} scenarios, more than the {MAX_SCENARIOS} allowed")
-        out = [scenario_from_dict(r, i) for i, r in enumerate(raw)]
+        out = [scenario_from_dict(r, i, base_dir) for i, r in enumerate(raw)]
         check_unique(out)
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
@@ -271,7 +290,7 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
-    return parse_scenarios(data, str(p))
+    return parse_scenarios(data, str(p), p.resolve().parent)
 
 
 def builtin_suites() -> list[str]:
