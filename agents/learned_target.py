@@ -59,8 +59,15 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.aseq import (CheckpointError, DiscretisationConfig, Discretiser, QLearningConfig, QTable, load_checkpoint,
-                         save_checkpoint)
+from agents.aseq import (
+    CheckpointError,
+    DiscretisationConfig,
+    Discretiser,
+    QLearningConfig,
+    QTable,
+    load_checkpoint,
+    save_checkpoint,
+)
 from aseq_marl import __version__
 from aseq_marl.model.config import Config, ConfigError, param
 from envs import observation as O

@@ -187,7 +187,7 @@ def train_target(cfg: LearnedTargetConfig, ego: str, scenarios, seed: int = 0, *
         d_min = float(np.nanmin(d)) if np.isfinite(d).any() else math.inf
         judged = {}
 
-        def is_avoidable(sc=env.scenario):
+        def is_avoidable(sc=env.scenario, judged=judged):
             judged["avoidable"] = avoidable(judge, sc, ReplayTarget(np.array(obs_rows), learner.actions, acc_t))
             return judged["avoidable"]
 

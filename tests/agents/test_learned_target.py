@@ -10,8 +10,15 @@ import numpy as np
 import pytest
 
 from agents.aseq import CheckpointError, DiscretisationConfig, Discretiser, save_checkpoint
-from agents.learned_target import (LearnedTarget, LearnedTargetConfig, ReplayTarget, TargetLearner, learned_behavior,
-                                   load_target, save_target)
+from agents.learned_target import (
+    LearnedTarget,
+    LearnedTargetConfig,
+    ReplayTarget,
+    TargetLearner,
+    learned_behavior,
+    load_target,
+    save_target,
+)
 from aseq_marl.model.config import ConfigError
 from envs import observation as O
 
