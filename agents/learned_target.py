@@ -19,8 +19,7 @@ distance to the conflict point, the ego's arrival gap (the ego's time to the
 conflict point minus its own, with "ego past/gone" and "ego stopped" bins), its
 own speed and its previous acceleration. The one piece of history it needs —
 the last acceleration, for its own comfort and for how the ego sees it — is in
-the observation (``OWN_ACCEL``), so no hidden state is kept. Ties are broken by
-the first maximum; there is no randomness at play time.
+the observation (``OWN_ACCEL``), so no hidden state is kept. There is no randomness at play time.
 
 Rules it keeps
 --------------
@@ -122,6 +121,15 @@ def speed_ok(accelerations: np.ndarray, v, max_speed_mps: float, dt_s: float) ->
     return (a <= 0.0) | (v[..., None] + a * dt_s <= max_speed_mps + 1e-9)
 
 
+def greedy_choice(q: np.ndarray, accelerations: np.ndarray) -> np.ndarray:
+    """Per row of ``q`` ``(N, n_actions)`` the best action; among equal values the one nearest
+    0 m/s^2 (then the gentler brake), so a state it never learned about holds its speed
+    rather than braking to a stop (a plain argmax would pick the strongest brake)."""
+    best = q.max(axis=1, keepdims=True)
+    pref = np.abs(np.asarray(accelerations, dtype=float)) + 1e-3 * (np.asarray(accelerations) < 0)
+    return np.where(q >= best, -pref[None, :], -np.inf).argmax(axis=1).astype(np.int64)
+
+
 class LearnedTarget:
     """The greedy play of a learned target's table (stateless; :mod:`agents.policy` interface).
 
@@ -158,13 +166,13 @@ class LearnedTarget:
         return np.where(self.allowed(obs), self.q[self.disc.index(obs)], -np.inf)
 
     def act(self, obs: np.ndarray) -> int:
-        return int(np.argmax(self.values(obs)))
+        return int(greedy_choice(self.values(obs)[None, :], self.accelerations)[0])
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
         """:meth:`act` on each row of ``obs`` ``(N, 20)`` (one vectorised pass, for the oracle)."""
         obs = np.asarray(obs)
         q = np.where(self.allowed(obs), self.q[self.disc.index_batch(obs)], -np.inf)
-        return q.argmax(axis=1).astype(np.int64)
+        return greedy_choice(q, self.accelerations)
 
     def __call__(self, obs):
         return self.act(obs)
@@ -202,7 +210,7 @@ class TargetLearner:
         if rng.random() < self.epsilon:
             a = int(rng.choice(np.flatnonzero(ok)))
         else:
-            a = int(np.argmax(np.where(ok, self.table.q[s], -np.inf)))
+            a = int(greedy_choice(np.where(ok, self.table.q[s], -np.inf)[None, :], self.greedy.accelerations)[0])
         self.states.append(s)
         self.actions.append(a)
         return a

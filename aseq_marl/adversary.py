@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.learned_target import LearnedTargetConfig, ReplayTarget, TargetLearner, save_target
+from aseq_marl.episode import run_episode
 from aseq_marl.model.config import Config, param
 from envs import scenarios as S
 from envs.intersection import IntersectionEnv
@@ -92,12 +93,12 @@ class _LeanASEQ:
                                 done="ego" not in self.env.agents)
 
 
-def make_ego(spec: str, env):
-    """The fixed ego of a target's training: ``spec`` as ``aseq eval --policy`` takes it; an
-    ASEQ table plays without diagnostics (:class:`_LeanASEQ`)."""
+def make_ego(spec, env):
+    """The fixed ego of a target's training: ``spec`` as ``aseq eval --policy`` takes it, or a
+    callable ``spec(env) -> policy``; an ASEQ table plays without diagnostics (:class:`_LeanASEQ`)."""
     from agents.aseq_agent import ASEQPolicy
     from aseq_marl.experiments import make_policy
-    pol = make_policy(spec, env)
+    pol = spec(env) if callable(spec) else make_policy(spec, env)
     return _LeanASEQ(pol, env) if isinstance(pol, ASEQPolicy) else pol
 
 
@@ -143,12 +144,11 @@ class TargetResult:
     seconds: float
 
 
-def train_target(cfg: LearnedTargetConfig, ego: str, scenarios, seed: int = 0, *, env_config=None,
+def train_target(cfg: LearnedTargetConfig, ego, scenarios, seed: int = 0, *, env_config=None,
                  progress: str | None = None) -> TargetResult:
-    """Train a learned target against the fixed ego ``ego`` on ``scenarios`` (their target
+    """Train a learned target against the fixed ego ``ego`` (:func:`make_ego`) on ``scenarios`` (their target
     behaviour is ignored: the learner drives the target). One episode at a time; ε decays
     linearly over ``cfg.qlearning.epsilon_decay_fraction`` of ``cfg.qlearning.episodes``."""
-    from aseq_marl.episode import run_episode
     scenarios = list(scenarios)
     env = IntersectionEnv(scenarios=scenarios, config=env_config)
     judge = IntersectionEnv(scenarios=scenarios, config=env_config)
@@ -222,13 +222,21 @@ def oracle_times(suite: str | Path, seed: int = 0) -> list[float | None]:
     return [m.crossing_time_s for m in metrics]
 
 
-def evaluate_ego(ego: str, suite: str | Path, seed: int = 0) -> dict:
-    """Per-scenario outcomes of ``ego`` on ``suite``; each collision is judged avoidable or not
-    (:func:`avoidable` on the realised target trajectory)."""
+def evaluate_ego(ego, suite: str | Path, seed: int = 0) -> dict:
+    """Per-scenario outcomes of ``ego`` (a ``--policy`` spec, or a callable ``ego(env) -> policy``)
+    on ``suite``; each collision is judged avoidable or not (:func:`avoidable` on the realised
+    target trajectory)."""
+    from agents.registry import check_scenarios
     from aseq_marl.experiments import run_suite
     from aseq_marl.metrics import episode_metrics
     scenarios = S.load_scenarios(suite)
-    logs, _ = run_suite(ego, scenarios, seed)
+    if callable(ego):
+        check_scenarios(scenarios)
+        env = IntersectionEnv(scenarios=scenarios)
+        pol = ego(env)
+        logs = [run_episode(env, {"ego": pol}, seed=seed, scenario=sc.name) for sc in scenarios]
+    else:
+        logs, _ = run_suite(ego, scenarios, seed)
     judge = IntersectionEnv(scenarios=scenarios)
     rows = []
     for sc, log in zip(scenarios, logs):
@@ -241,7 +249,7 @@ def evaluate_ego(ego: str, suite: str | Path, seed: int = 0) -> dict:
                      "crossing_time_s": m.crossing_time_s,
                      "timeout": bool(not log.collided and m.crossing_time_s is None),
                      "min_distance_m": None if log.collided else m.min_distance_m})
-    return {"ego": str(ego), "suite": str(suite), "rows": rows}
+    return {"ego": getattr(ego, "__name__", str(ego)), "suite": str(suite), "rows": rows}
 
 
 def summarize_eval(ev: dict, oracle: list[float | None]) -> dict:
