@@ -193,3 +193,19 @@ def test_adversary_train_cli_writes_generations_and_a_report(tmp_path):
     assert main(["eval", "--policy", str(out / "generation_1" / "ego"), "--scenarios",
                  str(out / "generation_1" / "target" / "scenarios.toml"), "--out", str(tmp_path / "e.json"),
                  "--no-oracle", "--quiet"]) == 0
+
+
+def test_payoff_objective_learns_from_the_targets_altered_payoff(tmp_path):
+    base = LearnedTargetConfig(objective="payoff")
+    cfg = replace(base, qlearning=replace(base.qlearning, episodes=15))
+    suite = S.random_suite(5, 8, prefix="pay")
+    res = A.train_target(cfg, "yielding", suite, seed=1)
+    assert len(res.curve) == 15 and np.abs(res.q).sum() > 0
+    # the return is the sum of the env's target payoff U over the target's steps (+ the collision term)
+    env = IntersectionEnv(scenarios=suite)
+    first = res.curve[0]
+    assert all(c["avoidable"] is None for c in res.curve)  # the payoff objective never asks the oracle
+    assert np.isfinite(first["return"]) and first["return"] > 0  # U > 0 while it drives (f_e = v / v_max)
+    path = save_target(tmp_path / "p", res.q, cfg, env.accelerations("target"), 0.1)
+    assert make_target(S.TargetInit(40.0, 12.0, behavior="learned", params={"checkpoint": str(path)}),
+                       env.accelerations("target")).cfg.objective == "payoff"
