@@ -128,9 +128,18 @@ def _cmd_adversary_train(args) -> int:
     from aseq_marl import runs
     from aseq_marl.adversary import AdversaryConfig, iterated_best_response
     runs.check_out_path(args.out)
+    from aseq_marl.model.config import ConfigError
     cfg = AdversaryConfig()
     if args.config:
-        cfg = AdversaryConfig.from_dict(runs.read_json(Path(args.config)) or {})
+        try:
+            data = json.loads(Path(args.config).read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"config file {args.config!r} is not valid JSON: {exc}") from None
+        if isinstance(data, dict) and set(data) <= {"adversary", "seed"} and isinstance(data.get("adversary"), dict):
+            data = data["adversary"]  # a run's adversary_config.json, as it is written
+        if not isinstance(data, dict):
+            raise ConfigError(f"config file {args.config!r} must hold a JSON object of AdversaryConfig fields")
+        cfg = AdversaryConfig.from_dict(data)
     over = {k: v for k, v in (("generations", args.generations), ("ego_episodes", args.ego_episodes),
                               ("eval_scenarios", args.eval_scenarios), ("workers", args.workers)) if v is not None}
     cfg = replace(cfg, **over) if over else cfg

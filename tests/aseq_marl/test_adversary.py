@@ -209,3 +209,15 @@ def test_payoff_objective_learns_from_the_targets_altered_payoff(tmp_path):
     path = save_target(tmp_path / "p", res.q, cfg, env.accelerations("target"), 0.1)
     assert make_target(S.TargetInit(40.0, 12.0, behavior="learned", params={"checkpoint": str(path)}),
                        env.accelerations("target")).cfg.objective == "payoff"
+
+
+def test_adversary_cli_rejects_bad_config_in_one_line(tmp_path, capsys):
+    from aseq_marl.cli import main
+    bad = tmp_path / "c.json"
+    bad.write_text('{"generations": 0}')
+    assert main(["adversary", "train", "--out", str(tmp_path / "o"), "--config", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "generations" in err and "\n" not in err
+    bad.write_text("{not json")
+    assert main(["adversary", "train", "--out", str(tmp_path / "o"), "--config", str(bad)]) == 2
+    assert not (tmp_path / "o").exists()
