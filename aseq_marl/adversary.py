@@ -377,11 +377,28 @@ def _goals(report: dict, G: int) -> list[str]:
     zero = all(v == 0 for v in worst.values())
     out.append(f"hardened ego has zero avoidable collisions against every generation, the pool and the scripted "
                f"suites: {'met' if zero else 'not met'} ({', '.join(f'{k}: {v}' for k, v in worst.items())})")
-    t0, t1 = (res[e]["scripted_malicious"]["crossing_time_s"]["mean"] for e in (e0, eG))
-    if t0 and t1:
-        out.append(f"crossing time on the scripted malicious suite {t0:.2f} s -> {t1:.2f} s "
-                   f"({100 * (t1 / t0 - 1):+.1f} %; goal <= +10 %: {'met' if t1 <= 1.1 * t0 else 'not met'})")
+    changes = []
+    for b in SCRIPTED_SUITES:
+        t0, t1 = (res[e][f"scripted_{b}"]["crossing_time_s"]["mean"] for e in (e0, eG))
+        if t0 and t1:
+            changes.append((b, t0, t1))
+    if changes:
+        worst = max(t1 / t0 for _, t0, t1 in changes)
+        out.append("crossing time on the scripted suites, before -> after hardening: "
+                   + ", ".join(f"{b} {t0:.2f} -> {t1:.2f} s ({100 * (t1 / t0 - 1):+.1f} %)" for b, t0, t1 in changes)
+                   + f"; goal <= +10 % on each: {'met' if worst <= 1.1 else 'not met'}")
     return out
+
+
+def rewrite_report(out: str | Path) -> dict:
+    """Re-derive the goals and ``report.md`` from a finished run's ``report.json`` (no new runs)."""
+    from aseq_marl.runs import atomic_write_text
+    root = Path(out)
+    report = json.loads((root / "report.json").read_text())
+    report["goals"] = _goals(report, report["generations"])
+    atomic_write_text(root / "report.json", json.dumps(report, indent=2))
+    atomic_write_text(root / "report.md", report_markdown(report))
+    return report
 
 
 def iterated_best_response(out: str | Path, cfg: AdversaryConfig | None = None, seed: int = 0, *,
