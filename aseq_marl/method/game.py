@@ -32,6 +32,7 @@ a first-class case, not an afterthought.
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
 from dataclasses import dataclass
@@ -680,6 +681,18 @@ def game_reward(distance, delta, form: str = "stated", ops=SCALAR) -> float:
     return sigmoid(delta * distance)
 
 
+@functools.lru_cache(maxsize=16)
+def _point_distances(ego: tuple[float, ...], target: tuple[float, ...]) -> np.ndarray:
+    """``D[i, j, i2, j2]``: the eq16 distance from the joint action ``(i, j)`` to
+    ``(i2, j2)`` in acceleration space (m/s^2), the same ``hypot`` of the same
+    differences that :func:`pure_distances` would take per game; computed once per
+    action grid (a batch gathers its ``(n, m)`` slices instead of recomputing them)."""
+    e, t = np.array(ego), np.array(target)
+    d = np.hypot(e[None, None, :, None] - e[:, None, None, None], t[None, None, None, :] - t[None, :, None, None])
+    d.flags.writeable = False
+    return d
+
+
 def pure_distances(A, B, played_i, played_j, ego_accels, target_accels, tol: float = 1e-9):
     """:func:`solve_game`'s eq16 distance for k games at once, where a pure equilibrium exists.
 
@@ -700,12 +713,10 @@ def pure_distances(A, B, played_i, played_j, ego_accels, target_accels, tol: flo
         ``pure`` is False the distance is ``inf``: solve that game alone
         (the mixed fallback).
     """
-    ego = np.asarray(ego_accels, dtype=float)
-    target = np.asarray(target_accels, dtype=float)
     col_best = A.max(axis=1)
     row_best = B.max(axis=2)
     eq = (A >= col_best[:, None, :] - tol) & (B >= row_best[:, :, None] - tol)
-    d = np.hypot(ego[None, :, None] - ego[played_i][:, None, None], target[None, None, :] - target[played_j][:, None, None])
+    d = _point_distances(tuple(map(float, ego_accels)), tuple(map(float, target_accels)))[played_i, played_j]
     dist = np.where(eq, d, np.inf).reshape(len(A), -1).min(axis=1)
     return dist, eq.reshape(len(A), -1).any(axis=1)
 
