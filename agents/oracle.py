@@ -179,7 +179,7 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
     """
     from aseq_marl.model.ops import ARRAY
     from envs import batch
-    from envs.kinematics import advance
+    from envs.kinematics import VehicleState, advance
     world = env.world
     cfg = world.cfg
     acc_e = np.asarray(env.accelerations("ego"), dtype=float)
@@ -194,6 +194,9 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
     s_clear_e, s_clear_t = world.s_clear["ego"], world.s_clear["target"]
     max_steps = int(round(env.scenario.duration_s / dt))
     act_batch = getattr(tpol, "act_batch", None)
+    # a target that ignores the ego (``ignores_other``) moves the same way under every ego plan:
+    # all nodes of a layer then share one target state, kept once (arrays of size 1)
+    shared = bool(getattr(tpol, "ignores_other", False))
     e0, t0 = env.vehicles["ego"], env.vehicles["target"]
     es, ev, ea = (np.array([x], dtype=float) for x in (e0.s, e0.v, e0.a))
     ts, tv, ta = (np.array([x], dtype=float) for x in (t0.s, t0.v, t0.a))
@@ -206,16 +209,25 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
         all_here = bool(here.all())
         if all_here or here.any():
             sub = slice(None) if all_here else here
-            obs = batch.observe(env, "target", {"ego": es[sub], "target": ts[sub]},
-                                {"ego": ev[sub], "target": tv[sub]}, {"ego": ea[sub], "target": ta[sub]})
-            j = (np.asarray(act_batch(obs), dtype=np.int64) if act_batch is not None
-                 else np.fromiter((int(tpol.act(o)) for o in obs), dtype=np.int64, count=len(obs)))
-            a_here = acc_t[j]
-            ds_t, v_t = advance(tv[sub], a_here, dt, cap_t, ARRAY)
+            if shared:  # one target state (all_here): its move beside any node, by the scalar calls of the reference
+                e, t = (VehicleState(float(x[0]), float(y[0]), float(z[0])) for x, y, z in ((es, ev, ea), (ts, tv, ta)))
+                j = int(tpol.act(env.observe("target", {"ego": e, "target": t})))
+                t2 = world.advance("target", t, float(acc_t[j]))
+                a_here, v_t = np.array([t2.a]), np.array([t2.v])
+            else:
+                obs = batch.observe(env, "target", {"ego": es[sub], "target": ts[sub]},
+                                    {"ego": ev[sub], "target": tv[sub]}, {"ego": ea[sub], "target": ta[sub]})
+                j = (np.asarray(act_batch(obs), dtype=np.int64) if act_batch is not None
+                     else np.fromiter((int(tpol.act(o)) for o in obs), dtype=np.int64, count=len(obs)))
+                a_here = acc_t[j]
+                ds_t, v_t = advance(tv[sub], a_here, dt, cap_t, ARRAY)
             # children, shape (n, n_e), in the reference's iteration order
             hit_here = batch.swept_collision(world, es[sub, None], ev[sub, None], ts[sub, None], tv[sub, None],
                                              a_order[None, :], a_here[:, None])
-            if all_here:
+            if shared:
+                ts2, tv2, ta2 = np.array([t2.s]), v_t, a_here
+                hit = np.broadcast_to(hit_here, (n, n_e))
+            elif all_here:
                 ts2, tv2, ta2, hit = ts + ds_t, v_t, a_here, hit_here
             else:
                 ts2, tv2, ta2 = ts.copy(), tv.copy(), ta.copy()
@@ -251,7 +263,7 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
         p, c = k_par[sel], k_col[sel]
         parents.append((p, order_e[c]))
         es, ev, ea = cs[sel], cv[sel], a_order[c]
-        ts, tv, ta = ts2[p], tv2[p], ta2[p]
+        ts, tv, ta = (ts2, tv2, ta2) if shared else (ts2[p], tv2[p], ta2[p])
     return Plan([], None, expanded)
 
 
@@ -277,7 +289,9 @@ def _survivors(cs, cv, k_par, ts2, tv2, beam: int, extra=None) -> np.ndarray:
     gbits = max(int(gid.max()).bit_length(), 1)
     if tq.min() < 0 or tq.max() >= 2 ** (63 - tbits) or gbits + vbits + ibits > 62:  # pragma: no cover
         raise OverflowError("oracle search keys do not fit in 63 bits; lower beam")
-    key = (gid.reshape(-1)[k_par].astype(np.int64) << vbits) | vq
+    gid = gid.reshape(-1)
+    # one target state (a target that ignores the ego, or a single parent): one group for all
+    key = ((gid[k_par] if gid.size > 1 else np.broadcast_to(gid, k_par.shape)).astype(np.int64) << vbits) | vq
     if extra is not None:  # a further small non-negative integer joins the key (the action under a jerk bound)
         ebits = max(int(extra.max()).bit_length(), 1)
         key = (key << ebits) | extra.astype(np.int64)

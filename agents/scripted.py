@@ -41,6 +41,10 @@ class ScriptedPolicy:
     """
 
     name = "scripted"
+    ignores_other = False
+    """True when ``act`` reads only the vehicle's own observation columns: its moves then
+    do not depend on the other vehicle (the oracle plans against such a target once per
+    step instead of once per hypothetical ego state)."""
 
     def __init__(self, accelerations):
         self.accelerations = np.asarray(sorted(accelerations), dtype=float)
@@ -120,6 +124,7 @@ class ConstantSpeed(ScriptedPolicy):
     """Holds its speed (acceleration 0, or the nearest action)."""
 
     name = "constant"
+    ignores_other = True
 
     def act(self, obs):
         return self.nearest(0.0)
@@ -132,6 +137,7 @@ class Brake(ScriptedPolicy):
     """Brakes as hard as it can from the first step."""
 
     name = "brake"
+    ignores_other = True
 
     def act(self, obs):
         return 0
@@ -144,6 +150,7 @@ class Accelerate(ScriptedPolicy):
     """Accelerates as hard as it can (up to the vehicle's speed cap)."""
 
     name = "accelerate"
+    ignores_other = True
 
     def act(self, obs):
         return len(self.accelerations) - 1
@@ -238,6 +245,7 @@ class Malicious(ScriptedPolicy):
     """
 
     name = "malicious"
+    ignores_other = True
 
     def __init__(self, accelerations, overspeed: float | None = None, speed_limit_mps: float = 12.0,
                  accel_mps2: float = 1.0):
@@ -322,6 +330,7 @@ class Deceptive(ScriptedPolicy):
     """
 
     name = "deceptive"
+    ignores_other = True
 
     def __init__(self, accelerations, feint_accel_mps2: float = -2.0, min_speed_mps: float = 5.0,
                  reveal_distance_m: float = 20.0, accel_mps2: float = 3.0):

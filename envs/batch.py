@@ -25,6 +25,12 @@ from envs import observation as O
 from envs.geometry import rectangle_gap
 from envs.kinematics import advance
 
+SCALAR_TAIL = 16
+"""When at most this many elements of :func:`swept_collision`'s conservative
+advancement are still undecided, they are finished one at a time by the scalar
+loop (:meth:`envs.world.IntersectionWorld._advance_to_contact`) from where the
+array loop left them: the same steps, so the same answers."""
+
 
 def observe(env, agent: str, s: dict, v: dict, a: dict) -> np.ndarray:
     """Observations ``(N, 20)`` of ``agent`` for ``N`` joint states, both vehicles present.
@@ -85,14 +91,17 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     se, ve, st, vt, a_ego, a_tgt = args
     dt = world.cfg.dt_s
     # the quick rejection on the unbroadcast poses (a planner passes one pose per node, many actions)
-    xe, ye, _, _ = world.paths["ego"].poses_cs(se)
-    xt, yt, _, _ = world.paths["target"].poses_cs(st)
+    xe, ye, ce, sne = world.paths["ego"].poses_cs(se)
+    xt, yt, ct, snt = world.paths["target"].poses_cs(st)
     reach = ve * dt + 0.5 * np.maximum(a_ego, 0.0) * dt * dt + vt * dt + 0.5 * np.maximum(a_tgt, 0.0) * dt * dt
     out = np.zeros(shape, dtype=bool)
     near = np.nonzero(np.broadcast_to(np.hypot(xe - xt, ye - yt) - reach <= world._reach, shape))
     if not near[0].size:
         return out
     se, ve, st, vt, a_ego, a_tgt = (x[near] if x.shape == shape else np.broadcast_to(x, shape)[near] for x in args)
+    # the gap at the interval's start depends on the start poses only: taken on them, then spread
+    gap0 = rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY)
+    gap = gap0[near] if gap0.shape == shape else np.broadcast_to(gap0, shape)[near]
     cap_e, cap_t = world._cap["ego"], world._cap["target"]
     if world.cfg.collision_check == "substeps":
         n = world.cfg.collision_substeps
@@ -108,7 +117,6 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     v_t = np.maximum(vt, np.minimum(np.maximum(vt + a_tgt * dt, 0.0), cap_t))
     bound = v_e * world._spin[0] + v_t * world._spin[1]
     tol = world.cfg.collision_tolerance_m
-    gap = _gap(world, se, st)
     hit = gap <= 0.0
     live = np.flatnonzero(~hit & ~(gap > bound * dt))
     if live.size:
@@ -121,6 +129,12 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
         live = live[~end]
     g, tau = gap[live], np.zeros(live.size)
     while live.size:
+        if live.size <= SCALAR_TAIL:
+            # a few elements left: one array iteration costs as much as dozens of scalar ones
+            # (fixed cost per numpy call), so finish them one by one where the loop left them
+            rows = zip(*(x[live].tolist() for x in (se, ve, a_ego, st, vt, a_tgt, bound)), tau.tolist(), g.tolist())
+            hit[live] = [world._advance_to_contact(*row) for row in rows]
+            break
         t = np.minimum(tau + np.maximum(g, tol) / bound[live], dt)
         ds_e, _ = advance(ve[live], a_ego[live], t, cap_e, ARRAY)
         ds_t, _ = advance(vt[live], a_tgt[live], t, cap_t, ARRAY)

@@ -169,17 +169,26 @@ class IntersectionWorld:
         v_e = max(ego0.v, min(max(ego0.v + a_ego * dt, 0.0), cap_e))
         v_t = max(tgt0.v, min(max(tgt0.v + a_tgt * dt, 0.0), cap_t))
         bound = v_e * self._spin[0] + v_t * self._spin[1]
+        return self._advance_to_contact(ego0.s, ego0.v, a_ego, tgt0.s, tgt0.v, a_tgt, bound, 0.0,
+                                        self._gap(pe, pt))
+
+    def _advance_to_contact(self, se: float, ve: float, a_ego: float, st: float, vt: float, a_tgt: float,
+                            bound: float, tau: float, gap: float) -> bool:
+        """The conservative advancement of :meth:`swept_collision` from time ``tau`` of the
+        interval, where the gap is ``gap`` (``bound``: the speed bound of any footprint
+        point, m/s). :func:`envs.batch.swept_collision` finishes its last few elements
+        here, one at a time, from where its array loop left them."""
+        dt = self._dt
+        cap_e, cap_t = self._cap["ego"], self._cap["target"]
         tol = self.cfg.collision_tolerance_m
         path_e, path_t = self.paths["ego"], self.paths["target"]
-        tau = 0.0
-        gap = self._gap(pe, pt)
         while gap > 0.0:
             if gap > bound * (dt - tau):
                 return False  # no contact possible before the interval ends
             tau = min(tau + max(gap, tol) / bound, dt)
-            ds_e, _ = advance(ego0.v, a_ego, tau, cap_e, SCALAR)
-            ds_t, _ = advance(tgt0.v, a_tgt, tau, cap_t, SCALAR)
-            gap = self._gap(path_e.pose_cs(ego0.s + ds_e), path_t.pose_cs(tgt0.s + ds_t))
+            ds_e, _ = advance(ve, a_ego, tau, cap_e, SCALAR)
+            ds_t, _ = advance(vt, a_tgt, tau, cap_t, SCALAR)
+            gap = self._gap(path_e.pose_cs(se + ds_e), path_t.pose_cs(st + ds_t))
         return True
 
     def conflict_windows(self, resolution_m: float = 0.05, reach_m: float = 15.0) -> dict[str, tuple[float, float]]:

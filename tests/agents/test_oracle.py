@@ -189,3 +189,19 @@ def test_jerk_bound_must_be_positive():
     env.reset()
     with pytest.raises(ValueError, match="max_jerk_mps3"):
         plan_crossing(env, max_jerk_mps3=0.0)
+
+
+@pytest.mark.parametrize("sc", [s for s in MIXED if s.target.behavior in ("malicious", "deceptive")][:4]
+                         + load_scenarios("paper")[:1], ids=lambda s: f"{s.name}_{s.target.behavior}")
+def test_one_shared_target_state_gives_the_same_plan(sc):
+    """Against a target that ignores the ego the dp search keeps one target state per layer;
+    asking the same policy about every node (ignores_other switched off) gives the same plan."""
+    from agents.registry import make_target
+    env = IntersectionEnv(scenarios=sc)
+    env.reset()
+    shared = make_target(sc.target, env.accelerations("target"))
+    assert shared.ignores_other
+    per_node = make_target(sc.target, env.accelerations("target"))
+    per_node.ignores_other = False
+    a, b = plan_crossing(env, target_policy=shared), plan_crossing(env, target_policy=per_node)
+    assert (a.actions, a.crossing_time_s, a.expanded) == (b.actions, b.crossing_time_s, b.expanded)

@@ -62,3 +62,27 @@ def test_choice_helpers_on_arrays():
     np.testing.assert_array_equal(pol.nearest_batch(a), [pol.nearest(x) for x in a])
     np.testing.assert_array_equal(pol.at_most_batch(a), [pol.at_most(x) for x in a])
     np.testing.assert_array_equal(pol.at_least_batch(a), [pol.at_least(x) for x in a])
+
+
+def _scramble_other(obs, seed):
+    """The same observations with every column about the other vehicle (and the pair) redrawn."""
+    other = _random_obs(len(obs), seed)
+    out = obs.copy()
+    cols = list(range(O.OTHER_X, O.TTC + 1)) + [O.OTHER_TIME_TO_CONFLICT]
+    out[:, cols] = other[:, cols]
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(BEHAVIORS) + sorted(set(EGO_POLICIES) - {"random"}))
+def test_ignores_other_is_true_exactly_when_the_other_vehicle_does_not_matter(name):
+    """``ignores_other`` (the oracle shares one target state per layer on it) holds for a
+    policy whose actions never change when the other vehicle's columns do; the reactive
+    ones (lawful, aggressive, yielding) react on these samples, so they must not claim it."""
+    pols = ([make_target_policy(name, ACC, **p) for p in PARAMS[name]] if name in BEHAVIORS
+            else [make_ego_policy(name, ACC)])
+    for pol in pols:
+        obs = np.concatenate([_random_obs(), _rollout_obs()])
+        same = all(np.array_equal(pol.act_batch(obs), pol.act_batch(_scramble_other(obs, seed))) and
+                   [pol.act(o) for o in obs[:300]] == [pol.act(o) for o in _scramble_other(obs, seed)[:300]]
+                   for seed in (1, 2, 3))
+        assert pol.ignores_other == same, (name, pol.ignores_other)

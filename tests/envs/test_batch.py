@@ -55,3 +55,28 @@ def test_swept_collision_broadcasts_nodes_against_actions():
     flat = batch.swept_collision(env.world, np.repeat(se, len(acc)), np.repeat(ve, len(acc)), np.repeat(st, len(acc)),
                                  np.repeat(vt, len(acc)), np.tile(acc, len(se)), np.repeat(at, len(acc)))
     np.testing.assert_array_equal(grid.ravel(), flat)
+
+
+@pytest.mark.parametrize("tail", [0, 16, 10_000])
+def test_swept_collision_scalar_tail_gives_the_same_answers(tail, monkeypatch):
+    """The array loop, the scalar finish (batch.SCALAR_TAIL) and any mix of both give
+    the world's answer: 0 never finishes by scalar calls, 10,000 always does."""
+    env = IntersectionEnv()
+    se, ve, ae, st, vt, at = _states(env, 3000, seed=3)
+    ref = np.array([env.world.swept_collision(VehicleState(se[k], ve[k]), VehicleState(st[k], vt[k]), ae[k], at[k])
+                    for k in range(len(se))])
+    monkeypatch.setattr(batch, "SCALAR_TAIL", tail)
+    np.testing.assert_array_equal(batch.swept_collision(env.world, se, ve, st, vt, ae, at), ref)
+
+
+def test_swept_collision_with_one_target_state_for_many_nodes():
+    """The oracle's layer against a target that ignores the ego: (n, 1) nodes, one (1, 1) target state."""
+    env = IntersectionEnv()
+    se, ve, _, st, vt, at = _states(env, 400, seed=5)
+    acc = np.array(env.accelerations("ego"))
+    for k in range(0, 400, 37):
+        one = batch.swept_collision(env.world, se[:, None], ve[:, None], st[k:k + 1, None], vt[k:k + 1, None],
+                                    acc[None, :], at[k:k + 1, None])
+        ref = np.array([[env.world.swept_collision(VehicleState(se[i], ve[i]), VehicleState(st[k], vt[k]), a, at[k])
+                         for a in acc] for i in range(len(se))])
+        np.testing.assert_array_equal(one, ref)

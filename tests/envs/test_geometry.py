@@ -280,3 +280,20 @@ def test_rectangle_gap_on_arrays_matches_the_scalar_test():
               for k in range(n)]
     assert np.array_equal(gaps, np.array(scalar))
     assert (gaps <= 0).any() and (gaps > 0).any()
+
+
+@pytest.mark.parametrize("agent", ["ego", "target"])
+def test_poses_cs_equals_scalar_pose_cs_on_each_segment_and_across_joins(agent):
+    """Arc lengths all on one segment take the fast path of Path.poses_cs, a mix takes
+    the masked one; both equal the scalar pose_cs bit for bit, in any array shape."""
+    path = WORLD.paths[agent]
+    rng = np.random.default_rng(1)
+    bounds = [-20.0, *path.starts[1:-1], path.length + 20.0]
+    groups = [rng.uniform(lo, hi, (7, 3)) for lo, hi in zip(bounds, bounds[1:])]
+    groups.append(rng.uniform(bounds[0], bounds[-1], (5, 4)))  # across joins
+    groups.append(np.array(path.starts[1]))  # 0-d, on a join
+    for s in groups:
+        got = path.poses_cs(s)
+        for k in np.ndindex(np.shape(s)):
+            ref = path.pose_cs(float(np.asarray(s)[k]))
+            assert tuple(float(np.asarray(g)[k]) for g in got) == (ref[0], ref[1], ref[3], ref[4])
