@@ -59,8 +59,9 @@ entity                             archetype    content
 ``plots/parts/<a>``                Scalars x3   payoff parts f_s, f_e, f_c (eq9-eq12)
 ``plots/payoff/<a>``               Scalars      each agent's payoff U (eq5)
 ``plots/reward/<a>``               Scalars      env reward (U + collision reward)
-``plots/belief/<a>/p_malicious``   Scalars      P(malicious) (eq18)
-``plots/belief/<a>/orders``        Scalars xk   belief of each ToM order 1..k (when k > 1)
+``plots/belief/<a>``               Scalars xk   the belief panel: P(malicious) (eq18), then the belief
+                                                of each ToM order 1..k (when k > 1; an order equal
+                                                to P(malicious) names it instead of a line of its own)
 ``plots/aseq/<a>``                 Scalars x3   R_ToM, R_Game, R: the ASEQ reward (eq19)
 ``plots/game_distance/<a>``        Scalars      distance to the nearest equilibrium (m/s^2)
 ``plots/extras/<a>/<key>``         Scalars      any other scalar diagnostic
@@ -90,7 +91,8 @@ Coordinates: rerun's 2D views draw y downward (rerun-io/rerun#1387), so the
 north up; in the game view a target acceleration ``a_t`` is logged as
 ``-a_t``. Time series are logged unchanged.
 
-Blueprint: the viewer opens on three columns, the map over the event log;
+Blueprint: the viewer opens on three columns, the map (framed ``MAP_VIEW_MAX_M`` = 30 m
+either side of the conflict point, :func:`map_view_range`) over the event log;
 speed, acceleration, TTC and P(malicious) over tabs of the ASEQ rewards,
 payoff weights, payoffs and distances; the Q-value bar chart over tabs of the
 game (equilibria in acceleration space, both payoff matrices, the step's
@@ -120,6 +122,7 @@ from aseq_marl.recording.scene import (
     TRAIL_STEPS,
     TTC_PLOT_CAP_S,
     conflict_zone,
+    map_view_range,
     outlines,
     road_lines,
     screen,
@@ -140,6 +143,7 @@ __all__ = [
     "EpisodeRecorder",
     "conflict_zone",
     "format_summary",
+    "map_view_range",
     "outlines",
     "read_recording",
     "record_episode",

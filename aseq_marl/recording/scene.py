@@ -26,8 +26,11 @@ BELIEF_THRESHOLD = 0.5
 STOP_SPEED_MPS = 0.05
 """a vehicle slower than this has stopped (m/s)"""
 MAP_VIEW_MAX_M = 30.0
-"""half-width of the map view at most (m): the intersection and the vehicles around the conflict
-at a readable size (a 4.5 m car is ~7 % of the view); vehicles further out enter the frame as they approach"""
+"""half-width of the map view (m), around the conflict point: the intersection and the vehicles
+near the conflict at a readable size (a 4.5 m car is ~7 % of the view); vehicles further out
+enter the frame as they approach"""
+BELIEF_LINE_WIDTHS = (3.0, 1.5)
+"""line widths (px) in the belief panel: P(malicious), and each ToM order's belief"""
 TABLE_MAX_CELLS = 400
 """the markdown bimatrix table in ``game/<a>/summary`` is written up to this many cells"""
 
@@ -64,6 +67,14 @@ def screen(xy: np.ndarray) -> np.ndarray:
     out = np.array(xy, dtype=float, copy=True)
     out[..., 1] *= -1.0
     return out
+
+
+def map_view_range(world, half_m: float = MAP_VIEW_MAX_M) -> tuple[list[float], list[float]]:
+    """``(x_range, y_range)`` of the map view in screen coordinates (:func:`screen`):
+    ``half_m`` either side of the conflict point (m). A 2D view's ``VisualBounds2D``
+    in the blueprint takes these."""
+    cx, cy = screen(np.asarray(world.conflict_xy, dtype=float))
+    return [float(cx - half_m), float(cx + half_m)], [float(cy - half_m), float(cy + half_m)]
 
 
 def outlines(x, y, heading, length: float, width: float) -> np.ndarray:

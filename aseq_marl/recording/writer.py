@@ -34,17 +34,18 @@ from aseq_marl.recording.columns import (
     with_clears,
 )
 from aseq_marl.recording.scene import (
+    BELIEF_LINE_WIDTHS,
     BELIEF_THRESHOLD,
     COLORS,
     HEADING_LOOKAHEAD_S,
     KNOWN_EXTRAS,
     LEVELS,
-    MAP_VIEW_MAX_M,
     SERIES_COLORS,
     SIM_TIME,
     STOP_SPEED_MPS,
     TABLE_MAX_CELLS,
     conflict_zone,
+    map_view_range,
     outlines,
     road_lines,
     screen,
@@ -57,11 +58,14 @@ def _fmt(a: float) -> str:
 
 
 @functools.lru_cache(maxsize=512)
-def _series_style(names: tuple, colors: tuple) -> list:
-    """The static ``SeriesLines`` names and colours of a plot entity, built once per style
-    (immutable Arrow data, shared by every file written in the process)."""
-    return [rr.components.NameBatch(pa.array(list(names), pa.utf8())).described(rr.SeriesLines.descriptor_names()),
-            rr.components.ColorBatch(rgba(*colors)).described(rr.SeriesLines.descriptor_colors())]
+def _series_style(names: tuple, colors: tuple, widths: tuple | None = None) -> list:
+    """The static ``SeriesLines`` names, colours (and line widths, px) of a plot entity, built
+    once per style (immutable Arrow data, shared by every file written in the process)."""
+    out = [rr.components.NameBatch(pa.array(list(names), pa.utf8())).described(rr.SeriesLines.descriptor_names()),
+           rr.components.ColorBatch(rgba(*colors)).described(rr.SeriesLines.descriptor_colors())]
+    if widths is not None:
+        out.append(rr.components.StrokeWidthBatch(list(widths)).described(rr.SeriesLines.descriptor_widths()))
+    return out
 
 
 _GEOMETRY_CACHE: dict[int, tuple] = {}
@@ -137,7 +141,8 @@ class EpisodeWriter:
         """One time series: a row for each step with a finite value."""
         self.scalar_group(path, rows, {name: values}, {name: color})
 
-    def scalar_group(self, path: str, rows: np.ndarray, series: Mapping[str, Any], colors: Mapping[str, Any]) -> None:
+    def scalar_group(self, path: str, rows: np.ndarray, series: Mapping[str, Any], colors: Mapping[str, Any],
+                     widths: Mapping[str, float] | None = None) -> None:
         """Several series in one entity, one Scalars instance each (one legend, one chunk).
 
         A row is logged where all are finite. If some are finite where others
@@ -151,11 +156,12 @@ class EpisodeWriter:
         keep = finite.all(axis=1)
         if len(names) > 1 and (finite.any(axis=1) & ~keep).any():
             for n in names:
-                self.scalar_group(f"{path}/{n}", rows, {n: series[n]}, colors)
+                self.scalar_group(f"{path}/{n}", rows, {n: series[n]}, colors, widths)
             return
         if not keep.any():
             return
-        self.static(path, _series_style(tuple(names), tuple(tuple(colors[n]) for n in names)))
+        self.static(path, _series_style(tuple(names), tuple(tuple(colors[n]) for n in names),
+                                        None if widths is None else tuple(float(widths[n]) for n in names)))
         self.send(path, rows[keep], rr.Scalars.columns(scalars=mat[keep]))
 
     @contextmanager
@@ -245,12 +251,8 @@ class EpisodeWriter:
             axis = rrb.ScalarAxis(range=y_range) if y_range is not None else None
             return rrb.TimeSeriesView(name=name, origin=origin, axis_y=axis)
 
-        # the intersection at a readable size: wide enough for the vehicles' start when they start
-        # close, at most MAP_VIEW_MAX_M (farther vehicles drive into the frame)
-        start = [abs(self.log.vehicles[a][c][0]) for a in AGENTS for c in ("x", "y")]
-        view = float(np.clip(max(start) + 6.0, 4 * self.world.half_box, MAP_VIEW_MAX_M))
-        map_view = rrb.Spatial2DView(name="map", origin="world",
-                                     visual_bounds=rrb.VisualBounds2D(x_range=[-view, view], y_range=[-view, view]))
+        map_view = rrb.Spatial2DView(name="map", origin="world", visual_bounds=rrb.VisualBounds2D(
+            **dict(zip(("x_range", "y_range"), map_view_range(self.world)))))
         left = rrb.Vertical(map_view, rrb.TextLogView(name="events", origin="events"), row_shares=[3, 1])
         main = [plot("speed (m/s)", "plots/speed"), plot("acceleration (m/s^2)", "plots/accel"),
                 plot(f"TTC (s, capped at {self.ttc_cap_s:g})", "plots/ttc", [0.0, self.ttc_cap_s])]
@@ -418,32 +420,54 @@ class EpisodeWriter:
                   [rr.ComponentColumn(rr.BarChart.descriptor_values(), TensorDataBatch(tensor_array(rows)))])
 
     def beliefs(self, agent: str, extras: Mapping[str, list]) -> None:
-        """P(malicious), the belief of each ToM order (when several) and its 0.5 crossings."""
+        """The belief panel: one entity ``plots/belief/<agent>`` with a list of series,
+        P(malicious) (the belief eq18 reads) first, then the belief of each ToM order
+        (when there are several); more lines plug in as more series. An order whose
+        belief equals P(malicious) at every step is not drawn twice (it would hide the
+        P(malicious) line under its own): P(malicious) is named after it. Also the 0.5
+        crossings of P(malicious) as events."""
+        n = self.log.steps
+        series: dict[str, np.ndarray] = {}
         if "p_malicious" in extras:
-            vals = numbers(extras["p_malicious"])
-            steps = np.arange(1, len(vals) + 1)
-            self.scalars(f"plots/belief/{agent}/p_malicious", steps, vals, "P(malicious)",
-                         SERIES_COLORS["p_malicious"])
-            above = None
-            for step, p in zip(steps, vals):
-                if not math.isfinite(p):
-                    continue
-                now = p > BELIEF_THRESHOLD
-                if above is not None and now != above:
-                    word = "rises above" if now else "falls below"
-                    self.events.append((int(step), "WARN" if now else "INFO",
-                                        f"{agent}: P(malicious) {word} {BELIEF_THRESHOLD} ({p:.3f})"))
-                above = now
+            series["P(malicious)"] = numbers(extras["p_malicious"])
         if "beliefs" in extras:
-            r = present_rows(extras["beliefs"])
-            rows = [np.asarray(b, dtype=float).reshape(-1) for b in r.values]
-            k = max((len(b) for b in rows), default=0)
-            if k < 2:
-                return  # a single order is P(malicious) itself
-            series = {f"order {j + 1}": [b[j] if j < len(b) else np.nan for b in rows] for j in range(k)}
-            colors = {f"order {j + 1}": (int(90 + 150 * j / (k - 1)), 120, int(255 - 150 * j / (k - 1)))
-                      for j in range(k)}
-            self.scalar_group(f"plots/belief/{agent}/orders", r.steps, series, colors)
+            col = extras["beliefs"]
+            rows = [None if b is None else np.asarray(b, dtype=float).reshape(-1) for b in col]
+            k = max((len(b) for b in rows if b is not None), default=0)
+            if k >= 2:  # a single order is P(malicious) itself
+                for j in range(k):
+                    vals = np.array([b[j] if b is not None and j < len(b) else np.nan for b in rows])
+                    p = series.get("P(malicious)")
+                    if p is not None and np.array_equal(p, vals, equal_nan=True):
+                        series[f"P(malicious) = order {j + 1}"] = series.pop("P(malicious)")
+                        continue
+                    series[f"order {j + 1}"] = vals
+        if not series:
+            return
+        length = max(len(v) for v in series.values())
+        series = {name: np.concatenate([v, np.full(length - len(v), np.nan)]) for name, v in series.items()}
+        colors, widths = {}, {}
+        orders = [name for name in series if name.startswith("order ")]
+        for name in series:
+            if name.startswith("P(malicious)"):
+                colors[name], widths[name] = SERIES_COLORS["p_malicious"], BELIEF_LINE_WIDTHS[0]
+            else:
+                f = orders.index(name) / max(len(orders) - 1, 1)
+                colors[name], widths[name] = (int(90 + 150 * f), 120, int(255 - 150 * f)), BELIEF_LINE_WIDTHS[1]
+        self.scalar_group(f"plots/belief/{agent}", np.arange(1, length + 1), series, colors, widths)
+        p = next((v for name, v in series.items() if name.startswith("P(malicious)")), None)
+        if p is None:
+            return
+        above = None
+        for step, x in zip(range(1, n + 1), p):
+            if not math.isfinite(x):
+                continue
+            now = x > BELIEF_THRESHOLD
+            if above is not None and now != above:
+                word = "rises above" if now else "falls below"
+                self.events.append((int(step), "WARN" if now else "INFO",
+                                    f"{agent}: P(malicious) {word} {BELIEF_THRESHOLD} ({x:.3f})"))
+            above = now
 
     def aseq_rewards(self, agent: str, extras: Mapping[str, list]) -> None:
         """R_ToM, R_Game and R (eq19) in one plot; the game distance in its own."""

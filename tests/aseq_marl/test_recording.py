@@ -19,7 +19,9 @@ from agents.scripted import make_ego_policy
 from aseq_marl import recording as R
 from aseq_marl import replay
 from aseq_marl.episode import run_episode
+from aseq_marl.recording.columns import rgba
 from aseq_marl.recording.reader import decode_column
+from aseq_marl.recording.scene import SERIES_COLORS
 from aseq_marl.recording.writer import EpisodeWriter
 from envs import intersection_v0
 from envs.geometry import rectangle_corners
@@ -139,7 +141,7 @@ def _events(data) -> list[tuple[int, str, str]]:
 EXPECTED = {
     "meta", "world/road", "world/lane_markings", "world/box", "world/paths/ego", "world/paths/target",
     "world/conflict_point", "world/conflict_zone", "events", "events/ego/decision", "plots/distance",
-    "q_values/ego", "plots/belief/ego/p_malicious", "plots/belief/ego/orders", "plots/aseq/ego",
+    "q_values/ego", "plots/belief/ego", "plots/aseq/ego",
     "plots/game_distance/ego", "plots/extras/ego/epsilon", "game/ego/payoff_ego", "game/ego/payoff_target",
     "game/ego/actions", "game/ego/equilibria", "game/ego/nearest", "game/ego/played", "game/ego/summary",
 } | {f"world/{a}/{p}" for a in ("ego", "target") for p in ("outline", "heading", "trail")} \
@@ -208,12 +210,14 @@ def test_diagnostic_series_equal_episode(yielding):
     log, _, data = yielding
     ex = {k.split("/", 1)[1]: v for k, v in log.extras.items()}
     steps = list(range(1, log.steps + 1))
-    p = data["plots/belief/ego/p_malicious"]
-    assert p.steps.tolist() == steps
-    np.testing.assert_array_equal(_scalars(p)[:, 0], ex["p_malicious"])
-    orders = data["plots/belief/ego/orders"]
-    np.testing.assert_array_equal(_scalars(orders), np.array(ex["beliefs"]))
-    assert orders.static["SeriesLines:names"] == [f"order {k}" for k in (1, 2, 3)]
+    belief = data["plots/belief/ego"]  # one entity, a list of series: P(malicious), then the orders
+    assert belief.steps.tolist() == steps
+    # order 1 equals P(malicious) here: one line, named after it (not a second line hiding the first)
+    assert belief.static["SeriesLines:names"] == ["P(malicious) = order 1", "order 2", "order 3"]
+    np.testing.assert_array_equal(_scalars(belief)[:, 0], ex["p_malicious"])
+    np.testing.assert_array_equal(_scalars(belief), np.array(ex["beliefs"]))
+    assert belief.static["SeriesLines:widths"][0] > belief.static["SeriesLines:widths"][1]
+    assert belief.static["SeriesLines:colors"][0] == rgba(SERIES_COLORS["p_malicious"]).to_pylist()[0]
     aseq = data["plots/aseq/ego"]
     assert aseq.steps.tolist() == steps
     np.testing.assert_array_equal(_scalars(aseq), np.column_stack([ex["R_ToM"], ex["R_Game"], ex["R"]]))
@@ -493,3 +497,49 @@ def test_web_command_binds_localhost_only(tmp_path):
     assert "--serve-web" not in native and Path(native[-1]).name == "x.rrd"
     with pytest.raises(ValueError):
         replay.viewer_command("x.rrd", web=True, port=70000)
+
+
+def _belief_writer(env, extras):
+    log = run_episode(env, {"ego": make_ego_policy("yielding", env.accelerations("ego"))}, scenario="case_a")
+    log = dataclasses.replace(log, extras={f"ego/{k}": v for k, v in extras(log.steps).items()})
+    return log
+
+
+@pytest.mark.parametrize("case", ["p_only", "orders_differ"])
+def test_belief_panel_is_a_list_of_series(env, tmp_path, case):
+    """P(malicious) alone is one line; orders that differ from it are lines of their own after it."""
+    def extras(n):
+        p = [0.88 + 0.11 * k / n for k in range(n)]  # the issue's 0.88-0.99
+        out = {"p_malicious": p}
+        if case == "orders_differ":
+            out["beliefs"] = [np.array([0.5, 0.3]) for _ in range(n)]
+        return out
+    log = _belief_writer(env, extras)
+    data = R.read_recording(R.record_episode(log, env.world, tmp_path / "b.rrd"))
+    belief = data["plots/belief/ego"]
+    names = ["P(malicious)"] + (["order 1", "order 2"] if case == "orders_differ" else [])
+    assert belief.static["SeriesLines:names"] == names
+    np.testing.assert_allclose(_scalars(belief)[:, 0], log.extras["ego/p_malicious"])
+    assert not any(k.startswith("plots/belief/ego/") for k in data)
+
+
+def test_map_view_frames_the_conflict_point(env, tmp_path):
+    """The blueprint's map view: 30 m either side of the conflict point (screen coordinates, y down)."""
+    x_range, y_range = R.map_view_range(env.world)
+    cx, cy = env.world.conflict_xy
+    assert x_range == [cx - 30.0, cx + 30.0] and y_range == [-cy - 30.0, -cy + 30.0]
+    from aseq_marl.recording.writer import EpisodeWriter
+    log = run_episode(env, {"ego": make_ego_policy("yielding", env.accelerations("ego"))}, scenario="case_a")
+    w = EpisodeWriter(None, log, env.world, env.world.accelerations, trail_steps=5, ttc_cap_s=10.0, events=(),
+                      bimatrix_table=False)
+    views = []
+
+    def walk(node):
+        views.append(node)
+        if isinstance(getattr(node, "contents", None), (list, tuple)):  # a container (a view's contents is a query)
+            for sub in node.contents:
+                walk(sub)
+    walk(w.blueprint().root_container)
+    (map_view,) = [v for v in views if getattr(v, "name", None) == "map"]
+    bounds = map_view.properties["VisualBounds2D"].range.as_arrow_array().to_pylist()
+    assert bounds == [{"x_range": x_range, "y_range": y_range}]
