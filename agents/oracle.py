@@ -279,19 +279,21 @@ def _survivors(cs, cv, k_par, ts2, tv2, beam: int, extra=None) -> np.ndarray:
     packed integer keys (a value sort of int64 is several times faster than an
     argsort of several arrays).
     """
-    tq = np.rint(ts2 * 1e3).astype(np.int64)
-    tvq = np.rint(tv2 * 1e6).astype(np.int64)
-    tbits = max(int(tvq.max()).bit_length(), 1)
-    _, gid = np.unique((tq << tbits) | tvq, return_inverse=True)
     vq = np.rint(cv * 1e6).astype(np.int64)
     vbits = max(int(vq.max()).bit_length(), 1)
     ibits = max(int(cs.size).bit_length(), 1)
-    gbits = max(int(gid.max()).bit_length(), 1)
-    if tq.min() < 0 or tq.max() >= 2 ** (63 - tbits) or gbits + vbits + ibits > 62:  # pragma: no cover
-        raise OverflowError("oracle search keys do not fit in 63 bits; lower beam")
-    gid = gid.reshape(-1)
-    # one target state (a target that ignores the ego, or a single parent): one group for all
-    key = ((gid[k_par] if gid.size > 1 else np.broadcast_to(gid, k_par.shape)).astype(np.int64) << vbits) | vq
+    if ts2.size == 1:
+        # one target state (a target that ignores the ego, or a single parent): one group for all
+        key, gbits = vq, 1
+    else:
+        tq = np.rint(ts2 * 1e3).astype(np.int64)
+        tvq = np.rint(tv2 * 1e6).astype(np.int64)
+        tbits = max(int(tvq.max()).bit_length(), 1)
+        _, gid = np.unique((tq << tbits) | tvq, return_inverse=True)
+        gbits = max(int(gid.max()).bit_length(), 1)
+        if tq.min() < 0 or tq.max() >= 2 ** (63 - tbits) or gbits + vbits + ibits > 62:  # pragma: no cover
+            raise OverflowError("oracle search keys do not fit in 63 bits; lower beam")
+        key = (gid.reshape(-1)[k_par].astype(np.int64) << vbits) | vq
     if extra is not None:  # a further small non-negative integer joins the key (the action under a jerk bound)
         ebits = max(int(extra.max()).bit_length(), 1)
         key = (key << ebits) | extra.astype(np.int64)

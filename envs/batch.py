@@ -79,6 +79,18 @@ def _gap(world, se, st):
     return rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY)
 
 
+def _pick(x: np.ndarray, near: tuple, shape: tuple) -> np.ndarray:
+    """``np.broadcast_to(x, shape)[near]`` (``near``: index arrays, one per axis) without
+    building the broadcast view: an axis of length 1 is indexed at 0."""
+    x = np.asarray(x, dtype=float)
+    if x.shape == shape:
+        return x[near]
+    if x.size == 1:
+        return np.full(near[0].shape, x.reshape(-1)[0])
+    x = x.reshape((1,) * (len(shape) - x.ndim) + x.shape)
+    return x[tuple(i if d > 1 else 0 for i, d in zip(near, x.shape))]
+
+
 def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     """Boolean array: :meth:`IntersectionWorld.swept_collision` for each element.
 
@@ -98,10 +110,9 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     near = np.nonzero(np.broadcast_to(np.hypot(xe - xt, ye - yt) - reach <= world._reach, shape))
     if not near[0].size:
         return out
-    se, ve, st, vt, a_ego, a_tgt = (x[near] if x.shape == shape else np.broadcast_to(x, shape)[near] for x in args)
+    se, ve, st, vt, a_ego, a_tgt = (_pick(x, near, shape) for x in args)
     # the gap at the interval's start depends on the start poses only: taken on them, then spread
-    gap0 = rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY)
-    gap = gap0[near] if gap0.shape == shape else np.broadcast_to(gap0, shape)[near]
+    gap = _pick(rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY), near, shape)
     cap_e, cap_t = world._cap["ego"], world._cap["target"]
     if world.cfg.collision_check == "substeps":
         n = world.cfg.collision_substeps
@@ -119,7 +130,7 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     tol = world.cfg.collision_tolerance_m
     hit = gap <= 0.0
     live = np.flatnonzero(~hit & ~(gap > bound * dt))
-    if live.size:
+    if live.size > SCALAR_TAIL:  # (a few are left to the scalar loop below at once)
         # overlapping at the step's end: the advancement below is bound to reach a contact (it
         # stops early only when no contact is possible before the end), so decide those at once
         ds_e, _ = advance(ve[live], a_ego[live], dt, cap_e, ARRAY)

@@ -156,7 +156,7 @@ class Path:
             seg = self.segments[0]
             x, y, h = seg.pose(s - self.starts[0], ARRAY)
             c, sn = (seg._cos, seg._sin) if isinstance(seg, Line) else (np.cos(h), np.sin(h))
-            return x, y, np.broadcast_to(c, s.shape), np.broadcast_to(sn, s.shape)
+            return x, y, np.full(s.shape, c), np.full(s.shape, sn)
         if s.size:
             # a planner's layer or a swept test's elements often lie on one segment: no masks then
             i0 = bisect.bisect_right(self._joins, float(s.min()))
@@ -164,7 +164,7 @@ class Path:
                 seg = self.segments[i0]
                 x, y, h = seg.pose(s - self.starts[i0], ARRAY)
                 if isinstance(seg, Line):
-                    return x, y, np.broadcast_to(seg._cos, s.shape), np.broadcast_to(seg._sin, s.shape)
+                    return x, y, np.full(s.shape, seg._cos), np.full(s.shape, seg._sin)
                 return x, y, np.cos(h), np.sin(h)
         x, y, c, sn = (np.empty(s.shape) for _ in range(4))
         idx = np.searchsorted(self._joins, s, side="right")

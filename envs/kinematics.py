@@ -41,7 +41,10 @@ def advance(v, a, tau, v_cap, ops=SCALAR):
     stopped = v_free < 0.0
     capped = v_free > v_cap
     v_new = ops.clip(v_free, 0.0, v_cap)
-    if ops is not SCALAR and not (np.any(stopped) or np.any(capped)):
+    if ops is SCALAR:
+        if not (stopped or capped):
+            return ds_free, v_new  # the usual step: neither stops nor saturates
+    elif not (np.any(stopped) or np.any(capped)):
         return ds_free, v_new  # arrays where nobody stops or saturates (a planner's usual layer)
     # braking to a stop inside the interval: ds = v^2 / (2|a|)
     ds_stop = v * v / (2.0 * ops.maximum(-a, _TINY))

@@ -101,3 +101,19 @@ def test_vehicle_state_copy_is_independent():
     c = s.copy()
     c.s = 5.0
     assert s == VehicleState(1.0, 2.0, 3.0) and c.v == 2.0 and c.a == 3.0
+
+
+def test_scalar_advance_equals_the_array_path_bit_for_bit():
+    """The scalar fast path (neither stopping nor saturating) and the full formulas agree with the
+    array backend element by element, over the usual, stopping and saturating cases."""
+    from aseq_marl.model.ops import ARRAY, SCALAR
+    from envs.kinematics import advance as adv
+    rng = np.random.default_rng(4)
+    v = rng.uniform(0.0, 15.0, 3000)
+    a = rng.integers(-6, 4, 3000).astype(float)
+    tau = rng.uniform(0.0, 0.1, 3000)
+    ds, vn = adv(v, a, tau, 13.9, ARRAY)
+    ref = [adv(float(v[k]), float(a[k]), float(tau[k]), 13.9, SCALAR) for k in range(3000)]
+    np.testing.assert_array_equal(ds, [r[0] for r in ref])
+    np.testing.assert_array_equal(vn, [r[1] for r in ref])
+    assert (v + a * tau < 0).sum() > 10 and (v + a * tau > 13.9).sum() > 10  # both branches were taken
