@@ -50,11 +50,15 @@ kinematics and the swept collision test (:func:`envs.batch.swept_collision`) —
 and applies the same dominance, tie-breaking and beam as ``"beam"``, the
 original node-by-node search (kept as the reference for the equivalence
 tests). Both give the same plans (equal on all 55 scenarios of
-``aseq bench oracle_methods``); ``"dp"`` is about 25-35x faster against
-reactive targets (lawful, aggressive), where layers are full, and about 10x
-against malicious and deceptive ones, where layers are small and the fixed
-cost per numpy call dominates (the swept test's conservative advancement
-iterates per layer until its slowest element resolves).
+``aseq bench oracle_methods``; the speed-ups are in docs/benchmarks.md).
+Against a target that ignores the ego (its policy's ``ignores_other``:
+malicious, deceptive, the constant ones) the target's state is the same
+beside every node, so it is stepped once per layer, by the reference's own
+scalar calls, and the dominance key has one target group. Layers are then
+small and the fixed cost per numpy call dominates; the swept test therefore
+hands its last few undecided elements to the world's scalar conservative
+advancement (:mod:`envs.batch`), which continues them from where the array
+loop stopped.
 
 Comfort: ``max_jerk_mps3`` bounds the change of acceleration between steps
 (issue 11). With the default 1 m/s^2 action grid and dt = 0.1 s any bound in
