@@ -44,7 +44,8 @@ class ScriptedPolicy:
     ignores_other = False
     """True when ``act`` reads only the vehicle's own observation columns: its moves then
     do not depend on the other vehicle (the oracle plans against such a target once per
-    step instead of once per hypothetical ego state)."""
+    step instead of once per hypothetical ego state). A subclass whose ``act`` reads the
+    other vehicle must set it back to False (the oracle's plans would be wrong otherwise)."""
 
     def __init__(self, accelerations):
         self.accelerations = np.asarray(sorted(accelerations), dtype=float)
