@@ -414,7 +414,9 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
     dict with ``steps``, ``episodes``, ``steps_per_episode``,
     ``episode_us_per_step`` (compute), ``logging_us_per_step`` (everything
     ``record_episode`` does, per-file work included), ``logging_fraction``
-    (logging / compute; the goal of issue #12 is at most 1),
+    (logging / compute; the goal of issue #12 is at most 1), ``logging_cpu_fraction``
+    (the same in CPU time of the process, rerun's writer threads included: steadier
+    than wall time on a loaded machine),
     ``logging_marginal_us_per_step`` and ``marginal_bytes_per_100_steps``
     (what one more step costs: an episode against its first step alone),
     ``fixed_ms_per_file`` and ``fixed_bytes_per_file`` (a one-step episode:
@@ -434,7 +436,7 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
     acc_e, acc_t = env.accelerations("ego"), env.accelerations("target")
     ego = _SyntheticDiagnostics(make_ego_policy("yielding", acc_e), acc_e, acc_t, seed=seed)
     total = episodes = 0
-    t_episode = t_record = 0.0
+    t_episode = t_record = c_episode = c_record = 0.0
     size = 0
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         tmp = Path(tmp)
@@ -442,13 +444,15 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
         warm = run_episode(env, {"ego": ego}, seed=seed, scenario=scenario)
         record_episode(warm, env.world, tmp / "warm_up.rrd")
         while total < steps:
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             log = run_episode(env, {"ego": ego}, seed=seed + episodes, scenario=scenario)
-            t1 = time.perf_counter()
+            c1, t1 = time.process_time(), time.perf_counter()
             out = record_episode(log, env.world, tmp / f"ep{episodes}.rrd")
-            t2 = time.perf_counter()
+            c2, t2 = time.process_time(), time.perf_counter()
             t_episode += t1 - t0
             t_record += t2 - t1
+            c_episode += c1 - c0
+            c_record += c2 - c1
             size += out.stat().st_size
             total += log.steps
             episodes += 1
@@ -474,6 +478,7 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
             "episode_us_per_step": 1e6 * t_episode / total,
             "logging_us_per_step": 1e6 * t_record / total,
             "logging_fraction": t_record / t_episode,
+            "logging_cpu_fraction": c_record / max(c_episode, 1e-12),
             "logging_marginal_us_per_step": 1e6 * (t_full - t_one) / max(warm.steps - 1, 1),
             "fixed_ms_per_file": 1e3 * t_one,
             "bytes_per_100_steps": 100.0 * size / total,

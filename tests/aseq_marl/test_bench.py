@@ -100,11 +100,12 @@ def test_bench_recording_small():
     be positive."""
     out = bench.bench_recording(steps=40)
     assert out["steps"] >= 40
-    for key in ("logging_us_per_step", "episode_us_per_step", "logging_fraction",
+    for key in ("logging_us_per_step", "episode_us_per_step", "logging_fraction", "logging_cpu_fraction",
                 "logging_marginal_us_per_step", "per_call_us_per_step"):
         assert math.isfinite(out[key]), key
     assert out["logging_fraction"] == pytest.approx(out["logging_us_per_step"] / out["episode_us_per_step"])
     assert out["bytes_per_100_steps"] > 0 and out["fixed_bytes_per_file"] > 0
+    assert out["logging_cpu_fraction"] > 0
 
 
 def test_highway_env_absent_is_reported_not_raised(monkeypatch):
