@@ -157,10 +157,11 @@ class Path:
             x, y, h = seg.pose(s - self.starts[0], ARRAY)
             c, sn = (seg._cos, seg._sin) if isinstance(seg, Line) else (np.cos(h), np.sin(h))
             return x, y, np.full(s.shape, c), np.full(s.shape, sn)
-        if s.size:
+        lo, hi = (float(s.min()), float(s.max())) if s.size else (math.nan, math.nan)
+        if lo == lo and hi == hi:  # no NaN (a NaN min/max would hide where the others lie)
             # a planner's layer or a swept test's elements often lie on one segment: no masks then
-            i0 = bisect.bisect_right(self._joins, float(s.min()))
-            if i0 == bisect.bisect_right(self._joins, float(s.max())):
+            i0 = bisect.bisect_right(self._joins, lo)
+            if i0 == bisect.bisect_right(self._joins, hi):
                 seg = self.segments[i0]
                 x, y, h = seg.pose(s - self.starts[i0], ARRAY)
                 if isinstance(seg, Line):

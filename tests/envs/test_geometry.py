@@ -297,3 +297,9 @@ def test_poses_cs_equals_scalar_pose_cs_on_each_segment_and_across_joins(agent):
         for k in np.ndindex(np.shape(s)):
             ref = path.pose_cs(float(np.asarray(s)[k]))
             assert tuple(float(np.asarray(g)[k]) for g in got) == (ref[0], ref[1], ref[3], ref[4])
+    # a NaN among arc lengths on different segments: the others still get their own segment
+    s = np.array([bounds[0] + 1.0, np.nan, bounds[-1] - 1.0])
+    x, y, c, sn = path.poses_cs(s)
+    for k in (0, 2):
+        ref = path.pose_cs(float(s[k]))
+        assert (x[k], y[k], c[k], sn[k]) == (ref[0], ref[1], ref[3], ref[4])
