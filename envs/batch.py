@@ -25,6 +25,12 @@ from envs import observation as O
 from envs.geometry import rectangle_gap
 from envs.kinematics import advance
 
+SCALAR_TAIL = 16
+"""When at most this many elements of :func:`swept_collision`'s conservative
+advancement are still undecided, they are finished one at a time by the scalar
+loop (:meth:`envs.world.IntersectionWorld._advance_to_contact`) from where the
+array loop left them: the same steps, so the same answers."""
+
 
 def observe(env, agent: str, s: dict, v: dict, a: dict) -> np.ndarray:
     """Observations ``(N, 20)`` of ``agent`` for ``N`` joint states, both vehicles present.
@@ -73,6 +79,18 @@ def _gap(world, se, st):
     return rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY)
 
 
+def _pick(x: np.ndarray, near: tuple, shape: tuple) -> np.ndarray:
+    """``np.broadcast_to(x, shape)[near]`` (``near``: index arrays, one per axis) without
+    building the broadcast view: an axis of length 1 is indexed at 0."""
+    x = np.asarray(x, dtype=float)
+    if x.shape == shape:
+        return x[near]
+    if x.size == 1:
+        return np.full(near[0].shape, x.reshape(-1)[0])
+    x = x.reshape((1,) * (len(shape) - x.ndim) + x.shape)
+    return x[tuple(i if d > 1 else 0 for i, d in zip(near, x.shape))]
+
+
 def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     """Boolean array: :meth:`IntersectionWorld.swept_collision` for each element.
 
@@ -85,14 +103,16 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     se, ve, st, vt, a_ego, a_tgt = args
     dt = world.cfg.dt_s
     # the quick rejection on the unbroadcast poses (a planner passes one pose per node, many actions)
-    xe, ye, _, _ = world.paths["ego"].poses_cs(se)
-    xt, yt, _, _ = world.paths["target"].poses_cs(st)
+    xe, ye, ce, sne = world.paths["ego"].poses_cs(se)
+    xt, yt, ct, snt = world.paths["target"].poses_cs(st)
     reach = ve * dt + 0.5 * np.maximum(a_ego, 0.0) * dt * dt + vt * dt + 0.5 * np.maximum(a_tgt, 0.0) * dt * dt
     out = np.zeros(shape, dtype=bool)
     near = np.nonzero(np.broadcast_to(np.hypot(xe - xt, ye - yt) - reach <= world._reach, shape))
     if not near[0].size:
         return out
-    se, ve, st, vt, a_ego, a_tgt = (x[near] if x.shape == shape else np.broadcast_to(x, shape)[near] for x in args)
+    se, ve, st, vt, a_ego, a_tgt = (_pick(x, near, shape) for x in args)
+    # the gap at the interval's start depends on the start poses only: taken on them, then spread
+    gap = _pick(rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY), near, shape)
     cap_e, cap_t = world._cap["ego"], world._cap["target"]
     if world.cfg.collision_check == "substeps":
         n = world.cfg.collision_substeps
@@ -108,10 +128,9 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     v_t = np.maximum(vt, np.minimum(np.maximum(vt + a_tgt * dt, 0.0), cap_t))
     bound = v_e * world._spin[0] + v_t * world._spin[1]
     tol = world.cfg.collision_tolerance_m
-    gap = _gap(world, se, st)
     hit = gap <= 0.0
     live = np.flatnonzero(~hit & ~(gap > bound * dt))
-    if live.size:
+    if live.size > SCALAR_TAIL:  # (a few are left to the scalar loop below at once)
         # overlapping at the step's end: the advancement below is bound to reach a contact (it
         # stops early only when no contact is possible before the end), so decide those at once
         ds_e, _ = advance(ve[live], a_ego[live], dt, cap_e, ARRAY)
@@ -121,6 +140,12 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
         live = live[~end]
     g, tau = gap[live], np.zeros(live.size)
     while live.size:
+        if live.size <= SCALAR_TAIL:
+            # a few elements left: one array iteration costs as much as dozens of scalar ones
+            # (fixed cost per numpy call), so finish them one by one where the loop left them
+            rows = zip(*(x[live].tolist() for x in (se, ve, a_ego, st, vt, a_tgt, bound)), tau.tolist(), g.tolist())
+            hit[live] = [world._advance_to_contact(*row) for row in rows]
+            break
         t = np.minimum(tau + np.maximum(g, tol) / bound[live], dt)
         ds_e, _ = advance(ve[live], a_ego[live], t, cap_e, ARRAY)
         ds_t, _ = advance(vt[live], a_tgt[live], t, cap_t, ARRAY)
