@@ -8,9 +8,10 @@ on the same randomized training suite as ASEQ (:class:`aseq_marl.training.SuiteC
 
 * :class:`EgoEnv` — the single-agent view of :class:`envs.intersection.IntersectionEnv`
   (ego observation -> ego action, the target played inside), a ``gymnasium.Env``;
-* :func:`make_env` — the torchrl env the collectors step (``GymWrapper(EgoEnv)``).
-  It is the seam for the batched torch-native env (a face of the batched world
-  kernel, ``envs/batched.py``): a ``backend`` argument will select it;
+* :func:`make_env` — the torchrl env the collectors step: ``GymWrapper(EgoEnv)``
+  (``backend="gym"``, the reference) or the batched torch-native env
+  (``backend="batched"``, :mod:`agents.baselines.batched_env`, a face of the batched
+  world kernel ``envs/batched.py``, ``num_envs`` episodes at once);
 * :class:`DrivingRewardConfig` / :func:`driving_reward` — the conventional reward;
 * :func:`save_run` / :func:`load_policy` — checkpoints (``state_dict`` written
   atomically, loaded with ``weights_only=True``) and the greedy :class:`GreedyPolicy`.
@@ -41,6 +42,8 @@ from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
 from envs.intersection import IntersectionEnv
 
 ALGOS = ("dqn", "pg", "a3c", "ppo")
+BACKENDS = ("gym", "batched")
+"""The collection envs of :func:`make_env`."""
 MARKER = "baseline.json"
 """The file that marks a baseline run directory (resolved config, algorithm, schema)."""
 WEIGHTS = "policy.pt"
@@ -96,6 +99,9 @@ class BaselineConfig(Config):
     frames_per_batch: int = param(1000, "frames", "frames per collector batch", low=1)
     torch_threads: int = param(1, "threads", "torch intra-op threads (1: fastest for small MLPs on few cores)", low=1)
     log_every_s: float = param(5.0, "s", "seconds between CSV log rows", low=0.0)
+    backend: str = param("gym", "-", "collection env (make_env): 'gym' GymWrapper(EgoEnv), one episode at a time; "
+                         "'batched' the batched torch-native env, num_envs episodes at once", choices=BACKENDS)
+    num_envs: int = param(16, "envs", "sub-envs of the batched backend (ignored by 'gym')", low=1, high=65_536)
     tom_model_file: str | None = param(None, "-", "fitted ToM network for reward='aseq' ('aseq baselines train' "
                                        "fills in the default one)")
 
@@ -112,16 +118,25 @@ def resolve_config(cls: type, data: dict | None = None, **base_changes) -> Confi
 # -- the driving reward ------------------------------------------------------------
 
 
-def driving_reward(cfg: DrivingRewardConfig, ds_m: float, da_mps2: float, collided: bool, timed_out: bool,
-                   cleared: bool) -> dict[str, float]:
-    """The named parts of :class:`DrivingRewardConfig` and their sum ``reward``."""
+def driving_reward(cfg: DrivingRewardConfig, ds_m, da_mps2, collided, timed_out, cleared) -> dict:
+    """The named parts of :class:`DrivingRewardConfig` and their sum ``reward``.
+
+    One function for one step (floats and bools in, floats out: :class:`EgoEnv`) and for
+    a batch of steps (arrays in, arrays out: :mod:`agents.baselines.batched_env`); both
+    evaluate the same expressions in the same order, so they agree bit for bit."""
     parts = {"r_progress": cfg.progress_per_m * ds_m,
              "r_comfort": -cfg.comfort_per_mps2 * abs(da_mps2),
-             "r_collision": cfg.collision if collided else 0.0,
-             "r_timeout": cfg.timeout if timed_out else 0.0,
-             "r_cleared": cfg.cleared if cleared else 0.0}
+             "r_collision": _when(collided, cfg.collision),
+             "r_timeout": _when(timed_out, cfg.timeout),
+             "r_cleared": _when(cleared, cfg.cleared)}
     parts["reward"] = sum(parts.values())
     return parts
+
+
+def _when(flag, value: float):
+    """``value`` where ``flag`` holds, else 0.0 (``+ 0.0`` turns the ``-0.0`` of a negative
+    value times False into 0.0); a float for a bool, an array for an array of them."""
+    return value * flag + 0.0
 
 
 class _ASEQStepReward:
@@ -224,18 +239,34 @@ class EgoEnv(gymnasium.Env):
         return obs["ego"], float(parts["reward"]), bool(terms["ego"]), timed_out, parts
 
 
-def make_env(cfg: BaselineConfig, scenarios=None, *, backend: str = "gym"):
-    """The torchrl env the collectors step: ``GymWrapper(EgoEnv)`` with categorical actions.
+def make_env(cfg: BaselineConfig, scenarios=None, *, backend: str | None = None):
+    """The torchrl env the collectors step, by ``backend`` (default ``cfg.backend``):
 
-    ``scenarios`` defaults to ``cfg.suite``. ``backend`` is the seam for the batched
-    torch-native env built on ``envs/batched.py`` (not written yet: only ``"gym"``).
+    * ``"gym"``: ``GymWrapper(EgoEnv)`` with categorical actions, one episode at a time
+      (the reference path);
+    * ``"batched"``: :class:`agents.baselines.batched_env.BatchedEgoEnv`, ``cfg.num_envs``
+      episodes at once on the batched world kernel, with the same transitions.
+
+    ``scenarios`` defaults to ``cfg.suite``.
     """
-    if backend != "gym":
-        raise ValueError(f"make_env: backend {backend!r} is not available (only 'gym'; the batched env comes later)")
+    backend = cfg.backend if backend is None else backend
+    if backend not in BACKENDS:
+        raise ValueError(f"make_env: backend {backend!r} is not one of {', '.join(BACKENDS)}")
+    scen = scenarios if scenarios is not None else cfg.suite.scenarios()
+    if backend == "batched":
+        from agents.baselines.batched_env import BatchedEgoEnv
+        return BatchedEgoEnv(scen, cfg.env, cfg.reward, cfg.driving, cfg.tom_model_file, num_envs=cfg.num_envs)
     from torchrl.envs import GymWrapper
-    ego = EgoEnv(scenarios if scenarios is not None else cfg.suite.scenarios(), cfg.env, cfg.reward, cfg.driving,
-                 cfg.tom_model_file)
+    ego = EgoEnv(scen, cfg.env, cfg.reward, cfg.driving, cfg.tom_model_file)
     return GymWrapper(ego, categorical_action_encoding=True, device="cpu")
+
+
+def frames_per_batch(cfg: BaselineConfig, env, frames: int | None = None) -> int:
+    """``cfg.frames_per_batch`` (at most the budget ``frames``) rounded up to a multiple of
+    the env's number of sub-envs, as the collector would (without its warning)."""
+    n = max(1, env.batch_size.numel())
+    fpb = min(cfg.frames_per_batch, cfg.frames if frames is None else frames)
+    return -(-fpb // n) * n
 
 
 # -- networks --------------------------------------------------------------------

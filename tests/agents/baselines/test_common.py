@@ -63,8 +63,8 @@ def test_make_env_passes_check_env_specs(small_suite):
     check_env_specs(env, seed=0)
     td = env.rollout(500)
     assert td["next", "done"][-1].item() and td["action"].dtype == torch.int64
-    with pytest.raises(ValueError, match="backend 'batched' is not available"):
-        common.make_env(BaselineConfig(), small_suite, backend="batched")
+    with pytest.raises(ValueError, match="backend 'vector' is not one of gym, batched"):
+        common.make_env(BaselineConfig(), small_suite, backend="vector")
 
 
 def test_config_overrides_and_errors():
