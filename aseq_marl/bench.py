@@ -25,7 +25,8 @@ name              what one repetition measures
 ``train_batched`` 200 ASEQ training episodes one at a time and in lockstep batches
 ``reward_batched`` the full ASEQ reward per episode-step, scalar and batched
 ``oracle_methods`` the oracle's vectorised search against the node-by-node one
-``baselines``     the torchrl baselines' collection and training frames/s
+``baselines``     the torchrl baselines' collection frames/s (wrapped single env and batched
+                  env, B = 16, 64, 256) and training frames/s per algorithm and backend
 ================  =============================================================
 
 Hooks: :data:`BENCHMARKS` maps a name to a zero-argument-callable returning a
@@ -727,7 +728,8 @@ def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int = 2000) -> Figure
 
 
 def bench_baselines(**kw) -> Figures:
-    """The torchrl baselines: collection frames/s (wrapped and ego env) and training frames/s per algorithm."""
+    """The torchrl baselines: collection frames/s (the ego env, wrapped, and the batched env through a
+    collector for several B, in the same run) and training frames/s per algorithm and backend."""
     from agents.baselines.common import benchmark
     out = benchmark(**kw)
     return {k: v for k, v in _flatten(out).items()}
@@ -773,7 +775,7 @@ QUICK: dict[str, dict] = {
     "highway_env": {"steps": 50, "our_steps": 2000},
     "env_batched": {"batch_sizes": (1, 8), "seconds": 0.2}, "train_batched": {"episodes": 4, "batch_sizes": (1, 2)},
     "reward_batched": {"n": 64, "batch_sizes": (8,)}, "oracle_methods": {"n": 2, "beam": 200},
-    "baselines": {"seconds": 0.2},
+    "baselines": {"seconds": 0.2, "batch_sizes": (16,), "train_frames": 2000},
 }
 """Small sizes for ``aseq bench --quick`` (checks that every benchmark runs; figures are noisy)."""
 

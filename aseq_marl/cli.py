@@ -131,7 +131,8 @@ def _cmd_baselines(args) -> int:
     if isinstance(cfg, dict) and cfg.get("reward") == "aseq" and not cfg.get("tom_model_file"):
         from aseq_marl.tom_fit import default_model_file
         cfg = dict(cfg, tom_model_file=str(default_model_file()))
-    summary = common.run(args.algo, args.out, frames=args.frames, seed=args.seed, config=cfg, progress=not args.quiet)
+    summary = common.run(args.algo, args.out, frames=args.frames, seed=args.seed, config=cfg, progress=not args.quiet,
+                         backend=args.backend, num_envs=args.num_envs)
     print(json.dumps(dict(summary, out=str(args.out)), indent=2))
     return 0
 
@@ -309,6 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--frames", type=int, help="training budget in env frames (default: the algorithm's)")
     b.add_argument("--seed", type=int, help="training seed (default: 0)")
     b.add_argument("--config", help="JSON file with the algorithm's config fields (unknown fields are errors)")
+    b.add_argument("--backend", choices=["gym", "batched"],
+                   help="collection env: 'gym' GymWrapper(EgoEnv), one episode at a time, or 'batched', the batched "
+                        "torch-native env (default: the config's, 'gym')")
+    b.add_argument("--num-envs", type=int, help="sub-envs of the batched backend (default: the config's, 16)")
     b.add_argument("--out", required=True, help="run directory to write")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b = bsub.add_parser("bench", help="collection and training frames/s on one core, as JSON")

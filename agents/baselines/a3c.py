@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agents.baselines.common import BaselineConfig, RunLog, episode_returns, finish, make_env
+from agents.baselines.common import BaselineConfig, RunLog, episode_returns, finish, frames_per_batch, make_env
 from aseq_marl.model.config import Config as _Config
 from aseq_marl.model.config import param
 
@@ -71,11 +71,11 @@ def _worker(rank: int, cfg: A3CConfig, shared_actor, shared_critic, optim, count
     torch.manual_seed(b.seed * 1000 + rank)
     env = TransformedEnv(make_env(b, scenarios), RewardSum())
     env.set_seed(b.seed * 1000 + rank)
-    net, actor, critic = _modules(b, env.action_spec)
+    net, actor, critic = _modules(b, env.action_spec_unbatched)
     cnet = critic.module
     advantage = GAE(gamma=b.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False)
     loss = A2CLoss(actor, critic, entropy_coeff=cfg.entropy_coeff, critic_coeff=cfg.critic_coeff)
-    collector = Collector(env, actor, frames_per_batch=cfg.rollout_frames, total_frames=-1,
+    collector = Collector(env, actor, frames_per_batch=frames_per_batch(b, env, cfg.rollout_frames), total_frames=-1,
                           auto_register_policy_transforms=False)
     pairs = list(zip(list(net.parameters()) + list(cnet.parameters()),
                      list(shared_actor.parameters()) + list(shared_critic.parameters())))
@@ -118,7 +118,7 @@ def train(cfg: A3CConfig = A3CConfig(), out_dir=None, progress: bool = True, sce
     torch.set_num_threads(b.torch_threads)
     torch.manual_seed(b.seed)
     probe = make_env(b, scenarios)
-    net, _, critic = _modules(b, probe.action_spec)
+    net, _, critic = _modules(b, probe.action_spec_unbatched)
     probe.close()
     shared_actor, shared_critic = net.share_memory(), critic.module.share_memory()
     optim = _shared_adam(list(shared_actor.parameters()) + list(shared_critic.parameters()), b.lr)

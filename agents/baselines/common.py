@@ -262,10 +262,11 @@ def make_env(cfg: BaselineConfig, scenarios=None, *, backend: str | None = None)
 
 
 def frames_per_batch(cfg: BaselineConfig, env, frames: int | None = None) -> int:
-    """``cfg.frames_per_batch`` (at most the budget ``frames``) rounded up to a multiple of
-    the env's number of sub-envs, as the collector would (without its warning)."""
+    """Frames per collector batch: ``frames`` (default ``cfg.frames_per_batch``), at most
+    the budget ``cfg.frames``, rounded up to a multiple of the env's number of sub-envs
+    (as the collector would round it, without its warning)."""
     n = max(1, env.batch_size.numel())
-    fpb = min(cfg.frames_per_batch, cfg.frames if frames is None else frames)
+    fpb = min(cfg.frames_per_batch if frames is None else frames, cfg.frames)
     return -(-fpb // n) * n
 
 
@@ -493,11 +494,21 @@ def episode_returns(batch) -> list[float]:
     return batch["next", "episode_reward"].reshape(-1)[done].tolist()
 
 
-def benchmark(seconds: float = 3.0, seed: int = 0) -> dict:
-    """Frames/s of collection on one core: the raw PettingZoo env (both agents scripted
-    -> random actions), ``PettingZooWrapper`` around it, :class:`EgoEnv` (target played
-    inside) and ``GymWrapper(EgoEnv)`` (what the baselines' collectors step), and
-    training frames/s of each algorithm on a short budget."""
+def benchmark(seconds: float = 3.0, seed: int = 0, batch_sizes=(16, 64, 256), train_frames: int = 4000,
+              backends=BACKENDS) -> dict:
+    """Frames/s on one core.
+
+    * collection of single steps: the raw PettingZoo env (both agents scripted -> random
+      actions), ``PettingZooWrapper`` around it, :class:`EgoEnv` (target played inside) and
+      ``GymWrapper(EgoEnv)`` rollouts;
+    * collection through a torchrl :class:`~torchrl.collectors.Collector` driven by the
+      actor network of the policy-gradient methods: the wrapped single env
+      (``collector_gym_fps``) and the batched env for each B of ``batch_sizes``
+      (``collector_batched_B<B>_fps`` and its ratio to the wrapped env, ``..._x_gym``),
+      in the same run;
+    * training frames/s of each algorithm on ``train_frames`` frames (start-up included)
+      with each of ``backends`` (``train_<algo>_fps`` the gym backend,
+      ``train_<algo>_batched_fps`` the batched one at its default ``num_envs``)."""
     import torch
     torch.set_num_threads(1)
     cfg = BaselineConfig(seed=seed)
@@ -538,17 +549,47 @@ def benchmark(seconds: float = 3.0, seed: int = 0) -> dict:
     wrapped = make_env(cfg, scen)
     wrapped.set_seed(seed)
     out["torchrl_gym_wrapper_ego_fps"] = rate(lambda: wrapped.rollout(200, break_when_any_done=False).numel())
+    out["collector_gym_fps"] = collection_rate(cfg, scen, seconds)
+    for B in batch_sizes:
+        fps = collection_rate(cfg.replace(backend="batched", num_envs=int(B)), scen, seconds)
+        out[f"collector_batched_B{B}_fps"] = fps
+        out[f"collector_batched_B{B}_x_gym"] = fps / out["collector_gym_fps"]
     for algo in ALGOS:
         mod = algo_module(algo)
-        c = mod.Config().replace(base=mod.Config().base.replace(frames=4000, frames_per_batch=1000, seed=seed))
-        if algo == "a3c":
-            c = c.replace(workers=1)  # one core
-        if algo == "dqn":
-            c = c.replace(init_random_frames=500)  # measure learning, not the random warm-up
-        t0 = time.perf_counter()
-        mod.train(c, out_dir=None, progress=False)
-        out[f"train_{algo}_fps"] = c.base.frames / (time.perf_counter() - t0)
+        for backend in backends:
+            base = mod.Config().base.replace(frames=train_frames, seed=seed, backend=backend)
+            c = mod.Config().replace(base=base)
+            if algo == "a3c":
+                c = c.replace(workers=1)  # one core
+            if algo == "dqn":
+                c = c.replace(init_random_frames=500)  # measure learning, not the random warm-up
+            t0 = time.perf_counter()
+            s = mod.train(c, out_dir=None, progress=False, scenarios=scen)
+            out[f"train_{algo}{'' if backend == 'gym' else '_' + backend}_fps"] = s["frames"] / (time.perf_counter() - t0)
     return {k: round(v, 1) for k, v in out.items()}
+
+
+def collection_rate(cfg: BaselineConfig, scenarios, seconds: float) -> float:
+    """Frames/s of a torchrl :class:`~torchrl.collectors.Collector` stepping :func:`make_env`
+    (``cfg.backend``, ``cfg.num_envs``) with the policy-gradient methods' actor (sampling),
+    batches of at least 1,000 frames, after one warm-up batch."""
+    from torchrl.collectors import Collector
+
+    from agents.baselines.ppo import make_actor_critic
+    env = make_env(cfg, scenarios)
+    env.set_seed(cfg.seed)
+    _, actor, _ = make_actor_critic(cfg, env.action_spec_unbatched)
+    fpb = frames_per_batch(cfg.replace(frames_per_batch=max(1000, 4 * env.batch_size.numel()), frames=10**9), env)
+    collector = Collector(env, actor, frames_per_batch=fpb, total_frames=-1, auto_register_policy_transforms=False)
+    try:
+        it = iter(collector)
+        next(it)
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            n += next(it).numel()
+        return n / (time.perf_counter() - t0)
+    finally:
+        collector.shutdown()
 
 
 def finish(algo: str, cfg: Config, net, log: RunLog, out_dir, frames: int, state: dict | None = None) -> dict:
@@ -590,10 +631,10 @@ def n_actions(cfg: BaselineConfig) -> int:
 
 
 def run(algo: str, out_dir=None, *, frames: int | None = None, seed: int | None = None, config: dict | None = None,
-        progress: bool = True, scenarios=None) -> dict:
+        progress: bool = True, scenarios=None, backend: str | None = None, num_envs: int | None = None) -> dict:
     """Train one baseline (``aseq baselines train``): its module's config from ``config``
-    (a mapping of its fields; unknown fields are errors), with ``frames`` and ``seed``
-    overriding the base's; the run is written to ``out_dir``."""
+    (a mapping of its fields; unknown fields are errors), with ``frames``, ``seed``,
+    ``backend`` and ``num_envs`` overriding the base's; the run is written to ``out_dir``."""
     mod = algo_module(algo)
-    cfg = resolve_config(mod.Config, config, frames=frames, seed=seed)
+    cfg = resolve_config(mod.Config, config, frames=frames, seed=seed, backend=backend, num_envs=num_envs)
     return mod.train(cfg, out_dir=out_dir, progress=progress, scenarios=scenarios)

@@ -19,6 +19,7 @@ from agents.baselines.common import (
     ego_space,
     episode_returns,
     finish,
+    frames_per_batch,
     make_env,
     make_net,
     n_actions,
@@ -63,15 +64,15 @@ def train(cfg: DQNConfig = DQNConfig(), out_dir=None, progress: bool = True, sce
     env = TransformedEnv(make_env(b, scenarios), RewardSum())
     env.set_seed(b.seed)
     net = make_net(b, ego_space(b), n_actions(b))
-    qnet = QValueActor(net, in_keys=["observation"], spec=env.action_spec)
-    greedy = EGreedyModule(env.action_spec, eps_init=cfg.eps_start, eps_end=cfg.eps_end,
+    qnet = QValueActor(net, in_keys=["observation"], spec=env.action_spec_unbatched)
+    greedy = EGreedyModule(env.action_spec_unbatched, eps_init=cfg.eps_start, eps_end=cfg.eps_end,
                            annealing_num_steps=cfg.eps_decay_frames)
     policy = TensorDictSequential(qnet, greedy)
-    loss = DQNLoss(qnet, action_space=env.action_spec, double_dqn=cfg.double_dqn, delay_value=True)
+    loss = DQNLoss(qnet, action_space=env.action_spec_unbatched, double_dqn=cfg.double_dqn, delay_value=True)
     loss.make_value_estimator(gamma=b.gamma)
     target = SoftUpdate(loss, tau=cfg.target_tau)
     optim = torch.optim.Adam(loss.parameters(), lr=b.lr)
-    fpb = min(b.frames_per_batch, b.frames)
+    fpb = frames_per_batch(b, env)
     collector = Collector(env, policy, frames_per_batch=fpb, total_frames=b.frames,
                           init_random_frames=min(cfg.init_random_frames, b.frames), auto_register_policy_transforms=False)
     buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.buffer_frames), batch_size=cfg.batch_size)

@@ -13,8 +13,10 @@ value estimator) and the ``value_target``. Its ``loss_value`` is ``|0 - G|``, wh
 no parameters and is not optimised: only ``loss_actor``, the REINFORCE gradient, is.
 
 Monte-Carlo returns need complete episodes: the collector resets the env at each batch
-(``reset_at_each_iter``) and the unfinished episode at the end of a batch is dropped
-(its frames still count against the budget).
+(``reset_at_each_iter``) and the unfinished episode at the end of each sub-env's row of
+the batch is dropped (its frames still count against the budget). With the batched
+backend each row is ``frames_per_batch / num_envs`` steps, which must hold the longest
+episode (otherwise the batch would keep only the episodes that end early: an error).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from agents.baselines.common import (
     ego_space,
     episode_returns,
     finish,
+    frames_per_batch,
     make_env,
     make_net,
     n_actions,
@@ -60,12 +63,29 @@ def _zero_critic():
     return TensorDictModule(Zero(), in_keys=["observation"], out_keys=["state_value"])
 
 
-def complete_episodes(batch):
-    """The prefix of a 1-D batch (collected from a reset) that ends with its last done step."""
+def complete_mask(batch):
+    """The steps of a batch collected from a reset (batch dims ``(..., T)``, time last) that
+    belong to complete episodes: in each sub-env's row, those up to its last done step."""
     import torch
-    done = batch["next", "done"].reshape(-1)
-    idx = torch.nonzero(done).reshape(-1)
-    return None if idx.numel() == 0 else batch[: int(idx[-1]) + 1]
+    done = batch["next", "done"].reshape(batch.batch_size)
+    # a step is complete when a done comes at it or later in its row
+    return torch.flip(torch.cummax(torch.flip(done.to(torch.int8), (-1,)), -1).values, (-1,)).bool()
+
+
+def complete_episodes(batch):
+    """The steps of a batch (collected from a reset) in complete episodes (:func:`complete_mask`),
+    flattened in row order; None when no episode ended."""
+    mask = complete_mask(batch)
+    return batch[mask] if mask.any() else None
+
+
+def _check_rows(steps: int, scenarios, dt_s: float) -> None:
+    """Each sub-env's row of a batch must hold the longest episode: a shorter row would keep
+    only the episodes that end early (collisions, fast crossings) and bias the returns."""
+    longest = max(int(round(sc.duration_s / dt_s)) for sc in scenarios)
+    if steps < longest:
+        raise ValueError(f"pg: base.frames_per_batch / base.num_envs gives {steps} steps per sub-env, fewer than the "
+                         f"longest episode ({longest} steps): raise base.frames_per_batch or lower base.num_envs")
 
 
 def train(cfg: PGConfig = PGConfig(), out_dir=None, progress: bool = True, scenarios=None) -> dict:
@@ -80,15 +100,17 @@ def train(cfg: PGConfig = PGConfig(), out_dir=None, progress: bool = True, scena
 
     b = cfg.base
     setup_torch(b)
-    env = TransformedEnv(make_env(b, scenarios), RewardSum())
+    scen = scenarios if scenarios is not None else b.suite.scenarios()
+    env = TransformedEnv(make_env(b, scen), RewardSum())
     env.set_seed(b.seed)
+    fpb = frames_per_batch(b, env)
+    _check_rows(fpb // env.batch_size.numel(), scen, b.env.world.dt_s)
     net = make_net(b, ego_space(b), n_actions(b))
     actor = ProbabilisticActor(TensorDictModule(net, in_keys=["observation"], out_keys=["logits"]),
                                in_keys=["logits"], distribution_class=torch.distributions.Categorical,
-                               spec=env.action_spec, return_log_prob=True)
+                               spec=env.action_spec_unbatched, return_log_prob=True)
     loss = ReinforceLoss(actor, _zero_critic())
     optim = torch.optim.Adam(net.parameters(), lr=b.lr)
-    fpb = min(b.frames_per_batch, b.frames)
     collector = Collector(env, actor, frames_per_batch=fpb, total_frames=b.frames, reset_at_each_iter=True,
                           auto_register_policy_transforms=False)
     log = RunLog("pg", out_dir, b.frames, progress, b.log_every_s)
@@ -96,9 +118,11 @@ def train(cfg: PGConfig = PGConfig(), out_dir=None, progress: bool = True, scena
     for batch in collector:
         frames += batch.numel()
         log.add(episode_returns(batch), frames)
-        data = complete_episodes(batch)
-        if data is not None:
-            G = reward2go(data["next", "reward"], data["next", "done"], b.gamma, time_dim=-2)
+        mask = complete_mask(batch)
+        if mask.any():
+            # returns-to-go along each sub-env's row (time is the last batch dim), then its complete steps
+            G = reward2go(batch["next", "reward"], batch["next", "done"], b.gamma, time_dim=-2)[mask]
+            data = batch[mask]
             adv = (G - G.mean()) / (G.std() + 1e-8) if cfg.normalize_returns and G.numel() > 1 else G
             data.set("advantage", adv)
             data.set("value_target", G)

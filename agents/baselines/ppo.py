@@ -19,6 +19,7 @@ from agents.baselines.common import (
     ego_space,
     episode_returns,
     finish,
+    frames_per_batch,
     make_env,
     make_net,
     n_actions,
@@ -73,12 +74,12 @@ def train(cfg: PPOConfig = PPOConfig(), out_dir=None, progress: bool = True, sce
     setup_torch(b)
     env = TransformedEnv(make_env(b, scenarios), RewardSum())
     env.set_seed(b.seed)
-    net, actor, critic = make_actor_critic(b, env.action_spec)
+    net, actor, critic = make_actor_critic(b, env.action_spec_unbatched)
     advantage = GAE(gamma=b.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False)
     loss = ClipPPOLoss(actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
                        critic_coeff=cfg.critic_coeff, normalize_advantage=True)
     optim = torch.optim.Adam(loss.parameters(), lr=b.lr)
-    fpb = min(b.frames_per_batch, b.frames)
+    fpb = frames_per_batch(b, env)
     collector = Collector(env, actor, frames_per_batch=fpb, total_frames=b.frames,
                           auto_register_policy_transforms=False)
     buffer = ReplayBuffer(storage=LazyTensorStorage(fpb), sampler=SamplerWithoutReplacement(),

@@ -25,3 +25,13 @@ def test_learns(learns):
     machine's load, and so does the learned policy (a loaded CI machine once missed the margin);
     one worker keeps the learning check deterministic. The two-worker path is the smoke test's."""
     learns("a3c", {"base": {"frames": 4000, "lr": 1e-3}, "workers": 1})
+
+
+def test_smoke_batched_workers(smoke):
+    """Each worker owns a batched env; its rollout of rollout_frames frames spans its sub-envs."""
+    s = smoke("a3c", {"base": {"frames": 300, "backend": "batched", "num_envs": 4}, "workers": 2, "rollout_frames": 48})
+    assert s["frames"] < 300 + 2 * 48 + 1
+
+
+def test_learns_batched(learns):
+    learns("a3c", {"base": {"frames": 4000, "lr": 1e-3, "backend": "batched", "num_envs": 8}, "workers": 1})

@@ -142,3 +142,18 @@ def test_driving_reward_on_arrays_equals_it_on_floats():
         for name, v in one.items():
             assert isinstance(v, float) and v == batch[name][k], name
     assert driving_reward(cfg, 0.0, 0.0, False, False, False)["r_collision"] == 0.0
+
+
+def test_cli_baselines_train_batched(tmp_path, capsys):
+    import json
+
+    from agents.baselines import common
+    from aseq_marl.cli import main
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"base": {"frames_per_batch": 100, "suite": {"n": 4}}, "minibatch": 50}))
+    assert main(["baselines", "train", "--algo", "ppo", "--frames", "200", "--backend", "batched", "--num-envs", "5",
+                 "--config", str(cfg), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["frames"] == 200  # two batches of 100 frames: 20 steps of 5 sub-envs
+    meta = json.loads((tmp_path / "run" / common.MARKER).read_text())
+    assert meta["config"]["base"]["backend"] == "batched" and meta["config"]["base"]["num_envs"] == 5

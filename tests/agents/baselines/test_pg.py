@@ -43,3 +43,32 @@ def test_zero_critic_leaves_the_reinforce_gradient():
 
 def test_learns(learns):
     learns("pg", {"base": {"frames": 4000, "frames_per_batch": 500, "lr": 3e-3}})
+
+
+def test_complete_episodes_per_sub_env_row():
+    """A batch (B, T) from the batched env: each row keeps its steps up to its own last done."""
+    import torch
+    from tensordict import TensorDict
+
+    from agents.baselines.pg import complete_episodes, complete_mask
+    done = torch.tensor([[0, 1, 0, 0], [0, 0, 0, 0], [1, 0, 1, 0]], dtype=torch.bool).unsqueeze(-1)
+    td = TensorDict({"x": torch.arange(12).reshape(3, 4), "next": TensorDict({"done": done}, [3, 4])}, [3, 4])
+    assert complete_mask(td).tolist() == [[True, True, False, False], [False] * 4, [True, True, True, False]]
+    assert complete_episodes(td)["x"].tolist() == [0, 1, 8, 9, 10]
+
+
+def test_smoke_batched(smoke):
+    smoke("pg", {"base": {"frames": 1000, "frames_per_batch": 500, "backend": "batched", "num_envs": 4}})
+
+
+def test_batched_rows_must_hold_the_longest_episode(small_suite):
+    from agents.baselines import pg
+    cfg = pg.PGConfig.from_dict({"base": {"frames": 1000, "frames_per_batch": 500, "backend": "batched", "num_envs": 8}})
+    with pytest.raises(ValueError, match="63 steps per sub-env, fewer than the longest episode"):
+        pg.train(cfg, progress=False, scenarios=small_suite)
+
+
+def test_learns_batched(learns):
+    """The same budget per update as the gym test, in more frames: each sub-env's row drops
+    its unfinished tail, so a batch holds fewer complete episodes."""
+    learns("pg", {"base": {"frames": 8000, "frames_per_batch": 500, "lr": 3e-3, "backend": "batched", "num_envs": 4}})

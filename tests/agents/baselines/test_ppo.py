@@ -9,3 +9,12 @@ def test_smoke(smoke):
 
 def test_learns(learns):
     learns("ppo", {"base": {"frames": 4000, "frames_per_batch": 500, "lr": 1e-3}})
+
+
+def test_smoke_batched(smoke):
+    smoke("ppo", {"base": {"frames": 400, "frames_per_batch": 200, "backend": "batched", "num_envs": 4},
+                  "minibatch": 50})
+
+
+def test_learns_batched(learns):
+    learns("ppo", {"base": {"frames": 4000, "frames_per_batch": 500, "lr": 1e-3, "backend": "batched", "num_envs": 8}})
