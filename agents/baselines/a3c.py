@@ -2,8 +2,10 @@
 gradients on one shared model, Hogwild-style, for the ego, from torchrl's parts.
 
 torchrl has no A3C. Here ``workers`` ``torch.multiprocessing`` processes each hold a
-local copy of the actor (categorical over the ego's accelerations) and the critic, a
-single-env :class:`~torchrl.collectors.Collector` and an
+local copy of the actor (categorical over the ego's accelerations) and the critic, its
+own env (:func:`~agents.baselines.common.make_env`: one episode at a time, or with
+``base.backend = "batched"`` a batched env of ``base.num_envs`` sub-envs), a
+:class:`~torchrl.collectors.Collector` and an
 :class:`~torchrl.objectives.A2CLoss`. Each round a worker copies the shared weights,
 collects ``rollout_frames`` frames, computes n-step advantages with
 :class:`~torchrl.objectives.value.GAE` (``gae_lambda = 1``: the n-step return
@@ -28,7 +30,8 @@ class A3CConfig(_Config):
 
     base: BaselineConfig = param(BaselineConfig(frames=120_000, lr=5e-4), "-", "shared run config")
     workers: int = param(2, "processes", "asynchronous workers (2 on a 2-core machine)", low=1)
-    rollout_frames: int = param(50, "frames", "frames per worker update (the n of the n-step return)", low=1)
+    rollout_frames: int = param(50, "frames", "frames per worker update (the n of the n-step return; with the batched "
+                                "backend they span the worker's sub-envs: n = rollout_frames / num_envs)", low=1)
     gae_lambda: float = param(1.0, "-", "GAE lambda (1: n-step returns, as in A3C)", low=0.0, high=1.0)
     entropy_coeff: float = param(0.01, "-", "entropy bonus weight", low=0.0)
     critic_coeff: float = param(0.5, "-", "value-loss weight", low=0.0)
