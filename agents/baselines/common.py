@@ -508,7 +508,8 @@ def benchmark(seconds: float = 3.0, seed: int = 0, batch_sizes=(16, 64, 256), tr
       in the same run;
     * training frames/s of each algorithm on ``train_frames`` frames (start-up included)
       with each of ``backends`` (``train_<algo>_fps`` the gym backend,
-      ``train_<algo>_batched_fps`` the batched one at its default ``num_envs``)."""
+      ``train_<algo>_batched_fps`` the batched one at its default ``num_envs``); none when
+      ``train_frames`` is 0."""
     import torch
     torch.set_num_threads(1)
     cfg = BaselineConfig(seed=seed)
@@ -554,7 +555,7 @@ def benchmark(seconds: float = 3.0, seed: int = 0, batch_sizes=(16, 64, 256), tr
         fps = collection_rate(cfg.replace(backend="batched", num_envs=int(B)), scen, seconds)
         out[f"collector_batched_B{B}_fps"] = fps
         out[f"collector_batched_B{B}_x_gym"] = fps / out["collector_gym_fps"]
-    for algo in ALGOS:
+    for algo in ALGOS if train_frames > 0 else ():
         mod = algo_module(algo)
         for backend in backends:
             base = mod.Config().base.replace(frames=train_frames, seed=seed, backend=backend)

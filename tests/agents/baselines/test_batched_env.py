@@ -157,3 +157,4 @@ def test_cli_baselines_train_batched(tmp_path, capsys):
     assert summary["frames"] == 200  # two batches of 100 frames: 20 steps of 5 sub-envs
     meta = json.loads((tmp_path / "run" / common.MARKER).read_text())
     assert meta["config"]["base"]["backend"] == "batched" and meta["config"]["base"]["num_envs"] == 5
+
