@@ -19,7 +19,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agents.baselines.common import BaselineConfig, RunLog, episode_returns, finish, frames_per_batch, make_env
+from agents.baselines.common import (
+    BaselineConfig,
+    RunLog,
+    episode_returns,
+    finish,
+    frames_per_batch,
+    make_env,
+    seed_env,
+)
 from aseq_marl.model.config import Config as _Config
 from aseq_marl.model.config import param
 
@@ -73,7 +81,7 @@ def _worker(rank: int, cfg: A3CConfig, shared_actor, shared_critic, optim, count
     torch.set_num_threads(b.torch_threads)
     torch.manual_seed(b.seed * 1000 + rank)
     env = TransformedEnv(make_env(b, scenarios), RewardSum())
-    env.set_seed(b.seed * 1000 + rank)
+    seed_env(env, b.seed * 1000 + rank)
     net, actor, critic = _modules(b, env.action_spec_unbatched)
     cnet = critic.module
     advantage = GAE(gamma=b.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False)

@@ -261,6 +261,14 @@ def make_env(cfg: BaselineConfig, scenarios=None, *, backend: str | None = None)
     return GymWrapper(ego, categorical_action_encoding=True, device="cpu")
 
 
+def seed_env(env, seed: int) -> None:
+    """Seed a :func:`make_env` env for run seed ``seed``: ``env.set_seed(seed * n)`` with ``n``
+    its number of sub-envs (1 for the gym backend, whose seed is then ``seed`` itself), so
+    that runs of different seeds draw disjoint scenario streams (the batched env's sub-env
+    ``b`` draws from seed ``seed * n + b``)."""
+    env.set_seed(int(seed) * max(1, env.batch_size.numel()))
+
+
 def frames_per_batch(cfg: BaselineConfig, env, frames: int | None = None) -> int:
     """Frames per collector batch: ``frames`` (default ``cfg.frames_per_batch``), at most
     the budget ``cfg.frames``, rounded up to a multiple of the env's number of sub-envs

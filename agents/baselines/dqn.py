@@ -23,6 +23,7 @@ from agents.baselines.common import (
     make_env,
     make_net,
     n_actions,
+    seed_env,
     setup_torch,
 )
 from aseq_marl.model.config import Config as _Config
@@ -62,7 +63,7 @@ def train(cfg: DQNConfig = DQNConfig(), out_dir=None, progress: bool = True, sce
     b = cfg.base
     setup_torch(b)
     env = TransformedEnv(make_env(b, scenarios), RewardSum())
-    env.set_seed(b.seed)
+    seed_env(env, b.seed)
     net = make_net(b, ego_space(b), n_actions(b))
     qnet = QValueActor(net, in_keys=["observation"], spec=env.action_spec_unbatched)
     greedy = EGreedyModule(env.action_spec_unbatched, eps_init=cfg.eps_start, eps_end=cfg.eps_end,

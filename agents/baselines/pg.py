@@ -33,6 +33,7 @@ from agents.baselines.common import (
     make_env,
     make_net,
     n_actions,
+    seed_env,
     setup_torch,
 )
 from aseq_marl.model.config import Config as _Config
@@ -102,7 +103,7 @@ def train(cfg: PGConfig = PGConfig(), out_dir=None, progress: bool = True, scena
     setup_torch(b)
     scen = scenarios if scenarios is not None else b.suite.scenarios()
     env = TransformedEnv(make_env(b, scen), RewardSum())
-    env.set_seed(b.seed)
+    seed_env(env, b.seed)
     fpb = frames_per_batch(b, env)
     _check_rows(fpb // env.batch_size.numel(), scen, b.env.world.dt_s)
     net = make_net(b, ego_space(b), n_actions(b))

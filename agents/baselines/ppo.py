@@ -23,6 +23,7 @@ from agents.baselines.common import (
     make_env,
     make_net,
     n_actions,
+    seed_env,
     setup_torch,
 )
 from aseq_marl.model.config import Config as _Config
@@ -73,7 +74,7 @@ def train(cfg: PPOConfig = PPOConfig(), out_dir=None, progress: bool = True, sce
     b = cfg.base
     setup_torch(b)
     env = TransformedEnv(make_env(b, scenarios), RewardSum())
-    env.set_seed(b.seed)
+    seed_env(env, b.seed)
     net, actor, critic = make_actor_critic(b, env.action_spec_unbatched)
     advantage = GAE(gamma=b.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False)
     loss = ClipPPOLoss(actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,

@@ -158,3 +158,20 @@ def test_cli_baselines_train_batched(tmp_path, capsys):
     meta = json.loads((tmp_path / "run" / common.MARKER).read_text())
     assert meta["config"]["base"]["backend"] == "batched" and meta["config"]["base"]["num_envs"] == 5
 
+
+
+def test_run_seeds_draw_disjoint_scenario_streams():
+    """seed_env: sub-env b of run seed s draws from seed s * B + b (the gym env from s itself)."""
+    from agents.baselines.common import seed_env
+    suite = _suite()
+    env = BatchedEgoEnv(suite, num_envs=4)
+    for seed in (0, 2):
+        seed_env(env, seed)
+        env.reset()
+        assert [env.scenarios[k].name for k in env.kernel.scenario] == [_name(suite, 4 * seed + b) for b in range(4)]
+
+
+def _name(suite, seed: int) -> str:
+    env = EgoEnv(suite)
+    env.reset(seed=seed)
+    return env.inner.scenario.name
