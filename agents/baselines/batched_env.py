@@ -9,9 +9,10 @@ module only plays the ego's side of it for torchrl. Per slot it does what
 
 * the **target** is driven inside by its scenario's scripted behaviour
   (:func:`agents.registry.make_target_policy`); behaviours whose ``reset`` is the base
-  class's (stateless: the action depends only on the observation) run once per step for
-  every slot that shares the behaviour and parameters (``act_batch``), the others
-  (e.g. ``random``) keep one policy per slot;
+  class's (stateless: the action depends only on the observation), or whose class says
+  ``stateless = True``, run once per step for every slot that shares the behaviour and
+  parameters (``act_batch``); the others (e.g. a random or a learned target) keep one
+  policy per slot and scenario, reset at each episode as ``EgoEnv`` does;
 * **scenarios** are drawn from the same suite, one generator per slot: after
   ``set_seed(s)`` slot ``b`` draws the scenarios an ``EgoEnv`` draws after
   ``reset(seed=s + b)`` (a suite of one scenario draws nothing, as the env's
@@ -59,9 +60,12 @@ from envs.intersection import IntersectionEnv
 
 
 def _stateless(policy) -> bool:
-    """Whether ``policy``'s action depends on the observation only (its ``reset`` is the
-    base class's no-op and it has ``act_batch``), so one instance serves every slot."""
-    return hasattr(policy, "act_batch") and getattr(type(policy), "reset", None) is ScriptedPolicy.reset
+    """Whether ``policy``'s action depends on the observation only, so one instance serves
+    every slot: a scripted policy whose ``reset`` is the base class's no-op, or any policy
+    whose class says ``stateless = True``; it must have ``act_batch``."""
+    if not hasattr(policy, "act_batch"):
+        return False
+    return bool(getattr(type(policy), "stateless", getattr(type(policy), "reset", None) is ScriptedPolicy.reset))
 
 
 class _Targets:
@@ -72,6 +76,7 @@ class _Targets:
         self._shared: dict[Any, Any] = {}
         self.group = np.full(B, -1, dtype=np.int64)  # per slot: index of its shared policy, -1 own one
         self.own: list[Any] = [None] * B
+        self._own_cache: list[dict] = [{} for _ in range(B)]  # per slot, by scenario name (as EgoEnv caches)
         self._keys: list[Any] = []
         self.sc_group = []  # per scenario: its shared group, or -1 (a policy per slot)
         for sc in scenarios:
@@ -87,7 +92,10 @@ class _Targets:
         g = self.sc_group[k]
         self.group[b] = g
         if g < 0:
-            pol = make_target_policy(sc.target.behavior, self.acc, **sc.target.params)
+            cache = self._own_cache[b]
+            if sc.name not in cache:
+                cache[sc.name] = make_target_policy(sc.target.behavior, self.acc, **sc.target.params)
+            pol = cache[sc.name]
             pol.reset(sc.seed)
             self.own[b] = pol
         else:
