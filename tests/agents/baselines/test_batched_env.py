@@ -175,3 +175,20 @@ def _name(suite, seed: int) -> str:
     env = EgoEnv(suite)
     env.reset(seed=seed)
     return env.inner.scenario.name
+
+
+def test_learned_targets_equal_the_ego_env(tmp_path):
+    """A learned target (a checkpoint, behaviour ``learned``): one cached policy per slot and scenario."""
+    import dataclasses
+
+    from agents.aseq import Discretiser
+    from agents.learned_target import LearnedTargetConfig, save_target
+    acc = EgoEnv(load_scenarios("paper")).inner.accelerations("target")
+    cfg = LearnedTargetConfig()
+    q = np.random.default_rng(4).normal(size=(Discretiser(cfg.discretisation, 0, len(acc)).n_states, len(acc)))
+    path = save_target(tmp_path / "t", q, cfg, acc, 0.1)
+    suite = [dataclasses.replace(sc, target=dataclasses.replace(sc.target, behavior="learned",
+                                                                params={"checkpoint": str(path)}))
+             for sc in random_suite(6, 8, prefix="l")]
+    seen = _compare(suite, B=3, steps=200, seed=2)
+    assert seen["episodes"] >= 3
