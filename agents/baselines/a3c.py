@@ -2,8 +2,10 @@
 gradients on one shared model, Hogwild-style, for the ego, from torchrl's parts.
 
 torchrl has no A3C. Here ``workers`` ``torch.multiprocessing`` processes each hold a
-local copy of the actor (categorical over the ego's accelerations) and the critic, a
-single-env :class:`~torchrl.collectors.Collector` and an
+local copy of the actor (categorical over the ego's accelerations) and the critic, its
+own env (:func:`~agents.baselines.common.make_env`: one episode at a time, or with
+``base.backend = "batched"`` a batched env of ``base.num_envs`` sub-envs), a
+:class:`~torchrl.collectors.Collector` and an
 :class:`~torchrl.objectives.A2CLoss`. Each round a worker copies the shared weights,
 collects ``rollout_frames`` frames, computes n-step advantages with
 :class:`~torchrl.objectives.value.GAE` (``gae_lambda = 1``: the n-step return
@@ -17,7 +19,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agents.baselines.common import BaselineConfig, RunLog, episode_returns, finish, make_env
+from agents.baselines.common import (
+    BaselineConfig,
+    RunLog,
+    episode_returns,
+    finish,
+    frames_per_batch,
+    make_env,
+    seed_env,
+)
 from aseq_marl.model.config import Config as _Config
 from aseq_marl.model.config import param
 
@@ -28,7 +38,8 @@ class A3CConfig(_Config):
 
     base: BaselineConfig = param(BaselineConfig(frames=120_000, lr=5e-4), "-", "shared run config")
     workers: int = param(2, "processes", "asynchronous workers (2 on a 2-core machine)", low=1)
-    rollout_frames: int = param(50, "frames", "frames per worker update (the n of the n-step return)", low=1)
+    rollout_frames: int = param(50, "frames", "frames per worker update (the n of the n-step return; with the batched "
+                                "backend they span the worker's sub-envs: n = rollout_frames / num_envs)", low=1)
     gae_lambda: float = param(1.0, "-", "GAE lambda (1: n-step returns, as in A3C)", low=0.0, high=1.0)
     entropy_coeff: float = param(0.01, "-", "entropy bonus weight", low=0.0)
     critic_coeff: float = param(0.5, "-", "value-loss weight", low=0.0)
@@ -70,12 +81,12 @@ def _worker(rank: int, cfg: A3CConfig, shared_actor, shared_critic, optim, count
     torch.set_num_threads(b.torch_threads)
     torch.manual_seed(b.seed * 1000 + rank)
     env = TransformedEnv(make_env(b, scenarios), RewardSum())
-    env.set_seed(b.seed * 1000 + rank)
-    net, actor, critic = _modules(b, env.action_spec)
+    seed_env(env, b.seed * 1000 + rank)
+    net, actor, critic = _modules(b, env.action_spec_unbatched)
     cnet = critic.module
     advantage = GAE(gamma=b.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False)
     loss = A2CLoss(actor, critic, entropy_coeff=cfg.entropy_coeff, critic_coeff=cfg.critic_coeff)
-    collector = Collector(env, actor, frames_per_batch=cfg.rollout_frames, total_frames=-1,
+    collector = Collector(env, actor, frames_per_batch=frames_per_batch(b, env, cfg.rollout_frames), total_frames=-1,
                           auto_register_policy_transforms=False)
     pairs = list(zip(list(net.parameters()) + list(cnet.parameters()),
                      list(shared_actor.parameters()) + list(shared_critic.parameters())))
@@ -118,7 +129,7 @@ def train(cfg: A3CConfig = A3CConfig(), out_dir=None, progress: bool = True, sce
     torch.set_num_threads(b.torch_threads)
     torch.manual_seed(b.seed)
     probe = make_env(b, scenarios)
-    net, _, critic = _modules(b, probe.action_spec)
+    net, _, critic = _modules(b, probe.action_spec_unbatched)
     probe.close()
     shared_actor, shared_critic = net.share_memory(), critic.module.share_memory()
     optim = _shared_adam(list(shared_actor.parameters()) + list(shared_critic.parameters()), b.lr)

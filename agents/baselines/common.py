@@ -8,9 +8,10 @@ on the same randomized training suite as ASEQ (:class:`aseq_marl.training.SuiteC
 
 * :class:`EgoEnv` — the single-agent view of :class:`envs.intersection.IntersectionEnv`
   (ego observation -> ego action, the target played inside), a ``gymnasium.Env``;
-* :func:`make_env` — the torchrl env the collectors step (``GymWrapper(EgoEnv)``).
-  It is the seam for the batched torch-native env (a face of the batched world
-  kernel, ``envs/batched.py``): a ``backend`` argument will select it;
+* :func:`make_env` — the torchrl env the collectors step: ``GymWrapper(EgoEnv)``
+  (``backend="gym"``, the reference) or the batched torch-native env
+  (``backend="batched"``, :mod:`agents.baselines.batched_env`, a face of the batched
+  world kernel ``envs/batched.py``, ``num_envs`` episodes at once);
 * :class:`DrivingRewardConfig` / :func:`driving_reward` — the conventional reward;
 * :func:`save_run` / :func:`load_policy` — checkpoints (``state_dict`` written
   atomically, loaded with ``weights_only=True``) and the greedy :class:`GreedyPolicy`.
@@ -41,6 +42,8 @@ from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
 from envs.intersection import IntersectionEnv
 
 ALGOS = ("dqn", "pg", "a3c", "ppo")
+BACKENDS = ("gym", "batched")
+"""The collection envs of :func:`make_env`."""
 MARKER = "baseline.json"
 """The file that marks a baseline run directory (resolved config, algorithm, schema)."""
 WEIGHTS = "policy.pt"
@@ -96,6 +99,9 @@ class BaselineConfig(Config):
     frames_per_batch: int = param(1000, "frames", "frames per collector batch", low=1)
     torch_threads: int = param(1, "threads", "torch intra-op threads (1: fastest for small MLPs on few cores)", low=1)
     log_every_s: float = param(5.0, "s", "seconds between CSV log rows", low=0.0)
+    backend: str = param("gym", "-", "collection env (make_env): 'gym' GymWrapper(EgoEnv), one episode at a time; "
+                         "'batched' the batched torch-native env, num_envs episodes at once", choices=BACKENDS)
+    num_envs: int = param(16, "envs", "sub-envs of the batched backend (ignored by 'gym')", low=1, high=65_536)
     tom_model_file: str | None = param(None, "-", "fitted ToM network for reward='aseq' ('aseq baselines train' "
                                        "fills in the default one)")
 
@@ -112,16 +118,25 @@ def resolve_config(cls: type, data: dict | None = None, **base_changes) -> Confi
 # -- the driving reward ------------------------------------------------------------
 
 
-def driving_reward(cfg: DrivingRewardConfig, ds_m: float, da_mps2: float, collided: bool, timed_out: bool,
-                   cleared: bool) -> dict[str, float]:
-    """The named parts of :class:`DrivingRewardConfig` and their sum ``reward``."""
+def driving_reward(cfg: DrivingRewardConfig, ds_m, da_mps2, collided, timed_out, cleared) -> dict:
+    """The named parts of :class:`DrivingRewardConfig` and their sum ``reward``.
+
+    One function for one step (floats and bools in, floats out: :class:`EgoEnv`) and for
+    a batch of steps (arrays in, arrays out: :mod:`agents.baselines.batched_env`); both
+    evaluate the same expressions in the same order, so they agree bit for bit."""
     parts = {"r_progress": cfg.progress_per_m * ds_m,
              "r_comfort": -cfg.comfort_per_mps2 * abs(da_mps2),
-             "r_collision": cfg.collision if collided else 0.0,
-             "r_timeout": cfg.timeout if timed_out else 0.0,
-             "r_cleared": cfg.cleared if cleared else 0.0}
+             "r_collision": _when(collided, cfg.collision),
+             "r_timeout": _when(timed_out, cfg.timeout),
+             "r_cleared": _when(cleared, cfg.cleared)}
     parts["reward"] = sum(parts.values())
     return parts
+
+
+def _when(flag, value: float):
+    """``value`` where ``flag`` holds, else 0.0 (``+ 0.0`` turns the ``-0.0`` of a negative
+    value times False into 0.0); a float for a bool, an array for an array of them."""
+    return value * flag + 0.0
 
 
 class _ASEQStepReward:
@@ -224,18 +239,43 @@ class EgoEnv(gymnasium.Env):
         return obs["ego"], float(parts["reward"]), bool(terms["ego"]), timed_out, parts
 
 
-def make_env(cfg: BaselineConfig, scenarios=None, *, backend: str = "gym"):
-    """The torchrl env the collectors step: ``GymWrapper(EgoEnv)`` with categorical actions.
+def make_env(cfg: BaselineConfig, scenarios=None, *, backend: str | None = None):
+    """The torchrl env the collectors step, by ``backend`` (default ``cfg.backend``):
 
-    ``scenarios`` defaults to ``cfg.suite``. ``backend`` is the seam for the batched
-    torch-native env built on ``envs/batched.py`` (not written yet: only ``"gym"``).
+    * ``"gym"``: ``GymWrapper(EgoEnv)`` with categorical actions, one episode at a time
+      (the reference path);
+    * ``"batched"``: :class:`agents.baselines.batched_env.BatchedEgoEnv`, ``cfg.num_envs``
+      episodes at once on the batched world kernel, with the same transitions.
+
+    ``scenarios`` defaults to ``cfg.suite``.
     """
-    if backend != "gym":
-        raise ValueError(f"make_env: backend {backend!r} is not available (only 'gym'; the batched env comes later)")
+    backend = cfg.backend if backend is None else backend
+    if backend not in BACKENDS:
+        raise ValueError(f"make_env: backend {backend!r} is not one of {', '.join(BACKENDS)}")
+    scen = scenarios if scenarios is not None else cfg.suite.scenarios()
+    if backend == "batched":
+        from agents.baselines.batched_env import BatchedEgoEnv
+        return BatchedEgoEnv(scen, cfg.env, cfg.reward, cfg.driving, cfg.tom_model_file, num_envs=cfg.num_envs)
     from torchrl.envs import GymWrapper
-    ego = EgoEnv(scenarios if scenarios is not None else cfg.suite.scenarios(), cfg.env, cfg.reward, cfg.driving,
-                 cfg.tom_model_file)
+    ego = EgoEnv(scen, cfg.env, cfg.reward, cfg.driving, cfg.tom_model_file)
     return GymWrapper(ego, categorical_action_encoding=True, device="cpu")
+
+
+def seed_env(env, seed: int) -> None:
+    """Seed a :func:`make_env` env for run seed ``seed``: ``env.set_seed(seed * n)`` with ``n``
+    its number of sub-envs (1 for the gym backend, whose seed is then ``seed`` itself), so
+    that runs of different seeds draw disjoint scenario streams (the batched env's sub-env
+    ``b`` draws from seed ``seed * n + b``)."""
+    env.set_seed(int(seed) * max(1, env.batch_size.numel()))
+
+
+def frames_per_batch(cfg: BaselineConfig, env, frames: int | None = None) -> int:
+    """Frames per collector batch: ``frames`` (default ``cfg.frames_per_batch``), at most
+    the budget ``cfg.frames``, rounded up to a multiple of the env's number of sub-envs
+    (as the collector would round it, without its warning)."""
+    n = max(1, env.batch_size.numel())
+    fpb = min(cfg.frames_per_batch if frames is None else frames, cfg.frames)
+    return -(-fpb // n) * n
 
 
 # -- networks --------------------------------------------------------------------
@@ -462,11 +502,22 @@ def episode_returns(batch) -> list[float]:
     return batch["next", "episode_reward"].reshape(-1)[done].tolist()
 
 
-def benchmark(seconds: float = 3.0, seed: int = 0) -> dict:
-    """Frames/s of collection on one core: the raw PettingZoo env (both agents scripted
-    -> random actions), ``PettingZooWrapper`` around it, :class:`EgoEnv` (target played
-    inside) and ``GymWrapper(EgoEnv)`` (what the baselines' collectors step), and
-    training frames/s of each algorithm on a short budget."""
+def benchmark(seconds: float = 3.0, seed: int = 0, batch_sizes=(16, 64, 256), train_frames: int = 4000,
+              backends=BACKENDS) -> dict:
+    """Frames/s on one core.
+
+    * collection of single steps: the raw PettingZoo env (both agents scripted -> random
+      actions), ``PettingZooWrapper`` around it, :class:`EgoEnv` (target played inside) and
+      ``GymWrapper(EgoEnv)`` rollouts;
+    * collection through a torchrl :class:`~torchrl.collectors.Collector` driven by the
+      actor network of the policy-gradient methods: the wrapped single env
+      (``collector_gym_fps``) and the batched env for each B of ``batch_sizes``
+      (``collector_batched_B<B>_fps`` and its ratio to the wrapped env, ``..._x_gym``),
+      in the same run;
+    * training frames/s of each algorithm on ``train_frames`` frames (start-up included)
+      with each of ``backends`` (``train_<algo>_fps`` the gym backend,
+      ``train_<algo>_batched_fps`` the batched one at its default ``num_envs``); none when
+      ``train_frames`` is 0."""
     import torch
     torch.set_num_threads(1)
     cfg = BaselineConfig(seed=seed)
@@ -507,17 +558,47 @@ def benchmark(seconds: float = 3.0, seed: int = 0) -> dict:
     wrapped = make_env(cfg, scen)
     wrapped.set_seed(seed)
     out["torchrl_gym_wrapper_ego_fps"] = rate(lambda: wrapped.rollout(200, break_when_any_done=False).numel())
-    for algo in ALGOS:
+    out["collector_gym_fps"] = collection_rate(cfg, scen, seconds)
+    for B in batch_sizes:
+        fps = collection_rate(cfg.replace(backend="batched", num_envs=int(B)), scen, seconds)
+        out[f"collector_batched_B{B}_fps"] = fps
+        out[f"collector_batched_B{B}_x_gym"] = fps / out["collector_gym_fps"]
+    for algo in ALGOS if train_frames > 0 else ():
         mod = algo_module(algo)
-        c = mod.Config().replace(base=mod.Config().base.replace(frames=4000, frames_per_batch=1000, seed=seed))
-        if algo == "a3c":
-            c = c.replace(workers=1)  # one core
-        if algo == "dqn":
-            c = c.replace(init_random_frames=500)  # measure learning, not the random warm-up
-        t0 = time.perf_counter()
-        mod.train(c, out_dir=None, progress=False)
-        out[f"train_{algo}_fps"] = c.base.frames / (time.perf_counter() - t0)
+        for backend in backends:
+            base = mod.Config().base.replace(frames=train_frames, seed=seed, backend=backend)
+            c = mod.Config().replace(base=base)
+            if algo == "a3c":
+                c = c.replace(workers=1)  # one core
+            if algo == "dqn":
+                c = c.replace(init_random_frames=500)  # measure learning, not the random warm-up
+            t0 = time.perf_counter()
+            s = mod.train(c, out_dir=None, progress=False, scenarios=scen)
+            out[f"train_{algo}{'' if backend == 'gym' else '_' + backend}_fps"] = s["frames"] / (time.perf_counter() - t0)
     return {k: round(v, 1) for k, v in out.items()}
+
+
+def collection_rate(cfg: BaselineConfig, scenarios, seconds: float) -> float:
+    """Frames/s of a torchrl :class:`~torchrl.collectors.Collector` stepping :func:`make_env`
+    (``cfg.backend``, ``cfg.num_envs``) with the policy-gradient methods' actor (sampling),
+    batches of at least 1,000 frames, after one warm-up batch."""
+    from torchrl.collectors import Collector
+
+    from agents.baselines.ppo import make_actor_critic
+    env = make_env(cfg, scenarios)
+    env.set_seed(cfg.seed)
+    _, actor, _ = make_actor_critic(cfg, env.action_spec_unbatched)
+    fpb = frames_per_batch(cfg.replace(frames_per_batch=max(1000, 4 * env.batch_size.numel()), frames=10**9), env)
+    collector = Collector(env, actor, frames_per_batch=fpb, total_frames=-1, auto_register_policy_transforms=False)
+    try:
+        it = iter(collector)
+        next(it)
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            n += next(it).numel()
+        return n / (time.perf_counter() - t0)
+    finally:
+        collector.shutdown()
 
 
 def finish(algo: str, cfg: Config, net, log: RunLog, out_dir, frames: int, state: dict | None = None) -> dict:
@@ -559,10 +640,10 @@ def n_actions(cfg: BaselineConfig) -> int:
 
 
 def run(algo: str, out_dir=None, *, frames: int | None = None, seed: int | None = None, config: dict | None = None,
-        progress: bool = True, scenarios=None) -> dict:
+        progress: bool = True, scenarios=None, backend: str | None = None, num_envs: int | None = None) -> dict:
     """Train one baseline (``aseq baselines train``): its module's config from ``config``
-    (a mapping of its fields; unknown fields are errors), with ``frames`` and ``seed``
-    overriding the base's; the run is written to ``out_dir``."""
+    (a mapping of its fields; unknown fields are errors), with ``frames``, ``seed``,
+    ``backend`` and ``num_envs`` overriding the base's; the run is written to ``out_dir``."""
     mod = algo_module(algo)
-    cfg = resolve_config(mod.Config, config, frames=frames, seed=seed)
+    cfg = resolve_config(mod.Config, config, frames=frames, seed=seed, backend=backend, num_envs=num_envs)
     return mod.train(cfg, out_dir=out_dir, progress=progress, scenarios=scenarios)
