@@ -176,24 +176,49 @@ class Path:
         x, y, _ = self.poses(np.linspace(0.0, self.length, n))
         return np.stack([x, y], axis=1)
 
+    def extent(self) -> float:
+        """Largest ``|x|`` or ``|y|`` the path reaches (m; an arc counts as its whole circle)."""
+        out = 0.0
+        for seg in self.segments:
+            if isinstance(seg, Line):
+                out = max(out, *map(abs, seg.start), *map(abs, seg.end))
+            else:
+                out = max(out, abs(seg.center[0]) + seg.radius, abs(seg.center[1]) + seg.radius)
+        return out
+
+    def _inside(self, inside, step: float) -> tuple[np.ndarray, np.ndarray]:
+        s = np.arange(0.0, self.length + step, step)
+        x, y, _ = self.poses(s)
+        hit = inside(x, y)
+        if not hit.any():
+            raise ValueError("path never enters the intersection box")
+        return s, hit
+
+    def project_region_exit(self, inside, step: float = 0.01) -> float:
+        """Arc length at which the path's reference point leaves the region
+        ``inside(x, y) -> bool array`` for the last time (m, on a grid of ``step``)."""
+        s, hit = self._inside(inside, step)
+        return float(s[np.nonzero(hit)[0][-1]])
+
+    def project_region_entry(self, inside, step: float = 0.01) -> float:
+        """Arc length at which the path's reference point first enters the region (m)."""
+        s, hit = self._inside(inside, step)
+        return float(s[np.nonzero(hit)[0][0]])
+
     def project_box_exit(self, half_size: float, step: float = 0.01) -> float:
         """Arc length at which the path's reference point leaves the square
         ``|x|, |y| <= half_size`` for the last time (m)."""
-        s = np.arange(0.0, self.length + step, step)
-        x, y, _ = self.poses(s)
-        inside = (np.abs(x) <= half_size + 1e-9) & (np.abs(y) <= half_size + 1e-9)
-        if not inside.any():
-            raise ValueError("path never enters the intersection box")
-        return float(s[np.nonzero(inside)[0][-1]])
+        return self.project_region_exit(_square_region(half_size), step)
 
     def project_box_entry(self, half_size: float, step: float = 0.01) -> float:
         """Arc length at which the path's reference point first enters the box (m)."""
-        s = np.arange(0.0, self.length + step, step)
-        x, y, _ = self.poses(s)
-        inside = (np.abs(x) <= half_size + 1e-9) & (np.abs(y) <= half_size + 1e-9)
-        if not inside.any():
-            raise ValueError("path never enters the intersection box")
-        return float(s[np.nonzero(inside)[0][0]])
+        return self.project_region_entry(_square_region(half_size), step)
+
+
+def _square_region(half_size: float):
+    def inside(x, y):
+        return (np.abs(x) <= half_size + 1e-9) & (np.abs(y) <= half_size + 1e-9)
+    return inside
 
 
 def _segment_intersections(a: Segment, b: Segment) -> list[tuple[float, float]]:
@@ -230,15 +255,37 @@ def _segment_intersections(a: Segment, b: Segment) -> list[tuple[float, float]]:
             if lb is not None:
                 out.append((t * a.length, lb))
         return out
-    # arc–arc: sample finely and refine (not needed by the intersection world)
-    sa = np.linspace(0.0, a.length, 2001)
-    xa, ya, _ = a.pose(sa, ARRAY)
-    out = []
-    for la, px, py in zip(sa, xa, ya):
-        lb = _arc_local(b, px, py, tol=a.length / 1000)
+    return _arc_arc(a, b)
+
+
+def _arc_arc(a: Arc, b: Arc, tol: float = 1e-9) -> list[tuple[float, float]]:
+    """Local arc lengths where two arcs meet: the circle–circle intersection
+    (tangent circles meet once, within ``tol`` m); for arcs of one circle, the first
+    point of ``a`` on ``b`` (where they begin to overlap)."""
+    dx, dy = b.center[0] - a.center[0], b.center[1] - a.center[1]
+    d = math.hypot(dx, dy)
+    if d < tol and abs(a.radius - b.radius) < tol:  # the same circle
+        out = []
+        xa, ya, _ = a.pose(0.0)
+        lb = _arc_local(b, xa, ya)
         if lb is not None:
-            out.append((float(la), lb))
-            break
+            out.append((0.0, lb))
+        xb, yb, _ = b.pose(0.0)
+        la = _arc_local(a, xb, yb)
+        if la is not None:
+            out.append((la, 0.0))
+        return out
+    if d < tol or d > a.radius + b.radius + tol or d < abs(a.radius - b.radius) - tol:
+        return []
+    along = (a.radius ** 2 - b.radius ** 2 + d * d) / (2 * d)
+    h = math.sqrt(max(a.radius ** 2 - along ** 2, 0.0))
+    mx, my = a.center[0] + along * dx / d, a.center[1] + along * dy / d
+    out = []
+    for sign in ((1.0,) if h < 1e-6 else (1.0, -1.0)):  # tangent: one point
+        px, py = mx - sign * h * dy / d, my + sign * h * dx / d
+        la, lb = _arc_local(a, px, py), _arc_local(b, px, py)
+        if la is not None and lb is not None:
+            out.append((la, lb))
     return out
 
 

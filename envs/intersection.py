@@ -164,7 +164,7 @@ from envs import observation as O
 from envs.errors import EnvError
 from envs.kinematics import VehicleState
 from envs.scenarios import Scenario, ScenarioError, load_scenarios
-from envs.world import AGENTS, IntersectionWorld
+from envs.world import AGENTS, make_world
 
 _ABSENT = Kin(1e6, 1e6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _OTHER = {"ego": "target", "target": "ego"}
@@ -234,11 +234,14 @@ class IntersectionEnv(ParallelEnv):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
-        self.world = IntersectionWorld(self.config.world)
+        self.world = make_world(self.config.world)
+        layout = self.config.world.layout
+        if layout != "intersection":  # the world names the env: roundabout_v0
+            self.metadata = {**self.metadata, "name": f"{layout}_v0"}
         self.scenarios = _resolve_scenarios(scenarios)
-        for sc in self.scenarios:  # fail at construction, not mid-run
-            if sc.world != "intersection":
-                raise ValueError(f"scenario {sc.name!r} is for world {sc.world!r}, not 'intersection'")
+        # a scenario is relative to the conflict point, so it runs in either world (its
+        # `world` field records where it was written for); fail at construction, not mid-run
+        for sc in self.scenarios:
             self._initial_states(sc)
         self.payoffs: dict[str, PayoffModel] = {
             "ego": make_payoff(self.config.ego_payoff, self.config, "ego"),
@@ -299,7 +302,7 @@ class IntersectionEnv(ParallelEnv):
 
     def _obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         w = self.config.world
-        pos = w.lane_width_m + max(w.approach_length_m, w.exit_length_m) + 10.0
+        pos = self.world.extent_m + 10.0
         vmax = max(w.ego.max_speed_mps, w.target.max_speed_mps)
         amax = max(abs(x) for a in AGENTS for x in self._acc[a])
         dmax = pos * 3

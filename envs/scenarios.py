@@ -4,7 +4,7 @@ Minimal form (every other field has a default)::
 
     [[scenario]]
     name = "case_a"
-    world = "intersection"          # later also "roundabout"
+    world = "intersection"          # or "roundabout": where it was written for; runs in either
     duration_s = 12.0
     ego = { distance_to_conflict_m = 40.0, speed_mps = 10.0 }
     target = { distance_to_conflict_m = 52.8, speed_mps = 13.2, behavior = "malicious" }
@@ -38,8 +38,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-WORLDS = ("intersection",)
-"""Worlds this version can simulate. ``roundabout`` is planned (SPEC §1)."""
+WORLDS = ("intersection", "roundabout")
+"""Worlds a scenario may name (``world.layout``, SPEC §1). A scenario is written relative to the
+conflict point (distances and times to it, speeds, behaviour), so it means the same in either
+world and runs in both: its ``world`` field records the world it was written for."""
 
 # the random suites' ranges: one source for training, evaluation and ToM fitting
 TARGET_SPEED_RANGE_MPS = (10.0, 18.0)

@@ -1,24 +1,35 @@
-"""The intersection world: layout, paths, conflict point, stepping and look-ahead.
+"""The worlds: layout, paths, conflict point, stepping and look-ahead.
 
-:class:`IntersectionWorld` is the simulation core shared by the PettingZoo env
-(:mod:`envs.intersection`), the game look-ahead (:mod:`aseq_marl.method.reward`)
-and the oracle. It knows nothing about agents or rewards.
+:class:`World` is the simulation core shared by the PettingZoo env
+(:mod:`envs.intersection`), the batched kernel (:mod:`envs.batched`), the game
+look-ahead (:mod:`aseq_marl.method.reward`) and the oracle. It knows nothing
+about agents or rewards, and nothing about a particular layout either: it is
+built from the two vehicles' paths and the region whose entry and exit define
+"entering" and "clearing". The layouts differ only there:
 
-Layout (right-hand traffic, centre at the origin, x east, y north, one lane
-of width ``w`` per direction, intersection box ``|x|, |y| <= w``):
+* :class:`IntersectionWorld` (``world.layout = "intersection"``, the paper's) —
+  right-hand traffic, centre at the origin, x east, y north, one lane of width
+  ``w`` per direction, intersection box ``|x|, |y| <= w``: the **ego** drives
+  north in the northbound lane ``x = +w/2``; the **target** comes south in the
+  southbound lane ``x = -w/2`` and turns left (east) on a quarter circle of
+  radius ``1.5 w`` around ``(w, w)`` into the eastbound lane ``y = -w/2``.
+* :class:`RoundaboutWorld` (``world.layout = "roundabout"``, the paper's §IV
+  generalization test) — a single-lane roundabout around the origin,
+  counter-clockwise (right-hand traffic): the ego enters from the south and
+  leaves at the opposite (north) exit; the target enters from the north,
+  circulates through the west and south, passes the ego's entry and leaves at
+  the east exit. See its docstring for the dimensions and the "box".
 
-* the **ego** drives north in the northbound lane ``x = +w/2``;
-* the **target** comes south in the southbound lane ``x = -w/2`` and turns
-  left (east) on a quarter circle of radius ``1.5 w`` around ``(w, w)`` into
-  the eastbound lane ``y = -w/2``.
-
-Their conflict point is computed from the path geometry
-(:func:`envs.geometry.conflict_point`).
+:func:`make_world` picks the layout from the config. In both worlds the
+conflict point is computed from the path geometry
+(:func:`envs.geometry.conflict_point`), so a scenario (distances and times to
+the conflict point, speeds, behaviour) means the same thing in either.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -30,36 +41,47 @@ from envs.kinematics import VehicleState, advance
 
 AGENTS = ("ego", "target")
 
+Region = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""``inside(x, y) -> bool array``: the conflict area whose entry and exit mean entering and clearing."""
 
-class IntersectionWorld:
-    """Geometry and kinematics of the two-vehicle intersection.
+
+def make_world(cfg: WorldConfig | None = None) -> "World":
+    """The world of ``cfg.layout``: :class:`IntersectionWorld` or :class:`RoundaboutWorld`."""
+    cfg = cfg or WorldConfig()
+    return {"intersection": IntersectionWorld, "roundabout": RoundaboutWorld}[cfg.layout](cfg)
+
+
+class World:
+    """Geometry and kinematics of two vehicles on fixed paths (any layout).
 
     Parameters
     ----------
     cfg : :class:`aseq_marl.model.config.WorldConfig`
+    paths : ``{"ego": Path, "target": Path}``; they must cross (or merge)
+    inside : the conflict area (:data:`Region`): a vehicle has **entered** when
+        its front reaches it and **cleared** when its rear has left it for the
+        last time (the arc lengths ``s_entry`` / ``s_clear``)
+    half_box : half the side of a square around the conflict area (m), for drawing
     """
 
-    def __init__(self, cfg: WorldConfig | None = None):
-        self.cfg = cfg = cfg or WorldConfig()
-        w = cfg.lane_width_m
-        self.half_box = w
-        self.paths = {
-            "ego": Path([Line((w / 2, -w - cfg.approach_length_m), (w / 2, w + cfg.exit_length_m))]),
-            "target": Path([
-                Line((-w / 2, w + cfg.approach_length_m), (-w / 2, w)),
-                Arc(center=(w, w), radius=1.5 * w, theta0=math.pi, sweep=math.pi / 2),
-                Line((w, -w / 2), (w + cfg.exit_length_m, -w / 2)),
-            ]),
-        }
+    layout = "custom"
+
+    def __init__(self, cfg: WorldConfig, paths: dict[str, Path], inside: Region, half_box: float):
+        self.cfg = cfg
+        self.half_box = half_box
+        self.paths = paths
+        self.inside = inside
         self.vehicles = {"ego": cfg.ego, "target": cfg.target}
         cx, cy, s_e, s_t = conflict_point(self.paths["ego"], self.paths["target"])
         self.conflict_xy = (cx, cy)
         self.s_conflict = {"ego": s_e, "target": s_t}
-        # a vehicle has cleared the intersection once its rear is out of the box
-        self.s_clear = {a: self.paths[a].project_box_exit(self.half_box) + self.vehicles[a].length_m / 2
+        # a vehicle has cleared the conflict area once its rear is out of it
+        self.s_clear = {a: self.paths[a].project_region_exit(inside) + self.vehicles[a].length_m / 2
                         for a in AGENTS}
-        self.s_entry = {a: self.paths[a].project_box_entry(self.half_box) - self.vehicles[a].length_m / 2
+        self.s_entry = {a: self.paths[a].project_region_entry(inside) - self.vehicles[a].length_m / 2
                         for a in AGENTS}
+        self.extent_m = max(p.extent() for p in paths.values())
+        """largest ``|x|`` or ``|y|`` any path reaches (m): bounds the observed positions"""
         self.s_end = {a: self.paths[a].length for a in AGENTS}
         self.accelerations = {a: np.array(self.vehicles[a].actions.accelerations) for a in AGENTS}
         self._windows: dict[tuple[float, float], dict[str, tuple[float, float]]] = {}
@@ -240,3 +262,123 @@ class IntersectionWorld:
         cols = block[:, :, None] if axis == 0 else block[:, None, :]
         a = acc[:, None] if axis == 0 else acc[None, :]
         return Kin(cols[0], cols[1], cols[2], cols[3], cols[4], a, state.a, cols[5])
+
+
+def _square(half: float) -> Region:
+    """The square ``|x|, |y| <= half`` (with the 1e-9 m slack of the original box test)."""
+    def inside(x, y):
+        return (np.abs(x) <= half + 1e-9) & (np.abs(y) <= half + 1e-9)
+    return inside
+
+
+def _disc(radius: float) -> Region:
+    """The disc ``hypot(x, y) <= radius`` around the origin."""
+    def inside(x, y):
+        return np.hypot(x, y) <= radius + 1e-9
+    return inside
+
+
+class IntersectionWorld(World):
+    """The paper's four-way intersection (module docstring: the layout).
+
+    Parameters
+    ----------
+    cfg : :class:`aseq_marl.model.config.WorldConfig` (its ``layout`` is not read:
+        this class is the intersection; :func:`make_world` dispatches on it)
+    """
+
+    layout = "intersection"
+
+    def __init__(self, cfg: WorldConfig | None = None):
+        cfg = cfg or WorldConfig()
+        w = cfg.lane_width_m
+        paths = {
+            "ego": Path([Line((w / 2, -w - cfg.approach_length_m), (w / 2, w + cfg.exit_length_m))]),
+            "target": Path([
+                Line((-w / 2, w + cfg.approach_length_m), (-w / 2, w)),
+                Arc(center=(w, w), radius=1.5 * w, theta0=math.pi, sweep=math.pi / 2),
+                Line((w, -w / 2), (w + cfg.exit_length_m, -w / 2)),
+            ]),
+        }
+        super().__init__(cfg, paths, _square(w), half_box=w)
+
+
+def _rotate(p: tuple[float, float], beta: float) -> tuple[float, float]:
+    c, s = math.cos(beta), math.sin(beta)
+    return (c * p[0] - s * p[1], s * p[0] + c * p[1])
+
+
+def _rotated(seg, beta: float):
+    if isinstance(seg, Line):
+        return Line(_rotate(seg.start, beta), _rotate(seg.end, beta))
+    return Arc(center=_rotate(seg.center, beta), radius=seg.radius, theta0=seg.theta0 + beta, sweep=seg.sweep)
+
+
+class RoundaboutWorld(World):
+    """A single-lane roundabout with four arms (the paper's §IV generalization test).
+
+    Layout (right-hand traffic, counter-clockwise circulation, centre at the
+    origin, arms north, east, south and west, one lane of width ``w`` per
+    direction on each arm as at the intersection):
+
+    * the **ring**: its lane's centre line is a circle of radius
+      ``R = world.ring_radius_m`` (13 m by default: a compact single-lane urban
+      roundabout, inscribed diameter ~30 m; its central island has radius
+      ``R - w/2`` = 11.25 m);
+    * an **entry** turns right from the arm's incoming lane (``x = +w/2`` for the
+      south arm) onto the ring along a circular curve of radius
+      ``r = world.ring_entry_radius_m`` (12 m) tangent to both the lane and the
+      ring (its centre is ``R + r`` from the origin), so a vehicle joins the ring
+      tangentially; an **exit** is the mirror image, onto the arm's outgoing lane;
+    * the **ego** enters from the south and leaves at the opposite (north) exit,
+      driving the east side of the ring ("crossing" the roundabout);
+    * the **target** enters from the north, circulates through the west and south
+      side, passes the ego's entry and leaves at the east exit.
+
+    The **conflict point** is where the ego's entry curve meets the ring, the
+    point where the circulating target passes the ego's entry: the paths merge
+    there tangentially and share the ring up to the east exit (a merge
+    conflict, the conflict of a single-lane roundabout), so a vehicle that goes
+    second follows the first until the target leaves. It is computed by
+    :func:`envs.geometry.conflict_point` like the intersection's.
+
+    The **box** (the conflict area) is the disc of the ring's outer edge,
+    radius ``R + w/2``: a vehicle has **entered** the roundabout when its front
+    reaches the outer edge of the ring, and has **cleared** it when its rear has
+    left that disc on its exit curve. Payoff terms that read "the remaining
+    distance through the intersection" read the distance until cleared; the
+    distance to the "intersection centre" (eq7) is to the ring's centre.
+
+    The vehicle model is unchanged: speed along the path only (no lateral
+    dynamics, so no curve-speed limit; a 12 m/s ride around R = 13 m would mean
+    ~11 m/s² of lateral acceleration, which the model does not represent).
+    """
+
+    layout = "roundabout"
+
+    def __init__(self, cfg: WorldConfig | None = None):
+        cfg = cfg or WorldConfig(layout="roundabout")
+        w, R, r = cfg.lane_width_m, cfg.ring_radius_m, cfg.ring_entry_radius_m
+        # the south arm's entry curve: centre (w/2 + r, y_c) with |centre| = R + r (tangent to the ring)
+        cx = w / 2 + r
+        y_c = -math.sqrt((R + r) ** 2 - cx ** 2)
+        phi = math.atan2(y_c, cx)  # polar angle (on the ring) where the entry curve joins it; < 0
+        entry = [Line((w / 2, y_c - cfg.approach_length_m), (w / 2, y_c)),
+                 Arc(center=(cx, y_c), radius=r, theta0=math.pi, sweep=phi)]
+        exit_ = [Arc(center=(-cx, y_c), radius=r, theta0=-phi, sweep=phi),
+                 Line((-w / 2, y_c), (-w / 2, y_c - cfg.exit_length_m))]
+        # arm angles (radians of rotation from the south arm): south 0, east pi/2, north pi, west 3pi/2
+        arms = {"south": 0.0, "east": math.pi / 2, "north": math.pi, "west": 3 * math.pi / 2}
+
+        def route(arm_in: str, arm_out: str) -> Path:
+            b_in, b_out = arms[arm_in], arms[arm_out]
+            theta_in = phi + b_in  # where the entry joins the ring
+            theta_out = math.pi - phi + b_out  # where the exit leaves it
+            sweep = (theta_out - theta_in) % (2 * math.pi)
+            return Path([_rotated(s, b_in) for s in entry]
+                        + [Arc(center=(0.0, 0.0), radius=R, theta0=theta_in, sweep=sweep)]
+                        + [_rotated(s, b_out) for s in exit_])
+
+        paths = {"ego": route("south", "north"), "target": route("north", "east")}
+        self.ring_radius_m = R
+        super().__init__(cfg, paths, _disc(R + w / 2), half_box=R + w / 2)
