@@ -288,7 +288,6 @@ class VehicleConfig(Config):
 class WorldConfig(Config):
     """The world (the four-way intersection or the roundabout) and the simulation clock (SPEC §1)."""
 
-    layout: str = param("intersection", "-", "which world: 'intersection' (the paper's four-way crossing) or 'roundabout' (the single-lane roundabout of the paper's generalization test, envs.world.RoundaboutWorld)", choices=("intersection", "roundabout"))
     lane_width_m: float = param(3.5, "m", "lane width; one lane per direction", low=2.0, high=6.0)
     approach_length_m: float = param(150.0, "m", "length of each approach road before the intersection box", low=10.0, high=10_000.0)
     exit_length_m: float = param(40.0, "m", "length of each exit road after the intersection box", low=5.0, high=10_000.0)
@@ -301,6 +300,7 @@ class WorldConfig(Config):
     target: VehicleConfig = param(VehicleConfig(max_speed_mps=25.0), "-", "the target vehicle (may speed)")
     collision_check: str = param("swept", "-", "how overlaps within a step are found: 'swept' (conservative advancement; misses no overlap deeper than collision_tolerance_m) or 'substeps' (poses at collision_substeps times only; can miss a corner grazing through between them)", choices=("swept", "substeps"))
     collision_tolerance_m: float = param(1e-3, "m", "swept collision test: an overlap shallower than this may be missed (the smallest advance of the test)", low=0.0, low_open=True, high=0.5)
+    layout: str = param("intersection", "-", "which world: 'intersection' (the paper's four-way crossing) or 'roundabout' (the single-lane roundabout of the paper's generalization test, envs.world.RoundaboutWorld)", choices=("intersection", "roundabout"))
     ring_radius_m: float = param(13.0, "m", "roundabout only: radius of the ring lane's centre line (13 m: a compact single-lane urban roundabout)", low=3.0, high=200.0)
     ring_entry_radius_m: float = param(12.0, "m", "roundabout only: radius of the entry and exit curves that join each arm tangentially to the ring", low=3.0, high=200.0)
 

@@ -98,9 +98,11 @@ def _rollout(env: IntersectionEnv, B: int, n_episodes: int, seed: int, scripted:
     return seen
 
 
+@pytest.mark.parametrize("layout", ["intersection", "roundabout"])
 @pytest.mark.parametrize("scripted", [True, False], ids=["scripted-targets", "random-targets"])
-def test_transitions_equal_the_reference_env(scripted):
-    env = IntersectionEnv(scenarios=_suite())
+def test_transitions_equal_the_reference_env(scripted, layout):
+    cfg = EnvConfig().replace(world=EnvConfig().world.replace(layout=layout))
+    env = IntersectionEnv(scenarios=_suite(), config=cfg)
     seen = _rollout(env, B=7, n_episodes=40, seed=11, scripted=scripted)
     assert seen["collided"] > 0 and seen["cleared"] > 0
     assert seen["target_gone"] > 0 or not scripted

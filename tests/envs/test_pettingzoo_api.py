@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
-from envs import intersection_v0
+from envs import intersection_v0, roundabout_v0
 from envs.scenarios import load_scenarios, random_suite
 
 
@@ -26,25 +26,34 @@ def _quiet_agent_name_warning():
         yield
 
 
-def test_parallel_api():
-    parallel_api_test(intersection_v0.parallel_env(), num_cycles=1000)
+WORLDS = {"intersection": intersection_v0, "roundabout": roundabout_v0}
+both_worlds = pytest.mark.parametrize("world", sorted(WORLDS))
 
 
-def test_parallel_api_multi_scenario():
-    parallel_api_test(intersection_v0.parallel_env(scenarios=multi_scenarios()), num_cycles=1000)
+@both_worlds
+def test_parallel_api(world):
+    parallel_api_test(WORLDS[world].parallel_env(), num_cycles=1000)
 
 
-def test_parallel_seed():
-    parallel_seed_test(intersection_v0.parallel_env)
+@both_worlds
+def test_parallel_api_multi_scenario(world):
+    parallel_api_test(WORLDS[world].parallel_env(scenarios=multi_scenarios()), num_cycles=1000)
 
 
-def test_parallel_seed_multi_scenario():
+@both_worlds
+def test_parallel_seed(world):
+    parallel_seed_test(WORLDS[world].parallel_env)
+
+
+@both_worlds
+def test_parallel_seed_multi_scenario(world):
     suite = multi_scenarios()
-    parallel_seed_test(lambda: intersection_v0.parallel_env(scenarios=suite))
+    parallel_seed_test(lambda: WORLDS[world].parallel_env(scenarios=suite))
 
 
-def test_aec_api():
-    api_test(intersection_v0.env(), num_cycles=1000)
+@both_worlds
+def test_aec_api(world):
+    api_test(WORLDS[world].env(), num_cycles=1000)
 
 
 def test_aec_api_multi_scenario():

@@ -193,10 +193,11 @@ def test_behaviour_is_an_opaque_name_here(tmp_path):
 
 
 def test_unknown_world_is_rejected(tmp_path):
-    p = write(tmp_path, one(extra='world = "roundabout"'))
-    with pytest.raises(ScenarioError, match=r"scenario 'bad': field 'world' is 'roundabout', which is not a known "
-                                            r"world \(known: intersection\)"):
+    p = write(tmp_path, one(extra='world = "spaghetti_junction"'))
+    with pytest.raises(ScenarioError, match=r"scenario 'bad': field 'world' is 'spaghetti_junction', which is not a "
+                                            r"known world \(known: intersection, roundabout\)"):
         load_scenarios(p)
+    assert load_scenarios(write(tmp_path, one(extra='world = "roundabout"')))[0].world == "roundabout"
 
 
 def test_unknown_scenario_field_is_rejected(tmp_path):

@@ -1,4 +1,4 @@
-"""The intersection env under torchrl's own ``PettingZooWrapper``, as a new user would wrap it."""
+"""The worlds (intersection, roundabout) under torchrl's own ``PettingZooWrapper``, as a new user would wrap them."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import torch
 from torchrl.envs import PettingZooWrapper
 from torchrl.envs.utils import check_env_specs
 
-from envs import intersection_v0
+from envs import intersection_v0, roundabout_v0
 from envs.scenarios import load_scenarios
 
 SETTINGS = {
@@ -28,14 +28,18 @@ def _quiet():
         yield
 
 
-def wrap(scenario: str = "case_a", **kw) -> PettingZooWrapper:
+WORLDS = {"intersection": intersection_v0, "roundabout": roundabout_v0}
+
+
+def wrap(scenario: str = "case_a", world: str = "intersection", **kw) -> PettingZooWrapper:
     sc = [s for s in load_scenarios("paper") if s.name == scenario]
-    return PettingZooWrapper(env=intersection_v0.parallel_env(scenarios=sc), **kw)
+    return PettingZooWrapper(env=WORLDS[world].parallel_env(scenarios=sc), **kw)
 
 
+@pytest.mark.parametrize("world", sorted(WORLDS))
 @pytest.mark.parametrize("setting", sorted(SETTINGS))
-def test_check_env_specs_and_rollout(setting):
-    env = wrap(**SETTINGS[setting])
+def test_check_env_specs_and_rollout(setting, world):
+    env = wrap(world=world, **SETTINGS[setting])
     check_env_specs(env, seed=0)
     td = env.rollout(300)
     assert td["next", "done"][-1].item()
