@@ -6,6 +6,8 @@ simulate   scripted episodes, per-scenario metrics as JSON
 train      train an ASEQ ego (progress bar; checkpoint, config, learning curve)
 eval       evaluate a policy (run dir, checkpoint, or built-in name) on scenarios
 reproduce  the paper's experiments (cases A–D over seeds) -> logs/<run>/report.md
+generalize the paper's generalization test: ASEQ (and baselines) trained at the intersection / the roundabout,
+           evaluated at the roundabout -> DIR/report.md
 baselines  torchrl baselines: ``baselines train --algo {dqn,pg,a3c,ppo}``, ``baselines bench``
 scenarios  generate a seeded randomized scenario suite as TOML
 tom fit    fit the theory-of-mind Bayesian network from simulated history
@@ -115,9 +117,13 @@ def _cmd_eval(args) -> int:
         print(f"aseq eval: warning: {note}", file=sys.stderr)
     from envs.faults import parse_faults
     faults = parse_faults(args.faults)
+    env_config = None
+    if args.world != "intersection":
+        from aseq_marl.generalize import env_config as world_config
+        env_config = world_config(args.world)
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
                               seed=args.seed, oracle_ratio=not args.no_oracle, faults=faults,
-                              progress=not args.quiet)
+                              progress=not args.quiet, env_config=env_config)
     print(json.dumps(summary["summary"], indent=2))
     return 0
 
@@ -149,6 +155,25 @@ def _cmd_compare(args) -> int:
         frameworks.setdefault(name.strip(), []).append(path)
     check_out_path(args.out)
     path = compare(frameworks, args.out, n_malicious=args.n_malicious, n_other=args.n_other, progress=not args.quiet)
+    print(f"report written to {path}")
+    return 0
+
+
+def _cmd_generalize(args) -> int:
+    from aseq_marl.generalize import generalize
+    from aseq_marl.runs import check_out_path
+    baselines: dict[str, list[str]] = {}
+    for item in args.baseline or []:
+        name, sep, path = item.partition("=")
+        if not sep or not name.strip() or not path.strip():
+            raise ValueError(f"--baseline {item!r}: expected NAME=RUN_DIR (e.g. PPO=logs/ppo_seed0)")
+        if not (Path(path) / "baseline.json").is_file() and not (Path(path) / "checkpoint.npz").is_file():
+            raise ValueError(f"--baseline {item!r}: {path!r} is not a run directory (no baseline.json or checkpoint.npz)")
+        baselines.setdefault(name.strip(), []).append(path)
+    check_out_path(args.out)
+    path = generalize(args.out, episodes=args.episodes, seeds=tuple(args.seeds), ablations=tuple(args.ablations),
+                      baselines=baselines, n_malicious=args.n_malicious, n_other=args.n_other,
+                      workers=args.workers, progress=not args.quiet)
     print(f"report written to {path}")
     return 0
 
@@ -297,6 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", help="directory for one rerun .rrd per scenario")
     p.add_argument("--seed", type=_int_arg(0), default=0)
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle crossing-time ratio")
+    p.add_argument("--world", default="intersection", choices=["intersection", "roundabout"],
+                   help="the world to play in (config world.layout; default: %(default)s)")
     p.add_argument("--faults", help="ego sensing/actuation faults, e.g. 'noise=0.5,latency=1,drop=0.1,delay=1' "
                                     "(noise: std in m and m/s; latency, delay: steps; drop: probability)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -333,6 +360,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="tiny budgets, to check the pipeline")
     p.add_argument("--workers", type=_int_arg(1), default=None, help="parallel training processes (default: CPU cores)")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("generalize", help="the generalization test: trained at the intersection / the roundabout, "
+                                          "evaluated at the roundabout -> report.md with a table and Fig. 15")
+    p.add_argument("--out", required=True, help="new or empty folder for the runs, report.md, results.json and the figure")
+    p.add_argument("--episodes", type=_int_arg(1), default=None, help="ASEQ training budget per run (default: the config's)")
+    p.add_argument("--seeds", type=_int_arg(0), nargs="+", default=[0, 1], help="training seeds (default: 0 1)")
+    p.add_argument("--ablations", nargs="+", choices=["A", "B", "C"], default=["C"],
+                   help="ASEQ ablations to train in each world (default: C, the full ASEQ)")
+    p.add_argument("--baseline", action="append", metavar="NAME=RUN_DIR",
+                   help="a trained run to evaluate too (repeat; one per seed); its world is read from its config")
+    p.add_argument("--n-malicious", type=_int_arg(1), default=100, help="random malicious scenarios (default: %(default)s)")
+    p.add_argument("--n-other", type=_int_arg(1), default=30,
+                   help="random scenarios of each other behaviour (default: %(default)s)")
+    p.add_argument("--workers", type=_int_arg(1), default=None, help="parallel jobs (default: CPU cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_generalize)
 
     p = sub.add_parser("scenarios", help="generate a seeded randomized scenario suite (TOML)")
     p.add_argument("--n", type=_int_arg(1), default=200, help="number of scenarios (default: %(default)s)")

@@ -80,16 +80,18 @@ def _record(log: EpisodeLog, env, directory: Path | None) -> str | None:
 
 
 def run_suite(policy_spec: str, scenarios, seed: int = 0, record_dir: Path | None = None, faults=None,
-              on_episode=None, progress: str | None = None):
+              on_episode=None, progress: str | None = None, env_config=None):
     """Logs and metrics of ``policy_spec`` on every scenario.
 
+    ``env_config`` (an :class:`aseq_marl.model.config.EnvConfig`; default the
+    default one) is the env it plays in, e.g. ``world.layout = "roundabout"``.
     ``faults`` (an :class:`envs.faults.FaultConfig`) wraps the env in the
     ego's sensing/actuation faults; ``on_episode(metrics)`` is called as each
     episode finishes; ``progress`` is a progress-bar label (None: no bar).
     """
     from agents.registry import check_scenarios
     from envs.faults import apply_faults
-    env = apply_faults(IntersectionEnv(scenarios=scenarios), faults)
+    env = apply_faults(IntersectionEnv(scenarios=scenarios, config=env_config), faults)
     check_scenarios(getattr(env, "unwrapped", env).scenarios)
     policy = make_policy(policy_spec, env)
     logs, metrics = [], []
@@ -118,7 +120,8 @@ def episode_lines_path(out: str | Path) -> Path:
 
 
 def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = None, record_dir=None,
-                    seed: int = 0, oracle_ratio: bool = True, faults=None, progress: bool = False) -> dict:
+                    seed: int = 0, oracle_ratio: bool = True, faults=None, progress: bool = False,
+                    env_config=None) -> dict:
     """Evaluate and (optionally) write ``out`` JSON: ``{"scenarios": [...], "summary": {...}}``.
 
     With ``out``, each episode's metrics are appended to
@@ -127,6 +130,7 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
     itself is written at the end. ``faults`` (an :class:`envs.faults.FaultConfig`)
     applies to the evaluated policy; the oracle reference of the crossing-time
     ratio always runs fault-free (it is the ideal). ``progress`` shows a bar.
+    ``env_config`` is the env of every run (e.g. the roundabout world), see :func:`run_suite`.
     """
     suite = load_scenarios(scenarios) if isinstance(scenarios, (str, Path)) else list(scenarios)
     lines = None
@@ -146,12 +150,13 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
 
     try:
         _, metrics = run_suite(policy, suite, seed, Path(record_dir) if record_dir else None, faults=faults,
-                               on_episode=writer(policy), progress=policy if progress else None)
+                               on_episode=writer(policy), progress=policy if progress else None,
+                               env_config=env_config)
         rows = [m.to_dict() for m in metrics]
         summary = summarize(metrics)
         if oracle_ratio and policy != "oracle":
             _, om = run_suite("oracle", suite, seed, on_episode=writer("oracle"),
-                              progress="oracle" if progress else None)
+                              progress="oracle" if progress else None, env_config=env_config)
             ratios = [m.crossing_time_s / o.crossing_time_s for m, o in zip(metrics, om)
                       if m.crossing_time_s and o.crossing_time_s]
             for row, o in zip(rows, om):
@@ -162,6 +167,8 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
         if lines is not None:
             lines.close()
     result = {"policy": policy, "scenarios": rows, "summary": summary}
+    if env_config is not None:
+        result["world"] = env_config.world.layout
     if faults is not None and faults.active:
         result["faults"] = faults.to_dict()
     if out is not None:
