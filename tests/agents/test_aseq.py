@@ -186,6 +186,29 @@ def test_small_budget_learning_avoids_a_malicious_target(seed):
     assert after["return"] > before["return"] + 10.0
 
 
+def test_small_budget_learning_on_the_roundabout():
+    """The same learner, unchanged, on the roundabout world (config world.layout): 150 episodes
+    of full ASEQ against a malicious target that reaches the ring's merge point with the ego.
+    The ego's way through the ring is longer (53 m from the start to clear, 27 m at the
+    intersection) and this budget is enough for some seeds only: seed 1 learns it (training is
+    deterministic), seed 0 still waits at 300 episodes."""
+    from agents.scripted import make_ego_policy
+    from aseq_marl.episode import run_episode
+    sc = [Scenario("conflict", EgoInit(20.0, 10.0), TargetInit(26.4, 13.2, behavior="malicious"), duration_s=12.0)]
+    cfg = AgentConfig(ablation="C")
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=150, alpha=0.3, validate_every=0),
+                      env=cfg.env.replace(world=cfg.env.world.replace(layout="roundabout")))
+    env = IntersectionEnv(scenarios=sc, config=cfg.env)
+    assert env.metadata["name"] == "roundabout_v0"
+    assert run_episode(env, {"ego": make_ego_policy("constant", env.accelerations("ego"))}, seed=0).collided
+    before = Learner(cfg, env, seed=0).episode(epsilon=0.0, learn=False)
+    assert not before["cleared"] and not before["collided"]
+    res = train(cfg, seed=1, progress=False, scenarios=sc)
+    after = Learner(cfg, IntersectionEnv(scenarios=sc, config=cfg.env), seed=0, q=res.q).episode(epsilon=0.0, learn=False)
+    assert after["cleared"] and not after["collided"]
+    assert after["return"] > before["return"] + 10.0
+
+
 def test_training_is_reproducible():
     sc = load_scenarios("paper")[:1]
     cfg = _tiny_cfg("A", episodes=20)
