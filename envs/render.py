@@ -57,9 +57,20 @@ def render_frame(world, state, alive) -> np.ndarray:
     img = np.empty((SIZE_PX, SIZE_PX, 3), dtype=np.uint8)
     img[:] = _GRASS
     h = world.half_box
-    _rect(img, -h, h, -VIEW_M, VIEW_M, _ROAD)
-    _rect(img, -VIEW_M, VIEW_M, -h, h, _ROAD)
-    _rect(img, -h, h, -h, h, _BOX)
+    ring = getattr(world, "ring_radius_m", None)
+    if ring is None:
+        _rect(img, -h, h, -VIEW_M, VIEW_M, _ROAD)
+        _rect(img, -VIEW_M, VIEW_M, -h, h, _ROAD)
+        _rect(img, -h, h, -h, h, _BOX)
+    else:  # the roundabout: its arms, the ring (the conflict area) and the central island
+        w = world.cfg.lane_width_m
+        _rect(img, -w, w, -VIEW_M, VIEW_M, _ROAD)
+        _rect(img, -VIEW_M, VIEW_M, -w, w, _ROAD)
+        g = (np.arange(SIZE_PX) + 0.5) * (2 * VIEW_M / SIZE_PX) - VIEW_M
+        gx, gy = np.meshgrid(g, -g)
+        r = np.hypot(gx, gy)
+        img[r <= h] = _BOX
+        img[r < ring - w / 2] = _GRASS
     for path in world.paths.values():
         px, py = _to_px(*path.points(800).T)
         ok = (px >= 0) & (px < SIZE_PX) & (py >= 0) & (py < SIZE_PX)

@@ -172,3 +172,16 @@ def test_oracle_crosses_the_roundabout_without_collision():
     for sc in suite:
         m = episode_metrics(run_episode(env, {"ego": oracle}, seed=0, scenario=sc.name))
         assert not m.collided and m.crossing_time_s is not None, sc.name
+
+
+def test_render_draws_the_ring_and_its_island():
+    from envs.render import _BOX, _GRASS, SIZE_PX, VIEW_M
+    env = roundabout_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    px = lambda x, y: img[int((VIEW_M - y) * SIZE_PX / (2 * VIEW_M)), int((x + VIEW_M) * SIZE_PX / (2 * VIEW_M))]  # noqa: E731
+    assert tuple(px(0.0, 0.0)) == _GRASS  # the central island
+    assert tuple(px(-(CFG.ring_radius_m + 1.2), 0.0)) == _BOX  # the ring, beside the target's path
+    far = (CFG.ring_radius_m + 3.0) / math.sqrt(2)
+    assert tuple(px(-far, far)) == _GRASS  # outside its outer edge, between two arms
+    assert tuple(px(0.0, -30.0)) != _GRASS  # the south arm
