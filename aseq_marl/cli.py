@@ -154,7 +154,12 @@ def _cmd_compare(args) -> int:
             raise ValueError(f"--run {item!r}: {path!r} does not exist")
         frameworks.setdefault(name.strip(), []).append(path)
     check_out_path(args.out)
-    path = compare(frameworks, args.out, n_malicious=args.n_malicious, n_other=args.n_other, progress=not args.quiet)
+    env_config = None
+    if args.world != "intersection":
+        from aseq_marl.generalize import env_config as world_config
+        env_config = world_config(args.world)
+    path = compare(frameworks, args.out, n_malicious=args.n_malicious, n_other=args.n_other, progress=not args.quiet,
+                   env_config=env_config)
     print(f"report written to {path}")
     return 0
 
@@ -349,6 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-malicious", type=_int_arg(1), default=200, help="random malicious scenarios (default: %(default)s)")
     p.add_argument("--n-other", type=_int_arg(1), default=100,
                    help="random scenarios of each other behaviour (default: %(default)s)")
+    p.add_argument("--world", default="intersection", choices=["intersection", "roundabout"],
+                   help="the world every episode plays in (config world.layout; default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_compare)
 

@@ -50,20 +50,23 @@ def _row(metrics, oracle) -> dict:
 
 
 def compare(frameworks: dict[str, list[str]], out_dir: str | Path, *, n_malicious: int = 200, n_other: int = 100,
-            seed: int = 0, progress: bool = True) -> Path:
-    """Evaluate ``frameworks`` (name -> run directories, one per seed) and the oracle; write the report."""
+            seed: int = 0, progress: bool = True, env_config=None) -> Path:
+    """Evaluate ``frameworks`` (name -> run directories, one per seed) and the oracle; write the report.
+    ``env_config`` is the env every episode plays in (default: the intersection), e.g. the roundabout's."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sts = suites(n_malicious, n_other)
     label = (lambda s: s) if progress else (lambda s: None)
-    oracle = {name: run_suite("oracle", sc, seed, progress=label(f"oracle {name}"))[1] for name, sc in sts.items()}
+    oracle = {name: run_suite("oracle", sc, seed, progress=label(f"oracle {name}"), env_config=env_config)[1]
+              for name, sc in sts.items()}
     results: dict[str, dict] = {"oracle": {"runs": ["oracle"], "suites": {}, "case_c": []}}
     case_c_logs: dict[str, list] = {}
     for name, dirs in frameworks.items():
         res = {"runs": list(dirs), "suites": {}, "case_c": []}
         for d in dirs:
             for sname, sc in sts.items():
-                logs, metrics = run_suite(str(d), sc, seed, progress=label(f"{name} {Path(d).name} {sname}"))
+                logs, metrics = run_suite(str(d), sc, seed, progress=label(f"{name} {Path(d).name} {sname}"),
+                                          env_config=env_config)
                 res["suites"].setdefault(sname, []).append(_row(metrics, oracle[sname]))
                 if sname == "paper":
                     res["case_c"].append(next(m for m in metrics if m.name == "case_c").to_dict())
@@ -72,7 +75,7 @@ def compare(frameworks: dict[str, list[str]], out_dir: str | Path, *, n_maliciou
     for sname in sts:
         results["oracle"]["suites"][sname] = [_row(oracle[sname], oracle[sname])]
     results["oracle"]["case_c"] = [next(m for m in oracle["paper"] if m.name == "case_c").to_dict()]
-    env_logs, _ = run_suite("oracle", [s for s in sts["paper"] if s.name == "case_c"], seed)
+    env_logs, _ = run_suite("oracle", [s for s in sts["paper"] if s.name == "case_c"], seed, env_config=env_config)
     case_c_logs["oracle"] = env_logs
     _speed_figure(out / "speed_case_c.png", case_c_logs, "Case C: ego speed of every framework (paper Fig. 13)")
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float))

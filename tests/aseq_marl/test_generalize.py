@@ -75,3 +75,17 @@ def test_probe_reads_the_action_taken_at_half_a_second():
     log = run_episode(env, {"ego": Brake()}, seed=0, scenario="case_c")
     p = _probe(log)
     assert p["accel_mps2"] == -4.0 and p["speed_mps"] == pytest.approx(10.0 + 3.0 * 0.5)
+
+
+def test_eval_plays_in_the_chosen_world(tmp_path, capsys):
+    times = {}
+    for world in ("intersection", "roundabout"):
+        out = tmp_path / f"{world}.json"
+        assert main(["eval", "--policy", "oracle", "--scenarios", "paper", "--world", world, "--out", str(out),
+                     "--quiet"]) == 0
+        res = json.loads(out.read_text())
+        assert res["world"] == world
+        times[world] = {r["name"]: r["crossing_time_s"] for r in res["scenarios"]}
+    # the same scenario, a longer way through the ring (32.8 m from the conflict point to clear, 7.2 m)
+    assert times["roundabout"]["case_c"] > times["intersection"]["case_c"] + 1.0
+    capsys.readouterr()
