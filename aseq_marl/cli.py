@@ -117,10 +117,8 @@ def _cmd_eval(args) -> int:
         print(f"aseq eval: warning: {note}", file=sys.stderr)
     from envs.faults import parse_faults
     faults = parse_faults(args.faults)
-    env_config = None
-    if args.world != "intersection":
-        from aseq_marl.generalize import env_config as world_config
-        env_config = world_config(args.world)
+    from aseq_marl.generalize import env_config as world_config
+    env_config = world_config(args.world)
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
                               seed=args.seed, oracle_ratio=not args.no_oracle, faults=faults,
                               progress=not args.quiet, env_config=env_config)
@@ -154,10 +152,8 @@ def _cmd_compare(args) -> int:
             raise ValueError(f"--run {item!r}: {path!r} does not exist")
         frameworks.setdefault(name.strip(), []).append(path)
     check_out_path(args.out)
-    env_config = None
-    if args.world != "intersection":
-        from aseq_marl.generalize import env_config as world_config
-        env_config = world_config(args.world)
+    from aseq_marl.generalize import env_config as world_config
+    env_config = world_config(args.world)
     path = compare(frameworks, args.out, n_malicious=args.n_malicious, n_other=args.n_other, progress=not args.quiet,
                    env_config=env_config)
     print(f"report written to {path}")
