@@ -280,3 +280,24 @@ def test_rectangle_gap_on_arrays_matches_the_scalar_test():
               for k in range(n)]
     assert np.array_equal(gaps, np.array(scalar))
     assert (gaps <= 0).any() and (gaps > 0).any()
+
+
+def test_arc_arc_crossing_tangent_and_coincident():
+    """Arc–arc intersections in closed form (the roundabout's merges need them)."""
+    from envs.geometry import _arc_arc
+    # two unit circles 1 apart cross at (0.5, ±sqrt(3)/2); the upper point lies on both upper halves
+    a = Arc(center=(0.0, 0.0), radius=1.0, theta0=0.0, sweep=math.pi)
+    b = Arc(center=(1.0, 0.0), radius=1.0, theta0=0.0, sweep=math.pi)
+    [(la, lb)] = _arc_arc(a, b)
+    assert la == pytest.approx(math.pi / 3) and lb == pytest.approx(2 * math.pi / 3)
+    # externally tangent circles touch once, at (1, 0)
+    c = Arc(center=(2.0, 0.0), radius=1.0, theta0=math.pi / 2, sweep=math.pi)
+    full = Arc(center=(0.0, 0.0), radius=1.0, theta0=-math.pi / 2, sweep=math.pi)
+    [(la, lb)] = _arc_arc(full, c)
+    assert la == pytest.approx(math.pi / 2) and lb == pytest.approx(math.pi / 2)
+    # arcs of one circle meet where the later one starts on the earlier one; disjoint ones do not meet
+    late = Arc(center=(0.0, 0.0), radius=1.0, theta0=0.0, sweep=math.pi)
+    assert _arc_arc(full, late) == [(pytest.approx(math.pi / 2), 0.0)]
+    far = Arc(center=(0.0, 0.0), radius=1.0, theta0=math.pi, sweep=math.pi / 4)
+    assert _arc_arc(late, far) == [(pytest.approx(math.pi), 0.0)]
+    assert _arc_arc(Arc((0.0, 0.0), 1.0, 0.0, 1.0), Arc((5.0, 0.0), 1.0, 0.0, 1.0)) == []
