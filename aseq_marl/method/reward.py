@@ -135,7 +135,7 @@ class ASEQReward:
 
     Parameters
     ----------
-    world : the env's :class:`envs.world.IntersectionWorld`
+    world : the env's :class:`envs.world.World` (either layout)
     ego_payoff, target_payoff : the payoff models of the game (the ablation's
         ego payoff; the target's own, known through V2X — paper assumption 1)
     cfg : :class:`ASEQRewardConfig`

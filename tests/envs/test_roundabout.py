@@ -185,3 +185,11 @@ def test_render_draws_the_ring_and_its_island():
     far = (CFG.ring_radius_m + 3.0) / math.sqrt(2)
     assert tuple(px(-far, far)) == _GRASS  # outside its outer edge, between two arms
     assert tuple(px(0.0, -30.0)) != _GRASS  # the south arm
+
+
+def test_docstring_example_runs():
+    import doctest
+
+    import envs.roundabout
+    res = doctest.testmod(envs.roundabout, optionflags=doctest.ELLIPSIS)
+    assert res.attempted >= 4 and res.failed == 0
