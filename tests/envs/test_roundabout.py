@@ -193,3 +193,32 @@ def test_docstring_example_runs():
     import envs.roundabout
     res = doctest.testmod(envs.roundabout, optionflags=doctest.ELLIPSIS)
     assert res.attempted >= 4 and res.failed == 0
+
+
+@pytest.mark.parametrize("behavior", ["lawful", "malicious", "aggressive", "deceptive"])
+def test_scripted_targets_drive_as_at_the_intersection(behavior):
+    """The behaviours read the observation in terms of the conflict point, so against the same
+    (braking) ego they drive the same speed profile in both worlds while they are on the map
+    (the target leaves the intersection sooner: its way from the conflict point to clear is
+    4.0 m there, 12.4 m on the ring): lawful slows, malicious holds, aggressive speeds up,
+    deceptive slows as if yielding, then goes."""
+    sc = Scenario("p", EgoInit(30.0, 10.0), TargetInit(33.0, 11.0, behavior=behavior), duration_s=10.0)
+    speed, alive = {}, {}
+    for mod in (intersection_v0, roundabout_v0):
+        env = mod.parallel_env(scenarios=sc)
+        log = run_episode(env, {"ego": make_ego_policy("brake", env.accelerations("ego"))}, seed=0)
+        assert not log.collided
+        speed[mod] = log.vehicles["target"]["speed"]
+        alive[mod] = log.vehicles["target"]["alive"].astype(bool)
+    a, b = speed[intersection_v0], speed[roundabout_v0]
+    same = int(np.argmin(alive[intersection_v0]))  # steps until the target has left the intersection
+    assert same > 20 and alive[roundabout_v0][:same].all()
+    np.testing.assert_array_equal(a[:same], b[:same])
+    if behavior == "lawful":
+        assert b.min() < 11.0 - 2.0
+    elif behavior == "malicious":
+        assert (b == 11.0).all()
+    elif behavior == "aggressive":
+        assert b.max() > 11.0 + 2.0 and b.min() == 11.0
+    else:
+        assert b[:same].min() < 11.0 - 2.0 and b.max() > 11.0 + 2.0  # slows as if yielding, then goes
