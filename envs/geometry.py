@@ -208,14 +208,15 @@ class Path:
     def project_box_exit(self, half_size: float, step: float = 0.01) -> float:
         """Arc length at which the path's reference point leaves the square
         ``|x|, |y| <= half_size`` for the last time (m)."""
-        return self.project_region_exit(_square_region(half_size), step)
+        return self.project_region_exit(square_region(half_size), step)
 
     def project_box_entry(self, half_size: float, step: float = 0.01) -> float:
         """Arc length at which the path's reference point first enters the box (m)."""
-        return self.project_region_entry(_square_region(half_size), step)
+        return self.project_region_entry(square_region(half_size), step)
 
 
-def _square_region(half_size: float):
+def square_region(half_size: float):
+    """The region ``|x|, |y| <= half_size`` (with 1e-9 m of slack), as ``inside(x, y) -> bool array``."""
     def inside(x, y):
         return (np.abs(x) <= half_size + 1e-9) & (np.abs(y) <= half_size + 1e-9)
     return inside

@@ -36,7 +36,7 @@ import numpy as np
 from aseq_marl.model.config import WorldConfig
 from aseq_marl.model.ops import ARRAY, SCALAR
 from aseq_marl.model.payoffs import Kin
-from envs.geometry import Arc, Line, Path, conflict_point, rectangle_gap
+from envs.geometry import Arc, Line, Path, conflict_point, rectangle_gap, square_region
 from envs.kinematics import VehicleState, advance
 
 AGENTS = ("ego", "target")
@@ -264,13 +264,6 @@ class World:
         return Kin(cols[0], cols[1], cols[2], cols[3], cols[4], a, state.a, cols[5])
 
 
-def _square(half: float) -> Region:
-    """The square ``|x|, |y| <= half`` (with the 1e-9 m slack of the original box test)."""
-    def inside(x, y):
-        return (np.abs(x) <= half + 1e-9) & (np.abs(y) <= half + 1e-9)
-    return inside
-
-
 def _disc(radius: float) -> Region:
     """The disc ``hypot(x, y) <= radius`` around the origin."""
     def inside(x, y):
@@ -300,7 +293,7 @@ class IntersectionWorld(World):
                 Line((w, -w / 2), (w + cfg.exit_length_m, -w / 2)),
             ]),
         }
-        super().__init__(cfg, paths, _square(w), half_box=w)
+        super().__init__(cfg, paths, square_region(w), half_box=w)
 
 
 def _rotate(p: tuple[float, float], beta: float) -> tuple[float, float]:
