@@ -258,13 +258,17 @@ def _write(out: Path, rows: list[dict], oracle: dict, sts: dict, n_malicious: in
 
 def _claim(table) -> str:
     """What the data say about "ASEQ decelerates fastest at 0.5 s" (paper §IV) on the roundabout."""
-    at_rb = [(label, float(np.mean([p["accel_mps2"] for p in st["probe"]])))
-             for label, row, world, st in table if world == EVAL_WORLD and not label.startswith("oracle")]
+    at_rb = [(label, [p["accel_mps2"] for p in st["probe"]])
+             for label, row, world, st in table if world == EVAL_WORLD]
     if not at_rb:
         return ""
-    hardest = min(at_rb, key=lambda x: x[1])
-    listing = ", ".join(f"{lab}: {a:+.2f}" for lab, a in at_rb)
-    return (f"**The paper's claim** (\"ASEQ decelerates fastest at 0.5 s\"): at the roundabout in case C the mean "
-            f"ego acceleration at 0.5 s is {listing} m/s². The hardest braking at 0.5 s is {hardest[0]}'s "
-            f"({hardest[1]:+.2f} m/s²)" + ("; no row brakes at all at 0.5 s." if hardest[1] >= 0 else ".")
-            + " Braking hardest early is not by itself better: see the collision and time-out rates above.")
+    learned = [(lab, a) for lab, a in at_rb if not lab.startswith("oracle")]
+    listing = "; ".join(f"{lab}: {float(np.mean(a)):+.2f} (seeds: {', '.join(f'{x:+.0f}' for x in a)})"
+                        for lab, a in at_rb)
+    text = (f"**The paper's claim** (\"ASEQ decelerates fastest at 0.5 s\"): at the roundabout in case C the "
+            f"ego's acceleration at 0.5 s (m/s², mean and per seed) is {listing}.")
+    if learned:
+        hardest = min(learned, key=lambda x: float(np.mean(x[1])))
+        text += (f" The hardest mean braking at 0.5 s is {hardest[0]}'s" +
+                 (", but no row brakes on average." if float(np.mean(hardest[1])) >= 0 else "."))
+    return text + " Braking hardest early is not by itself better: see the collision and time-out rates above."
