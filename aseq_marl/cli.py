@@ -27,7 +27,8 @@ from envs.scenarios import EVAL_SUITE_SEED
 
 def _add_scenarios(p, default="paper"):
     p.add_argument("--scenarios", default=default,
-                   help="scenario TOML file or built-in suite name (default: %(default)s)")
+                   help="scenario TOML file, built-in suite name, or a generated suite random:N:SEED[:BEHAVIOUR] / "
+                        "wide:N:SEED[:BEHAVIOUR] (wide: beyond the training distribution) (default: %(default)s)")
 
 
 def _cmd_simulate(args) -> int:

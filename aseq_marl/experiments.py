@@ -22,8 +22,9 @@ import numpy as np
 
 from aseq_marl.episode import EpisodeLog, run_episode
 from aseq_marl.metrics import episode_metrics, mean_ci, summarize
+from envs import scenarios as S
 from envs.intersection import IntersectionEnv
-from envs.scenarios import EVAL_SUITE_SEED, load_scenarios, random_suite
+from envs.scenarios import EVAL_SUITE_SEED, load_scenarios, random_suite, wide_suite
 
 
 def make_policy(spec: str, env: IntersectionEnv):
@@ -317,23 +318,32 @@ def _pool_map(fn, jobs: list[tuple], workers: int, desc: str) -> list:
 
 
 def reproduce(out_root: str | Path = "logs", seeds: int = 3, episodes: int | None = None,
-              random_eval: int = 200, quick: bool = False, workers: int | None = None) -> Path:
+              random_eval: int = 200, quick: bool = False, workers: int | None = None,
+              wide_eval: int = 300) -> Path:
     """Train A, B, C over ``seeds`` seeds, evaluate, write the report. Returns the report path.
 
     Training runs are independent and go to a local process pool of ``workers``
-    processes (default: the number of CPU cores).
+    processes (default: the number of CPU cores). The full ASEQ (case C) is also
+    evaluated on suites training and model selection never saw: ``random_eval``
+    random malicious scenarios and ``min(random_eval, 100)`` of each other behaviour
+    from the training distribution (:func:`behaviour_suites`), and ``wide_eval``
+    malicious and ``min(wide_eval, 100)`` of each other behaviour drawn wider than
+    training (:func:`wide_suites`; 0: none). The oracle plays the two malicious
+    suites, for the crossing-time ratio.
     """
     import os
 
     from agents.aseq_agent import AgentConfig
     from aseq_marl import tom_fit
-    t_start = time.time()
+    from aseq_marl.runs import atomic_write_text, environment_info
+    t_start, c_start = time.time(), _cpu_seconds()
     run = Path(out_root) / f"intersection__aseq__reproduce__{int(t_start)}"
     run.mkdir(parents=True, exist_ok=True)
     base = AgentConfig()
     if quick:
         episodes = episodes or 300
         random_eval = min(random_eval, 20)
+        wide_eval = min(wide_eval, 20)
         seeds = min(seeds, 2)
     if episodes:
         base = base.replace(qlearning=base.qlearning.replace(episodes=episodes))
@@ -342,29 +352,54 @@ def reproduce(out_root: str | Path = "logs", seeds: int = 3, episodes: int | Non
     paper = load_scenarios("paper")
     rand = random_suite(random_eval, EVAL_SUITE_SEED, prefix="eval")
     others = behaviour_suites(min(random_eval, 100))
-    c_suites = {"random": rand, **others}
+    wide = wide_suites(wide_eval, min(wide_eval, 100)) if wide_eval else {}
+    c_suites = {"random": rand, **others, **{f"wide_{b}": sc for b, sc in wide.items()}}
+    cfg_out = {"base_agent_config": base.to_dict(), "seeds": seeds, "random_eval": random_eval,
+               "wide_eval": wide_eval, "quick": quick, "workers": workers, "environment": environment_info()}
+    atomic_write_text(run / "config.json", json.dumps(cfg_out, indent=2))
     # one pool, no barrier between training and evaluation: the full ASEQ's runs (which also
-    # evaluate on the random and behaviour suites) first, the oracle's two suites last, to fill
+    # evaluate on the random, behaviour and wide suites) first, the oracle's suites last, to fill
     # the slot the odd training job leaves free
     jobs = [("train", ab, seed, str(run / f"train_{ab}_seed{seed}"), base.with_ablation(ab).to_dict(),
              c_suites if ab == "C" else None)
             for ab in ("C", "B", "A") for seed in range(seeds)]
-    jobs += [("suite", "oracle", rand), ("suite", "oracle", paper)]
+    oracle_suites = {"random": rand, "paper": paper, **({"wide_malicious": wide["malicious"]} if wide else {})}
+    jobs += [("suite", "oracle", sc) for sc in oracle_suites.values()]
     done = _pool_map(_reproduce_job, jobs, workers, "train+evaluate")
-    oracle_rand, oracle_paper = done[-2], done[-1]
+    k = len(oracle_suites)
+    oracle = dict(zip(oracle_suites, done[-k:]))
     results: dict[str, dict] = {ab: {"cfg": base.with_ablation(ab), "runs": []} for ab in ("A", "B", "C")}
-    for r in sorted(done[:-2], key=lambda r: ("ABC".index(r["ablation"]), r["seed"])):
+    for r in sorted(done[:-k], key=lambda r: ("ABC".index(r["ablation"]), r["seed"])):
         results[r["ablation"]]["runs"].append(r)
     c_runs = results["C"]["runs"]
     rand_metrics = [r["suites"]["random"] for r in c_runs]
     behaviour_metrics = {b: [r["suites"][b] for r in c_runs] for b in others}
-    cfg_out = {"base_agent_config": base.to_dict(), "seeds": seeds, "random_eval": random_eval, "quick": quick,
-               "workers": workers}
-    (run / "config.json").write_text(json.dumps(cfg_out, indent=2))
+    suite_metrics = {name: [r["suites"][name] for r in c_runs] for name in c_suites}
     figs = _write_figures(run, results)
-    report = _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, time.time() - t_start,
-                           behaviour_metrics)
+    report = _write_report(run, results, rand_metrics, oracle["random"], oracle["paper"], figs, time.time() - t_start,
+                           behaviour_metrics, suite_metrics=suite_metrics, oracle=oracle,
+                           cpu_seconds=_cpu_seconds() - c_start)
     return report
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished (waited-for) children, e.g. the pool's workers."""
+    import resource
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+WIDE_SUITE_SEEDS = {"malicious": 31, "lawful": 37, "aggressive": 41, "deceptive": 43}
+"""Seeds of the wide suites (:func:`envs.scenarios.wide_suite`): beyond the training
+distribution, apart from every training, validation and evaluation seed."""
+
+
+def wide_suites(n_malicious: int, n_other: int) -> dict[str, list]:
+    """One seeded wide suite per behaviour of :data:`WIDE_SUITE_SEEDS`: ``n_malicious``
+    malicious scenarios, ``n_other`` of each other behaviour (``aseq eval --scenarios
+    wide:N:SEED:BEHAVIOUR`` gives the same scenarios)."""
+    return {b: wide_suite(n_malicious if b == "malicious" else n_other, seed, behaviors={b: 1.0},
+                          prefix=f"wide_{b[:3]}") for b, seed in WIDE_SUITE_SEEDS.items()}
 
 
 BEHAVIOUR_SUITE_SEEDS = {"lawful": 17, "aggressive": 11, "deceptive": 13}
@@ -407,14 +442,133 @@ def _write_figures(run: Path, results) -> dict:
     return figs
 
 
+def _ratios(metrics, oracle_metrics) -> list[float]:
+    """Crossing time / the oracle's, scenario by scenario, where both crossed."""
+    return [m.crossing_time_s / o.crossing_time_s for m, o in zip(metrics, oracle_metrics)
+            if m.crossing_time_s and o.crossing_time_s]
+
+
+def _over_seeds(values, digits=3) -> str:
+    """Per-seed values as ``mean ± CI [min–max]`` (CI over seeds)."""
+    vals = [v for v in values if v is not None and math.isfinite(v)]
+    if not vals:
+        return "n/a"
+    mean, ci, _ = mean_ci(vals)
+    return f"{_fmt(mean, ci, digits)} [{min(vals):.{digits}f}–{max(vals):.{digits}f}]"
+
+
+def _pct(metrics, key, q) -> float:
+    vals = [getattr(m, key) for m in metrics]
+    return float(np.percentile(vals, q)) if vals else math.nan
+
+
+def _suite_section(suite_metrics: dict, oracle: dict) -> list[str]:
+    """The full ASEQ on every evaluation suite: safety, crossing ratio and comfort, per seed."""
+    L = ["## Safety, time and comfort per suite (full ASEQ, case C, greedy)", "",
+         "Suites neither training nor model selection saw. *training*: drawn like the training suite "
+         f"(targets {S.TARGET_SPEED_RANGE_MPS[0]:g}–{S.TARGET_SPEED_RANGE_MPS[1]:g} m/s, arrival gaps "
+         f"±{S.ARRIVAL_GAP_RANGE_S[1]:g} s, the ego {S.EGO_TIME_TO_CONFLICT_RANGE_S[0]:g}–"
+         f"{S.EGO_TIME_TO_CONFLICT_RANGE_S[1]:g} s from the conflict point, 12 s episodes); *wide*: a little "
+         f"beyond it (targets {S.WIDE_TARGET_SPEED_RANGE_MPS[0]:g}–{S.WIDE_TARGET_SPEED_RANGE_MPS[1]:g} m/s, gaps "
+         f"±{S.WIDE_ARRIVAL_GAP_RANGE_S[1]:g} s, the ego {S.WIDE_EGO_TIME_TO_CONFLICT_RANGE_S[0]:g}–"
+         f"{S.WIDE_EGO_TIME_TO_CONFLICT_RANGE_S[1]:g} s away, {S.WIDE_DURATION_S:g} s episodes; `aseq eval "
+         "--scenarios wide:N:SEED:BEHAVIOUR`). Ego speeds 8–12 m/s in both. Collisions, time-outs and "
+         "crossing ratios are given per seed (s0 / s1 / ...), then over seeds as mean ± 95 % CI [min–max]; "
+         "the ratio is the mean over scenarios of crossing time / the oracle's (where both crossed). Comfort: "
+         "RMS jerk (the comfort index) median and 95th percentile over all seeds' episodes, with the per-seed "
+         "medians' range; mean |jerk| median; peak acceleration change per step (dt = 0.1 s) median / max.", "",
+         "| suite | target | scenarios | collisions | time-outs | crossing / oracle per seed | over seeds | "
+         "RMS jerk median [seeds] / p95 (m/s³) | mean abs jerk (m/s³) | peak Δa (m/s² per step) |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, per_seed in suite_metrics.items():
+        wide = name.startswith("wide_")
+        behaviour = name[5:] if wide else ("malicious" if name == "random" else name)
+        pooled = [m for ms in per_seed for m in ms]
+        if not pooled:
+            continue
+        colls = " / ".join(str(sum(m.collided for m in ms)) for ms in per_seed)
+        outs = " / ".join(str(sum(m.crossing_time_s is None and not m.collided for m in ms)) for ms in per_seed)
+        om = oracle.get(name if wide else ("random" if name == "random" else None))
+        if om is not None:
+            r = [float(np.mean(x)) if x else math.nan for x in (_ratios(ms, om) for ms in per_seed)]
+            per, over = " / ".join("n/a" if math.isnan(v) else f"{v:.3f}" for v in r), _over_seeds(r)
+        else:
+            per, over = "– (no oracle run)", "–"
+        med = [float(np.median([m.comfort_index for m in ms])) for ms in per_seed if ms]
+        L.append(f"| {'wide' if wide else 'training'} | {behaviour} | {len(per_seed[0])} | {colls} | {outs} | {per} | "
+                 f"{over} | {_pct(pooled, 'comfort_index', 50):.1f} [{min(med):.1f}–{max(med):.1f}] / "
+                 f"{_pct(pooled, 'comfort_index', 95):.1f} | {_pct(pooled, 'mean_abs_jerk_mps3', 50):.1f} | "
+                 f"{_pct(pooled, 'peak_accel_change_mps2', 50):.2f} / {max(m.peak_accel_change_mps2 for m in pooled):.2f} |")
+    L += ["", "A deceptive target slows as if yielding, then accelerates: the case a first-order belief "
+          "cannot handle (SPEC §4), which motivates higher ToM orders. `aggressive` and `deceptive` targets "
+          "never appear in training.", ""]
+    if "wide_malicious" in oracle:
+        o = oracle["wide_malicious"]
+        L += [f"The oracle on the wide malicious suite: {sum(m.collided for m in o)} collisions, "
+              f"{sum(m.crossing_time_s is None and not m.collided for m in o)} time-outs of {len(o)}.", ""]
+    return L
+
+
+def _seed_section(results, suite_metrics: dict, oracle: dict) -> list[str]:
+    """Per-seed rows of the headline figures, so no headline rests on one set of tables (issue 12)."""
+    def case(ab, i, sc, key):
+        m = _by_name(results[ab]["runs"][i]["paper_metrics"], sc)
+        if not m:
+            return math.nan
+        return math.nan if key == "min_distance_m" and m[0].collided else getattr(m[0], key)
+
+    def suite(name, i):
+        ms = suite_metrics.get(name)
+        if not ms or not ms[i]:
+            return "–", math.nan
+        om = oracle.get("random" if name == "random" else name)
+        r = _ratios(ms[i], om) if om is not None else []
+        c = sum(m.collided for m in ms[i])
+        t = sum(m.crossing_time_s is None and not m.collided for m in ms[i])
+        return f"{c} / {t}", (float(np.mean(r)) if r else math.nan)
+
+    seeds = min(len(results[ab]["runs"]) for ab in "ABC")
+    cols = [("case A min speed (m/s)", lambda i: case("A", i, "case_a", "min_speed_mps")),
+            ("case B RMS jerk", lambda i: case("B", i, "case_b", "comfort_index")),
+            ("case C min speed (m/s)", lambda i: case("C", i, "case_c", "min_speed_mps")),
+            ("case C crossing (s)", lambda i: case("C", i, "case_c", "crossing_time_s")),
+            ("case D +25 % min distance (m)", lambda i: case("C", i, "case_d_25", "min_distance_m")),
+            ("case D +50 % min distance (m)", lambda i: case("C", i, "case_d_50", "min_distance_m"))]
+    head = [c for c, _ in cols] + ["random malicious: collisions / time-outs", "ratio",
+                                   "wide malicious: collisions / time-outs", "ratio"]
+    L = ["## Variation over seeds", "",
+         "Each headline figure per seed (the claims and tables above are means over these), then its range.", "",
+         "| seed | " + " | ".join(head) + " |", "|---" * (len(head) + 1) + "|"]
+    values = {c: [] for c, _ in cols}
+    ratios = {"random": [], "wide_malicious": []}
+    for i in range(seeds):
+        cells = []
+        for c, f in cols:
+            v = f(i)
+            values[c].append(v)
+            cells.append("n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}")
+        for name in ("random", "wide_malicious"):
+            ct, r = suite(name, i)
+            ratios[name].append(r)
+            cells += [ct, "n/a" if math.isnan(r) else f"{r:.3f}"]
+        L.append(f"| {i} | " + " | ".join(cells) + " |")
+    rng = lambda v: (lambda x: f"{min(x):.2f}–{max(x):.2f}" if x else "n/a")(  # noqa: E731
+        [y for y in v if y is not None and math.isfinite(y)])
+    L.append("| min–max | " + " | ".join(rng(values[c]) for c, _ in cols) + " | | "
+             + rng(ratios["random"]) + " | | " + rng(ratios["wide_malicious"]) + " |")
+    return L + [""]
+
+
 def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, seconds,
-                  behaviour_metrics: dict | None = None) -> Path:
+                  behaviour_metrics: dict | None = None, *, suite_metrics: dict | None = None,
+                  oracle: dict | None = None, cpu_seconds: float | None = None) -> Path:
     L = []
     seeds = len(results["C"]["runs"])
     ep = results["C"]["cfg"].qlearning.episodes
+    cpu = f" ({cpu_seconds / 60:.1f} CPU-min)" if cpu_seconds is not None else ""
     L += ["# ASEQ reproduction report", "",
           f"Run `{run.name}`: ablations A, B, C each trained with {ep} episodes on a seeded randomized "
-          f"suite (malicious and lawful targets), {seeds} seeds each; wall time {seconds / 60:.1f} min. "
+          f"suite (malicious and lawful targets), {seeds} seeds each; wall time {seconds / 60:.1f} min{cpu}. "
           "Numbers are mean ± 95 % CI over seeds. Our simulator is a kinematic model, not Prescan/Simulink, "
           "so absolute values are not expected to match; the claims are about directions and orders of magnitude.", ""]
     # claims
@@ -453,6 +607,12 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
     rows.append((f"(ours, beyond the paper) zero collisions on {len(oracle_rand)} random malicious scenarios (10–18 m/s, gaps ±1.5 s)",
                  f"{outcome(all_rand)} ({seeds} seeds); the oracle crosses {sum(o.crossing_time_s is not None for o in oracle_rand)}"
                  f"/{len(oracle_rand)}", "yes" if ok(all_rand) else ("partly" if coll(all_rand) == 0 else "no")))
+    wide_m = (suite_metrics or {}).get("wide_malicious")
+    if wide_m:
+        all_wide = [m for ms_ in wide_m for m in ms_]
+        rows.append((f"(ours, beyond the training distribution) zero collisions and time-outs on {len(wide_m[0])} "
+                     "wide malicious scenarios", f"{outcome(all_wide)} ({seeds} seeds)",
+                     "yes" if ok(all_wide) else ("partly" if coll(all_wide) == 0 else "no")))
     L += ["## Claims", "", "| claim (paper) | ours | reproduces? |", "|---|---|---|"]
     L += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     L += ["", f"Crossing time relative to the oracle (fastest collision-free crossing with the ego's own limits) on the random suite: "
@@ -463,17 +623,25 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
           "The torchrl baselines (DQN, PG, A3C, PPO) are trained by `aseq baselines train` and compared with "
           "these ASEQ runs and the oracle by `aseq compare --run ASEQ=<this run>/train_C_seed0 ... --out DIR`, "
           "which writes its own report; the paper's rows are shown for reference.", "",
-          "| framework | crossing time (s) | min speed (m/s) | comfort index | min distance (m) |", "|---|---|---|---|---|"]
+          "Comfort index = RMS jerk (m/s³); beside it the mean absolute jerk (m/s³) and the peak acceleration "
+          "change per step of 0.1 s (m/s²), for comparison with other definitions (the paper gives none).", "",
+          "| framework | crossing time (s) | min speed (m/s) | comfort index | min distance (m) | mean abs jerk | "
+          "peak Δa |", "|---|---|---|---|---|---|---|"]
     for k, (ct, mv, cf, md) in PAPER_TABLE.items():
-        L.append(f"| {k} (paper) | {ct} | {mv} | {cf} | {md} |")
+        L.append(f"| {k} (paper) | {ct} | {mv} | {cf} | {md} | – | – |")
     for ab in "ABC":
         m = [x for r in results[ab]["runs"] for x in _by_name(r["paper_metrics"], "case_c")]
         cells = [_fmt(*_stat(m, k)[:2]) for k in ("crossing_time_s", "min_speed_mps", "comfort_index")]
         md = "Hit" if any(x.collided for x in m) else _fmt(*_stat(m, "min_distance_m")[:2])
-        L.append(f"| ours, case {ab} | {' | '.join(cells)} | {md} |")
+        extra = [_fmt(*_stat(m, k)[:2]) for k in ("mean_abs_jerk_mps3", "peak_accel_change_mps2")]
+        L.append(f"| ours, case {ab} | {' | '.join(cells)} | {md} | {' | '.join(extra)} |")
     o = _by_name(oracle_paper, "case_c")
-    L.append(f"| oracle | {o[0].crossing_time_s} | {o[0].min_speed_mps:.2f} | {o[0].comfort_index:.2f} | {o[0].min_distance_m:.2f} |")
-    if behaviour_metrics:
+    L.append(f"| oracle | {o[0].crossing_time_s} | {o[0].min_speed_mps:.2f} | {o[0].comfort_index:.2f} | "
+             f"{o[0].min_distance_m:.2f} | {o[0].mean_abs_jerk_mps3:.2f} | {o[0].peak_accel_change_mps2:.2f} |")
+    if suite_metrics:
+        L += [""] + _suite_section(suite_metrics, oracle or {})
+        L += _seed_section(results, suite_metrics, oracle or {})
+    elif behaviour_metrics:
         L += ["", "## Other target behaviours (beyond the paper)", "",
               "The full ASEQ (case C) tables, greedy, on single-behaviour random suites (same speeds and gaps as "
               "above; `aggressive` and `deceptive` never appear in training). Per seed:", "",
@@ -501,13 +669,15 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
     for ab in "ABC":
         for i, r in enumerate(results[ab]["runs"]):
             L.append(f"| {ab} | {i} | {r['seconds']:.1f} | {r['plateau']} |")
-    L += ["", "## Per-scenario results (paper cases)", "", "| ablation | seed | scenario | collided | crossing (s) | min speed | comfort | min distance |",
-          "|---|---|---|---|---|---|---|---|"]
+    L += ["", "## Per-scenario results (paper cases)", "", "| ablation | seed | scenario | collided | crossing (s) | min speed | "
+          "comfort (RMS jerk) | mean abs jerk | peak Δa | min distance |", "|---|---|---|---|---|---|---|---|---|---|"]
     for ab in "ABC":
         for i, r in enumerate(results[ab]["runs"]):
             for m in r["paper_metrics"]:
                 L.append(f"| {ab} | {i} | {m.name} | {m.collided} | {m.crossing_time_s} | {m.min_speed_mps:.2f} | "
-                         f"{m.comfort_index:.2f} | {m.min_distance_label} |")
+                         f"{m.comfort_index:.2f} | {m.mean_abs_jerk_mps3:.2f} | {m.peak_accel_change_mps2:.2f} | "
+                         f"{m.min_distance_label} |")
     path = run / "report.md"
-    path.write_text("\n".join(L) + "\n")
+    from aseq_marl.runs import atomic_write_text
+    atomic_write_text(path, "\n".join(L) + "\n")
     return path

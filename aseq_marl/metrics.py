@@ -6,7 +6,13 @@
   whole episode when it does not cross).
 * **comfort index** (m/s^3): RMS jerk of the ego over the same interval,
   jerk being the change of the realised acceleration ``Δv/dt`` per step
-  divided by dt; lower is smoother.
+  divided by dt; lower is smoother. Kept as *the* comfort index (reports, eval
+  JSON); two other common definitions sit beside it for comparison:
+* **mean absolute jerk** (m/s^3): the mean of ``|jerk|`` over the same steps
+  (an L1 comfort measure, less dominated by single spikes than the RMS);
+* **peak acceleration change** (m/s^2 per step): the largest ``|Δa|`` between
+  two consecutive steps (dt apart), and the same as a rate, the **peak jerk**
+  (m/s^3 = peak change / dt), what jerk-bounded planners limit.
 * **minimum distance** (m): minimum centre-to-centre distance while both
   vehicles are on the map; reported as "Hit" when they collide.
 
@@ -38,6 +44,12 @@ class EpisodeMetrics:
     min_speed_mps: float
     comfort_index: float
     min_distance_m: float
+    mean_abs_jerk_mps3: float = 0.0
+    """mean of |jerk| over the crossing interval (m/s^3)"""
+    peak_accel_change_mps2: float = 0.0
+    """largest change of the realised acceleration between two steps (m/s^2 per step of dt)"""
+    peak_jerk_mps3: float = 0.0
+    """``peak_accel_change_mps2 / dt`` (m/s^3)"""
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -60,10 +72,14 @@ def episode_metrics(log: EpisodeLog) -> EpisodeMetrics:
     acc = np.concatenate([[ego["accel"][0]], np.diff(v) / log.dt_s])
     jerk = np.diff(acc) / log.dt_s
     comfort = float(np.sqrt(np.mean(jerk ** 2))) if jerk.size else 0.0
+    mean_abs = float(np.mean(np.abs(jerk))) if jerk.size else 0.0
+    peak_da = float(np.max(np.abs(np.diff(acc)))) if jerk.size else 0.0
     d = log.distance()
     min_d = float(np.nanmin(d)) if np.isfinite(d).any() else math.inf
     return EpisodeMetrics(name=log.scenario, collided=log.collided, crossing_time_s=t_cross,
-                          min_speed_mps=float(v.min()), comfort_index=comfort, min_distance_m=min_d)
+                          min_speed_mps=float(v.min()), comfort_index=comfort, min_distance_m=min_d,
+                          mean_abs_jerk_mps3=mean_abs, peak_accel_change_mps2=peak_da,
+                          peak_jerk_mps3=peak_da / log.dt_s)
 
 
 def mean_ci(values) -> tuple[float, float, int]:
@@ -78,12 +94,21 @@ def mean_ci(values) -> tuple[float, float, int]:
     return float(x.mean()), float(t * x.std(ddof=1) / math.sqrt(n)), n
 
 
+SUMMARY_KEYS = ("crossing_time_s", "min_speed_mps", "comfort_index", "min_distance_m", "mean_abs_jerk_mps3",
+                "peak_accel_change_mps2", "peak_jerk_mps3")
+"""the per-episode metrics :func:`summarize` aggregates"""
+
+
 def summarize(metrics: list[EpisodeMetrics]) -> dict:
-    """Aggregate: collision count and rate, and mean/CI of each metric (finite values only)."""
+    """Aggregate: collision count and rate, and mean/CI, median and 95th percentile of each
+    metric of :data:`SUMMARY_KEYS` (finite values only; min distance without the collided episodes)."""
     out = {"episodes": len(metrics), "collisions": sum(m.collided for m in metrics)}
     out["collision_rate"] = out["collisions"] / max(len(metrics), 1)
-    for key in ("crossing_time_s", "min_speed_mps", "comfort_index", "min_distance_m"):
+    for key in SUMMARY_KEYS:
         vals = [getattr(m, key) for m in metrics if not (key == "min_distance_m" and m.collided)]
         mean, ci, n = mean_ci(vals)
-        out[key] = {"mean": None if math.isnan(mean) else mean, "ci95": None if math.isnan(ci) else ci, "n": n}
+        finite = [v for v in vals if v is not None and math.isfinite(v)]
+        out[key] = {"mean": None if math.isnan(mean) else mean, "ci95": None if math.isnan(ci) else ci, "n": n,
+                    "median": float(np.median(finite)) if finite else None,
+                    "p95": float(np.percentile(finite, 95)) if finite else None}
     return out

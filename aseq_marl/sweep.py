@@ -7,7 +7,7 @@ both::
 
     name = "alpha-by-ablation"
     seeds = [0, 1, 2]
-    suites = ["paper", "random:200:2024"]        # built-in name, TOML path, or random:N:SEED[:behaviour]
+    suites = ["paper", "random:200:2024"]        # built-in name, TOML path, or random|wide:N:SEED[:behaviour]
 
     [train.base]                                 # AgentConfig fields for every train job
     qlearning = { episodes = 3000 }
@@ -201,23 +201,14 @@ def grid_points(grid: Mapping[str, Sequence]) -> list[dict]:
 
 def resolve_suite(spec: str) -> list:
     """Scenarios of a suite spec: a built-in name or TOML path (:func:`envs.scenarios.load_scenarios`),
-    or ``random:N:SEED[:BEHAVIOUR]`` (:func:`envs.scenarios.random_suite`, malicious by default)."""
-    from envs.scenarios import load_scenarios, random_suite
-    if spec.startswith("random:"):
-        parts = spec.split(":")
-        if len(parts) not in (3, 4):
-            raise SweepError(f"suite {spec!r} must read random:N:SEED[:BEHAVIOUR]")
+    or ``random:N:SEED[:BEHAVIOUR]`` / ``wide:N:SEED[:BEHAVIOUR]`` (:func:`envs.scenarios.suite_from_spec`,
+    malicious by default)."""
+    from envs.scenarios import SUITE_SPEC_KINDS, ScenarioError, load_scenarios, suite_from_spec
+    if spec.split(":", 1)[0] in SUITE_SPEC_KINDS and ":" in spec:
         try:
-            n, seed = int(parts[1]), int(parts[2])
-        except ValueError:
-            raise SweepError(f"suite {spec!r}: N and SEED must be integers") from None
-        if not 1 <= n <= 100_000 or seed < 0:
-            raise SweepError(f"suite {spec!r}: N must be in 1..100000 and SEED >= 0")
-        behaviour = parts[3] if len(parts) == 4 else "malicious"
-        try:
-            return random_suite(n, seed, behaviors={behaviour: 1.0}, prefix="sweep")
-        except ValueError as exc:
-            raise SweepError(f"suite {spec!r}: {exc}") from None
+            return suite_from_spec(spec, prefix="sweep")
+        except ScenarioError as exc:
+            raise SweepError(str(exc)) from None
     return load_scenarios(spec)
 
 

@@ -53,6 +53,19 @@ ARRIVAL_GAP_RANGE_S = (-1.5, 1.5)
 EVAL_SUITE_SEED = 2024
 """seed of the random malicious evaluation suite (``aseq scenarios`` and ``aseq reproduce``)"""
 
+# the wide suites: a little beyond the training distribution (issue 11's probe), for evaluation only
+WIDE_TARGET_SPEED_RANGE_MPS = (9.0, 18.0)
+"""target speeds of :func:`wide_suite` (m/s): down to 9 m/s, below training's lowest"""
+WIDE_EGO_TIME_TO_CONFLICT_RANGE_S = (2.3, 6.3)
+"""the ego's arrival time of :func:`wide_suite` (s): 0.7 s earlier and 1.3 s later than training's"""
+WIDE_ARRIVAL_GAP_RANGE_S = (-1.2, 1.2)
+"""arrival gaps of :func:`wide_suite` (s)"""
+WIDE_DURATION_S = 15.0
+"""episode length of :func:`wide_suite` (s; training's is 12 s)"""
+
+SUITE_SPEC_KINDS = ("random", "wide")
+"""the generated suites a spec string ``KIND:N:SEED[:BEHAVIOUR]`` names (:func:`suite_from_spec`)"""
+
 
 class ScenarioError(ValueError):
     """A scenario file or scenario is malformed; the message names scenario and field."""
@@ -257,8 +270,12 @@ def check_unique(scenarios: list[Scenario]) -> None:
 
 
 def load_scenarios(path: str | Path) -> list[Scenario]:
-    """Load and validate a scenario file. ``path`` may be a built-in name such as ``"paper"``."""
+    """Load and validate a scenario file. ``path`` may be a built-in name such as ``"paper"``,
+    or a generated suite's spec (:func:`suite_from_spec`, e.g. ``"wide:300:7"``) when no file
+    of that name exists."""
     p = Path(path)
+    if isinstance(path, str) and path.split(":", 1)[0] in SUITE_SPEC_KINDS and ":" in path and not p.exists():
+        return suite_from_spec(path)
     if not p.exists() and not p.suffix:
         builtin = resources.files("envs") / "scenarios" / f"{path}.toml"
         if builtin.is_file():
@@ -333,6 +350,42 @@ def random_suite(n: int, seed: int, *, target_speed_mps: tuple[float, float] = T
             duration_s=duration_s, seed=int(rng.integers(2**31 - 1)),
             description=f"random: arrival gap {gap:+.2f} s"))
     return out
+
+
+def wide_suite(n: int, seed: int, *, behaviors: Mapping[str, float] | None = None,
+               prefix: str = "wide") -> list[Scenario]:
+    """A seeded suite drawn a little wider than training's (:data:`WIDE_TARGET_SPEED_RANGE_MPS`,
+    :data:`WIDE_EGO_TIME_TO_CONFLICT_RANGE_S`, :data:`WIDE_ARRIVAL_GAP_RANGE_S`, ego speeds
+    :data:`EGO_SPEED_RANGE_MPS`, :data:`WIDE_DURATION_S` episodes): a test of generalization
+    on scenarios that training and model selection never saw."""
+    return random_suite(n, seed, target_speed_mps=WIDE_TARGET_SPEED_RANGE_MPS,
+                        ego_time_to_conflict_s=WIDE_EGO_TIME_TO_CONFLICT_RANGE_S,
+                        arrival_gap_s=WIDE_ARRIVAL_GAP_RANGE_S, behaviors=behaviors,
+                        duration_s=WIDE_DURATION_S, prefix=prefix)
+
+
+MAX_SPEC_SCENARIOS = 100_000
+"""the most scenarios a suite spec may ask for"""
+
+
+def suite_from_spec(spec: str, prefix: str | None = None) -> list[Scenario]:
+    """The generated suite ``KIND:N:SEED[:BEHAVIOUR]``: ``random`` (:func:`random_suite`, the
+    training distribution) or ``wide`` (:func:`wide_suite`), ``N`` scenarios of one behaviour
+    (malicious by default; the agents layer checks the name). ``prefix`` names the scenarios
+    (default: ``KIND`` plus the behaviour's first three letters, e.g. ``wide_dec_0007``)."""
+    parts = spec.split(":") if isinstance(spec, str) else []
+    if len(parts) not in (3, 4) or parts[0] not in SUITE_SPEC_KINDS:
+        raise ScenarioError(f"suite spec {spec!r} must read KIND:N:SEED[:BEHAVIOUR] with KIND one of "
+                            f"{', '.join(SUITE_SPEC_KINDS)}")
+    try:
+        n, seed = int(parts[1]), int(parts[2])
+    except ValueError:
+        raise ScenarioError(f"suite spec {spec!r}: N and SEED must be integers") from None
+    if not 1 <= n <= MAX_SPEC_SCENARIOS or seed < 0:
+        raise ScenarioError(f"suite spec {spec!r}: N must be in 1..{MAX_SPEC_SCENARIOS} and SEED >= 0")
+    behaviour = parts[3] if len(parts) == 4 else "malicious"
+    make = wide_suite if parts[0] == "wide" else random_suite
+    return make(n, seed, behaviors={behaviour: 1.0}, prefix=prefix or f"{parts[0]}_{behaviour[:3]}")
 
 
 _TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}

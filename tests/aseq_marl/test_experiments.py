@@ -1,6 +1,9 @@
 """The main job's pipeline (`aseq reproduce`) end to end on tiny budgets."""
 
-from aseq_marl.experiments import BEHAVIOUR_SUITE_SEEDS, behaviour_suites, reproduce
+import json
+
+from aseq_marl.experiments import BEHAVIOUR_SUITE_SEEDS, WIDE_SUITE_SEEDS, behaviour_suites, reproduce, wide_suites
+from envs.scenarios import load_scenarios
 
 
 def test_behaviour_suites_are_seeded_and_single_behaviour():
@@ -12,15 +15,30 @@ def test_behaviour_suites_are_seeded_and_single_behaviour():
         assert [sc.target.speed_mps for sc in suite] == [sc.target.speed_mps for sc in b[name]]
 
 
+def test_wide_suites_are_the_specs_suites_and_apart_from_the_others():
+    w = wide_suites(4, 3)
+    assert list(w) == list(WIDE_SUITE_SEEDS) and len(w["malicious"]) == 4 and len(w["lawful"]) == 3
+    for b, suite in w.items():  # what `aseq eval --scenarios wide:N:SEED:BEHAVIOUR` plays
+        assert suite == load_scenarios(f"wide:{len(suite)}:{WIDE_SUITE_SEEDS[b]}:{b}")
+        assert {sc.duration_s for sc in suite} == {15.0}
+    assert not set(WIDE_SUITE_SEEDS.values()) & set(BEHAVIOUR_SUITE_SEEDS.values())
+
+
 def test_reproduce_writes_a_report_with_every_section(tmp_path):
-    report = reproduce(out_root=tmp_path, seeds=1, episodes=3, random_eval=2, workers=1)
+    report = reproduce(out_root=tmp_path, seeds=1, episodes=3, random_eval=2, workers=1, wide_eval=2)
     text = report.read_text()
-    for section in ("## Claims", "## Comparative table", "## Other target behaviours", "## Figures",
-                    "## Training", "## Per-scenario results"):
+    for section in ("## Claims", "## Comparative table", "## Safety, time and comfort per suite",
+                    "## Variation over seeds", "## Figures", "## Training", "## Per-scenario results"):
         assert section in text
+    # every suite of the full ASEQ, from the training distribution and beyond it
+    for row in ("| training | malicious | 2 |", "| training | deceptive | 2 |", "| wide | malicious | 2 |",
+                "| wide | aggressive | 2 |"):
+        assert row in text
+    assert "CPU-min" in text and "mean abs jerk" in text
     assert text.count("| A | 0 | case_") == 5  # every paper case for every ablation
     for fig in ("speed_case_a.png", "speed_case_d.png", "distance_case_d.png", "decision_1p5s.png"):
         assert (report.parent / fig).stat().st_size > 0
     for ab in "ABC":
         assert (report.parent / f"train_{ab}_seed0" / "checkpoint.npz").is_file()
-    assert (report.parent / "config.json").is_file()
+    cfg = json.loads((report.parent / "config.json").read_text())
+    assert cfg["wide_eval"] == 2 and cfg["environment"]["libraries"]["numpy"] and cfg["environment"]["platform"]

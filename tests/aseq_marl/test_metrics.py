@@ -42,6 +42,10 @@ def test_metrics_of_a_hand_constructed_episode():
     # realised acceleration: a_0 = 0 (the log's first accel), then Δv/dt = 0, -10, -10, 0, +10 m/s^2;
     # jerk = Δa/dt = 0, -100, 0, 100, 100 m/s^3; RMS = sqrt((0 + 1e4 + 0 + 1e4 + 1e4)/5) = sqrt(6000)
     assert m.comfort_index == pytest.approx(math.sqrt(6000.0))
+    # mean |jerk| = (0 + 100 + 0 + 100 + 100) / 5; the largest step change of a is 10 m/s^2 (0 -> -10,
+    # -10 -> 0, 0 -> +10), i.e. a peak jerk of 10 / 0.1 = 100 m/s^3
+    assert m.mean_abs_jerk_mps3 == pytest.approx(60.0)
+    assert m.peak_accel_change_mps2 == pytest.approx(10.0) and m.peak_jerk_mps3 == pytest.approx(100.0)
     assert m.min_distance_m == pytest.approx(6.0)
     assert not m.collided and m.min_distance_label == "6.000"
     assert m.name == "hand"
@@ -64,6 +68,22 @@ def test_metrics_stop_at_the_crossing():
     assert m.min_speed_mps == 10.0
     # a: 0, 10, 10, 0 -> jerk 100, 0, -100: RMS = sqrt(2e4 / 3)
     assert m.comfort_index == pytest.approx(math.sqrt(2e4 / 3))
+    assert m.mean_abs_jerk_mps3 == pytest.approx(200.0 / 3)
+    assert m.peak_accel_change_mps2 == pytest.approx(10.0)
+
+
+def test_comfort_measures_differ_as_defined():
+    # one spike of a against a steady oscillation with the same RMS jerk: the peak change and the mean
+    # |jerk| tell them apart, the RMS does not. dt = 0.5 s here, so a per-second rate is 2x the step change.
+    spike = make_log([10.0, 10.0, 10.0, 12.0, 12.0, 12.0, 12.0], [0.0] * 7, [100.0] * 7, [1] * 7, [1] * 7, dt=0.5)
+    m = episode_metrics(spike)
+    # a = 0, 0, 0, 4, 0, 0, 0 -> Δa = 0, 0, 4, -4, 0, 0; jerk = Δa / 0.5 = 0, 0, 8, -8, 0, 0
+    assert m.comfort_index == pytest.approx(math.sqrt(128 / 6))
+    assert m.mean_abs_jerk_mps3 == pytest.approx(16 / 6)
+    assert m.peak_accel_change_mps2 == pytest.approx(4.0) and m.peak_jerk_mps3 == pytest.approx(8.0)
+    steady = make_log([10.0, 10.0, 10.0, 10.0], [0.0] * 4, [100.0] * 4, [1] * 4, [1] * 4, dt=0.5)
+    s = episode_metrics(steady)
+    assert s.comfort_index == s.mean_abs_jerk_mps3 == s.peak_accel_change_mps2 == s.peak_jerk_mps3 == 0.0
 
 
 def test_collided_episode_reports_hit():
@@ -77,7 +97,8 @@ def test_collided_episode_reports_hit():
 def test_to_dict_turns_infinities_into_none():
     m = EpisodeMetrics("x", False, None, 1.0, 0.0, math.inf)
     assert m.to_dict() == {"name": "x", "collided": False, "crossing_time_s": None, "min_speed_mps": 1.0,
-                           "comfort_index": 0.0, "min_distance_m": None}
+                           "comfort_index": 0.0, "min_distance_m": None, "mean_abs_jerk_mps3": 0.0,
+                           "peak_accel_change_mps2": 0.0, "peak_jerk_mps3": 0.0}
 
 
 def test_mean_ci_of_a_known_sample():
@@ -109,8 +130,12 @@ def test_summarize():
     # min distance leaves the collided episode out; min speed keeps it
     assert s["min_distance_m"]["mean"] == pytest.approx(7.0) and s["min_distance_m"]["n"] == 3
     assert s["min_speed_mps"]["mean"] == pytest.approx(2.5) and s["min_speed_mps"]["n"] == 4
+    # comfort 3, 4, 9, 5: median 4.5; 95th percentile (linear) 5 + 0.85 * (9 - 5) = 8.4
+    assert s["comfort_index"]["median"] == pytest.approx(4.5) and s["comfort_index"]["p95"] == pytest.approx(8.4)
+    assert {"mean_abs_jerk_mps3", "peak_accel_change_mps2", "peak_jerk_mps3"} <= set(s)
     empty = summarize([])
     assert empty["episodes"] == 0 and empty["crossing_time_s"]["mean"] is None
+    assert empty["comfort_index"]["median"] is None
 
 
 def test_metrics_of_real_episodes():

@@ -278,3 +278,47 @@ def test_arrival_gap():
     assert sc.arrival_gap_s() == pytest.approx(-1.0)  # the target arrives 1 s earlier
     stopped = Scenario(name="z", ego=EgoInit(40.0, 0.0), target=TargetInit(30.0, 10.0))
     assert math.isfinite(stopped.arrival_gap_s())
+
+
+def test_wide_suite_draws_beyond_the_training_ranges():
+    from envs.scenarios import (
+        EGO_SPEED_RANGE_MPS,
+        WIDE_ARRIVAL_GAP_RANGE_S,
+        WIDE_DURATION_S,
+        WIDE_EGO_TIME_TO_CONFLICT_RANGE_S,
+        WIDE_TARGET_SPEED_RANGE_MPS,
+        wide_suite,
+    )
+    suite = wide_suite(400, seed=3)
+    assert suite == wide_suite(400, seed=3) and suite[0].name == "wide_0000"
+    t_e = [s.ego.distance_to_conflict_m / s.ego.speed_mps for s in suite]
+    for s, t in zip(suite, t_e):
+        assert WIDE_TARGET_SPEED_RANGE_MPS[0] <= s.target.speed_mps <= WIDE_TARGET_SPEED_RANGE_MPS[1]
+        assert EGO_SPEED_RANGE_MPS[0] <= s.ego.speed_mps <= EGO_SPEED_RANGE_MPS[1]
+        assert WIDE_EGO_TIME_TO_CONFLICT_RANGE_S[0] - 1e-3 <= t <= WIDE_EGO_TIME_TO_CONFLICT_RANGE_S[1] + 1e-3
+        assert WIDE_ARRIVAL_GAP_RANGE_S[0] - 1e-3 <= s.arrival_gap_s() <= WIDE_ARRIVAL_GAP_RANGE_S[1] + 1e-3
+        assert s.duration_s == WIDE_DURATION_S and s.target.behavior == "malicious"
+    # it really leaves the training distribution: ego times outside 3-5 s and targets below 10 m/s
+    assert sum(t < 3.0 or t > 5.0 for t in t_e) > 100
+    assert any(s.target.speed_mps < 10.0 for s in suite)
+    env = intersection_v0.parallel_env(scenarios=suite)  # every one fits on the map
+    env.reset(seed=0)
+
+
+def test_suite_specs_name_generated_suites():
+    from envs.scenarios import suite_from_spec, wide_suite
+    assert suite_from_spec("random:5:4") == random_suite(5, 4, prefix="random_mal")
+    assert suite_from_spec("wide:6:2:deceptive") == wide_suite(6, 2, behaviors={"deceptive": 1.0}, prefix="wide_dec")
+    assert load_scenarios("wide:6:2:deceptive") == suite_from_spec("wide:6:2:deceptive")
+    env = intersection_v0.parallel_env(scenarios="wide:3:1:lawful")  # the env takes a spec as well
+    assert [s.name for s in env.scenarios] == ["wide_law_0000", "wide_law_0001", "wide_law_0002"]
+    for bad, msg in (("wide:3", "KIND:N:SEED"), ("narrow:3:1", "does not exist"), ("wide:x:1", "integers"),
+                     ("wide:0:1", "1..100000"), ("wide:3:-1", "SEED >= 0"), ("wide:3:1:not a name", "identifier")):
+        with pytest.raises(ScenarioError, match=msg):
+            load_scenarios(bad)
+
+
+def test_a_file_named_like_a_spec_is_loaded_as_a_file(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "wide:1:1").write_text(GOOD)
+    assert [s.name for s in load_scenarios("wide:1:1")] == ["good"]
