@@ -159,7 +159,7 @@ def _cmd_reproduce(args) -> int:
     from aseq_marl.runs import check_out_path
     check_out_path(args.out)
     path = reproduce(out_root=args.out, seeds=args.seeds, episodes=args.episodes,
-                     random_eval=args.random_eval, quick=args.quick, workers=args.workers)
+                     random_eval=args.random_eval, quick=args.quick, workers=args.workers, wide_eval=args.wide_eval)
     print(f"report written to {path}")
     return 0
 
@@ -331,6 +331,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_int_arg(1), default=3, help="training seeds per ablation (default: %(default)s)")
     p.add_argument("--episodes", type=_int_arg(1), default=None, help="training budget per run (default: the config's)")
     p.add_argument("--random-eval", type=_int_arg(0), default=200, help="random malicious scenarios to evaluate on (default: %(default)s)")
+    p.add_argument("--wide-eval", type=_int_arg(0), default=300,
+                   help="malicious scenarios of the wide suite beyond the training distribution (min(N, 100) of each "
+                        "other behaviour; 0: none) (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="tiny budgets, to check the pipeline")
     p.add_argument("--workers", type=_int_arg(1), default=None, help="parallel training processes (default: CPU cores)")
     p.set_defaults(func=_cmd_reproduce)

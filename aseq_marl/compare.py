@@ -108,15 +108,19 @@ def _report(results: dict, sts: dict, n_malicious: int, n_other: int) -> str:
              "seeds (the runs listed). Crossing time, minimum speed, comfort index (RMS jerk, m/s³) and "
              "minimum distance are the paper's four metrics on **case C**; the paper's own figures "
              "(Prescan/Simulink) are beside them.", "",
-             "| framework | seeds | crossing time (s) | min speed (m/s) | comfort index | min distance (m) | paper: time / min speed / comfort / distance |",
-             "|---|---|---|---|---|---|---|"]
+             "Beside the comfort index: the mean absolute jerk (m/s³) and the peak acceleration change "
+             "per step of 0.1 s (m/s²), other common comfort definitions.", "",
+             "| framework | seeds | crossing time (s) | min speed (m/s) | comfort index | min distance (m) | "
+             "mean abs jerk | peak Δa | paper: time / min speed / comfort / distance |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, res in results.items():
         rows = res["case_c"]
         paper = PAPER_TABLE.get(name.upper())
         ptxt = " / ".join(str(x) for x in paper) if paper else "–"
         lines.append(f"| {name} | {len(res['runs'])} | {_case_c_cell(rows, 'crossing_time_s')} | "
                      f"{_case_c_cell(rows, 'min_speed_mps')} | {_case_c_cell(rows, 'comfort_index')} | "
-                     f"{_case_c_cell(rows, 'min_distance_m')} | {ptxt} |")
+                     f"{_case_c_cell(rows, 'min_distance_m')} | {_case_c_cell(rows, 'mean_abs_jerk_mps3')} | "
+                     f"{_case_c_cell(rows, 'peak_accel_change_mps2')} | {ptxt} |")
     lines += ["", f"Random suites ({n_malicious} malicious, {n_other} of each of "
               f"{', '.join(OTHER_BEHAVIOURS)}; seeded apart from training): collision rate / time-out rate / "
               "crossing time ÷ the oracle's.", "",

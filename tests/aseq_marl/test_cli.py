@@ -48,6 +48,20 @@ def test_eval_writes_required_fields(tmp_path, capsys):
     assert data["summary"]["collisions"] == 0
 
 
+def test_eval_on_a_wide_suite_spec_reports_the_comfort_measures(tmp_path, capsys):
+    out = tmp_path / "w.json"
+    assert main(["eval", "--scenarios", "wide:3:31:lawful", "--policy", "yielding", "--out", str(out), "--no-oracle"]) == 0
+    data = json.loads(out.read_text())
+    assert [r["name"] for r in data["scenarios"]] == ["wide_law_0000", "wide_law_0001", "wide_law_0002"]
+    for row in data["scenarios"]:
+        assert row["peak_jerk_mps3"] == pytest.approx(row["peak_accel_change_mps2"] / 0.1)
+        assert 0.0 <= row["mean_abs_jerk_mps3"] <= row["comfort_index"] + 1e-9  # mean |x| <= RMS x
+    for key in ("comfort_index", "mean_abs_jerk_mps3", "peak_accel_change_mps2"):
+        assert {"mean", "ci95", "median", "p95"} <= set(data["summary"][key])
+    assert main(["eval", "--scenarios", "wide:3", "--policy", "brake", "--out", str(tmp_path / "x.json")]) == 2
+    assert "KIND:N:SEED" in capsys.readouterr().err
+
+
 def test_eval_unknown_policy(tmp_path, capsys):
     assert main(["eval", "--policy", "nonsense", "--out", str(tmp_path / "x.json")]) == 2
     assert "unknown policy 'nonsense'" in capsys.readouterr().err
