@@ -103,14 +103,14 @@ class QLearningConfig(Config):
     epsilon_start: float = param(1.0, "-", "initial exploration rate of ε-greedy", low=0.0, high=1.0)
     epsilon_end: float = param(0.02, "-", "final exploration rate", low=0.0, high=1.0)
     epsilon_decay_fraction: float = param(0.7, "-", "fraction of the episodes over which ε decays linearly", low=0.0, low_open=True, high=1.0)
-    episodes: int = param(20000, "episodes", "training budget", low=1, high=100_000_000)
+    episodes: int = param(12000, "episodes", "training budget", low=1, high=100_000_000)
     init_q: float = param(0.0, "-", "initial Q value (Algorithm 1: zeros)", low=-1e6, high=1e6)
-    alpha_schedule: str = param("constant", "-", "'constant' uses alpha; 'visits' uses max(alpha_min, n(s,a)^-alpha_power), a Robbins–Monro step that averages noisy returns", choices=("constant", "visits"))
+    alpha_schedule: str = param("visits", "-", "'constant' uses alpha; 'visits' uses max(alpha_min, n(s,a)^-alpha_power), a Robbins–Monro step that averages noisy returns", choices=("constant", "visits"))
     alpha_min: float = param(0.01, "-", "floor of the visit-count learning rate", low=0.0, high=1.0)
     alpha_power: float = param(0.7, "-", "exponent ω of the visit-count learning rate n^-ω", low=0.5, high=1.0)
-    validate_every: int = param(2000, "episodes", "evaluate the greedy table on a validation suite this often and keep the best (0: keep the last)", low=0)
+    validate_every: int = param(500, "episodes", "evaluate the greedy table on a validation suite this often and keep the best (0: keep the last)", low=0)
     validation_collision_weight: float = param(5.0, "time-outs", "in model selection a collision counts as this many time-outs", low=0.0)
-    validation_scenarios: int = param(60, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1, high=10_000)
+    validation_scenarios: int = param(200, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1, high=10_000)
     trace_lambda: float = param(0.95, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
     batch_size: int = param(64, "episodes", "episodes run in lockstep on the shared table (agents.batched; 1 = Algorithm 1 one episode at a time, exactly); each episode's update lands when it ends. Training uses at most 1 % of the budget (training_batch_size)", low=1, high=4096)
     decision_steps: int = param(1, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition", low=1, high=50)
@@ -119,7 +119,7 @@ class QLearningConfig(Config):
     def training_batch_size(self) -> int:
         """The lockstep batch training uses: ``batch_size``, but never more than 1 % of the
         budget in flight (``episodes // 100``, at least 1), so a short run is not dominated by
-        the lag of its first batch (150 episodes run one at a time; 20,000 with B = 64)."""
+        the lag of its first batch (150 episodes run one at a time; 12,000 with B = 64)."""
         return max(1, min(self.batch_size, self.episodes // 100))
 
 

@@ -297,7 +297,7 @@ def _train_and_eval(ab: str, seed: int, rdir: str, cfg_dict: dict, suites: dict 
     res = train(cfg, seed=seed, out_dir=rdir, progress=False)
     logs, metrics = run_suite(rdir, load_scenarios("paper"), seed=seed)
     return {"ablation": ab, "seed": seed, "dir": Path(rdir), "paper_logs": logs, "paper_metrics": metrics,
-            "seconds": res.seconds, "plateau": res.plateau_episode,
+            "seconds": res.seconds, "plateau": res.plateau_episode, "selected": res.selected_episode,
             "suites": {name: run_suite(rdir, sc)[1] for name, sc in (suites or {}).items()}}
 
 
@@ -474,7 +474,8 @@ def _suite_section(suite_metrics: dict, oracle: dict) -> list[str]:
          f"{S.WIDE_EGO_TIME_TO_CONFLICT_RANGE_S[1]:g} s away, {S.WIDE_DURATION_S:g} s episodes; `aseq eval "
          "--scenarios wide:N:SEED:BEHAVIOUR`). Ego speeds 8–12 m/s in both. Collisions, time-outs and "
          "crossing ratios are given per seed (s0 / s1 / ...), then over seeds as mean ± 95 % CI [min–max]; "
-         "the ratio is the mean over scenarios of crossing time / the oracle's (where both crossed). Comfort: "
+         "the ratio is the mean over scenarios of crossing time / the oracle's (where both crossed), the median "
+         "over all seeds' scenarios beside it. Comfort: "
          "RMS jerk (the comfort index) median and 95th percentile over all seeds' episodes, with the per-seed "
          "medians' range; mean |jerk| median; peak acceleration change per step (dt = 0.1 s) median / max.", "",
          "| suite | target | scenarios | collisions | time-outs | crossing / oracle per seed | over seeds | "
@@ -492,6 +493,8 @@ def _suite_section(suite_metrics: dict, oracle: dict) -> list[str]:
         if om is not None:
             r = [float(np.mean(x)) if x else math.nan for x in (_ratios(ms, om) for ms in per_seed)]
             per, over = " / ".join("n/a" if math.isnan(v) else f"{v:.3f}" for v in r), _over_seeds(r)
+            pooled_r = [x for ms in per_seed for x in _ratios(ms, om)]
+            over += f"; median {np.median(pooled_r):.3f}" if pooled_r else ""
         else:
             per, over = "– (no oracle run)", "–"
         med = [float(np.median([m.comfort_index for m in ms])) for ms in per_seed if ms]
@@ -665,10 +668,10 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
           f"![learning curve]({figs['learning']})", "",
           f"Decision at 1.5 s (paper Fig. 9): {json.dumps(figs['decision_info'])}", "",
           f"![decision at 1.5 s]({figs['decision']})", "", "## Training", "",
-          "| ablation | seed | seconds | plateau episode |", "|---|---|---|---|"]
+          "| ablation | seed | seconds | plateau episode | selected table (episode) |", "|---|---|---|---|---|"]
     for ab in "ABC":
         for i, r in enumerate(results[ab]["runs"]):
-            L.append(f"| {ab} | {i} | {r['seconds']:.1f} | {r['plateau']} |")
+            L.append(f"| {ab} | {i} | {r['seconds']:.1f} | {r['plateau']} | {r.get('selected')} |")
     L += ["", "## Per-scenario results (paper cases)", "", "| ablation | seed | scenario | collided | crossing (s) | min speed | "
           "comfort (RMS jerk) | mean abs jerk | peak Δa | min distance |", "|---|---|---|---|---|---|---|---|---|---|"]
     for ab in "ABC":
