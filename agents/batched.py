@@ -32,7 +32,9 @@ random actions of those that explore). Hence:
 * ``B > 1`` is the same algorithm with delayed updates and correlated
   exploration: the B concurrent episodes explore with the same stale greedy
   policy. The ε schedule, the number of updates and their targets are
-  unchanged. Measured (case C, 20,000 episodes, seed 0): the training return
+  unchanged. Measured with the earlier defaults (constant α = 0.1; case C,
+  20,000 episodes, seed 0; the current defaults' figures are in docs/model.md,
+  "Batched training"): the training return
   per 2,000 episodes lags B = 1 by about 1,000-2,000 episodes in the middle of
   the run (episodes 6,000-12,000: -67/-51/-48 at B = 64 against -61/-45/-41) and
   ends about 2 lower (-37 against -35); the plateau episode is about the same

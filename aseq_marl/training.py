@@ -181,7 +181,9 @@ class Validator:
                  replace(cfg.suite, n=cfg.qlearning.validation_scenarios, seed=cfg.suite.seed + 7919).scenarios())
         self.names = [sc.name for sc in suite]
         self.learner = Learner(cfg, IntersectionEnv(scenarios=suite, config=cfg.env), seed=0, tom_model=learner.tom_model)
-        self.learner.table = learner.table  # shared: evaluates the live table
+        # shared: evaluates the live table (its player too, which holds the table it was built with;
+        # before, the one-at-a-time path played that fresh table and every validation read the same)
+        self.learner.table = self.learner.player.table = learner.table
         self._batched = None
         if cfg.qlearning.batch_size > 1:  # greedy episodes depend only on the table: same outcomes in a batch
             from agents.batched import BatchedLearner

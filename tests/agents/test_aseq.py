@@ -58,7 +58,7 @@ def test_discretiser_indices_in_range(scheme):
 
 
 def test_q_update_is_eq20():
-    cfg = QLearningConfig(alpha=0.5, gamma=0.9)
+    cfg = QLearningConfig(alpha=0.5, gamma=0.9, alpha_schedule="constant")
     t = QTable(3, 2, cfg, np.random.default_rng(0))
     t.q[1] = [1.0, 2.0]
     t.update(0, 1, r=1.0, s_next=1, terminal=False)

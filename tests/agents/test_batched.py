@@ -79,3 +79,21 @@ def test_training_batch_is_at_most_one_percent_of_the_budget():
     assert QLearningConfig(episodes=150, batch_size=64).training_batch_size == 1
     assert QLearningConfig(episodes=20000, batch_size=64).training_batch_size == 64
     assert QLearningConfig(episodes=3000, batch_size=64).training_batch_size == 30
+
+
+def test_validation_one_at_a_time_plays_the_live_table():
+    # the B = 1 path of Validator must play the learner's table, not the fresh one its own player was
+    # built with (before, every validation of a B = 1 run read the same, and selection kept the first)
+    cfg = _cfg("C", 60, validation_scenarios=12)
+    learner = _learner(cfg, 1)
+    for _ in BatchedLearner(learner, 16).train(0, 60):
+        pass
+    one = Validator(cfg.replace(qlearning=cfg.qlearning.replace(batch_size=1)), learner)
+    many = Validator(cfg.replace(qlearning=cfg.qlearning.replace(batch_size=8)), learner)
+    assert one._batched is None and many._batched is not None
+    assert one.evaluate() == many.evaluate()
+    before = one.evaluate()
+    learner.table.q[:] = 0.0
+    learner.table.q[:, -1] = 1.0  # always the strongest acceleration: it crosses sooner (or collides)
+    after = one.evaluate()
+    assert after != before and after == many.evaluate()
