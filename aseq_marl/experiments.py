@@ -6,9 +6,11 @@ scenario suite and writes per-scenario metrics plus a summary, with the
 crossing time as a ratio to the oracle's on the same scenarios.
 
 :func:`reproduce` trains cases A, B and C over several seeds, evaluates
-them on the paper's cases A–D and on a seeded randomized malicious suite,
-and writes ``logs/<run>/report.md`` with figures and a table setting our
-numbers beside the paper's claims.
+them on the paper's cases A–D, and the full ASEQ on seeded random suites of
+every target behaviour, drawn like training's and a little wider
+(:func:`wide_suites`), and writes ``logs/<run>/report.md`` with figures, a
+table setting our numbers beside the paper's claims, and each headline's
+variation over seeds.
 """
 
 from __future__ import annotations
