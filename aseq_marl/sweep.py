@@ -533,6 +533,8 @@ def run_sweep(sweep: Mapping | str | os.PathLike, out: str | os.PathLike | None 
     run = {"backend": backend, "workers": workers, "address": address, "jobs": len(jobs), "wall_s": wall,
            "jobs_per_s": len(jobs) / wall if wall > 0 else math.nan, "cpu_count": os.cpu_count(),
            "python": sys.version.split()[0]}
+    from aseq_marl.runs import environment_info
+    run["environment"] = environment_info()  # library versions and platform, as in every run's config.json
     if out_path is not None:
         _write_atomic(out_path / "results.json", json.dumps(table, indent=2))
         _write_atomic(out_path / "results.csv", table_csv(table))
