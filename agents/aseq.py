@@ -103,14 +103,14 @@ class QLearningConfig(Config):
     epsilon_start: float = param(1.0, "-", "initial exploration rate of ε-greedy", low=0.0, high=1.0)
     epsilon_end: float = param(0.02, "-", "final exploration rate", low=0.0, high=1.0)
     epsilon_decay_fraction: float = param(0.7, "-", "fraction of the episodes over which ε decays linearly", low=0.0, low_open=True, high=1.0)
-    episodes: int = param(20000, "episodes", "training budget", low=1, high=100_000_000)
+    episodes: int = param(12000, "episodes", "training budget", low=1, high=100_000_000)
     init_q: float = param(0.0, "-", "initial Q value (Algorithm 1: zeros)", low=-1e6, high=1e6)
-    alpha_schedule: str = param("constant", "-", "'constant' uses alpha; 'visits' uses max(alpha_min, n(s,a)^-alpha_power), a Robbins–Monro step that averages noisy returns", choices=("constant", "visits"))
+    alpha_schedule: str = param("visits", "-", "'constant' uses alpha; 'visits' uses max(alpha_min, n(s,a)^-alpha_power), a Robbins–Monro step that averages noisy returns", choices=("constant", "visits"))
     alpha_min: float = param(0.01, "-", "floor of the visit-count learning rate", low=0.0, high=1.0)
     alpha_power: float = param(0.7, "-", "exponent ω of the visit-count learning rate n^-ω", low=0.5, high=1.0)
-    validate_every: int = param(2000, "episodes", "evaluate the greedy table on a validation suite this often and keep the best (0: keep the last)", low=0)
+    validate_every: int = param(500, "episodes", "evaluate the greedy table on a validation suite this often and keep the best (0: keep the last)", low=0)
     validation_collision_weight: float = param(5.0, "time-outs", "in model selection a collision counts as this many time-outs", low=0.0)
-    validation_scenarios: int = param(60, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1, high=10_000)
+    validation_scenarios: int = param(200, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1, high=10_000)
     trace_lambda: float = param(0.95, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
     batch_size: int = param(64, "episodes", "episodes run in lockstep on the shared table (agents.batched; 1 = Algorithm 1 one episode at a time, exactly); each episode's update lands when it ends. Training uses at most 1 % of the budget (training_batch_size)", low=1, high=4096)
     decision_steps: int = param(1, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition", low=1, high=50)
@@ -119,7 +119,7 @@ class QLearningConfig(Config):
     def training_batch_size(self) -> int:
         """The lockstep batch training uses: ``batch_size``, but never more than 1 % of the
         budget in flight (``episodes // 100``, at least 1), so a short run is not dominated by
-        the lag of its first batch (150 episodes run one at a time; 20,000 with B = 64)."""
+        the lag of its first batch (150 episodes run one at a time; 12,000 with B = 64)."""
         return max(1, min(self.batch_size, self.episodes // 100))
 
 
@@ -188,6 +188,36 @@ class Discretiser:
             else:
                 tgt_t = self._time_bin(t_t)
         return ego_t, tgt_t
+
+    def index_batch(self, obs: np.ndarray, belief=0.0) -> np.ndarray:
+        """:meth:`index` of each row of ``obs`` (``(N, 20)``), vectorised for ``scheme='kinematic'``
+        (bisect_right is ``searchsorted(side='right')``); the margin scheme loops over :meth:`index`."""
+        obs = np.asarray(obs)
+        belief = np.broadcast_to(np.asarray(belief, dtype=float), (len(obs),))
+        c = self.cfg
+        if c.scheme == "margins":
+            return np.fromiter((self.index(o, float(b)) for o, b in zip(obs, belief)), dtype=np.int64, count=len(obs))
+        right = lambda edges, x: np.searchsorted(np.asarray(edges, dtype=float), x, side="right")  # noqa: E731
+        f = lambda k: obs[:, k].astype(float)  # noqa: E731
+        if self._by_distance:
+            d_e = f(O.OWN_TO_CONFLICT)
+            ego_t = np.where(d_e < 0, self._ne, right(c.distance_edges_m, d_e))
+        else:
+            t_e = f(O.OWN_TIME_TO_CONFLICT)
+            ego_t = np.where(t_e < 0, self._ne, right(c.time_edges_s, t_e))
+        t_t = f(O.OTHER_TIME_TO_CONFLICT)
+        if self._by_gap:
+            t_e = f(O.OWN_TIME_TO_CONFLICT)
+            moving = right(c.gap_edges_s, t_t - np.where(t_e >= 0, t_e, 0.0))
+        else:
+            moving = right(c.time_edges_s, t_t)
+        tgt_t = np.where((f(O.OTHER_PRESENT) < 0.5) | (t_t < 0), self._nt,
+                         np.where(f(O.OTHER_SPEED) < c.stopped_speed_mps, self._nt + 1, moving))
+        v = right(c.speed_edges_mps, f(O.OWN_SPEED))
+        a = right(c.accel_edges_mps2, f(O.OWN_ACCEL))
+        b = right(c.belief_edges, belief) if self.use_belief else 0
+        m = self._mult
+        return (ego_t * m[0] + tgt_t * m[1] + v * m[2] + a * m[3] + b * m[4]).astype(np.int64)
 
     def index(self, obs: np.ndarray, belief: float = 0.0) -> int:
         """Flat state index of one ego observation (layout :mod:`envs.observation`)."""

@@ -25,7 +25,8 @@ name              what one repetition measures
 ``train_batched`` 200 ASEQ training episodes one at a time and in lockstep batches
 ``reward_batched`` the full ASEQ reward per episode-step, scalar and batched
 ``oracle_methods`` the oracle's vectorised search against the node-by-node one
-``baselines``     the torchrl baselines' collection and training frames/s
+``baselines``     the torchrl baselines' collection frames/s (wrapped single env and batched
+                  env, B = 16, 64, 256) and training frames/s per algorithm and backend
 ================  =============================================================
 
 Hooks: :data:`BENCHMARKS` maps a name to a zero-argument-callable returning a
@@ -414,7 +415,9 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
     dict with ``steps``, ``episodes``, ``steps_per_episode``,
     ``episode_us_per_step`` (compute), ``logging_us_per_step`` (everything
     ``record_episode`` does, per-file work included), ``logging_fraction``
-    (logging / compute; the goal of issue #12 is at most 1),
+    (logging / compute; the goal of issue #12 is at most 1), ``logging_cpu_fraction``
+    (the same in CPU time of the process, rerun's writer threads included: steadier
+    than wall time on a loaded machine),
     ``logging_marginal_us_per_step`` and ``marginal_bytes_per_100_steps``
     (what one more step costs: an episode against its first step alone),
     ``fixed_ms_per_file`` and ``fixed_bytes_per_file`` (a one-step episode:
@@ -434,7 +437,7 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
     acc_e, acc_t = env.accelerations("ego"), env.accelerations("target")
     ego = _SyntheticDiagnostics(make_ego_policy("yielding", acc_e), acc_e, acc_t, seed=seed)
     total = episodes = 0
-    t_episode = t_record = 0.0
+    t_episode = t_record = c_episode = c_record = 0.0
     size = 0
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         tmp = Path(tmp)
@@ -442,13 +445,15 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
         warm = run_episode(env, {"ego": ego}, seed=seed, scenario=scenario)
         record_episode(warm, env.world, tmp / "warm_up.rrd")
         while total < steps:
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             log = run_episode(env, {"ego": ego}, seed=seed + episodes, scenario=scenario)
-            t1 = time.perf_counter()
+            c1, t1 = time.process_time(), time.perf_counter()
             out = record_episode(log, env.world, tmp / f"ep{episodes}.rrd")
-            t2 = time.perf_counter()
+            c2, t2 = time.process_time(), time.perf_counter()
             t_episode += t1 - t0
             t_record += t2 - t1
+            c_episode += c1 - c0
+            c_record += c2 - c1
             size += out.stat().st_size
             total += log.steps
             episodes += 1
@@ -474,6 +479,7 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
             "episode_us_per_step": 1e6 * t_episode / total,
             "logging_us_per_step": 1e6 * t_record / total,
             "logging_fraction": t_record / t_episode,
+            "logging_cpu_fraction": c_record / max(c_episode, 1e-12),
             "logging_marginal_us_per_step": 1e6 * (t_full - t_one) / max(warm.steps - 1, 1),
             "fixed_ms_per_file": 1e3 * t_one,
             "bytes_per_100_steps": 100.0 * size / total,
@@ -727,7 +733,8 @@ def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int = 2000) -> Figure
 
 
 def bench_baselines(**kw) -> Figures:
-    """The torchrl baselines: collection frames/s (wrapped and ego env) and training frames/s per algorithm."""
+    """The torchrl baselines: collection frames/s (the ego env, wrapped, and the batched env through a
+    collector for several B, in the same run) and training frames/s per algorithm and backend."""
     from agents.baselines.common import benchmark
     out = benchmark(**kw)
     return {k: v for k, v in _flatten(out).items()}
@@ -773,7 +780,7 @@ QUICK: dict[str, dict] = {
     "highway_env": {"steps": 50, "our_steps": 2000},
     "env_batched": {"batch_sizes": (1, 8), "seconds": 0.2}, "train_batched": {"episodes": 4, "batch_sizes": (1, 2)},
     "reward_batched": {"n": 64, "batch_sizes": (8,)}, "oracle_methods": {"n": 2, "beam": 200},
-    "baselines": {"seconds": 0.2},
+    "baselines": {"seconds": 0.2, "batch_sizes": (16,), "train_frames": 2000},
 }
 """Small sizes for ``aseq bench --quick`` (checks that every benchmark runs; figures are noisy)."""
 

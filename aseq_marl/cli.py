@@ -7,6 +7,8 @@ train      train an ASEQ ego (progress bar; checkpoint, config, learning curve)
 eval       evaluate a policy (run dir, checkpoint, or built-in name) on scenarios
 reproduce  the paper's experiments (cases A–D over seeds) -> logs/<run>/report.md
 tom-order  train the ego at each ToM order, evaluate it on each target type -> DIR/report.md
+generalize the paper's generalization test: ASEQ (and baselines) trained at the intersection / the roundabout,
+           evaluated at the roundabout -> DIR/report.md
 baselines  torchrl baselines: ``baselines train --algo {dqn,pg,a3c,ppo}``, ``baselines bench``
 scenarios  generate a seeded randomized scenario suite as TOML
 tom fit    fit the theory-of-mind Bayesian network from simulated history
@@ -28,7 +30,8 @@ from envs.scenarios import EVAL_SUITE_SEED
 
 def _add_scenarios(p, default="paper"):
     p.add_argument("--scenarios", default=default,
-                   help="scenario TOML file or built-in suite name (default: %(default)s)")
+                   help="scenario TOML file, built-in suite name, or a generated suite random:N:SEED[:BEHAVIOUR] / "
+                        "wide:N:SEED[:BEHAVIOUR] (wide: beyond the training distribution) (default: %(default)s)")
 
 
 def _cmd_simulate(args) -> int:
@@ -116,10 +119,42 @@ def _cmd_eval(args) -> int:
         print(f"aseq eval: warning: {note}", file=sys.stderr)
     from envs.faults import parse_faults
     faults = parse_faults(args.faults)
+    from aseq_marl.generalize import env_config as world_config
+    env_config = world_config(args.world)
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
                               seed=args.seed, oracle_ratio=not args.no_oracle, faults=faults,
-                              progress=not args.quiet)
+                              progress=not args.quiet, env_config=env_config)
     print(json.dumps(summary["summary"], indent=2))
+    return 0
+
+
+def _cmd_adversary_train(args) -> int:
+    from dataclasses import replace
+
+    from aseq_marl import runs
+    from aseq_marl.adversary import AdversaryConfig, iterated_best_response
+    runs.check_out_path(args.out)
+    from aseq_marl.model.config import ConfigError
+    cfg = AdversaryConfig()
+    if args.config:
+        try:
+            data = json.loads(Path(args.config).read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"config file {args.config!r} is not valid JSON: {exc}") from None
+        if isinstance(data, dict) and set(data) <= {"adversary", "seed"} and isinstance(data.get("adversary"), dict):
+            data = data["adversary"]  # a run's adversary_config.json, as it is written
+        if not isinstance(data, dict):
+            raise ConfigError(f"config file {args.config!r} must hold a JSON object of AdversaryConfig fields")
+        cfg = AdversaryConfig.from_dict(data)
+    over = {k: v for k, v in (("generations", args.generations), ("ego_episodes", args.ego_episodes),
+                              ("eval_scenarios", args.eval_scenarios), ("workers", args.workers)) if v is not None}
+    cfg = replace(cfg, **over) if over else cfg
+    if args.target_episodes is not None:
+        cfg = replace(cfg, target=replace(cfg.target, qlearning=replace(cfg.target.qlearning, episodes=args.target_episodes)))
+    cfg = AdversaryConfig.from_dict(cfg.to_dict())  # validated, errors name the field
+    report = iterated_best_response(args.out, cfg, seed=args.seed, ego=args.ego, progress=not args.quiet,
+                                    force=args.force)
+    print(json.dumps({"out": str(args.out), "goals": report["goals"], "seconds": round(report["seconds"], 1)}, indent=2))
     return 0
 
 
@@ -132,7 +167,8 @@ def _cmd_baselines(args) -> int:
     if isinstance(cfg, dict) and cfg.get("reward") == "aseq" and not cfg.get("tom_model_file"):
         from aseq_marl.tom_fit import default_model_file
         cfg = dict(cfg, tom_model_file=str(default_model_file()))
-    summary = common.run(args.algo, args.out, frames=args.frames, seed=args.seed, config=cfg, progress=not args.quiet)
+    summary = common.run(args.algo, args.out, frames=args.frames, seed=args.seed, config=cfg, progress=not args.quiet,
+                         backend=args.backend, num_envs=args.num_envs)
     print(json.dumps(dict(summary, out=str(args.out)), indent=2))
     return 0
 
@@ -149,7 +185,29 @@ def _cmd_compare(args) -> int:
             raise ValueError(f"--run {item!r}: {path!r} does not exist")
         frameworks.setdefault(name.strip(), []).append(path)
     check_out_path(args.out)
-    path = compare(frameworks, args.out, n_malicious=args.n_malicious, n_other=args.n_other, progress=not args.quiet)
+    from aseq_marl.generalize import env_config as world_config
+    env_config = world_config(args.world)
+    path = compare(frameworks, args.out, n_malicious=args.n_malicious, n_other=args.n_other, progress=not args.quiet,
+                   env_config=env_config)
+    print(f"report written to {path}")
+    return 0
+
+
+def _cmd_generalize(args) -> int:
+    from aseq_marl.generalize import generalize
+    from aseq_marl.runs import check_out_path
+    baselines: dict[str, list[str]] = {}
+    for item in args.baseline or []:
+        name, sep, path = item.partition("=")
+        if not sep or not name.strip() or not path.strip():
+            raise ValueError(f"--baseline {item!r}: expected NAME=RUN_DIR (e.g. PPO=logs/ppo_seed0)")
+        if not (Path(path) / "baseline.json").is_file() and not (Path(path) / "checkpoint.npz").is_file():
+            raise ValueError(f"--baseline {item!r}: {path!r} is not a run directory (no baseline.json or checkpoint.npz)")
+        baselines.setdefault(name.strip(), []).append(path)
+    check_out_path(args.out)
+    path = generalize(args.out, episodes=args.episodes, seeds=tuple(args.seeds), ablations=tuple(args.ablations),
+                      baselines=baselines, n_malicious=args.n_malicious, n_other=args.n_other,
+                      workers=args.workers, progress=not args.quiet)
     print(f"report written to {path}")
     return 0
 
@@ -159,7 +217,7 @@ def _cmd_reproduce(args) -> int:
     from aseq_marl.runs import check_out_path
     check_out_path(args.out)
     path = reproduce(out_root=args.out, seeds=args.seeds, episodes=args.episodes,
-                     random_eval=args.random_eval, quick=args.quick, workers=args.workers)
+                     random_eval=args.random_eval, quick=args.quick, workers=args.workers, wide_eval=args.wide_eval)
     print(f"report written to {path}")
     return 0
 
@@ -309,6 +367,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", help="directory for one rerun .rrd per scenario")
     p.add_argument("--seed", type=_int_arg(0), default=0)
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle crossing-time ratio")
+    p.add_argument("--world", default="intersection", choices=["intersection", "roundabout"],
+                   help="the world to play in (config world.layout; default: %(default)s)")
     p.add_argument("--faults", help="ego sensing/actuation faults, e.g. 'noise=0.5,latency=1,drop=0.1,delay=1' "
                                     "(noise: std in m and m/s; latency, delay: steps; drop: probability)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -321,11 +381,32 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--frames", type=int, help="training budget in env frames (default: the algorithm's)")
     b.add_argument("--seed", type=int, help="training seed (default: 0)")
     b.add_argument("--config", help="JSON file with the algorithm's config fields (unknown fields are errors)")
+    b.add_argument("--backend", choices=["gym", "batched"],
+                   help="collection env: 'gym' GymWrapper(EgoEnv), one episode at a time, or 'batched', the batched "
+                        "torch-native env (default: the config's, 'gym')")
+    b.add_argument("--num-envs", type=int, help="sub-envs of the batched backend (default: the config's, 16)")
     b.add_argument("--out", required=True, help="run directory to write")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b = bsub.add_parser("bench", help="collection and training frames/s on one core, as JSON")
     b.add_argument("--seconds", type=float, default=3.0, help="seconds per collection measurement")
     p.set_defaults(func=_cmd_baselines)
+
+    p = sub.add_parser("adversary", help="learned adversarial targets: iterated best response against the ASEQ ego")
+    asub = p.add_subparsers(dest="adversary_command", required=True)
+    a = asub.add_parser("train", help="G generations: a target against the current ego, then the ego against the "
+                        "target pool and the scripted suite -> DIR/generation_<g>/{target,ego}, DIR/report.md")
+    a.add_argument("--out", required=True, help="folder to write")
+    a.add_argument("--generations", type=_int_arg(1), help="generations G (default: the config's, 2)")
+    a.add_argument("--seed", type=_int_arg(0), default=0, help="seed of suites and training (default: %(default)s)")
+    a.add_argument("--quiet", action="store_true", help="no progress bars")
+    a.add_argument("--config", help="JSON file with AdversaryConfig fields (aseq_marl/adversary.py)")
+    a.add_argument("--ego", help="start from this 'aseq train' run folder instead of training the default ego")
+    a.add_argument("--target-episodes", type=_int_arg(1), help="each target's training budget (config: target.qlearning.episodes)")
+    a.add_argument("--ego-episodes", type=_int_arg(1), help="each ego's training budget (default: the default config's)")
+    a.add_argument("--eval-scenarios", type=_int_arg(1), help="scenarios per evaluation suite (default: 100)")
+    a.add_argument("--workers", type=_int_arg(1), help="parallel evaluation processes (default: 2)")
+    a.add_argument("--force", action="store_true", help="replace the files of an existing --out folder")
+    a.set_defaults(func=_cmd_adversary_train)
 
     p = sub.add_parser("compare", help="every framework on the same scenarios -> a comparative table beside the paper's")
     p.add_argument("--run", action="append", required=True, metavar="NAME=RUN_DIR",
@@ -334,6 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-malicious", type=_int_arg(1), default=200, help="random malicious scenarios (default: %(default)s)")
     p.add_argument("--n-other", type=_int_arg(1), default=100,
                    help="random scenarios of each other behaviour (default: %(default)s)")
+    p.add_argument("--world", default="intersection", choices=["intersection", "roundabout"],
+                   help="the world every episode plays in (config world.layout; default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_compare)
 
@@ -342,6 +425,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_int_arg(1), default=3, help="training seeds per ablation (default: %(default)s)")
     p.add_argument("--episodes", type=_int_arg(1), default=None, help="training budget per run (default: the config's)")
     p.add_argument("--random-eval", type=_int_arg(0), default=200, help="random malicious scenarios to evaluate on (default: %(default)s)")
+    p.add_argument("--wide-eval", type=_int_arg(0), default=300,
+                   help="malicious scenarios of the wide suite beyond the training distribution (min(N, 100) of each "
+                        "other behaviour; 0: none) (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="tiny budgets, to check the pipeline")
     p.add_argument("--workers", type=_int_arg(1), default=None, help="parallel training processes (default: CPU cores)")
     p.set_defaults(func=_cmd_reproduce)
@@ -362,6 +448,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle (no crossing-time ratio)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_tom_order)
+
+    p = sub.add_parser("generalize", help="the generalization test: trained at the intersection / the roundabout, "
+                                          "evaluated at the roundabout -> report.md with a table and Fig. 15")
+    p.add_argument("--out", required=True, help="new or empty folder for the runs, report.md, results.json and the figure")
+    p.add_argument("--episodes", type=_int_arg(1), default=None, help="ASEQ training budget per run (default: the config's)")
+    p.add_argument("--seeds", type=_int_arg(0), nargs="+", default=[0, 1], help="training seeds (default: 0 1)")
+    p.add_argument("--ablations", nargs="+", choices=["A", "B", "C"], default=["C"],
+                   help="ASEQ ablations to train in each world (default: C, the full ASEQ)")
+    p.add_argument("--baseline", action="append", metavar="NAME=RUN_DIR",
+                   help="a trained run to evaluate too (repeat; one per seed); its world is read from its config")
+    p.add_argument("--n-malicious", type=_int_arg(1), default=100, help="random malicious scenarios (default: %(default)s)")
+    p.add_argument("--n-other", type=_int_arg(1), default=30,
+                   help="random scenarios of each other behaviour (default: %(default)s)")
+    p.add_argument("--workers", type=_int_arg(1), default=None, help="parallel jobs (default: CPU cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_generalize)
 
     p = sub.add_parser("scenarios", help="generate a seeded randomized scenario suite (TOML)")
     p.add_argument("--n", type=_int_arg(1), default=200, help="number of scenarios (default: %(default)s)")

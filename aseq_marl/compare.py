@@ -50,20 +50,23 @@ def _row(metrics, oracle) -> dict:
 
 
 def compare(frameworks: dict[str, list[str]], out_dir: str | Path, *, n_malicious: int = 200, n_other: int = 100,
-            seed: int = 0, progress: bool = True) -> Path:
-    """Evaluate ``frameworks`` (name -> run directories, one per seed) and the oracle; write the report."""
+            seed: int = 0, progress: bool = True, env_config=None) -> Path:
+    """Evaluate ``frameworks`` (name -> run directories, one per seed) and the oracle; write the report.
+    ``env_config`` is the env every episode plays in (default: the intersection), e.g. the roundabout's."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sts = suites(n_malicious, n_other)
     label = (lambda s: s) if progress else (lambda s: None)
-    oracle = {name: run_suite("oracle", sc, seed, progress=label(f"oracle {name}"))[1] for name, sc in sts.items()}
+    oracle = {name: run_suite("oracle", sc, seed, progress=label(f"oracle {name}"), env_config=env_config)[1]
+              for name, sc in sts.items()}
     results: dict[str, dict] = {"oracle": {"runs": ["oracle"], "suites": {}, "case_c": []}}
     case_c_logs: dict[str, list] = {}
     for name, dirs in frameworks.items():
         res = {"runs": list(dirs), "suites": {}, "case_c": []}
         for d in dirs:
             for sname, sc in sts.items():
-                logs, metrics = run_suite(str(d), sc, seed, progress=label(f"{name} {Path(d).name} {sname}"))
+                logs, metrics = run_suite(str(d), sc, seed, progress=label(f"{name} {Path(d).name} {sname}"),
+                                          env_config=env_config)
                 res["suites"].setdefault(sname, []).append(_row(metrics, oracle[sname]))
                 if sname == "paper":
                     res["case_c"].append(next(m for m in metrics if m.name == "case_c").to_dict())
@@ -72,7 +75,7 @@ def compare(frameworks: dict[str, list[str]], out_dir: str | Path, *, n_maliciou
     for sname in sts:
         results["oracle"]["suites"][sname] = [_row(oracle[sname], oracle[sname])]
     results["oracle"]["case_c"] = [next(m for m in oracle["paper"] if m.name == "case_c").to_dict()]
-    env_logs, _ = run_suite("oracle", [s for s in sts["paper"] if s.name == "case_c"], seed)
+    env_logs, _ = run_suite("oracle", [s for s in sts["paper"] if s.name == "case_c"], seed, env_config=env_config)
     case_c_logs["oracle"] = env_logs
     _speed_figure(out / "speed_case_c.png", case_c_logs, "Case C: ego speed of every framework (paper Fig. 13)")
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
@@ -108,15 +111,19 @@ def _report(results: dict, sts: dict, n_malicious: int, n_other: int) -> str:
              "seeds (the runs listed). Crossing time, minimum speed, comfort index (RMS jerk, m/s³) and "
              "minimum distance are the paper's four metrics on **case C**; the paper's own figures "
              "(Prescan/Simulink) are beside them.", "",
-             "| framework | seeds | crossing time (s) | min speed (m/s) | comfort index | min distance (m) | paper: time / min speed / comfort / distance |",
-             "|---|---|---|---|---|---|---|"]
+             "Beside the comfort index: the mean absolute jerk (m/s³) and the peak acceleration change "
+             "per step of 0.1 s (m/s²), other common comfort definitions.", "",
+             "| framework | seeds | crossing time (s) | min speed (m/s) | comfort index | min distance (m) | "
+             "mean abs jerk | peak Δa | paper: time / min speed / comfort / distance |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, res in results.items():
         rows = res["case_c"]
         paper = PAPER_TABLE.get(name.upper())
         ptxt = " / ".join(str(x) for x in paper) if paper else "–"
         lines.append(f"| {name} | {len(res['runs'])} | {_case_c_cell(rows, 'crossing_time_s')} | "
                      f"{_case_c_cell(rows, 'min_speed_mps')} | {_case_c_cell(rows, 'comfort_index')} | "
-                     f"{_case_c_cell(rows, 'min_distance_m')} | {ptxt} |")
+                     f"{_case_c_cell(rows, 'min_distance_m')} | {_case_c_cell(rows, 'mean_abs_jerk_mps3')} | "
+                     f"{_case_c_cell(rows, 'peak_accel_change_mps2')} | {ptxt} |")
     lines += ["", f"Random suites ({n_malicious} malicious, {n_other} of each of "
               f"{', '.join(OTHER_BEHAVIOURS)}; seeded apart from training): collision rate / time-out rate / "
               "crossing time ÷ the oracle's.", "",

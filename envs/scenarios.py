@@ -4,7 +4,7 @@ Minimal form (every other field has a default)::
 
     [[scenario]]
     name = "case_a"
-    world = "intersection"          # later also "roundabout"
+    world = "intersection"          # or "roundabout": where it was written for; runs in either
     duration_s = 12.0
     ego = { distance_to_conflict_m = 40.0, speed_mps = 10.0 }
     target = { distance_to_conflict_m = 52.8, speed_mps = 13.2, behavior = "malicious" }
@@ -12,7 +12,11 @@ Minimal form (every other field has a default)::
 Optional fields: ``description`` (text), ``seed`` (int, for stochastic
 behaviours), ``ego.accel_mps2`` / ``target.accel_mps2`` (the acceleration of the
 step before the episode, m/s^2, which the comfort term compares against) and
-``target.params`` (a table of the behaviour's parameters).
+``target.params`` (a table of the behaviour's parameters) and ``target.checkpoint``
+(a path, for a learned target: ``behavior = "learned", checkpoint = "PATH"``). A
+relative checkpoint path is resolved against the scenario file's folder; the
+resolved path is passed to the behaviour as its ``checkpoint`` parameter (it
+lands in ``target.params``; the file is read and verified by the agents layer).
 
 A target's ``behavior`` is an opaque name here: the worlds know no policies.
 The agents layer owns the names (:mod:`agents.registry`, where the scripted
@@ -38,8 +42,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-WORLDS = ("intersection",)
-"""Worlds this version can simulate. ``roundabout`` is planned (SPEC §1)."""
+WORLDS = ("intersection", "roundabout")
+"""Worlds a scenario may name (``world.layout``, SPEC §1). A scenario is written relative to the
+conflict point (distances and times to it, speeds, behaviour), so it means the same in either
+world and runs in both: its ``world`` field records the world it was written for."""
 
 # the random suites' ranges: one source for training, evaluation and ToM fitting
 TARGET_SPEED_RANGE_MPS = (10.0, 18.0)
@@ -52,6 +58,19 @@ ARRIVAL_GAP_RANGE_S = (-1.5, 1.5)
 """target's minus ego's arrival time at the conflict point (s)"""
 EVAL_SUITE_SEED = 2024
 """seed of the random malicious evaluation suite (``aseq scenarios`` and ``aseq reproduce``)"""
+
+# the wide suites: a little beyond the training distribution (issue 11's probe), for evaluation only
+WIDE_TARGET_SPEED_RANGE_MPS = (9.0, 18.0)
+"""target speeds of :func:`wide_suite` (m/s): down to 9 m/s, below training's lowest"""
+WIDE_EGO_TIME_TO_CONFLICT_RANGE_S = (2.3, 6.3)
+"""the ego's arrival time of :func:`wide_suite` (s): 0.7 s earlier and 1.3 s later than training's"""
+WIDE_ARRIVAL_GAP_RANGE_S = (-1.2, 1.2)
+"""arrival gaps of :func:`wide_suite` (s)"""
+WIDE_DURATION_S = 15.0
+"""episode length of :func:`wide_suite` (s; training's is 12 s)"""
+
+SUITE_SPEC_KINDS = ("random", "wide")
+"""the generated suites a spec string ``KIND:N:SEED[:BEHAVIOUR]`` names (:func:`suite_from_spec`)"""
 
 
 class ScenarioError(ValueError):
@@ -103,6 +122,8 @@ class Scenario:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["target"]["params"] = dict(self.target.params)
+        if "checkpoint" in d["target"]["params"]:  # written as the target's own field (resolved on load)
+            d["target"]["checkpoint"] = d["target"]["params"].pop("checkpoint")
         if d["seed"] is None:
             del d["seed"]
         return d
@@ -145,7 +166,7 @@ def check_name(name: Any, where: str = "field 'name'") -> str:
 
 _SCENARIO_FIELDS = {"name", "world", "duration_s", "ego", "target", "seed", "description"}
 _EGO_FIELDS = {"distance_to_conflict_m", "speed_mps", "accel_mps2"}
-_TARGET_FIELDS = _EGO_FIELDS | {"behavior", "params"}
+_TARGET_FIELDS = _EGO_FIELDS | {"behavior", "params", "checkpoint"}
 
 
 def _number(where: str, value: Any, *, low: float | None = 0.0, high: float | None = None, unit: str = "") -> float:
@@ -180,8 +201,11 @@ def _vehicle(name: str, raw: Any, allowed: set[str]) -> dict[str, Any]:
     }
 
 
-def scenario_from_dict(raw: Any, index: int = 0) -> Scenario:
-    """Validate one scenario table; raise :class:`ScenarioError` naming the field."""
+def scenario_from_dict(raw: Any, index: int = 0, base_dir: str | Path | None = None) -> Scenario:
+    """Validate one scenario table; raise :class:`ScenarioError` naming the field.
+
+    ``base_dir``: the folder a relative ``target.checkpoint`` is resolved against
+    (the scenario file's; None: the current folder)."""
     label = f"scenario #{index + 1}"
     if not isinstance(raw, Mapping):
         raise ScenarioError(f"{label} must be a table, got {raw!r}")
@@ -215,6 +239,14 @@ def scenario_from_dict(raw: Any, index: int = 0) -> Scenario:
         for key, value in params.items():
             if not isinstance(value, (bool, int, float, str)):
                 raise ScenarioError(f"field 'target.params.{key}' must be a number, a boolean or a string, got {value!r}")
+        if "checkpoint" in traw:
+            ck = traw["checkpoint"]
+            if not isinstance(ck, str) or not ck.strip() or "\x00" in ck:
+                raise ScenarioError(f"field 'target.checkpoint' must be a non-empty path string, got {ck!r}")
+            if "checkpoint" in params:
+                raise ScenarioError("field 'target.checkpoint' is given twice (also as 'target.params.checkpoint')")
+            p = Path(ck).expanduser()
+            params = dict(params, checkpoint=str(p if p.is_absolute() else Path(base_dir or ".") / p))
         seed = raw.get("seed")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
             raise ScenarioError(f"field 'seed' must be a non-negative integer, got {seed!r}")
@@ -227,8 +259,10 @@ def scenario_from_dict(raw: Any, index: int = 0) -> Scenario:
                     world=world, duration_s=duration, seed=seed, description=desc)
 
 
-def parse_scenarios(data: Mapping[str, Any], source: str = "<data>") -> list[Scenario]:
-    """Validate a parsed TOML document ``{"scenario": [...]}``."""
+def parse_scenarios(data: Mapping[str, Any], source: str = "<data>",
+                    base_dir: str | Path | None = None) -> list[Scenario]:
+    """Validate a parsed TOML document ``{"scenario": [...]}`` (``base_dir``: see
+    :func:`scenario_from_dict`)."""
     try:
         if not isinstance(data, Mapping):
             raise ScenarioError(f"expected a table of [[scenario]] tables, got {type(data).__name__}")
@@ -240,7 +274,7 @@ def parse_scenarios(data: Mapping[str, Any], source: str = "<data>") -> list[Sce
             raise ScenarioError("no [[scenario]] tables found")
         if len(raw) > MAX_SCENARIOS:
             raise ScenarioError(f"{len(raw)} scenarios, more than the {MAX_SCENARIOS} allowed")
-        out = [scenario_from_dict(r, i) for i, r in enumerate(raw)]
+        out = [scenario_from_dict(r, i, base_dir) for i, r in enumerate(raw)]
         check_unique(out)
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
@@ -257,8 +291,12 @@ def check_unique(scenarios: list[Scenario]) -> None:
 
 
 def load_scenarios(path: str | Path) -> list[Scenario]:
-    """Load and validate a scenario file. ``path`` may be a built-in name such as ``"paper"``."""
+    """Load and validate a scenario file. ``path`` may be a built-in name such as ``"paper"``,
+    or a generated suite's spec (:func:`suite_from_spec`, e.g. ``"wide:300:7"``) when no file
+    of that name exists."""
     p = Path(path)
+    if isinstance(path, str) and path.split(":", 1)[0] in SUITE_SPEC_KINDS and ":" in path and not p.exists():
+        return suite_from_spec(path)
     if not p.exists() and not p.suffix:
         builtin = resources.files("envs") / "scenarios" / f"{path}.toml"
         if builtin.is_file():
@@ -271,7 +309,7 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
-    return parse_scenarios(data, str(p))
+    return parse_scenarios(data, str(p), p.resolve().parent)
 
 
 def builtin_suites() -> list[str]:
@@ -333,6 +371,42 @@ def random_suite(n: int, seed: int, *, target_speed_mps: tuple[float, float] = T
             duration_s=duration_s, seed=int(rng.integers(2**31 - 1)),
             description=f"random: arrival gap {gap:+.2f} s"))
     return out
+
+
+def wide_suite(n: int, seed: int, *, behaviors: Mapping[str, float] | None = None,
+               prefix: str = "wide") -> list[Scenario]:
+    """A seeded suite drawn a little wider than training's (:data:`WIDE_TARGET_SPEED_RANGE_MPS`,
+    :data:`WIDE_EGO_TIME_TO_CONFLICT_RANGE_S`, :data:`WIDE_ARRIVAL_GAP_RANGE_S`, ego speeds
+    :data:`EGO_SPEED_RANGE_MPS`, :data:`WIDE_DURATION_S` episodes): a test of generalization
+    on scenarios that training and model selection never saw."""
+    return random_suite(n, seed, target_speed_mps=WIDE_TARGET_SPEED_RANGE_MPS,
+                        ego_time_to_conflict_s=WIDE_EGO_TIME_TO_CONFLICT_RANGE_S,
+                        arrival_gap_s=WIDE_ARRIVAL_GAP_RANGE_S, behaviors=behaviors,
+                        duration_s=WIDE_DURATION_S, prefix=prefix)
+
+
+MAX_SPEC_SCENARIOS = 100_000
+"""the most scenarios a suite spec may ask for"""
+
+
+def suite_from_spec(spec: str, prefix: str | None = None) -> list[Scenario]:
+    """The generated suite ``KIND:N:SEED[:BEHAVIOUR]``: ``random`` (:func:`random_suite`, the
+    training distribution) or ``wide`` (:func:`wide_suite`), ``N`` scenarios of one behaviour
+    (malicious by default; the agents layer checks the name). ``prefix`` names the scenarios
+    (default: ``KIND`` plus the behaviour's first three letters, e.g. ``wide_dec_0007``)."""
+    parts = spec.split(":") if isinstance(spec, str) else []
+    if len(parts) not in (3, 4) or parts[0] not in SUITE_SPEC_KINDS:
+        raise ScenarioError(f"suite spec {spec!r} must read KIND:N:SEED[:BEHAVIOUR] with KIND one of "
+                            f"{', '.join(SUITE_SPEC_KINDS)}")
+    try:
+        n, seed = int(parts[1]), int(parts[2])
+    except ValueError:
+        raise ScenarioError(f"suite spec {spec!r}: N and SEED must be integers") from None
+    if not 1 <= n <= MAX_SPEC_SCENARIOS or seed < 0:
+        raise ScenarioError(f"suite spec {spec!r}: N must be in 1..{MAX_SPEC_SCENARIOS} and SEED >= 0")
+    behaviour = parts[3] if len(parts) == 4 else "malicious"
+    make = wide_suite if parts[0] == "wide" else random_suite
+    return make(n, seed, behaviors={behaviour: 1.0}, prefix=prefix or f"{parts[0]}_{behaviour[:3]}")
 
 
 _TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}

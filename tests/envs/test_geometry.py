@@ -280,3 +280,47 @@ def test_rectangle_gap_on_arrays_matches_the_scalar_test():
               for k in range(n)]
     assert np.array_equal(gaps, np.array(scalar))
     assert (gaps <= 0).any() and (gaps > 0).any()
+
+
+@pytest.mark.parametrize("agent", ["ego", "target"])
+def test_poses_cs_equals_scalar_pose_cs_on_each_segment_and_across_joins(agent):
+    """Arc lengths all on one segment take the fast path of Path.poses_cs, a mix takes
+    the masked one; both equal the scalar pose_cs bit for bit, in any array shape."""
+    path = WORLD.paths[agent]
+    rng = np.random.default_rng(1)
+    bounds = [-20.0, *path.starts[1:-1], path.length + 20.0]
+    groups = [rng.uniform(lo, hi, (7, 3)) for lo, hi in zip(bounds, bounds[1:])]
+    groups.append(rng.uniform(bounds[0], bounds[-1], (5, 4)))  # across joins
+    groups.append(np.array(path.starts[1]))  # 0-d, on a join
+    for s in groups:
+        got = path.poses_cs(s)
+        for k in np.ndindex(np.shape(s)):
+            ref = path.pose_cs(float(np.asarray(s)[k]))
+            assert tuple(float(np.asarray(g)[k]) for g in got) == (ref[0], ref[1], ref[3], ref[4])
+    # a NaN among arc lengths on different segments: the others still get their own segment
+    s = np.array([bounds[0] + 1.0, np.nan, bounds[-1] - 1.0])
+    x, y, c, sn = path.poses_cs(s)
+    for k in (0, 2):
+        ref = path.pose_cs(float(s[k]))
+        assert (x[k], y[k], c[k], sn[k]) == (ref[0], ref[1], ref[3], ref[4])
+
+
+def test_arc_arc_crossing_tangent_and_coincident():
+    """Arc–arc intersections in closed form (the roundabout's merges need them)."""
+    from envs.geometry import _arc_arc
+    # two unit circles 1 apart cross at (0.5, ±sqrt(3)/2); the upper point lies on both upper halves
+    a = Arc(center=(0.0, 0.0), radius=1.0, theta0=0.0, sweep=math.pi)
+    b = Arc(center=(1.0, 0.0), radius=1.0, theta0=0.0, sweep=math.pi)
+    [(la, lb)] = _arc_arc(a, b)
+    assert la == pytest.approx(math.pi / 3) and lb == pytest.approx(2 * math.pi / 3)
+    # externally tangent circles touch once, at (1, 0)
+    c = Arc(center=(2.0, 0.0), radius=1.0, theta0=math.pi / 2, sweep=math.pi)
+    full = Arc(center=(0.0, 0.0), radius=1.0, theta0=-math.pi / 2, sweep=math.pi)
+    [(la, lb)] = _arc_arc(full, c)
+    assert la == pytest.approx(math.pi / 2) and lb == pytest.approx(math.pi / 2)
+    # arcs of one circle meet where the later one starts on the earlier one; disjoint ones do not meet
+    late = Arc(center=(0.0, 0.0), radius=1.0, theta0=0.0, sweep=math.pi)
+    assert _arc_arc(full, late) == [(pytest.approx(math.pi / 2), 0.0)]
+    far = Arc(center=(0.0, 0.0), radius=1.0, theta0=math.pi, sweep=math.pi / 4)
+    assert _arc_arc(late, far) == [(pytest.approx(math.pi), 0.0)]
+    assert _arc_arc(Arc((0.0, 0.0), 1.0, 0.0, 1.0), Arc((5.0, 0.0), 1.0, 0.0, 1.0)) == []
