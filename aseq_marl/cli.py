@@ -10,6 +10,8 @@ tom-order  train the ego at each ToM order, evaluate it on each target type -> D
 generalize the paper's generalization test: ASEQ (and baselines) trained at the intersection / the roundabout,
            evaluated at the roundabout -> DIR/report.md
 baselines  torchrl baselines: ``baselines train --algo {dqn,pg,a3c,ppo}``, ``baselines bench``
+compare    every framework (ASEQ runs, baselines, the oracle) on the same scenarios -> DIR/report.md
+adversary  ``adversary train``: learned adversarial targets by iterated best response -> DIR/generation_<g>/
 scenarios  generate a seeded randomized scenario suite as TOML
 tom fit    fit the theory-of-mind Bayesian network from simulated history
 replay     open / serve / summarize a rerun recording
@@ -21,6 +23,7 @@ config     print every config field with its default and unit
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -161,7 +164,9 @@ def _cmd_adversary_train(args) -> int:
 def _cmd_baselines(args) -> int:
     from agents.baselines import common
     if args.baselines_command == "bench":
-        print(json.dumps(common.benchmark(seconds=args.seconds), indent=2))
+        with contextlib.redirect_stdout(sys.stderr):  # torchrl's logger writes to stdout: keep it for the JSON
+            result = common.benchmark(seconds=args.seconds)
+        print(json.dumps(result, indent=2))
         return 0
     cfg = json.loads(Path(args.config).read_text()) if args.config else None
     if isinstance(cfg, dict) and cfg.get("reward") == "aseq" and not cfg.get("tom_model_file"):
@@ -284,7 +289,6 @@ def _cmd_bench(args) -> int:
     if not args.json:
         m = bench.machine()
         print(f"machine: {m['cpu_count']} cores, {m['platform']}, python {m['python']}", flush=True)
-    import contextlib
     # with --json, stdout holds the one JSON object only: what the benchmarked libraries print
     # while they run (torchrl's logger writes to stdout) goes to stderr
     with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():

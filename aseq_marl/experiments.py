@@ -665,8 +665,9 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
         L += ["", "A deceptive target slows as if yielding, then accelerates: the case a first-order belief "
               "cannot handle (SPEC §4), which motivates higher ToM orders."]
     L += ["", "## Not covered by this run", "",
-          "- The torchrl baselines are not trained by this run (see `aseq compare`); the roundabout "
-          "generalization test is not built yet.",
+          "- The torchrl baselines are not trained by this run (see `aseq compare`), nor are the roundabout "
+          "generalization test (`aseq generalize`), ToM orders other than 1 (`aseq tom-order`) and learned "
+          "adversaries (`aseq adversary train`).",
           "- Cases A, B and C share one initial condition, so each ablation is also evaluated on the others' "
           "scenarios; the speed figures show each ablation on its own case.",
           "- Comfort is RMS jerk of the realised acceleration (SPEC §7); the paper does not define its index, "
