@@ -73,6 +73,15 @@ def _type_of(cls: type, f: dataclasses.Field) -> Any:
     return _hints(cls)[f.name]
 
 
+def _field_default(f: dataclasses.Field) -> Any:
+    """A field's default value (calling its factory), or None when it has none."""
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
 @dataclass(frozen=True)
 class Config:
     """Base of all config dataclasses: validation, ``from_dict``, ``to_dict``."""
@@ -174,8 +183,15 @@ class Config:
             raise ConfigError(f"{name} must be at most {MAX_MAGNITUDE:g} in magnitude, got {value:g}")
 
     @classmethod
-    def from_dict(cls, data: typing.Mapping[str, Any] | None) -> "Config":
-        """Build from a plain mapping (e.g. parsed TOML/JSON); unknown fields are errors."""
+    def from_dict(cls, data: typing.Mapping[str, Any] | None, base: "Config | None" = None) -> "Config":
+        """Build from a plain mapping (e.g. parsed TOML/JSON); unknown fields are errors.
+
+        Fields the mapping leaves out keep ``base``'s values (default: the fields' defaults). A
+        nested table overrides only the fields it names, on top of the field's own default value
+        (e.g. ``{"base": {"seed": 1}}`` for a DQN config keeps DQN's frames and learning rate,
+        and ``{"world": {"target": {"length_m": 5}}}`` keeps the target's 25 m/s speed cap), not
+        on top of the nested type's defaults.
+        """
         if data is None:
             data = {}
         if not isinstance(data, typing.Mapping):
@@ -194,9 +210,10 @@ class Config:
             if dataclasses.is_dataclass(typ):
                 if not isinstance(value, typing.Mapping):
                     raise ConfigError(f"{cls.__name__}.{key} must be a table of fields, got {_short(value)}")
-                value = typ.from_dict(value)
+                inner = getattr(base, key) if base is not None else _field_default(known[key])
+                value = typ.from_dict(value, base=inner if isinstance(inner, typ) else None)
             kwargs[key] = value
-        return cls(**kwargs)
+        return dataclasses.replace(base, **kwargs) if base is not None else cls(**kwargs)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, JSON-serialisable mapping (round-trips through :meth:`from_dict`)."""

@@ -149,3 +149,21 @@ def test_describe_reads_nested_defaults_from_the_parent():
     rows = {name: default for name, default, _, _ in EnvConfig.describe()}
     assert rows["world.target.max_speed_mps"] == "25.0"
     assert rows["world.ego.max_speed_mps"] == "12.0"
+
+
+def test_nested_table_overrides_only_its_fields_on_the_fields_default():
+    """A partial nested table keeps the field's own default value for what it leaves out, not the
+    nested type's defaults: the target's 25 m/s cap survives a change of its length, and an
+    algorithm's base (frames, learning rate) survives a change of the world."""
+    from agents.baselines.dqn import DQNConfig
+    from aseq_marl.model.config import VehicleConfig, WorldConfig
+
+    assert WorldConfig().target.max_speed_mps != VehicleConfig().max_speed_mps  # the case that matters
+    w = WorldConfig.from_dict({"target": {"length_m": 5.0}})
+    assert w.target.length_m == 5.0 and w.target.max_speed_mps == WorldConfig().target.max_speed_mps
+    assert w.ego == WorldConfig().ego
+    d = DQNConfig.from_dict({"base": {"env": {"world": {"layout": "roundabout"}}, "seed": 3}})
+    assert (d.base.frames, d.base.lr, d.base.frames_per_batch) == (DQNConfig().base.frames, DQNConfig().base.lr,
+                                                                  DQNConfig().base.frames_per_batch)
+    assert d.base.seed == 3 and d.base.env.world.layout == "roundabout"
+    assert DQNConfig.from_dict(d.to_dict()) == d  # a full mapping still round-trips
