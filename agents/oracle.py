@@ -11,8 +11,10 @@ The target
 ----------
 ``target_policy`` is the object that will drive the target — a scripted
 behaviour (:mod:`agents.scripted`) or a learned policy. Without one the
-oracle builds the scenario's scripted behaviour (``scenario.target``), the
-same one :func:`aseq_marl.episode.run_episode` builds. The policy must be
+oracle builds the scenario's target through the behaviour registry
+(:func:`agents.registry.make_target`: a scripted behaviour, or a learned
+checkpoint named in a scenario file), the same one
+:func:`aseq_marl.episode.run_episode` builds. The policy must be
 deterministic given its observation and must not keep state between calls
 (the search asks it about many hypothetical states in any order), so
 :class:`agents.scripted.RandomPolicy` is refused. A policy with
