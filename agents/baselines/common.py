@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +37,7 @@ from agents.aseq_agent import SuiteConfig  # the ASEQ training suite
 from agents.curves import plateau_index
 from agents.registry import make_target_policy
 from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
+from aseq_marl.model.files import atomic_write_bytes, atomic_write_text
 from envs.intersection import IntersectionEnv
 
 ALGOS = ("dqn", "pg", "a3c", "ppo")
@@ -318,15 +317,14 @@ def setup_torch(cfg: BaselineConfig) -> None:
 # -- checkpoints and the greedy policy ------------------------------------------------------
 
 
-def _atomic_write(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def _torch_bytes(obj) -> bytes:
+    """``torch.save`` of ``obj`` into memory, for :func:`atomic_write_bytes`."""
+    import io
+
+    import torch
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
 
 
 def save_run(out_dir: str | Path, algo: str, cfg: Config, net, extra: dict | None = None,
@@ -334,15 +332,14 @@ def save_run(out_dir: str | Path, algo: str, cfg: Config, net, extra: dict | Non
     """Write ``policy.pt`` (the greedy network's ``state_dict``), ``state.pt`` (optional
     other ``state_dict``\\ s, e.g. the critic) and ``baseline.json`` (algorithm, resolved
     config, action set, schema), each atomically."""
-    import torch
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / WEIGHTS, lambda p: torch.save(net.state_dict(), p))
+    atomic_write_bytes(out / WEIGHTS, _torch_bytes(net.state_dict()))
     if state:
-        _atomic_write(out / "state.pt", lambda p: torch.save(state, p))
+        atomic_write_bytes(out / "state.pt", _torch_bytes(state))
     meta = {"schema": SCHEMA, "algo": algo, "config": cfg.to_dict(),
             "accelerations": list(cfg.base.env.world.ego.actions.accelerations), **(extra or {})}
-    _atomic_write(out / MARKER, lambda p: Path(p).write_text(json.dumps(meta, indent=2)))
+    atomic_write_text(out / MARKER, json.dumps(meta, indent=2))
     return out
 
 
@@ -617,8 +614,8 @@ def finish(algo: str, cfg: Config, net, log: RunLog, out_dir, frames: int, state
         log.update(frames, {"episode_return": summary["return_last_100"] or 0.0}, force=True)
     if out_dir is not None:
         save_run(out_dir, algo, cfg, net, extra={"summary": summary}, state=state)
-        _atomic_write(Path(out_dir) / "train_summary.json",
-                      lambda p: Path(p).write_text(json.dumps(dict(summary, returns=rets, return_frames=log.episode_frames))))
+        atomic_write_text(Path(out_dir) / "train_summary.json",
+                          json.dumps(dict(summary, returns=rets, return_frames=log.episode_frames)))
     return summary
 
 
