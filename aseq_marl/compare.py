@@ -21,7 +21,7 @@ import json
 import math
 from pathlib import Path
 
-from aseq_marl.experiments import PAPER_TABLE, _fmt, _speed_figure, run_suite
+from aseq_marl.experiments import PAPER_TABLE, fmt_mean_ci, run_suite, speed_figure
 from aseq_marl.metrics import mean_ci
 from envs.scenarios import EVAL_SUITE_SEED, load_scenarios, random_suite
 
@@ -77,7 +77,7 @@ def compare(frameworks: dict[str, list[str]], out_dir: str | Path, *, n_maliciou
     results["oracle"]["case_c"] = [next(m for m in oracle["paper"] if m.name == "case_c").to_dict()]
     env_logs, _ = run_suite("oracle", [s for s in sts["paper"] if s.name == "case_c"], seed, env_config=env_config)
     case_c_logs["oracle"] = env_logs
-    _speed_figure(out / "speed_case_c.png", case_c_logs, "Case C: ego speed of every framework (paper Fig. 13)")
+    speed_figure(out / "speed_case_c.png", case_c_logs, "Case C: ego speed of every framework (paper Fig. 13)")
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
     (out / "report.md").write_text(_report(results, sts, n_malicious, n_other))
     return out / "report.md"
@@ -88,21 +88,21 @@ def _case_c_cell(rows: list[dict], key: str) -> str:
         hits = sum(r["collided"] for r in rows)
         vals = [r[key] for r in rows if not r["collided"] and r[key] is not None]
         mean, ci, _ = mean_ci(vals)
-        text = _fmt(mean, ci) if vals else ""
+        text = fmt_mean_ci(mean, ci) if vals else ""
         return (text + (f" ({hits}/{len(rows)} Hit)" if hits else "")).strip() or "Hit"
     mean, ci, _ = mean_ci([r[key] for r in rows if r[key] is not None])
-    return _fmt(mean, ci)
+    return fmt_mean_ci(mean, ci)
 
 
 def _rate_cell(rows: list[dict], key: str) -> str:
     mean, ci, _ = mean_ci([r[key] for r in rows])
-    return _fmt(100 * mean, None if ci is None or math.isnan(ci) else 100 * ci, 1) + " %"
+    return fmt_mean_ci(100 * mean, None if ci is None or math.isnan(ci) else 100 * ci, 1) + " %"
 
 
 def _ratio_cell(rows: list[dict]) -> str:
     vals = [r["ratio_to_oracle"]["mean"] for r in rows if r["ratio_to_oracle"]["n"]]
     mean, ci, _ = mean_ci(vals)
-    return _fmt(mean, ci)
+    return fmt_mean_ci(mean, ci)
 
 
 def _report(results: dict, sts: dict, n_malicious: int, n_other: int) -> str:

@@ -207,7 +207,9 @@ PAPER_TABLE = {  # SPEC §7, the paper's comparative table (Prescan/Simulink)
 }
 
 
-def _fmt(mean, ci, digits=2):
+def fmt_mean_ci(mean, ci, digits=2):
+    """A report cell ``mean ± ci`` ("n/a" without a mean, the mean alone without a CI); shared by
+    the reproduce, compare and generalize reports."""
     if mean is None or (isinstance(mean, float) and math.isnan(mean)):
         return "n/a"
     if ci is None or (isinstance(ci, float) and math.isnan(ci)):
@@ -220,7 +222,7 @@ def _stat(metrics, key):
     return mean_ci(vals)
 
 
-def _speed_figure(path: Path, curves: dict[str, list[EpisodeLog]], title: str, distance: bool = False):
+def speed_figure(path: Path, curves: dict[str, list[EpisodeLog]], title: str, distance: bool = False):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -431,17 +433,17 @@ def _write_figures(run: Path, results) -> dict:
     for case, ab in (("case_a", "A"), ("case_b", "B"), ("case_c", "C")):
         logs = [l for r in results[ab]["runs"] for l in r["paper_logs"] if l.scenario == case]
         f = run / f"speed_{case}.png"
-        _speed_figure(f, {f"case {ab} (seeds)": logs}, f"Case {ab}: ego speed (target 13.2 m/s, malicious)")
+        speed_figure(f, {f"case {ab} (seeds)": logs}, f"Case {ab}: ego speed (target 13.2 m/s, malicious)")
         figs[case] = f.name
     d_logs = {sc: [l for r in results["C"]["runs"] for l in r["paper_logs"] if l.scenario == sc]
               for sc in ("case_d_25", "case_d_50")}
-    _speed_figure(run / "speed_case_d.png", {"target 15 m/s (+25 %)": d_logs["case_d_25"],
+    speed_figure(run / "speed_case_d.png", {"target 15 m/s (+25 %)": d_logs["case_d_25"],
                                               "target 18 m/s (+50 %)": d_logs["case_d_50"]}, "Case D: ego speed")
-    _speed_figure(run / "distance_case_d.png", {"target 15 m/s": d_logs["case_d_25"], "target 18 m/s": d_logs["case_d_50"]},
+    speed_figure(run / "distance_case_d.png", {"target 15 m/s": d_logs["case_d_25"], "target 18 m/s": d_logs["case_d_50"]},
                   "Case D: distance between the vehicles", distance=True)
     figs["case_d"], figs["distance_d"] = "speed_case_d.png", "distance_case_d.png"
     abc = {f"case {ab}": [l for l in results[ab]["runs"][0]["paper_logs"] if l.scenario == "case_c"] for ab in "ABC"}
-    _speed_figure(run / "speed_ablations.png", abc, "Ablations on the same initial condition (seed 0)")
+    speed_figure(run / "speed_ablations.png", abc, "Ablations on the same initial condition (seed 0)")
     figs["ablations"] = "speed_ablations.png"
     import shutil
     shutil.copy(results["C"]["runs"][0]["dir"] / "learning_curve.png", run / "learning_curve_C.png")
@@ -463,7 +465,7 @@ def _over_seeds(values, digits=3) -> str:
     if not vals:
         return "n/a"
     mean, ci, _ = mean_ci(vals)
-    return f"{_fmt(mean, ci, digits)} [{min(vals):.{digits}f}–{max(vals):.{digits}f}]"
+    return f"{fmt_mean_ci(mean, ci, digits)} [{min(vals):.{digits}f}–{max(vals):.{digits}f}]"
 
 
 def _pct(metrics, key, q) -> float:
@@ -600,15 +602,15 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
     outcome = lambda ms_: f"collisions {coll(ms_)}/{len(ms_)}, did not cross {stuck(ms_)}/{len(ms_)}"  # noqa: E731
     near = lambda x, ref, tol: x is not None and not math.isnan(x) and abs(x - ref) <= tol  # noqa: E731
     rows = [
-        ("A: ego nearly stops (min speed ≈ 0 near 4 s), then crosses", f"min speed {_fmt(a_min, a_ci)} m/s; {outcome(a_m)}",
+        ("A: ego nearly stops (min speed ≈ 0 near 4 s), then crosses", f"min speed {fmt_mean_ci(a_min, a_ci)} m/s; {outcome(a_m)}",
          "yes" if ok(a_m) and a_min < 1.0 else ("partly" if a_min < 1.0 else "no")),
-        ("B: smoother than A, fewer stops", f"comfort (RMS jerk) {_fmt(b_cf, b_cfci)} vs A {_fmt(a_cf, a_cfci)} m/s³; "
-         f"min speed {_fmt(b_min, b_ci)} vs {_fmt(a_min, a_ci)} m/s; {outcome(b_m)}",
+        ("B: smoother than A, fewer stops", f"comfort (RMS jerk) {fmt_mean_ci(b_cf, b_cfci)} vs A {fmt_mean_ci(a_cf, a_cfci)} m/s³; "
+         f"min speed {fmt_mean_ci(b_min, b_ci)} vs {fmt_mean_ci(a_min, a_ci)} m/s; {outcome(b_m)}",
          "yes" if (ok(b_m) and b_cf < a_cf and b_min >= a_min) else ("partly" if (b_cf < a_cf or b_min > a_min) else "no")),
-        ("C: min speed ≈ 2.5 m/s, higher than B", f"min speed {_fmt(c_min, c_ci)} m/s (B {_fmt(b_min, b_ci)}); {outcome(c_m)}",
+        ("C: min speed ≈ 2.5 m/s, higher than B", f"min speed {fmt_mean_ci(c_min, c_ci)} m/s (B {fmt_mean_ci(b_min, b_ci)}); {outcome(c_m)}",
          "yes" if (ok(c_m) and c_min > b_min and near(c_min, 2.5, 1.0)) else ("partly" if c_min > b_min else "no")),
         ("D: min distance ≈ 5 m (+25 %) and ≈ 3 m (+50 %), no collision",
-         f"{_fmt(d25[0], d25[1])} m and {_fmt(d50[0], d50[1])} m; +25 %: {outcome(d25m)}; +50 %: {outcome(d50m)}",
+         f"{fmt_mean_ci(d25[0], d25[1])} m and {fmt_mean_ci(d50[0], d50[1])} m; +25 %: {outcome(d25m)}; +50 %: {outcome(d50m)}",
          "yes" if (ok(d25m) and ok(d50m) and near(d25[0], 5.0, 2.0) and near(d50[0], 3.0, 2.0))
          else ("partly" if coll(d25m) + coll(d50m) == 0 else "no")),
     ]
@@ -628,7 +630,7 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
     L += ["## Claims", "", "| claim (paper) | ours | reproduces? |", "|---|---|---|"]
     L += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     L += ["", f"Crossing time relative to the oracle (fastest collision-free crossing with the ego's own limits) on the random suite: "
-          f"{_fmt(r_mean, r_ci, 3)} (n = {r_n}).", ""]
+          f"{fmt_mean_ci(r_mean, r_ci, 3)} (n = {r_n}).", ""]
     # comparative table
     L += ["## Comparative table (paper's framework numbers beside ours)", "",
           "Our rows: case C initial condition (paper's Fig. 8 setting), mean ± 95 % CI over seeds. "
@@ -643,9 +645,9 @@ def _write_report(run, results, rand_metrics, oracle_rand, oracle_paper, figs, s
         L.append(f"| {k} (paper) | {ct} | {mv} | {cf} | {md} | – | – |")
     for ab in "ABC":
         m = [x for r in results[ab]["runs"] for x in _by_name(r["paper_metrics"], "case_c")]
-        cells = [_fmt(*_stat(m, k)[:2]) for k in ("crossing_time_s", "min_speed_mps", "comfort_index")]
-        md = "Hit" if any(x.collided for x in m) else _fmt(*_stat(m, "min_distance_m")[:2])
-        extra = [_fmt(*_stat(m, k)[:2]) for k in ("mean_abs_jerk_mps3", "peak_accel_change_mps2")]
+        cells = [fmt_mean_ci(*_stat(m, k)[:2]) for k in ("crossing_time_s", "min_speed_mps", "comfort_index")]
+        md = "Hit" if any(x.collided for x in m) else fmt_mean_ci(*_stat(m, "min_distance_m")[:2])
+        extra = [fmt_mean_ci(*_stat(m, k)[:2]) for k in ("mean_abs_jerk_mps3", "peak_accel_change_mps2")]
         L.append(f"| ours, case {ab} | {' | '.join(cells)} | {md} | {' | '.join(extra)} |")
     o = _by_name(oracle_paper, "case_c")
     L.append(f"| oracle | {o[0].crossing_time_s} | {o[0].min_speed_mps:.2f} | {o[0].comfort_index:.2f} | "

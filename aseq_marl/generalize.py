@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aseq_marl.experiments import _fmt, _speed_figure, run_suite
+from aseq_marl.experiments import fmt_mean_ci, run_suite, speed_figure
 from aseq_marl.metrics import mean_ci
 from aseq_marl.model.config import EnvConfig
 
@@ -200,7 +200,7 @@ KEYS = (("collision_rate", "collision rate", 100.0), ("timeout_rate", "time-outs
 
 def _cell(values: list[float], scale: float) -> str:
     mean, ci, _ = mean_ci([v * scale for v in values])
-    text = _fmt(mean, ci)
+    text = fmt_mean_ci(mean, ci)
     return text + (" %" if scale == 100.0 and text != "n/a" else "")
 
 
@@ -220,7 +220,7 @@ def _write(out: Path, rows: list[dict], oracle: dict, sts: dict, n_malicious: in
                             "train_seconds": [r.get("seconds") for r in row["results"]]})
             if world == EVAL_WORLD:
                 curves[label] = st["logs"]
-    _speed_figure(out / "speed_case_c_roundabout.png", curves,
+    speed_figure(out / "speed_case_c_roundabout.png", curves,
                   "Roundabout, case C: ego speed (paper Fig. 15); faint lines: other seeds")
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
     header = "| row | seeds | " + " | ".join(k[1] for k in KEYS) + " |"
