@@ -254,13 +254,21 @@ class QTable:
         frac = min(1.0, episode / horizon)
         return c.epsilon_start + frac * (c.epsilon_end - c.epsilon_start)
 
-    def greedy(self, s: int) -> int:
-        return int(np.argmax(self.q[s]))
+    def greedy(self, s: int, mask: np.ndarray | None = None) -> int:
+        """The first action of highest value (among ``mask``'s True actions when given)."""
+        if mask is None:
+            return int(np.argmax(self.q[s]))
+        return int(np.argmax(np.where(mask, self.q[s], -np.inf)))
 
-    def act(self, s: int, epsilon: float) -> int:
+    def act(self, s: int, epsilon: float, mask: np.ndarray | None = None) -> int:
+        """ε-greedy; ``mask`` (bool (n,)): the actions allowed in this state (a jerk-limited
+        actuator's reachable ones), explored uniformly and maximised over; None: all."""
         if self.rng.random() < epsilon:
-            return int(self.rng.integers(self.n_actions))
-        return self.greedy(s)
+            if mask is None:
+                return int(self.rng.integers(self.n_actions))
+            allowed = np.flatnonzero(mask)
+            return int(allowed[self.rng.integers(len(allowed))])
+        return self.greedy(s, mask)
 
     def update(self, s: int, a: int, r: float, s_next: int, terminal: bool, discount: float | None = None) -> float:
         """eq20: ``Q(s,a) += α (r + γ max_a' Q(s',a') - Q(s,a))``; returns the TD error.

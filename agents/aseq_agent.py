@@ -40,6 +40,7 @@ from aseq_marl.method import tom
 from aseq_marl.method.reward import ASEQReward, ASEQRewardConfig
 from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
 from aseq_marl.model.payoffs import make_payoff
+from envs import observation as O
 from envs import scenarios as S
 
 
@@ -171,9 +172,13 @@ class TablePlayer:
     returns whether the held decision closed in that step.
     """
 
-    def __init__(self, table: QTable, disc: Discretiser, belief, decision_steps: int = 1):
+    def __init__(self, table: QTable, disc: Discretiser, belief, decision_steps: int = 1, feasible=None):
         self.table, self.disc, self.belief = table, disc, belief
         self.k = decision_steps
+        self.feasible = feasible
+        """``feasible(a_prev) -> bool (n,)``: the actions a jerk-limited actuator can apply after the
+        observed acceleration (:meth:`envs.world.World.feasible`); None: every action"""
+        self.mask = None
         self.p = 0.0
         self.s = 0
         self.s_decision = 0
@@ -184,12 +189,16 @@ class TablePlayer:
         self.belief.reset()
         self.p = self.belief.update(obs)
         self.s = self.disc.index(obs, self.p)
+        self.mask = self._mask(obs)
         self.held = 0
+
+    def _mask(self, obs):
+        return None if self.feasible is None else self.feasible(float(obs[O.OWN_ACCEL]))
 
     def decide(self, epsilon: float = 0.0) -> int:
         """The action for this step: a new ε-greedy choice at a decision point, else the held one."""
         if self.held == 0:
-            self.a = self.table.act(self.s, epsilon)
+            self.a = self.table.act(self.s, epsilon, self.mask)
             self.s_decision = self.s
         return self.a
 
@@ -203,6 +212,7 @@ class TablePlayer:
         if done or self.held == self.k:
             if not done:
                 self.s = self.disc.index(obs, self.p)
+                self.mask = self._mask(obs)
             self.held = 0
             return True
         return False
@@ -234,7 +244,9 @@ class Learner:
         self.reward = ASEQReward(env.world, cfg.ego_game_payoff(), env.payoffs["target"], cfg.reward, cfg.tom.epsilon)
         self.tom_model = tom_model
         self.belief = _belief(cfg, tom_model)
-        self.player = TablePlayer(self.table, self.disc, self.belief, cfg.qlearning.decision_steps)
+        limited = env.world.jerk_reach["ego"] != float("inf")
+        self.feasible = (lambda a_prev: env.world.feasible("ego", a_prev)) if limited else None
+        self.player = TablePlayer(self.table, self.disc, self.belief, cfg.qlearning.decision_steps, self.feasible)
         self._targets: dict[str, object] = {}
 
     def target_policy(self, sc):
@@ -278,7 +290,7 @@ class Learner:
                 R = self.reward.step(pre_e, pre_t, (a, acts["target"]), player.p).R
             else:
                 R = self.reward.alone(a)
-            r = self.reward.shaped(R, env.collided, cleared, bool(truncs["ego"]))
+            r = self.reward.shaped(R, env.collided, cleared, bool(truncs["ego"]), infos["ego"]["accel"] - pre_e.a)
             macro_r += discount * r
             discount *= gamma
             if closed:
@@ -428,4 +440,8 @@ def policy_from_checkpoint(path: str | Path, env, *, tom_model=None) -> ASEQPoli
     if tuple(cfg.env.world.ego.actions.accelerations) != env.accelerations("ego"):
         raise CheckpointError(f"checkpoint {str(ck)!r} was trained with actions {list(cfg.env.world.ego.actions.accelerations)}"
                               f", the env has {list(env.accelerations('ego'))}")
+    trained, here = cfg.env.world.ego.jerk_limit_mps3, env.world.vehicles["ego"].jerk_limit_mps3
+    if trained != here:  # the table's values (and its masked, never-updated actions) assume its actuator
+        raise CheckpointError(f"checkpoint {str(ck)!r} was trained with world.ego.jerk_limit_mps3 = {trained}, "
+                              f"the env has {here}: evaluate it in the world it was trained in")
     return ASEQPolicy(cfg, q, env, tom_model=tom_model)

@@ -59,6 +59,7 @@ import numpy as np
 
 from agents.registry import make_target_policy
 from aseq_marl.method.tom import tom_reward
+from envs import observation as O
 from envs.batched import BatchedIntersection
 
 
@@ -153,14 +154,24 @@ class BatchedLearner:
             outs[ep] = out
         return [outs[k] for k in range(len(scenarios))]
 
-    def _act(self, states: list[int], epsilons: list[float]) -> list[int]:
+    def _act(self, states: list[int], epsilons: list[float], a_prev=None) -> list[int]:
         """:meth:`agents.aseq.QTable.act` for several states: one uniform draw per state, then
-        one action draw per exploring state (in order), greedy (first maximum) otherwise."""
+        one action draw per exploring state (in order), greedy (first maximum) otherwise.
+        ``a_prev`` (with a jerk-limited ego): the observed accelerations, whose reachable
+        actions (:meth:`envs.world.World.feasible`) are the only ones explored or maximised over."""
         table = self.learner.table
         explore = table.rng.random(len(states)) < np.asarray(epsilons)
-        acts = table.q[states].argmax(axis=1)
+        if a_prev is None:
+            acts = table.q[states].argmax(axis=1)
+            if explore.any():
+                acts[explore] = table.rng.integers(table.n_actions, size=int(explore.sum()))
+            return acts.tolist()
+        mask = self.learner.env.world.feasible("ego", np.asarray(a_prev, dtype=float))
+        acts = np.where(mask, table.q[states], -np.inf).argmax(axis=1)
         if explore.any():
-            acts[explore] = table.rng.integers(table.n_actions, size=int(explore.sum()))
+            m = mask[explore]
+            pick = np.minimum((table.rng.random(len(m)) * m.sum(axis=1)).astype(np.int64), m.sum(axis=1) - 1)
+            acts[explore] = (np.cumsum(m, axis=1) > pick[:, None]).argmax(axis=1)
         return acts.tolist()
 
     def _run(self, schedule, learn: bool, rewards: bool) -> Iterator[tuple[int, dict]]:
@@ -188,11 +199,14 @@ class BatchedLearner:
             run = [b for b in range(B) if slots[b] is not None]
             target_live = kern.alive[1].copy()
             deciding = [slots[b] for b in run if slots[b].held == 0]
+            limited = L.feasible is not None
             if B == 1:  # exactly Learner.episode's draws
                 for sl in deciding:
-                    sl.a = table.act(sl.s, sl.epsilon)
+                    sl.a = table.act(sl.s, sl.epsilon, L.feasible(float(sl.obs_ego[O.OWN_ACCEL])) if limited else None)
             elif deciding:  # ε-greedy for all deciding slots with one vector of draws
-                for sl, a in zip(deciding, self._act([sl.s for sl in deciding], [sl.epsilon for sl in deciding])):
+                a_prev = [float(sl.obs_ego[O.OWN_ACCEL]) for sl in deciding] if limited else None
+                for sl, a in zip(deciding, self._act([sl.s for sl in deciding], [sl.epsilon for sl in deciding],
+                                                     a_prev)):
                     sl.a = a
             for sl in deciding:  # a new decision; it is held for k env steps (an SMDP transition)
                 sl.s_dec, sl.macro_r, sl.discount = sl.s, 0.0, 1.0
@@ -221,7 +235,8 @@ class BatchedLearner:
             for b in run:
                 sl = slots[b]
                 cleared, timed_out = bool(out.cleared[0, b]), bool(out.truncated[0, b])
-                r = reward.shaped(float(R[b]), bool(kern.collided[b]), cleared, timed_out)
+                r = reward.shaped(float(R[b]), bool(kern.collided[b]), cleared, timed_out,
+                                  float(out.accel[0, b] - pre[2][0, b]))
                 done = bool(out.terminated[0, b] or out.truncated[0, b])
                 sl.macro_r += sl.discount * r
                 sl.discount *= gamma

@@ -16,6 +16,13 @@ much room each way still has (both in seconds, positive = that way is open):
     it can hold its speed before it must brake to stop short of the window,
     ``(x_entry - v^2 / (2|a_min|)) / v``.
 
+With a jerk-limited actuator (``world.ego.jerk_limit_mps3 = J``) full throttle or
+full braking is reached only after a ramp from the current acceleration ``a0``
+(``OWN_ACCEL``), one step of ``J dt`` at a time. A ramp of ``n = |a1 - a0| / (J dt)``
+steps changes the speed as much as holding ``a0`` for ``tau = (n - 1) dt / 2`` and
+then ``a1`` (the ramp's accelerations ``a0 + k J dt``, ``k = 1..n``, summed), so the
+margins hold ``a0`` for that equivalent delay first.
+
 The windows are :meth:`envs.world.IntersectionWorld.conflict_windows`: the
 stretch of each path on which the two footprints can touch. The target is
 assumed to hold its speed — the margins are *features* of the state, not a
@@ -28,6 +35,7 @@ import math
 from dataclasses import dataclass
 
 from envs import observation as O
+from envs.kinematics import advance
 
 INF = math.inf
 _V_FLOOR = 1e-3  # m/s: speeds below this count as this, so no time divides by zero
@@ -44,13 +52,46 @@ class MarginGeometry:
     ego_a_max: float
     ego_a_min: float
     ego_v_cap: float
+    ego_jerk_mps3: float | None = None
+    """the ego actuator's jerk limit (None: the acceleration jumps to the command)"""
+    dt_s: float = 0.1
 
     @classmethod
     def from_world(cls, world) -> "MarginGeometry":
         w = world.conflict_windows()
         acc = world.accelerations["ego"]
         return cls(w["ego"][0], w["ego"][1], w["target"][0], w["target"][1],
-                   float(acc.max()), float(acc.min()), float(world.vehicles["ego"].max_speed_mps))
+                   float(acc.max()), float(acc.min()), float(world.vehicles["ego"].max_speed_mps),
+                   world.vehicles["ego"].jerk_limit_mps3, world.cfg.dt_s)
+
+    def delay_s(self, a0: float, a1: float) -> float:
+        """How long the ramp from ``a0`` to ``a1`` counts as holding ``a0`` (module docstring)."""
+        if self.ego_jerk_mps3 is None:
+            return 0.0
+        return max(0.0, (abs(a1 - a0) / self.ego_jerk_mps3 - self.dt_s) / 2.0)
+
+
+def _hold(x: float, v: float, a0: float, tau: float, v_cap: float) -> tuple[float, float, float]:
+    """Hold ``a0`` for ``tau`` (at most until ``x`` metres are covered): ``(time, distance, speed)``."""
+    if tau <= 0.0:
+        return 0.0, 0.0, v
+    t = min(tau, time_to_travel(x, v, a0, v_cap))
+    ds, v1 = advance(v, a0, t, v_cap)
+    return t, ds, v1
+
+
+def ramped_time(x: float, v: float, a0: float, a1: float, g: MarginGeometry) -> float:
+    """:func:`time_to_travel` of ``x`` metres at ``a1`` reached by a jerk-limited ramp from ``a0``."""
+    t0, ds, v1 = _hold(x, v, a0, g.delay_s(a0, a1), g.ego_v_cap)
+    if ds >= x - 1e-12:
+        return t0
+    return t0 + time_to_travel(x - ds, v1, a1, g.ego_v_cap)
+
+
+def ramped_stop(v: float, a0: float, g: MarginGeometry) -> float:
+    """Stopping distance (m) at the strongest braking, reached by a ramp from ``a0``."""
+    _, ds, v1 = _hold(math.inf, v, a0, g.delay_s(a0, g.ego_a_min), g.ego_v_cap)
+    return ds + v1 * v1 / (2.0 * -g.ego_a_min)
 
 
 def time_to_travel(x: float, v: float, a: float, v_cap: float) -> float:
@@ -87,6 +128,7 @@ class Margins:
 def margins(obs, g: MarginGeometry, stopped_speed_mps: float = 1.0) -> Margins:
     """The margins of one ego observation (layout :mod:`envs.observation`)."""
     d_e, v_e = float(obs[O.OWN_TO_CONFLICT]), float(obs[O.OWN_SPEED])
+    a0 = float(obs[O.OWN_ACCEL]) if g.ego_jerk_mps3 is not None else 0.0
     x_out = d_e + g.ego_after_m
     x_in = d_e - g.ego_before_m
     present = obs[O.OTHER_PRESENT] >= 0.5
@@ -100,12 +142,11 @@ def margins(obs, g: MarginGeometry, stopped_speed_mps: float = 1.0) -> Margins:
         v_t = max(v_t, _V_FLOOR)
         t_in_t = max(d_t - g.target_before_m, 0.0) / v_t
         t_out_t = (d_t + g.target_after_m) / v_t
-        go = t_in_t - time_to_travel(x_out, v_e, g.ego_a_max, g.ego_v_cap)
-    brake = -g.ego_a_min
+        go = t_in_t - ramped_time(x_out, v_e, a0, g.ego_a_max, g)
     if x_in <= 0.0:
         return Margins(go, False, -INF, 0.0)
-    stop_dist = v_e * v_e / (2.0 * brake)
+    stop_dist = ramped_stop(v_e, a0, g)
     if stop_dist < x_in:
         slack = (x_in - stop_dist) / v_e if v_e > 0.0 else INF
         return Margins(go, True, INF, slack)
-    return Margins(go, False, time_to_travel(x_in, v_e, g.ego_a_min, g.ego_v_cap) - t_out_t, 0.0)
+    return Margins(go, False, ramped_time(x_in, v_e, a0, g.ego_a_min, g) - t_out_t, 0.0)

@@ -63,7 +63,9 @@ advancement (:mod:`envs.batch`), which continues them from where the array
 loop stopped.
 
 Comfort: ``max_jerk_mps3`` bounds the change of acceleration between steps
-(issue 11). With the default 1 m/s^2 action grid and dt = 0.1 s any bound in
+(issue 11); an ego with a jerk-limited actuator (``world.ego.jerk_limit_mps3``)
+is planned under that limit (the tighter of the two when both are given), so
+the oracle drives the same vehicle as the agents it is compared with. With the default 1 m/s^2 action grid and dt = 0.1 s any bound in
 [10, 20) m/s^3 allows changes of one grid step per decision; the RMS jerk of a
 plan is then ``10 m/s^3 x sqrt(fraction of steps that change)``.
 """
@@ -117,6 +119,9 @@ def plan_crossing(env, target_policy=None, beam: int = 2000, method: str = "dp",
     if max_jerk_mps3 is not None and not max_jerk_mps3 > 0:
         raise ValueError(f"max_jerk_mps3 must be > 0 m/s^3 or None, got {max_jerk_mps3!r}")
     env = getattr(env, "unwrapped", env)
+    limit = env.world.vehicles["ego"].jerk_limit_mps3
+    if limit is not None:  # the ego's actuator: the plan obeys its jerk limit (and any tighter bound asked for)
+        max_jerk_mps3 = limit if max_jerk_mps3 is None else min(max_jerk_mps3, limit)
     sc = env.scenario
     tpol = target_policy or make_target(sc.target, env.accelerations("target"))
     if isinstance(tpol, RandomPolicy):
@@ -160,8 +165,8 @@ def _plan_beam(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Plan
                         done_node = node
                     continue
                 key = (round(e2.v, 6), round(t2.s, 3), round(t2.v, 6))
-                if da_max is not None:
-                    key += (i,)
+                if da_max is not None:  # the acceleration it goes on from (settled: envs.world.World.advance)
+                    key += (round(e2.a, 6),)
                 if key not in best or e2.s > best[key][0].s:
                     best[key] = node
         if done_node is not None:
@@ -265,10 +270,12 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
         k_par = flat // n_e
         k_col = flat - k_par * n_e
         cs, cv = s_e.ravel()[flat], v_e.ravel()[flat]
-        sel = _survivors(cs, cv, k_par, ts2, tv2, beam, None if max_jerk_mps3 is None else order_e[k_col])
+        ca = world.settled("ego", cv, a_order[k_col])  # the acceleration each child goes on from
+        sel = _survivors(cs, cv, k_par, ts2, tv2, beam,
+                         None if max_jerk_mps3 is None else np.searchsorted(acc_e, ca - 1e-9))
         p, c = k_par[sel], k_col[sel]
         parents.append((p, order_e[c]))
-        es, ev, ea = cs[sel], cv[sel], a_order[c]
+        es, ev, ea = cs[sel], cv[sel], ca[sel]
         ts, tv, ta = (ts2, tv2, ta2) if shared else (ts2[p], tv2[p], ta2[p])
     return Plan([], None, expanded)
 

@@ -123,7 +123,11 @@ def _cmd_eval(args) -> int:
     from envs.faults import parse_faults
     faults = parse_faults(args.faults)
     from aseq_marl.generalize import env_config as world_config
+    from aseq_marl.generalize import trained_world
     env_config = world_config(args.world)
+    world = trained_world(args.policy)  # a learned policy plays the vehicle it was trained on
+    if world is not None:
+        env_config = env_config.replace(world=world.replace(layout=args.world))
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
                               seed=args.seed, oracle_ratio=not args.no_oracle, faults=faults,
                               progress=not args.quiet, env_config=env_config)

@@ -67,6 +67,21 @@ def trained_layout(run_dir: str | Path) -> str:
     return base.get("env", {}).get("world", {}).get("layout", "intersection")
 
 
+def trained_world(spec: str | Path):
+    """The :class:`aseq_marl.model.config.WorldConfig` a policy spec was trained in — an ASEQ run
+    directory or checkpoint, or a baseline run — or None for anything else (scripted egos,
+    the oracle): its vehicles (e.g. the ego's jerk-limited actuator) are part of what it learned."""
+    from aseq_marl.model.config import WorldConfig
+    p = Path(spec)
+    if (p / "baseline.json").is_file():
+        base = json.loads((p / "baseline.json").read_text()).get("config", {}).get("base", {})
+        return WorldConfig.from_dict(base.get("env", {}).get("world", {}))
+    if (p / "checkpoint.npz").is_file() or (p.suffix == ".npz" and p.is_file()):
+        from agents.aseq_agent import load_table
+        return load_table(p)[1].env.world
+    return None
+
+
 def _evaluate(spec: str, worlds: tuple[str, ...], sts: dict, seed: int) -> dict:
     """``{world: {suite: (metrics, case_c_log or None)}}`` of one policy."""
     out: dict = {}

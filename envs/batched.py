@@ -95,6 +95,7 @@ class BatchedIntersection:
         self.payoffs = (env.payoffs["ego"], env.payoffs["target"])
         self.acc = tuple(np.asarray(env.accelerations(a), dtype=float) for a in AGENTS)
         self.dt = w.cfg.dt_s
+        self._reach = tuple(w.jerk_reach[a] for a in AGENTS)
         self.cap = np.array([w.vehicles[a].max_speed_mps for a in AGENTS])[:, None]
         self.s_conflict = np.array([w.s_conflict[a] for a in AGENTS])[:, None]
         self.s_clear = np.array([w.s_clear[a] for a in AGENTS])[:, None]
@@ -230,6 +231,8 @@ class BatchedIntersection:
                 raise ValueError(f"invalid action(s) {act[bad].tolist()} for agent {AGENTS[i]!r}: expected integers "
                                  f"in [0, {n - 1}] (Discrete({n}))")
             acc[i] = np.where(live[i], self.acc[i][np.where(live[i], act, 0).astype(np.int64)], 0.0)
+            if self._reach[i] != np.inf:  # the jerk-limited actuator (envs.world.World.applied)
+                acc[i] = np.where(live[i], np.clip(acc[i], self.a[i] - self._reach[i], self.a[i] + self._reach[i]), 0.0)
         any_live = live.any(axis=0)
         both = live[0] & live[1]
         # with one vehicle left the env keeps its flag, which is False then (a collision ends both)
@@ -239,7 +242,7 @@ class BatchedIntersection:
         ds, v_new = advance(self.v, acc, self.dt, self.cap, ARRAY)
         self.s = np.where(live, self.s + ds, self.s)
         self.v = np.where(live, v_new, self.v)
-        self.a = np.where(live, acc, self.a)
+        self.a = np.where(live, np.stack([self.world.settled(a, self.v[i], acc[i]) for i, a in enumerate(AGENTS)]), self.a)
         self.steps = self.steps + any_live
         self._time(int(self.steps.max()))
         time_s = self._times_arr[self.steps]

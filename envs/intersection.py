@@ -31,6 +31,11 @@ learned policy: the env treats both agents alike.
 `world.<agent>.actions.accelerations[i]` (default `-6..+3` m/s^2 in steps of
 1; see `env.accelerations(agent)`). Speed is clipped to `[0, cap]` within the
 step: the ego's cap is the speed limit (12 m/s), the target's 25 m/s.
+The index is the *commanded* acceleration. With a jerk-limited actuator
+(`world.<agent>.jerk_limit_mps3 = J`) the applied one moves towards it by at most
+`J dt` per step, `a_t = clip(u_t, a_{t-1} - J dt, a_{t-1} + J dt)`; `info["accel"]`
+and the observation report the applied value, and `env.world.feasible(agent, a)`
+says which commands apply exactly.
 An action outside the space raises `envs.errors.EnvError` (a `ValueError`).
 Indices are integers: Python `int`, numpy integer scalars, a one-element
 integer array/tensor, or an integral float (`3.0` is index 3). `True`/`False`,
@@ -256,6 +261,7 @@ class IntersectionEnv(ParallelEnv):
         self.agents: list[str] = []
         self._action_spaces = {a: spaces.Discrete(len(self.world.accelerations[a])) for a in AGENTS}
         self._acc = {a: [float(x) for x in self.world.accelerations[a]] for a in AGENTS}
+        self._jerk_limited = tuple(a for a in AGENTS if self.world.jerk_reach[a] != math.inf)
         low, high = self._obs_bounds()
         self._obs_low, self._obs_high = low, high
         self._observation_spaces = {a: spaces.Box(low, high, dtype=np.float32) for a in AGENTS}
@@ -327,6 +333,11 @@ class IntersectionEnv(ParallelEnv):
             }
         except ValueError as exc:
             raise ScenarioError(f"scenario {sc.name!r}: {exc}") from None
+        for a in AGENTS:  # a jerk-limited actuator starts on its action set (it stays there: WorldConfig.check)
+            if self.world.jerk_reach[a] != math.inf and min(abs(x - states[a].a) for x in self.world.accelerations[a]) > 1e-6:
+                raise ScenarioError(f"scenario {sc.name!r}: {a}.accel_mps2 = {states[a].a} m/s^2 is not one of the "
+                                    f"{a}'s actions {list(self.world.accelerations[a])}, which its jerk-limited "
+                                    f"actuator needs")
         dt = self.config.world.dt_s
         if sc.duration_s < dt - 1e-9:
             raise ScenarioError(f"scenario {sc.name!r}: duration_s = {sc.duration_s} s is shorter than one step "
@@ -431,6 +442,9 @@ class IntersectionEnv(ParallelEnv):
         world, state, alive = self.world, self.vehicles, self._alive
         acc = {a: self._action_value(a, actions[a]) for a in live}
         prev = {a: state[a].a for a in live}
+        for a in self._jerk_limited:  # the actuator: the applied acceleration moves by at most J dt
+            if a in acc:
+                acc[a] = world.applied(a, prev[a], acc[a])
         if len(live) == 2:
             self.collided = world.swept_collision(state["ego"], state["target"], acc["ego"], acc["target"])
         collided = self.collided

@@ -86,6 +86,8 @@ class World:
         self.accelerations = {a: np.array(self.vehicles[a].actions.accelerations) for a in AGENTS}
         self._windows: dict[tuple[float, float], dict[str, tuple[float, float]]] = {}
         self._a_range = {a: (float(self.accelerations[a].min()), float(self.accelerations[a].max())) for a in AGENTS}
+        self.jerk_reach = {a: self.vehicles[a].reach_mps2(cfg.dt_s) for a in AGENTS}
+        """largest change of each vehicle's applied acceleration per step (m/s^2; inf: no jerk limit)"""
         self._a_dt = {a: self.accelerations[a] * cfg.dt_s for a in AGENTS}
         self._half_a_dt2 = {a: 0.5 * self.accelerations[a] * cfg.dt_s ** 2 for a in AGENTS}
         self._sizes = ((cfg.ego.length_m, cfg.target.length_m), (cfg.ego.width_m, cfg.target.width_m))
@@ -130,12 +132,59 @@ class World:
         return Kin(x, y, v * c, v * s, v, state.a,
                    state.a if a_prev is None else a_prev, self.s_clear[agent] - state.s)
 
+    # -- the actuator (jerk limit) ---------------------------------------------
+
+    def applied(self, agent: str, a_prev, command):
+        """The acceleration the actuator applies for ``command`` after ``a_prev`` (m/s^2):
+        ``clip(command, a_prev - J dt, a_prev + J dt)`` with ``J = jerk_limit_mps3``
+        (the command itself without a limit). Scalars or arrays."""
+        r = self.jerk_reach[agent]
+        if r == math.inf:
+            return command
+        return np.clip(command, np.asarray(a_prev) - r, np.asarray(a_prev) + r) if isinstance(
+            command, np.ndarray) or isinstance(a_prev, np.ndarray) else min(max(command, a_prev - r), a_prev + r)
+
+    def feasible(self, agent: str, a_prev) -> np.ndarray:
+        """Which of ``agent``'s actions the actuator can apply after ``a_prev``: a bool array
+        ``(n,)`` for a scalar ``a_prev``, ``(k, n)`` for an array (k,); all True without a limit."""
+        acc = self.accelerations[agent]
+        a_prev = np.asarray(a_prev, dtype=float)
+        r = self.jerk_reach[agent]
+        if r == math.inf:
+            return np.ones(a_prev.shape + acc.shape, dtype=bool)
+        return np.abs(acc - a_prev[..., None]) <= r + 1e-6
+
+    def applied_index(self, agent: str, a_prev, index):
+        """The action index whose acceleration the actuator applies for action ``index``
+        after ``a_prev`` (the action set is closed under the limit: WorldConfig.check)."""
+        if self.jerk_reach[agent] == math.inf:
+            return index
+        acc = self.accelerations[agent]
+        a = self.applied(agent, np.asarray(a_prev, dtype=float), acc[np.asarray(index)])
+        out = np.abs(acc - np.asarray(a)[..., None]).argmin(axis=-1)
+        return int(out) if np.ndim(out) == 0 else out
+
     # -- dynamics -------------------------------------------------------------
 
     def advance(self, agent: str, state: VehicleState, accel: float, tau: float | None = None) -> VehicleState:
-        """State after holding ``accel`` for ``tau`` (default: one step), eq1–eq4."""
+        """State after holding ``accel`` for ``tau`` (default: one step), eq1–eq4.
+
+        With a jerk-limited actuator the stored acceleration is the one the vehicle goes on
+        with (:meth:`settled`): 0 at a standstill after braking or at the cap after accelerating."""
         ds, v = advance(state.v, accel, self._dt if tau is None else tau, self._cap[agent], SCALAR)
-        return VehicleState(state.s + ds, v, accel)
+        return VehicleState(state.s + ds, v, self.settled(agent, v, accel))
+
+    def settled(self, agent: str, v, accel):
+        """The acceleration a jerk-limited actuator ramps on from after a step that ended at speed
+        ``v`` with ``accel``: 0 when braking has stopped the vehicle or accelerating has brought it
+        to its cap (its brakes hold it still; its speed is held), else ``accel``. Without a limit
+        the command itself (the paper's model, where the next step may jump anywhere). Arrays too."""
+        if self.jerk_reach[agent] == math.inf:
+            return accel
+        cap = self._cap[agent]
+        if isinstance(v, np.ndarray) or isinstance(accel, np.ndarray):
+            return np.where(((v <= 0.0) & (accel < 0.0)) | ((v >= cap) & (accel > 0.0)), 0.0, accel)
+        return 0.0 if (v <= 0.0 and accel < 0.0) or (v >= cap and accel > 0.0) else accel
 
     def swept_collision(self, ego0: VehicleState, tgt0: VehicleState, a_ego: float, a_tgt: float) -> bool:
         """Do the two footprints overlap at any time of the coming interval ``[0, dt]``?

@@ -56,6 +56,7 @@ from agents.batched import _clone_belief
 from agents.registry import make_target_policy
 from agents.scripted import ScriptedPolicy
 from envs.batched import EGO, TARGET, BatchedIntersection
+from envs import observation as O
 from envs.intersection import IntersectionEnv
 
 
@@ -145,7 +146,8 @@ class _BatchedASEQReward:
         out = np.zeros(B)
         for b in np.nonzero(live[EGO])[0]:
             r = R[b] if live[TARGET, b] else self.reward.alone(int(a[EGO, b]))
-            out[b] = self.reward.shaped(float(r), bool(collided[b]), bool(cleared[b]), bool(timed_out[b]))
+            out[b] = self.reward.shaped(float(r), bool(collided[b]), bool(cleared[b]), bool(timed_out[b]),
+                                        float(obs_ego[b][O.OWN_ACCEL] - pre[2][EGO, b]))
         return out
 
 

@@ -38,6 +38,7 @@ from agents.curves import plateau_index
 from agents.registry import make_target_policy
 from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
 from aseq_marl.model.files import atomic_write_bytes, atomic_write_text
+from envs import observation as O
 from envs.intersection import IntersectionEnv
 
 ALGOS = ("dqn", "pg", "a3c", "ppo")
@@ -172,7 +173,8 @@ class _ASEQStepReward:
             self.p = self.belief.update(obs_ego)
         else:  # no opponent left: no conflict, the game term is at its maximum
             R = w.w1 * tom_reward(float(self.env.accelerations("ego")[a]), 0.0, self.reward.epsilon) + w.w2
-        return float(self.reward.shaped(R, collided, cleared, timed_out))
+        change = float(obs_ego[O.OWN_ACCEL]) - pre_e.a  # the applied acceleration's change (jerk_cost)
+        return float(self.reward.shaped(R, collided, cleared, timed_out, change))
 
 
 # -- the single-agent env ------------------------------------------------------------

@@ -52,6 +52,7 @@ class ASEQRewardConfig(Config):
     collision_penalty: float = param(-300.0, "-", "added on a collision (terminal)", low=-1e6, high=0.0)
     exit_bonus: float = param(0.0, "-", "added when the ego clears the intersection (terminal)", low=0.0, high=1e6)
     timeout_penalty: float = param(-100.0, "-", "added when the episode times out before the ego clears", low=-1e6, high=0.0)
+    jerk_cost: float = param(0.0, "1/(m/s^2)^2", "comfort in the learning signal: subtracted per step times the squared change of the ego's applied acceleration (m/s^2 per step), for every ablation alike; 0: comfort only through the game's f_c (eq12)", low=0.0, high=1e6)
     tom_while_conflict: bool = param(True, "-", "R_ToM reads the belief only while a conflict remains (neither vehicle past its conflict window); afterwards P = 0 and R_ToM = 1/2 for every action. False: the belief always counts, so braking — even at a standstill — keeps earning R_ToM ≈ 1 after a malicious target has gone by")
 
     def check(self) -> None:
@@ -74,7 +75,28 @@ def bimatrix(world, ego_state, target_state, ego_payoff: PayoffModel,
     ttc = time_to_collision(ego, tgt, ARRAY)  # symmetric: shared by both models
     A = np.broadcast_to(ego_payoff.evaluate(ego, tgt, ARRAY, ttc).U, (n, m))
     B = np.broadcast_to(target_payoff.evaluate(tgt, ego, ARRAY, ttc).U, (n, m))
-    return np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float)
+    A, B = np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float)
+    if world.jerk_reach["ego"] == np.inf and world.jerk_reach["target"] == np.inf:
+        return A, B
+    A, B = _mask_unreachable(world, A[None], B[None], np.array([ego_state.a]), np.array([target_state.a]))
+    return A[0], B[0]
+
+
+def _mask_unreachable(world, A, B, a_ego, a_tgt):
+    """With a jerk-limited actuator (``world.<agent>.jerk_limit_mps3``) an action the actuator
+    cannot apply from the last acceleration is not a strategy of this step's game: its row
+    (column) gets a payoff 1 below the smallest reachable one, so it is strictly dominated and
+    the equilibria are exactly those of the game of reachable actions. ``A``, ``B`` are
+    ``(k, n, m)``, ``a_ego``/``a_tgt`` the last accelerations (k,)."""
+    if world.jerk_reach["ego"] != np.inf:
+        fe = world.feasible("ego", a_ego)[:, :, None]  # (k, n, 1)
+        low = np.where(fe, A, np.inf).min(axis=(1, 2), keepdims=True) - 1.0
+        A = np.where(fe, A, low)
+    if world.jerk_reach["target"] != np.inf:
+        ft = world.feasible("target", a_tgt)[:, None, :]  # (k, 1, m)
+        low = np.where(ft, B, np.inf).min(axis=(1, 2), keepdims=True) - 1.0
+        B = np.where(ft, B, low)
+    return A, B
 
 
 def bimatrix_batch(world, ego, target, ego_payoff: PayoffModel,
@@ -92,7 +114,8 @@ def bimatrix_batch(world, ego, target, ego_payoff: PayoffModel,
     ttc = time_to_collision(e, t, ARRAY)
     A = np.broadcast_to(ego_payoff.evaluate(e, t, ARRAY, ttc).U, shape)
     B = np.broadcast_to(target_payoff.evaluate(t, e, ARRAY, ttc).U, shape)
-    return np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float)
+    A, B = np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float)
+    return _mask_unreachable(world, A, B, np.asarray(ego[2], dtype=float), np.asarray(target[2], dtype=float))
 
 
 @dataclass(frozen=True)
@@ -156,6 +179,9 @@ class ASEQReward:
         """The reward of playing ``played = (i, j)`` from the given pre-step states."""
         A, B = bimatrix(self.world, ego_state, target_state, self.ego_payoff, self.target_payoff)
         c = self.cfg
+        # the joint action the actuators applied (a command out of the jerk limit's reach applies its bound)
+        played = (self.world.applied_index("ego", ego_state.a, played[0]),
+                  self.world.applied_index("target", target_state.a, played[1]))
         game = solve_game(A, B, played, self.ego_acc, self.target_acc, delta=c.delta, form=c.game_form)
         if c.tom_while_conflict and not bool(self.conflict_remains(ego_state, target_state)):
             p_malicious = 0.0
@@ -176,7 +202,9 @@ class ASEQReward:
         :func:`aseq_marl.method.game.pure_distances`; only a game without a pure
         equilibrium is solved alone (:func:`solve_game`'s mixed fallback)."""
         c = self.cfg
-        pi, pj = np.asarray(played_ego, dtype=np.int64), np.asarray(played_target, dtype=np.int64)
+        pi = np.asarray(self.world.applied_index("ego", ego[2], np.asarray(played_ego, dtype=np.int64)), dtype=np.int64)
+        pj = np.asarray(self.world.applied_index("target", target[2], np.asarray(played_target, dtype=np.int64)),
+                        dtype=np.int64)
         A, B = bimatrix_batch(self.world, ego, target, self.ego_payoff, self.target_payoff)
         dist, pure = pure_distances(A, B, pi, pj, self.ego_acc, self.target_acc)
         for g in np.nonzero(~pure)[0]:
@@ -198,10 +226,12 @@ class ASEQReward:
         return ((w.s_conflict["ego"] + self._after["ego"] > s_e)
                 & (w.s_conflict["target"] + self._after["target"] > s_t))
 
-    def shaped(self, R: float, collided: bool, cleared: bool, timed_out: bool) -> float:
-        """The learning signal: ``R - baseline`` plus the terminal terms (SPEC §5)."""
+    def shaped(self, R: float, collided: bool, cleared: bool, timed_out: bool, accel_change: float = 0.0) -> float:
+        """The learning signal: ``R - baseline`` plus the terminal terms (SPEC §5), less
+        ``jerk_cost * accel_change**2`` (``accel_change``: the step's change of the ego's applied
+        acceleration, m/s^2)."""
         c = self.cfg
-        r = R - c.baseline - c.step_cost
+        r = R - c.baseline - c.step_cost - c.jerk_cost * accel_change * accel_change
         if collided:
             r += c.collision_penalty
         elif cleared:

@@ -299,6 +299,11 @@ class VehicleConfig(Config):
     width_m: float = param(1.8, "m", "footprint width", low=0.3, high=5.0)
     max_speed_mps: float = param(12.0, "m/s", "speed cap; speed is clipped to [0, max_speed_mps]", low=0.0, low_open=True, high=100.0)
     actions: ActionSetConfig = param(ActionSetConfig(), "-", "acceleration action set (eq4)")
+    jerk_limit_mps3: float | None = param(None, "m/s^3", "actuator jerk limit: the applied acceleration moves towards the commanded one by at most jerk_limit_mps3 * dt per step (a = clip(u, a_prev - J dt, a_prev + J dt)); null: it jumps to the command (the paper). The action set must be closed under it (J dt a multiple of the grid spacing)", low=0.0, low_open=True, high=1000.0)
+
+    def reach_mps2(self, dt_s: float) -> float:
+        """The largest change of the applied acceleration in one step of ``dt_s`` (m/s^2; inf: none)."""
+        return math.inf if self.jerk_limit_mps3 is None else self.jerk_limit_mps3 * dt_s
 
 
 @dataclass(frozen=True)
@@ -331,6 +336,21 @@ class WorldConfig(Config):
             raise ConfigError(
                 f"{self._name('ego')}.max_speed_mps ({self.ego.max_speed_mps} m/s) must not exceed "
                 f"speed_limit_mps ({self.speed_limit_mps} m/s): the ego obeys the limit")
+        for agent in ("ego", "target"):
+            veh = getattr(self, agent)
+            if veh.jerk_limit_mps3 is None:
+                continue
+            r = veh.reach_mps2(self.dt_s)
+            acc = veh.actions.accelerations
+            off = [(a, u) for a in acc for u in acc
+                   if min(abs(min(max(u, a - r), a + r) - x) for x in acc) > 1e-6]
+            if off:
+                a, u = off[0]
+                raise ConfigError(
+                    f"{self._name(agent)}.jerk_limit_mps3 = {veh.jerk_limit_mps3} m/s^3 gives a change of "
+                    f"{r:g} m/s^2 per step of dt_s = {self.dt_s} s, which takes the applied acceleration off "
+                    f"the action set (from {a:g} commanding {u:g}); make jerk_limit_mps3 * dt_s a multiple of "
+                    f"the action spacing")
 
 
 # ----------------------------------------------------------------------------

@@ -121,3 +121,76 @@ def test_a_longer_run_learns_the_random_suite():
     assert outcomes(None) == (0, 40)
     collisions, timeouts = outcomes(res.q)
     assert collisions <= 1 and timeouts <= 4
+
+
+def _limited(cfg: AgentConfig, jerk=10.0) -> AgentConfig:
+    w = cfg.env.world
+    return cfg.replace(env=cfg.env.replace(world=w.replace(ego=w.ego.replace(jerk_limit_mps3=jerk))))
+
+
+@pytest.mark.parametrize("batch_size", [1, 4])
+def test_a_jerk_limited_learner_only_commands_what_its_actuator_applies(batch_size):
+    """Exploring (ε = 1) and greedy choices are drawn among the reachable actions only, in the
+    sequential learner and the batched one: every command is applied exactly as chosen."""
+    from agents.batched import BatchedLearner
+    cfg = _limited(AgentConfig(ablation="B"))
+    env = IntersectionEnv(scenarios=load_scenarios("paper"), config=cfg.env)
+    learner = make_learner(cfg, env, seed=1)
+    acc = np.array(env.accelerations("ego"))
+    seen = []
+    step = env.step
+
+    def checked(actions):
+        a_prev = env.vehicles["ego"].a
+        out = step(actions)
+        seen.append((a_prev, acc[int(actions["ego"])], out[4]["ego"]["accel"]))
+        return out
+
+    env.step = checked
+    if batch_size == 1:
+        for k in range(4):
+            learner.episode(epsilon=1.0 if k < 3 else 0.0, learn=True)
+        cmds = [(c, applied) for _, c, applied in seen]
+        assert all(c == applied for c, applied in cmds) and len({c for c, _ in cmds}) >= 5
+        assert max(abs(a - p) for p, c, a in seen) == pytest.approx(1.0)
+    else:
+        del env.step
+        bl = BatchedLearner(learner, batch_size)
+        kern_step = bl.kernel.step
+        log = []
+
+        def kchecked(actions):
+            prev = bl.kernel.a[0].copy()
+            out = kern_step(actions)
+            cmd = np.asarray(bl.learner.env.accelerations("ego"))[np.asarray(actions)[0]]
+            live = out.live[0]
+            log.append((cmd[live], out.accel[0][live], prev[live]))
+            return out
+
+        bl.kernel.step = kchecked
+        list(bl.train(0, 8))
+        cmd = np.concatenate([c for c, _, _ in log])
+        applied = np.concatenate([a for _, a, _ in log])
+        np.testing.assert_array_equal(cmd, applied)
+        assert len(set(cmd.tolist())) >= 5
+
+
+def test_the_jerk_cost_enters_the_learning_signal():
+    from aseq_marl.method.reward import ASEQReward, ASEQRewardConfig
+    from aseq_marl.model.payoffs import make_payoff
+    env = IntersectionEnv()
+    rw = ASEQReward(env.world, make_payoff("standard", env.config, "ego"), env.payoffs["target"],
+                    ASEQRewardConfig(jerk_cost=0.3))
+    assert rw.shaped(0.8, False, False, False, accel_change=2.0) == pytest.approx(0.8 - 1.0 - 0.3 * 4.0)
+    assert rw.shaped(0.8, False, False, False) == pytest.approx(-0.2)
+
+
+def test_a_table_refuses_an_env_with_another_actuator(tmp_path):
+    from agents.aseq import CheckpointError
+    from agents.aseq_agent import policy_from_checkpoint
+    cfg = _limited(AgentConfig(ablation="B"))
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=20, validate_every=0))
+    train(cfg, seed=0, out_dir=tmp_path / "run", progress=False)
+    with pytest.raises(CheckpointError, match="jerk_limit_mps3"):
+        policy_from_checkpoint(tmp_path / "run", IntersectionEnv())
+    policy_from_checkpoint(tmp_path / "run", IntersectionEnv(config=cfg.env))

@@ -106,3 +106,38 @@ def test_a_target_stopped_inside_its_window_blocks_the_way(geom):
     assert m.go_s < 0.0 and m.can_stop
     m = margins(_obs(geom.ego_before_m + 5.0, 12.0, 1.0, 0.0), geom)
     assert not m.can_stop and m.yield_s < -100.0
+
+
+def test_a_jerk_limited_ego_margins_count_the_ramp():
+    """With world.ego.jerk_limit_mps3 the margins start full throttle / braking after the ramp
+    from the observed acceleration: going first from -6 m/s^2 leaves less margin than from +3
+    (where there is no ramp and the margin is the unlimited one), and the ramped stopping
+    distance is the env's own within the equivalent-delay approximation (0-0.25 m longer here)."""
+    from aseq_marl.model.config import EnvConfig
+    from agents.margins import MarginGeometry, margins, ramped_stop
+    from envs import observation as O
+    from envs.intersection import IntersectionEnv
+    from envs.scenarios import EgoInit, Scenario, TargetInit
+    w = EnvConfig().world
+    cfg = EnvConfig().replace(world=w.replace(ego=w.ego.replace(jerk_limit_mps3=10.0)))
+    sc = Scenario("m", EgoInit(40.0, 10.0), TargetInit(50.0, 10.0, behavior="constant"), duration_s=20.0)
+    env = IntersectionEnv(scenarios=[sc], config=cfg)
+    obs, _ = env.reset()
+    g = MarginGeometry.from_world(env.world)
+    g_free = MarginGeometry.from_world(IntersectionEnv(scenarios=[sc]).world)
+    o = obs["ego"].copy()
+    by_a = {}
+    for a0 in (-6.0, 0.0, 3.0):
+        o[O.OWN_ACCEL] = a0
+        by_a[a0] = margins(o, g)
+    assert by_a[-6.0].go_s < by_a[0.0].go_s < by_a[3.0].go_s
+    assert by_a[3.0].go_s == pytest.approx(margins(o, g_free).go_s)
+    assert by_a[-6.0].slack_s > by_a[0.0].slack_s  # already braking: less ramp before the full brake
+    for a0 in (0.0, 2.0):
+        env.reset()
+        env.vehicles["ego"].a = a0
+        s0 = env.vehicles["ego"].s
+        while env.vehicles["ego"].v > 0.0:
+            env.step({"ego": 0, "target": 6})
+        true = env.vehicles["ego"].s - s0
+        assert true - 1e-9 <= ramped_stop(10.0, a0, g) <= true + 0.25  # never shorter: a cautious feature

@@ -205,3 +205,43 @@ def test_one_shared_target_state_gives_the_same_plan(sc):
     per_node.ignores_other = False
     a, b = plan_crossing(env, target_policy=shared), plan_crossing(env, target_policy=per_node)
     assert (a.actions, a.crossing_time_s, a.expanded) == (b.actions, b.crossing_time_s, b.expanded)
+
+
+def _limited_config(jerk=10.0):
+    from aseq_marl.model.config import EnvConfig
+    w = EnvConfig().world
+    return EnvConfig().replace(world=w.replace(ego=w.ego.replace(jerk_limit_mps3=jerk)))
+
+
+@pytest.mark.parametrize("sc", load_scenarios("paper")[:2] + MIXED[:4], ids=lambda s: f"{s.name}_{s.target.behavior}")
+def test_the_oracle_drives_the_jerk_limited_ego_it_is_given(sc):
+    """With world.ego.jerk_limit_mps3 the oracle plans under the actuator's limit on its own
+    (dp equal to the reference), and the plan replayed in that env applies every command as
+    planned (none out of reach), crosses at the planned time and does not collide."""
+    cfg = _limited_config()
+    env = IntersectionEnv(scenarios=sc, config=cfg)
+    env.reset()
+    fast, ref = plan_crossing(env, beam=150), plan_crossing(env, beam=150, method="beam")
+    assert fast.actions == ref.actions and fast.crossing_time_s == ref.crossing_time_s
+    if fast.crossing_time_s is None:
+        return
+    play = IntersectionEnv(scenarios=sc, config=cfg)
+    play.reset()
+    acc = play.accelerations("ego")
+    tpol = make_target_policy(sc.target.behavior, play.accelerations("target"), **sc.target.params)
+    tpol.reset(sc.seed)
+    obs = play._observe("target")
+    applied = []
+    for a in fast.actions:
+        acts = {"ego": a}
+        if "target" in play.agents:
+            acts["target"] = int(tpol.act(obs))
+        out, _, _, _, info = play.step(acts)
+        obs = out.get("target", obs)
+        applied.append(info["ego"]["accel"])
+        assert not play.collided
+    assert applied == [acc[a] for a in fast.actions]
+    assert "ego" not in play.agents and play.time_s == pytest.approx(fast.crossing_time_s)
+    free = IntersectionEnv(scenarios=sc)
+    free.reset()
+    assert fast.crossing_time_s >= plan_crossing(free, beam=150).crossing_time_s  # the limit can only cost time

@@ -108,6 +108,18 @@ def test_transitions_equal_the_reference_env(scripted, layout):
     assert seen["target_gone"] > 0 or not scripted
 
 
+@pytest.mark.parametrize("jerk", [10.0, 20.0])
+def test_transitions_equal_the_reference_env_with_a_jerk_limited_ego(jerk):
+    """The actuator (applied = clip(command, a +- J dt), settled at a stop or the cap) in the kernel
+    is the env's, bit for bit, with random commands that are mostly out of the limit's reach."""
+    w = EnvConfig().world
+    cfg = EnvConfig().replace(world=w.replace(ego=w.ego.replace(jerk_limit_mps3=jerk),
+                                              target=w.target.replace(jerk_limit_mps3=jerk)))
+    env = IntersectionEnv(scenarios=_suite(), config=cfg)
+    seen = _rollout(env, B=5, n_episodes=30, seed=4, scripted=False)
+    assert seen["collided"] > 0 and seen["cleared"] > 0
+
+
 def test_truncation_and_substep_collisions_match():
     short = [dataclasses.replace(s, duration_s=2.0) for s in load_scenarios("paper")]
     env = IntersectionEnv(scenarios=short, config=EnvConfig().replace(

@@ -81,3 +81,60 @@ def test_pure_distances_with_ties_and_mixed_only_games():
             assert dist[g] == ref.distance
         else:
             assert dist[g] == np.inf
+
+
+def _limited_env(jerk=10.0):
+    from aseq_marl.model.config import EnvConfig
+    w = EnvConfig().world
+    cfg = EnvConfig().replace(world=w.replace(ego=w.ego.replace(jerk_limit_mps3=jerk)))
+    return IntersectionEnv(scenarios=random_suite(20, 3, behaviors={"malicious": 1, "lawful": 1}), config=cfg)
+
+
+def test_a_jerk_limited_ego_plays_the_game_of_its_reachable_actions():
+    """Unreachable rows are strictly dominated: the pure equilibria of the masked game are
+    exactly those of the sub-game of reachable rows, and a command out of reach is rewarded as
+    the bound it applies."""
+    from aseq_marl.method.game import pure_equilibria
+    env = _limited_env()
+    free_env = IntersectionEnv(scenarios=env.scenarios)
+    env.reset(seed=0)
+    free_env.reset(seed=0)
+    ego_pay, tgt_pay = make_payoff("standard", env.config, "ego"), env.payoffs["target"]
+    acc = np.array(env.accelerations("ego"))
+    checked = 0
+    for a_prev in (-6.0, -2.0, 0.0, 3.0):
+        e = env.vehicles["ego"].copy()
+        e.a = a_prev
+        t = env.vehicles["target"]
+        A, B = bimatrix(env.world, e, t, ego_pay, tgt_pay)
+        A0, B0 = bimatrix(free_env.world, e, t, ego_pay, tgt_pay)
+        reach = np.abs(acc - a_prev) <= 1.0 + 1e-9
+        np.testing.assert_array_equal(A[reach], A0[reach])  # reachable rows are the plain look-ahead
+        assert (A[~reach] < A[reach].min(axis=0)).all()  # strictly dominated
+        sub = {(int(np.flatnonzero(reach)[i]), j) for i, j in pure_equilibria(A0[reach], B0[reach])}
+        assert {(int(i), int(j)) for i, j in pure_equilibria(A, B)} == sub
+        checked += len(sub)
+        rw = ASEQReward(env.world, ego_pay, tgt_pay)
+        far = 0 if a_prev > -5 else 9  # a command the actuator cannot reach
+        bound = int(np.flatnonzero(reach)[0] if far == 0 else np.flatnonzero(reach)[-1])
+        assert rw.step(e, t, (far, 5), 0.3).R == rw.step(e, t, (bound, 5), 0.3).R
+    assert checked > 0
+
+
+def test_step_batch_equals_step_with_a_jerk_limited_ego():
+    env = _limited_env()
+    rng = np.random.default_rng(2)
+    env.reset(seed=2)
+    states = []
+    while len(states) < 150:
+        if len(env.agents) < 2:
+            env.reset()
+        states.append((env.vehicles["ego"], env.vehicles["target"], int(rng.integers(10)), int(rng.integers(10))))
+        env.step({a: int(rng.integers(10)) for a in env.agents})
+    ego_pay, tgt_pay = make_payoff("standard", env.config, "ego"), env.payoffs["target"]
+    rw = ASEQReward(env.world, ego_pay, tgt_pay)
+    p = rng.random(len(states))
+    ego, tgt = _arrays(states)
+    batch = rw.step_batch(ego, tgt, [s[2] for s in states], [s[3] for s in states], p)
+    for k, (e, t, i, j) in enumerate(states):
+        assert batch.R[k] == pytest.approx(rw.step(e, t, (i, j), float(p[k])).R, abs=1e-12)
