@@ -108,7 +108,7 @@ one 1-D (or 2-D) tensor per row directly, and the tests read it back.
 from __future__ import annotations
 
 from aseq_marl.recording.columns import tensor_array
-from aseq_marl.recording.reader import EntityData, format_summary, read_recording, summarize_recording
+from aseq_marl.recording.reader import EntityData, format_summary, read_recording, series, summarize_recording
 from aseq_marl.recording.recorder import EpisodeRecorder, record_episode
 from aseq_marl.recording.scene import (
     BELIEF_THRESHOLD,
@@ -149,6 +149,7 @@ __all__ = [
     "record_episode",
     "road_lines",
     "screen",
+    "series",
     "summarize_recording",
     "tensor_array",
 ]

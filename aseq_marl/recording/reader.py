@@ -87,6 +87,33 @@ def read_recording(path: str | os.PathLike) -> dict[str, EntityData]:
     return out
 
 
+def series(data: Mapping[str, EntityData], path: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The time series of a plot entity as read back (:func:`read_recording`):
+    ``{series name: (steps, values)}``, each with only the rows that hold it.
+
+    A plot entity holds one Scalars instance per series, named by its static
+    ``SeriesLines:names``; a row without the last instances has no value for
+    them (e.g. ``plots/speed`` after a vehicle left). Where the writer had to
+    give each series an entity of its own (``path/<name>``), those are read
+    instead.
+    """
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    ent = data.get(path)
+    if ent is not None and "Scalars:scalars" in ent.columns:
+        names = list(ent.static.get("SeriesLines:names") or [])
+        rows = ent.columns["Scalars:scalars"]
+        width = max((len(r or ()) for r in rows), default=0)
+        names += [f"{path.rsplit('/', 1)[-1]}[{i}]" for i in range(len(names), width)]
+        for i, name in enumerate(names[:width]):
+            have = np.array([r is not None and len(r) > i for r in rows], dtype=bool)
+            out[name] = (ent.steps[have], np.array([r[i] for r, h in zip(rows, have) if h], dtype=float))
+    prefix = path + "/"
+    for child in sorted(k for k in data if k.startswith(prefix) and "/" not in k[len(prefix):]):
+        for name, sv in series(data, child).items():
+            out.setdefault(name, sv)
+    return out
+
+
 def summarize_recording(path: str | os.PathLike) -> dict:
     """What an ``.rrd`` file holds (``aseq replay --print``).
 

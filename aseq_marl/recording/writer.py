@@ -145,24 +145,37 @@ class EpisodeWriter:
                      widths: Mapping[str, float] | None = None) -> None:
         """Several series in one entity, one Scalars instance each (one legend, one chunk).
 
-        A row is logged where all are finite. If some are finite where others
-        are not, each series gets an entity of its own (``path/<name>``) so
-        nothing is lost.
+        A row holds the series that are finite there. The series are ordered by
+        how many rows they have (most first, ties in the given order) and a row
+        with fewer values leaves out the *last* ones: rerun draws a missing
+        trailing instance as a break of that series (and never a NaN). That
+        covers a vehicle that has left the map (its series ends while the
+        other's goes on). If the missing values of a row are not the last ones
+        in that order, or the first row is not complete (the viewer counts the
+        series on it), each series gets an entity of its own (``path/<name>``)
+        so nothing is lost. Rows with no finite value are left out.
         """
         names = list(series)
         rows = np.asarray(rows, dtype=np.int64)
         mat = np.column_stack([np.asarray(series[n], dtype=float).reshape(-1) for n in names])
         finite = np.isfinite(mat)
-        keep = finite.all(axis=1)
-        if len(names) > 1 and (finite.any(axis=1) & ~keep).any():
+        order = np.argsort(-finite.sum(axis=0), kind="stable")
+        mat, finite, names = mat[:, order], finite[:, order], [names[i] for i in order]
+        counts = finite.sum(axis=1)
+        keep = counts > 0
+        if not keep.any():
+            return
+        prefix = (finite == (np.arange(len(names))[None, :] < counts[:, None])).all()
+        if len(names) > 1 and not (prefix and counts[keep][0] == len(names)):
             for n in names:
                 self.scalar_group(f"{path}/{n}", rows, {n: series[n]}, colors, widths)
             return
-        if not keep.any():
-            return
         self.static(path, _series_style(tuple(names), tuple(tuple(colors[n]) for n in names),
                                         None if widths is None else tuple(float(widths[n]) for n in names)))
-        self.send(path, rows[keep], rr.Scalars.columns(scalars=mat[keep]))
+        if (counts[keep] == len(names)).all():
+            self.send(path, rows[keep], rr.Scalars.columns(scalars=mat[keep]))
+        else:
+            self.send(path, rows[keep], rr.Scalars.columns(scalars=mat[finite]).partition(counts[keep]))
 
     @contextmanager
     def guarded(self, what: str) -> Iterator[None]:
@@ -228,18 +241,23 @@ class EpisodeWriter:
             self.send("world/collision", np.array([k]), rr.Points2D.columns(positions=screen(mid)))
 
     def series(self) -> None:
-        rows = self.steps
+        """The per-vehicle time series: one entity per quantity with one series per vehicle
+        (speed, acceleration, TTC, payoff U, reward), and the payoff weights and parts per vehicle."""
+        rows, log = self.steps, self.log
+        veh = {a: log.vehicles[a] for a in AGENTS}
+        per_vehicle = {
+            "speed": {a: np.where(self.shown[a], veh[a]["speed"], np.nan) for a in AGENTS},
+            "accel": {a: np.where(self.shown[a], veh[a]["accel"], np.nan) for a in AGENTS},
+            "ttc": {a: np.minimum(veh[a]["TTC"], self.ttc_cap_s) for a in AGENTS},
+            "payoff": {a: veh[a]["U"] for a in AGENTS},
+            "reward": {a: veh[a]["reward"] for a in AGENTS},
+        }
+        for quantity, series in per_vehicle.items():
+            self.scalar_group(f"plots/{quantity}", rows, series, COLORS)
         for a in AGENTS:
-            v, color = self.log.vehicles[a], COLORS[a]
-            shown = self.shown[a]
-            self.scalars(f"plots/speed/{a}", rows, np.where(shown, v["speed"], np.nan), a, color)
-            self.scalars(f"plots/accel/{a}", rows, np.where(shown, v["accel"], np.nan), a, color)
-            self.scalars(f"plots/ttc/{a}", rows, np.minimum(v["TTC"], self.ttc_cap_s), a, color)
             for group, parts in (("weights", ("W_s", "W_e", "W_c")), ("parts", ("f_s", "f_e", "f_c"))):
-                self.scalar_group(f"plots/{group}/{a}", rows, {p: v[p] for p in parts}, SERIES_COLORS)
-            self.scalars(f"plots/payoff/{a}", rows, v["U"], a, color)
-            self.scalars(f"plots/reward/{a}", rows, v["reward"], a, color)
-        self.scalars("plots/distance", rows, self.log.distance(), "distance", COLORS["conflict"])
+                self.scalar_group(f"plots/{group}/{a}", rows, {p: veh[a][p] for p in parts}, SERIES_COLORS)
+        self.scalars("plots/distance", rows, log.distance(), "distance", COLORS["conflict"])
 
     def blueprint(self) -> rrb.Blueprint:
         have = set(self.entities)

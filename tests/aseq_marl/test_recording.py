@@ -145,8 +145,8 @@ EXPECTED = {
     "plots/game_distance/ego", "plots/extras/ego/epsilon", "game/ego/payoff_ego", "game/ego/payoff_target",
     "game/ego/actions", "game/ego/equilibria", "game/ego/nearest", "game/ego/played", "game/ego/summary",
 } | {f"world/{a}/{p}" for a in ("ego", "target") for p in ("outline", "heading", "trail")} \
-  | {f"plots/{q}/{a}" for a in ("ego", "target") for q in ("speed", "accel", "ttc", "weights", "parts",
-                                                           "payoff", "reward")}
+  | {f"plots/{q}/{a}" for a in ("ego", "target") for q in ("weights", "parts")} \
+  | {f"plots/{q}" for q in ("speed", "accel", "ttc", "payoff", "reward")}  # one series per vehicle
 
 
 def test_entity_paths_exist(yielding, crash):
@@ -180,30 +180,71 @@ def test_timelines(yielding):
 
 @pytest.mark.parametrize("which", ["yielding", "crash"])
 def test_vehicle_series_equal_episode(which, request):
+    """One entity per quantity with one series per vehicle: each series holds exactly the
+    vehicle's rows (a vehicle that has left has no value, never a NaN), in the episode's values."""
     log, _, data = request.getfixturevalue(which)
+    for q in ("speed", "accel", "ttc", "payoff", "reward"):
+        assert f"plots/{q}" in data and not any(f"plots/{q}/{a}" in data for a in ("ego", "target"))
+        assert sorted(data[f"plots/{q}"].static["SeriesLines:names"]) == ["ego", "target"]
+        assert all(np.isfinite(v).all() for row in data[f"plots/{q}"].columns["Scalars:scalars"] for v in row)
     for a in ("ego", "target"):
         v = log.vehicles[a]
         shown = _drawn(log, a)
         for q, col in (("speed", "speed"), ("accel", "accel")):
-            ent = data[f"plots/{q}/{a}"]
-            assert ent.steps.tolist() == np.nonzero(shown)[0].tolist()
-            np.testing.assert_array_equal(_scalars(ent)[:, 0], v[col][shown])
+            steps, vals = R.series(data, f"plots/{q}")[a]
+            assert steps.tolist() == np.nonzero(shown)[0].tolist()
+            np.testing.assert_array_equal(vals, v[col][shown])
         rows = np.nonzero(np.isfinite(v["U"]))[0]
         for q, col in (("payoff", "U"), ("reward", "reward")):
-            ent = data[f"plots/{q}/{a}"]
-            assert ent.steps.tolist() == rows.tolist()
-            np.testing.assert_array_equal(_scalars(ent)[:, 0], v[col][rows])
-        ttc = data[f"plots/ttc/{a}"]
-        np.testing.assert_array_equal(_scalars(ttc)[:, 0], np.minimum(v["TTC"][rows], R.TTC_PLOT_CAP_S))
+            steps, vals = R.series(data, f"plots/{q}")[a]
+            assert steps.tolist() == rows.tolist()
+            np.testing.assert_array_equal(vals, v[col][rows])
+        steps, vals = R.series(data, "plots/ttc")[a]
+        ttc_rows = np.nonzero(~np.isnan(v["TTC"]))[0]  # an infinite TTC is drawn at the cap
+        assert steps.tolist() == ttc_rows.tolist()
+        np.testing.assert_array_equal(vals, np.minimum(v["TTC"][ttc_rows], R.TTC_PLOT_CAP_S))
+        names = data["plots/speed"].static["SeriesLines:names"]
+        assert data["plots/speed"].static["SeriesLines:colors"][names.index(a)] == rgba(R.COLORS[a]).to_pylist()[0]
         weights = data[f"plots/weights/{a}"]
         assert weights.steps.tolist() == rows.tolist()
         np.testing.assert_array_equal(_scalars(weights), np.column_stack([v[p][rows] for p in ("W_s", "W_e", "W_c")]))
         assert weights.static["SeriesLines:names"] == ["W_s", "W_e", "W_c"]
         parts = data[f"plots/parts/{a}"]
         np.testing.assert_array_equal(_scalars(parts), np.column_stack([v[p][rows] for p in ("f_s", "f_e", "f_c")]))
+    # the vehicle on the map longer is the first series: the other's rows end (a trailing instance left out)
+    speed = data["plots/speed"]
+    first = speed.static["SeriesLines:names"][0]
+    assert _drawn(log, first).sum() >= _drawn(log, "target" if first == "ego" else "ego").sum()
+    assert [len(r) for r in speed.columns["Scalars:scalars"]][0] == 2
     d = log.distance()
     keep = np.isfinite(d)
     np.testing.assert_array_equal(_scalars(data["plots/distance"])[:, 0], d[keep])
+
+
+def test_a_series_with_gaps_is_a_trailing_instance_or_an_entity_of_its_own(env, tmp_path):
+    """Missing values of one series: that series goes last and its rows there leave it out (a
+    break in the viewer). Missing values of two series on different rows cannot be drawn that
+    way: each series then goes to ``<path>/<name>`` (nothing lost, nothing drawn wrong)."""
+    log = run_episode(env, {"ego": make_ego_policy("yielding", env.accelerations("ego"))}, scenario=SCENARIO)
+    n = log.steps
+    gappy = [None if k % 5 == 2 else 0.1 * k for k in range(n)]
+    other = [None if k % 7 == 3 else -0.1 * k for k in range(n)]
+    one = dataclasses.replace(log, extras={"ego/R_ToM": [0.5] * n, "ego/R_Game": gappy, "ego/R": [1.0] * n})
+    data = R.read_recording(R.record_episode(one, env.world, tmp_path / "one_gap.rrd"))
+    aseq = data["plots/aseq/ego"]
+    assert aseq.static["SeriesLines:names"] == ["R_ToM", "R", "R_Game"]
+    assert [len(r) for r in aseq.columns["Scalars:scalars"]] == [2 if g is None else 3 for g in gappy]
+    two = dataclasses.replace(log, extras={"ego/R_ToM": other, "ego/R_Game": gappy, "ego/R": [1.0] * n})
+    data2 = R.read_recording(R.record_episode(two, env.world, tmp_path / "two_gaps.rrd"))
+    assert "plots/aseq/ego" not in data2
+    assert {"plots/aseq/ego/R_ToM", "plots/aseq/ego/R_Game", "plots/aseq/ego/R"} <= set(data2)
+    for d in (data, data2):
+        steps, vals = R.series(d, "plots/aseq/ego")["R_Game"]
+        expected = [(k + 1, g) for k, g in enumerate(gappy) if g is not None]
+        assert steps.tolist() == [k for k, _ in expected]
+        np.testing.assert_allclose(vals, [g for _, g in expected])
+    steps, vals = R.series(data2, "plots/aseq/ego")["R_ToM"]
+    assert steps.tolist() == [k + 1 for k, g in enumerate(other) if g is not None]
 
 
 def test_diagnostic_series_equal_episode(yielding):
@@ -402,8 +443,8 @@ def test_recorder_collects_what_run_episode_logs(env, tmp_path):
             np.testing.assert_allclose(mine.vehicles[a][c], col, err_msg=f"{a}/{c}", equal_nan=True)
     assert sorted(mine.extras) == sorted(log.extras)
     a, b = R.read_recording(rec.written), R.read_recording(R.record_episode(log, env.world, tmp_path / "full.rrd"))
-    for ent in ("plots/speed/ego", "plots/weights/ego", "plots/aseq/ego"):
-        np.testing.assert_array_equal(_scalars(a[ent]), _scalars(b[ent]))
+    for ent in ("plots/speed", "plots/weights/ego", "plots/aseq/ego"):
+        assert a[ent].columns["Scalars:scalars"] == b[ent].columns["Scalars:scalars"]
 
 
 def test_failed_write_leaves_no_partial_file(env, tmp_path, monkeypatch, crash):
@@ -435,7 +476,7 @@ def test_malformed_diagnostic_is_reported_not_fatal(env, tmp_path, crash):
     texts = [t for _, _, t in _events(data)]
     assert any(t.startswith("could not record ego/q_values") for t in texts)
     assert any(t.startswith("could not record ego/p_malicious") for t in texts)
-    assert "q_values/ego" not in data and "plots/speed/ego" in data and "game/ego/equilibria" in data
+    assert "q_values/ego" not in data and "plots/speed" in data and "game/ego/equilibria" in data
 
 
 def test_episode_without_diagnostics(env, tmp_path):
@@ -443,7 +484,7 @@ def test_episode_without_diagnostics(env, tmp_path):
     path = R.record_episode(log, env.world, tmp_path / "plain.rrd", recording_name="plain")
     s = R.summarize_recording(path)
     assert s["recording_name"] == "plain"
-    assert "q_values/ego" not in s["entity_paths"] and "plots/speed/ego" in s["entity_paths"]
+    assert "q_values/ego" not in s["entity_paths"] and "plots/speed" in s["entity_paths"]
     assert s["meta"]["truncated"] is True
     assert any(e["text"].startswith("time-out") for e in s["events"])
 
