@@ -16,7 +16,7 @@ import rerun as rr
 
 from aseq_marl.episode import PART_COLUMNS, EpisodeLog
 from aseq_marl.recording.scene import TRAIL_STEPS, TTC_PLOT_CAP_S
-from aseq_marl.recording.writer import EpisodeWriter
+from aseq_marl.recording.writer import EpisodeWriter, send_blueprint
 from envs.world import AGENTS
 
 
@@ -71,7 +71,7 @@ def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, applicati
             writer = EpisodeWriter(rec, log, world, accelerations, trail_steps=trail_steps, ttc_cap_s=ttc_cap_s,
                              events=events, bimatrix_table=bimatrix_table)
             writer.write()
-            rec.send_blueprint(writer.blueprint(), make_active=True, make_default=True)
+            send_blueprint(rec, application_id, writer.layout())
         finally:
             # closing the file sink writes the footer (and flushes everything sent)
             rec.disconnect()

@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import functools
 import math
+import tempfile
 import warnings
 import weakref
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
@@ -102,6 +104,95 @@ def _geometry_archetypes(world) -> list[tuple[str, Any]]:
         _GEOMETRY_CACHE.clear()
     _GEOMETRY_CACHE[id(world)] = (ref, out)
     return out
+
+
+def build_blueprint(layout: tuple) -> rrb.Blueprint:
+    """The blueprint of :meth:`EpisodeWriter.layout`: the map over the event log; speed,
+    acceleration, TTC and P(malicious) over tabs of the other plots; the Q-values over tabs
+    of the game and the episode facts."""
+    ttc_cap_s, x_range, y_range, span, belief, aseq, game_distance, extras, q_agents, games = layout
+
+    def plot(name: str, origin: str, y_range=None) -> rrb.TimeSeriesView:
+        axis = rrb.ScalarAxis(range=y_range) if y_range is not None else None
+        return rrb.TimeSeriesView(name=name, origin=origin, axis_y=axis)
+
+    map_view = rrb.Spatial2DView(name="map", origin="world", visual_bounds=rrb.VisualBounds2D(
+        x_range=list(x_range), y_range=list(y_range)))
+    left = rrb.Vertical(map_view, rrb.TextLogView(name="events", origin="events"), row_shares=[3, 1])
+    main = [plot("speed (m/s)", "plots/speed"), plot("acceleration (m/s^2)", "plots/accel"),
+            plot(f"TTC (s, capped at {ttc_cap_s:g})", "plots/ttc", [0.0, ttc_cap_s])]
+    if belief:
+        # a margin around [0, 1]: a belief pinned at its floor or ceiling is not drawn on the frame's edge
+        main.append(plot("P(malicious) and beliefs (ego)", "plots/belief/ego", [-0.05, 1.05]))
+    # plots/reward and plots/parts are in the recording but not in a view (add one in the viewer)
+    more = [plot("payoff weights W_s, W_e, W_c (ego)", "plots/weights/ego"), plot("payoff U", "plots/payoff"),
+            plot("distance (m)", "plots/distance")]
+    if aseq:
+        more.insert(0, plot("R_ToM, R_Game, R (ego)", "plots/aseq/ego"))
+    if game_distance:
+        more.append(plot("distance to the nearest equilibrium (m/s^2)", "plots/game_distance"))
+    if extras:
+        more.append(plot("other diagnostics", "plots/extras"))
+    middle = rrb.Vertical(*main, rrb.Tabs(*more), row_shares=[1] * len(main) + [1.3])
+    right: list = [rrb.BarChartView(name=f"Q-values ({a}) over a (m/s^2)", origin=f"q_values/{a}") for a in q_agents]
+    tabs = []
+    for a, present in games:
+        base = f"game/{a}"
+        tabs.append(rrb.Spatial2DView(
+            name=f"equilibria ({a}): x = a_ego, up = a_target", origin=base,
+            contents=[f"{base}/actions", f"{base}/equilibria", f"{base}/nearest", f"{base}/played"],
+            visual_bounds=rrb.VisualBounds2D(x_range=[-span, span], y_range=[-span, span])))
+        for name in ("payoff_ego", "payoff_target"):
+            if name in present:
+                tabs.append(rrb.TensorView(name=f"{name} ({a})", origin=f"{base}/{name}"))
+        if "summary" in present:
+            tabs.append(rrb.TextDocumentView(name=f"game ({a})", origin=f"{base}/summary"))
+    if tabs:
+        right.append(rrb.Tabs(*tabs))
+    right.append(rrb.TextDocumentView(name="episode", origin="meta"))
+    layout_ = rrb.Horizontal(left, middle, rrb.Vertical(*right), column_shares=[2.2, 2.0, 1.6])
+    return rrb.Blueprint(layout_, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(state="expanded", timeline=SIM_TIME))
+
+
+_BLUEPRINT_CHUNKS: dict[tuple, list] = {}
+"""``layout -> the blueprint's chunks``: building a blueprint logs ~50 archetypes through rerun's
+Python layer (~5 ms); its chunks are the same for every file of one layout."""
+
+
+def blueprint_chunks(layout: tuple) -> list:
+    """The chunks of :func:`build_blueprint` ``(layout)``, built once per layout and process:
+    the blueprint is saved with rerun's ``Blueprint.save`` to a temporary ``.rbl`` and read
+    back with ``rerun.chunk.RrdReader``."""
+    hit = _BLUEPRINT_CHUNKS.get(layout)
+    if hit is None:
+        with tempfile.TemporaryDirectory(prefix="aseq_blueprint_") as tmp:
+            path = Path(tmp) / "layout.rbl"
+            build_blueprint(layout).save("aseq_marl", path)
+            reader = rr.chunk.RrdReader(path)
+            hit = list(reader.stream(store=reader.blueprints()[0]))
+        if len(_BLUEPRINT_CHUNKS) > 64:
+            _BLUEPRINT_CHUNKS.clear()
+        _BLUEPRINT_CHUNKS[layout] = hit
+    return hit
+
+
+def send_blueprint(rec: rr.RecordingStream, application_id: str, layout: tuple) -> None:
+    """Send the blueprint of ``layout`` to ``rec``, active and default, as
+    ``rec.send_blueprint(build_blueprint(layout))`` would: a blueprint stream of
+    ``application_id`` fed with the cached chunks (:func:`blueprint_chunks`, ~1 ms instead of
+    ~6 ms). Should rerun's bindings differ from 0.41's, it falls back to ``rec.send_blueprint``."""
+    try:
+        chunks = blueprint_chunks(layout)
+        bindings = rr.bindings
+        stream = rr.RecordingStream._from_native(bindings.new_blueprint(
+            application_id=application_id, make_default=False, make_thread_default=False, default_enabled=True))
+        rr.send_chunks(chunks, recording=stream)
+        storage = stream.memory_recording().storage
+    except (AttributeError, TypeError, IndexError):
+        rec.send_blueprint(build_blueprint(layout), make_active=True, make_default=True)
+        return
+    bindings.send_blueprint(storage, True, True, recording=rec.to_native())
 
 
 class EpisodeWriter:
@@ -259,59 +350,26 @@ class EpisodeWriter:
                 self.scalar_group(f"plots/{group}/{a}", rows, {p: veh[a][p] for p in parts}, SERIES_COLORS)
         self.scalars("plots/distance", rows, log.distance(), "distance", COLORS["conflict"])
 
-    def blueprint(self) -> rrb.Blueprint:
+    def layout(self) -> tuple:
+        """Everything the blueprint depends on (which views have data, the TTC cap, the map's
+        and the game view's bounds), hashable: files with the same layout share one blueprint
+        (:func:`send_blueprint` builds its chunks once)."""
         have = set(self.entities)
 
         def under(prefix: str) -> bool:
             return any(p == prefix or p.startswith(prefix + "/") for p in have)
 
-        def plot(name: str, origin: str, y_range=None) -> rrb.TimeSeriesView:
-            axis = rrb.ScalarAxis(range=y_range) if y_range is not None else None
-            return rrb.TimeSeriesView(name=name, origin=origin, axis_y=axis)
+        span = float(max(np.abs(self.acc["ego"]).max(), np.abs(self.acc["target"]).max())) + 1.0
+        x_range, y_range = map_view_range(self.world)
+        games = tuple((a, tuple(n for n in ("payoff_ego", "payoff_target", "summary") if f"game/{a}/{n}" in have))
+                      for a in AGENTS if under(f"game/{a}"))
+        return (self.ttc_cap_s, tuple(x_range), tuple(y_range), span,
+                under("plots/belief/ego"), under("plots/aseq/ego"), under("plots/game_distance"), under("plots/extras"),
+                tuple(a for a in AGENTS if under(f"q_values/{a}")), games)
 
-        map_view = rrb.Spatial2DView(name="map", origin="world", visual_bounds=rrb.VisualBounds2D(
-            **dict(zip(("x_range", "y_range"), map_view_range(self.world)))))
-        left = rrb.Vertical(map_view, rrb.TextLogView(name="events", origin="events"), row_shares=[3, 1])
-        main = [plot("speed (m/s)", "plots/speed"), plot("acceleration (m/s^2)", "plots/accel"),
-                plot(f"TTC (s, capped at {self.ttc_cap_s:g})", "plots/ttc", [0.0, self.ttc_cap_s])]
-        if under("plots/belief/ego"):
-            # a margin around [0, 1]: a belief pinned at its floor or ceiling is not drawn on the frame's edge
-            main.append(plot("P(malicious) and beliefs (ego)", "plots/belief/ego", [-0.05, 1.05]))
-        # plots/reward and plots/parts are in the recording but not in a view (add one in the viewer)
-        more = [plot("payoff weights W_s, W_e, W_c (ego)", "plots/weights/ego"), plot("payoff U", "plots/payoff"),
-                plot("distance (m)", "plots/distance")]
-        if under("plots/aseq/ego"):
-            more.insert(0, plot("R_ToM, R_Game, R (ego)", "plots/aseq/ego"))
-        for prefix, name in (("plots/game_distance", "distance to the nearest equilibrium (m/s^2)"),
-                             ("plots/extras", "other diagnostics")):
-            if under(prefix):
-                more.append(plot(name, prefix))
-        middle = rrb.Vertical(*main, rrb.Tabs(*more), row_shares=[1] * len(main) + [1.3])
-        right: list = []
-        for a in AGENTS:
-            if under(f"q_values/{a}"):
-                right.append(rrb.BarChartView(name=f"Q-values ({a}) over a (m/s^2)", origin=f"q_values/{a}"))
-        games = []
-        for a in AGENTS:
-            base = f"game/{a}"
-            if not under(base):
-                continue
-            span = float(max(np.abs(self.acc["ego"]).max(), np.abs(self.acc["target"]).max())) + 1.0
-            games.append(rrb.Spatial2DView(
-                name=f"equilibria ({a}): x = a_ego, up = a_target", origin=base,
-                contents=[f"{base}/actions", f"{base}/equilibria", f"{base}/nearest", f"{base}/played"],
-                visual_bounds=rrb.VisualBounds2D(x_range=[-span, span], y_range=[-span, span])))
-            for name in ("payoff_ego", "payoff_target"):
-                if f"{base}/{name}" in have:
-                    games.append(rrb.TensorView(name=f"{name} ({a})", origin=f"{base}/{name}"))
-            if f"{base}/summary" in have:
-                games.append(rrb.TextDocumentView(name=f"game ({a})", origin=f"{base}/summary"))
-        if games:
-            right.append(rrb.Tabs(*games))
-        right.append(rrb.TextDocumentView(name="episode", origin="meta"))
-        layout = rrb.Horizontal(left, middle, rrb.Vertical(*right), column_shares=[2.2, 2.0, 1.6])
-        return rrb.Blueprint(layout, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-                             rrb.TimePanel(state="expanded", timeline=SIM_TIME))
+    def blueprint(self) -> rrb.Blueprint:
+        """The viewer's layout for this file (see the package docstring)."""
+        return build_blueprint(self.layout())
 
     def step_of(self, t: float | None) -> int | None:
         if t is None:

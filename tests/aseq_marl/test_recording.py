@@ -7,6 +7,7 @@ in strict mode, so anything rerun would warn about and drop fails the test.
 from __future__ import annotations
 
 import dataclasses
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -584,3 +585,46 @@ def test_map_view_frames_the_conflict_point(env, tmp_path):
     (map_view,) = [v for v in views if getattr(v, "name", None) == "map"]
     bounds = map_view.properties["VisualBounds2D"].range.as_arrow_array().to_pylist()
     assert bounds == [{"x_range": x_range, "y_range": y_range}]
+
+
+UUID = r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}"
+
+
+def _blueprint_content(path) -> list:
+    """The blueprint store of a file: (entity, static, {component: values}) per chunk, sorted
+    (row and chunk ids, the views' and containers' random ids and the ``log_time`` timeline left
+    out: they differ between any two blueprints)."""
+    reader = rr.chunk.RrdReader(str(path))
+    (store,) = reader.blueprints()
+    out = []
+    for chunk in reader.stream(store=store):
+        rb = chunk.to_record_batch()
+        kinds = {f.name: (f.metadata or {}).get(b"rerun:kind", b"").decode() for f in rb.schema}
+        comps = {n: decode_column(rb.column(n)) for n, k in kinds.items()
+                 if (k == "data" and n != "ViewportBlueprint:root_container")  # a container id, as bytes
+                 or (k == "index" and n != "log_time")}
+        out.append(re.sub(UUID, "<id>", repr((chunk.entity_path, chunk.is_static, sorted(comps.items())))))
+    return sorted(out)
+
+
+def test_cached_blueprint_equals_rerun_send_blueprint(env, tmp_path, crash):
+    """Every file gets the blueprint rerun's own ``send_blueprint`` writes (the cached chunks of its
+    layout, sent twice here to check that the cache is not drained by a send), and the two layouts
+    of a file with and without the ASEQ diagnostics differ."""
+    from aseq_marl.recording import writer as W
+    log = crash[0]
+    first, second = (R.record_episode(log, env.world, tmp_path / f"cached{i}.rrd") for i in range(2))
+    w = EpisodeWriter(None, log, env.world, env.world.accelerations, trail_steps=R.TRAIL_STEPS,
+                      ttc_cap_s=R.TTC_PLOT_CAP_S, events=(), bimatrix_table=False)
+    w.entities = {k: 0 for k in crash[2]}
+    assert w.layout() in W._BLUEPRINT_CHUNKS
+    ref_path = tmp_path / "reference.rrd"
+    rec = rr.RecordingStream("aseq_marl")
+    rec.save(ref_path)
+    rec.send_blueprint(w.blueprint(), make_active=True, make_default=True)
+    rec.disconnect()
+    reference = _blueprint_content(ref_path)
+    assert len(reference) > 20
+    assert _blueprint_content(first) == reference and _blueprint_content(second) == reference
+    plain = run_episode(env, {"ego": make_ego_policy("yielding", env.accelerations("ego"))}, scenario=SCENARIO)
+    assert _blueprint_content(R.record_episode(plain, env.world, tmp_path / "plain.rrd")) != reference
