@@ -192,3 +192,100 @@ def numbers(col: list) -> np.ndarray:
             raise TypeError(f"expected a number at step {i + 1}, got {type(v).__name__}")
         out[i] = x
     return out
+
+
+class Column:
+    """A ready component column (rerun's ``ComponentColumn`` protocol: ``component_descriptor()``
+    and ``as_arrow_array()``, one list entry per row) built without rerun's per-call conversion."""
+
+    def __init__(self, descriptor, array: pa.Array):
+        self.descriptor, self.array = descriptor, array
+
+    def component_descriptor(self):
+        return self.descriptor
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
+def list_column(descriptor, values: pa.Array, lengths: np.ndarray) -> Column:
+    """``values`` (flat Arrow array) cut into rows of ``lengths`` instances."""
+    return Column(descriptor, pa.ListArray.from_arrays(pa.array(offsets(np.asarray(lengths))), values))
+
+
+def _field(name: str, array: pa.Array, meta: dict[bytes, bytes]) -> tuple[pa.Field, pa.Array]:
+    return pa.field(name, array.type, metadata=meta), array
+
+
+def _component_meta(path: str, descriptor) -> dict[bytes, bytes]:
+    meta = {b"rerun:kind": b"data", b"rerun:entity_path": path.encode(),
+            b"rerun:component": descriptor.component.encode()}
+    if descriptor.archetype:
+        meta[b"rerun:archetype"] = descriptor.archetype.encode()
+    if descriptor.component_type:
+        meta[b"rerun:component_type"] = descriptor.component_type.encode()
+    return meta
+
+
+class ChunkBatches:
+    """Every entity's columns of one file, sent as a few Arrow record batches.
+
+    Calling ``send_columns`` / ``log`` once per entity costs ~0.3 ms of CPU each
+    (rerun's Python conversion and one native call); here the columns are
+    gathered, entities with the same rows share one record batch (one column
+    per entity and component), all static data shares one, and
+    ``rerun.chunk.Chunk.from_record_batch`` cuts them into the same chunks
+    (one per entity and kind) that ``send_columns`` would make, sent with one
+    ``rr.send_chunks``.
+    """
+
+    def __init__(self, timelines: Timelines):
+        self.timelines = timelines
+        self.static_columns: dict[tuple[str, str], tuple[str, object, pa.Array]] = {}
+        self.groups: dict[bytes, tuple[np.ndarray, dict[tuple[str, str], tuple[str, object, pa.Array]]]] = {}
+
+    def add_static(self, path: str, batches) -> None:
+        """``batches``: an archetype or component batches (``component_descriptor()``, ``as_arrow_array()``)."""
+        if hasattr(batches, "as_component_batches"):
+            batches = batches.as_component_batches()
+        for b in batches:
+            d = b.component_descriptor()
+            flat = b.as_arrow_array()
+            self.static_columns[(path, d.component)] = (path, d, pa.ListArray.from_arrays(
+                pa.array(np.array([0, len(flat)], dtype=np.int32)), flat))
+
+    def add(self, path: str, rows: np.ndarray, columns) -> None:
+        rows = np.asarray(rows, dtype=np.int64)
+        _, cols = self.groups.setdefault(rows.tobytes(), (rows, {}))
+        for c in columns:
+            d = c.component_descriptor()
+            arr = c.as_arrow_array()
+            if len(arr) != len(rows):
+                raise ValueError(f"{path}: {d.component} has {len(arr)} rows for {len(rows)} steps")
+            cols[(path, d.component)] = (path, d, arr)
+
+    def record_batches(self) -> list[tuple[pa.RecordBatch, bool]]:
+        """``(record batch, temporal)`` of everything added."""
+        out = []
+        if self.static_columns:
+            fields = [_field(f"{p}:{d.component}", a, _component_meta(p, d)) for p, d, a in self.static_columns.values()]
+            out.append((pa.RecordBatch.from_arrays([a for _, a in fields], schema=pa.schema([f for f, _ in fields])),
+                        False))
+        for rows, cols in self.groups.values():
+            fields = [_field(ix.name, ix.array, {b"rerun:kind": b"index", b"rerun:index_name": ix.name.encode()})
+                      for ix in self.timelines.at(rows)]
+            fields += [_field(f"{p}:{d.component}", a, _component_meta(p, d)) for p, d, a in cols.values()]
+            out.append((pa.RecordBatch.from_arrays([a for _, a in fields], schema=pa.schema([f for f, _ in fields])),
+                        True))
+        return out
+
+    def send(self, rec) -> None:
+        import rerun as rr
+
+        chunks = []
+        for rb, temporal in self.record_batches():
+            if temporal:
+                chunks += rr.chunk.Chunk.from_record_batch(rb)
+            else:
+                chunks += rr.chunk.Chunk.from_record_batch(rb, index=None)
+        rr.send_chunks(chunks, recording=rec)

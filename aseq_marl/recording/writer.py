@@ -7,6 +7,7 @@ from __future__ import annotations
 import functools
 import math
 import tempfile
+import threading
 import warnings
 import weakref
 from contextlib import contextmanager
@@ -21,9 +22,11 @@ from rerun.components import TensorDataBatch
 
 from aseq_marl.episode import EpisodeLog
 from aseq_marl.recording.columns import (
+    ChunkBatches,
     Rows,
     Timelines,
     as_scalar,
+    list_column,
     numbers,
     on_map,
     present_rows,
@@ -69,6 +72,8 @@ def _series_style(names: tuple, colors: tuple, widths: tuple | None = None) -> l
         out.append(rr.components.StrokeWidthBatch(list(widths)).described(rr.SeriesLines.descriptor_widths()))
     return out
 
+
+_SCALARS = rr.Scalars.descriptor_scalars()
 
 _GEOMETRY_CACHE: dict[int, tuple] = {}
 """``id(world) -> (weakref to the world, its static map entities)``: every episode of an env
@@ -177,22 +182,43 @@ def blueprint_chunks(layout: tuple) -> list:
     return hit
 
 
+_BLUEPRINT_STREAMS: dict[tuple, tuple] = {}
+"""``(application id, layout) -> (blueprint stream, its memory sink's storage)``, one per layout"""
+_BLUEPRINT_LOCK = threading.Lock()
+
+
 def send_blueprint(rec: rr.RecordingStream, application_id: str, layout: tuple) -> None:
     """Send the blueprint of ``layout`` to ``rec``, active and default, as
-    ``rec.send_blueprint(build_blueprint(layout))`` would: a blueprint stream of
-    ``application_id`` fed with the cached chunks (:func:`blueprint_chunks`, ~1 ms instead of
-    ~6 ms). Should rerun's bindings differ from 0.41's, it falls back to ``rec.send_blueprint``."""
-    try:
-        chunks = blueprint_chunks(layout)
-        bindings = rr.bindings
-        stream = rr.RecordingStream._from_native(bindings.new_blueprint(
-            application_id=application_id, make_default=False, make_thread_default=False, default_enabled=True))
-        rr.send_chunks(chunks, recording=stream)
-        storage = stream.memory_recording().storage
-    except (AttributeError, TypeError, IndexError):
-        rec.send_blueprint(build_blueprint(layout), make_active=True, make_default=True)
-        return
-    bindings.send_blueprint(storage, True, True, recording=rec.to_native())
+    ``rec.send_blueprint(build_blueprint(layout))`` would, at a fraction of the cost.
+
+    One blueprint stream per application id and layout (rerun's ``new_blueprint`` and a
+    memory sink, as ``send_blueprint`` makes for every call) is kept for the process; each
+    file re-sends the layout's cached chunks (:func:`blueprint_chunks`) into it and hands
+    what the memory sink holds to ``rec``. Files of one layout thus carry the same blueprint
+    (same content and blueprint id). Should rerun's bindings differ from 0.41's, it falls
+    back to ``rec.send_blueprint``.
+    """
+    key = (application_id, layout)
+    with _BLUEPRINT_LOCK:
+        try:
+            bindings = rr.bindings
+            chunks = blueprint_chunks(layout)
+            hit = _BLUEPRINT_STREAMS.get(key)
+            if hit is None:
+                stream = rr.RecordingStream._from_native(bindings.new_blueprint(
+                    application_id=application_id, make_default=False, make_thread_default=False,
+                    default_enabled=True))
+                hit = (stream, stream.memory_recording().storage)
+                if len(_BLUEPRINT_STREAMS) > 64:
+                    _BLUEPRINT_STREAMS.clear()
+                _BLUEPRINT_STREAMS[key] = hit
+            stream, storage = hit
+            rr.send_chunks(chunks, recording=stream)
+            send = bindings.send_blueprint
+        except (AttributeError, TypeError, IndexError):
+            rec.send_blueprint(build_blueprint(layout), make_active=True, make_default=True)
+            return
+        send(storage, True, True, recording=rec.to_native())
 
 
 class EpisodeWriter:
@@ -208,6 +234,7 @@ class EpisodeWriter:
         self.steps = np.arange(log.steps + 1)
         self.times = np.asarray(log.time_s, dtype=float)
         self.timelines = Timelines(self.steps, self.times)
+        self.batches = ChunkBatches(self.timelines)
         self.entities: dict[str, int] = {}
         self.events: list[tuple[int, str, str]] = [(int(s), str(lv), str(t)) for s, lv, t in events]
         self.problems: list[str] = []
@@ -218,15 +245,22 @@ class EpisodeWriter:
     # -- sending --------------------------------------------------------------
 
     def send(self, path: str, rows: np.ndarray, columns) -> None:
+        """Add an entity's columns (one row per entry of ``rows``); sent by :meth:`flush`."""
         rows = np.asarray(rows, dtype=np.int64)
         if rows.size == 0:
             return
-        self.rec.send_columns(path, indexes=self.timelines.at(rows), columns=columns, strict=True)
+        self.batches.add(path, rows, columns)
         self.entities[path] = self.entities.get(path, 0) + int(rows.size)
 
     def static(self, path: str, archetype) -> None:
-        self.rec.log(path, archetype, static=True, strict=True)
+        """Add an entity's static components (an archetype or its component batches)."""
+        self.batches.add_static(path, archetype)
         self.entities.setdefault(path, 0)
+
+    def flush(self) -> None:
+        """Send everything added, as a few record batches (:class:`ChunkBatches`)."""
+        self.batches.send(self.rec)
+        self.batches = ChunkBatches(self.timelines)
 
     def scalars(self, path: str, rows: np.ndarray, values, name: str, color) -> None:
         """One time series: a row for each step with a finite value."""
@@ -263,10 +297,7 @@ class EpisodeWriter:
             return
         self.static(path, _series_style(tuple(names), tuple(tuple(colors[n]) for n in names),
                                         None if widths is None else tuple(float(widths[n]) for n in names)))
-        if (counts[keep] == len(names)).all():
-            self.send(path, rows[keep], rr.Scalars.columns(scalars=mat[keep]))
-        else:
-            self.send(path, rows[keep], rr.Scalars.columns(scalars=mat[finite]).partition(counts[keep]))
+        self.send(path, rows[keep], [list_column(_SCALARS, pa.array(mat[finite]), counts[keep])])
 
     @contextmanager
     def guarded(self, what: str) -> Iterator[None]:
@@ -289,6 +320,7 @@ class EpisodeWriter:
         self.episode_events()
         self.text_events()
         self.meta()
+        self.flush()
 
     def geometry(self) -> None:
         for path, archetype in _geometry_archetypes(self.world):
@@ -441,7 +473,7 @@ class EpisodeWriter:
         if self.problems:
             doc.append("- problems: " + "; ".join(self.problems))
         self.static("meta", rr.AnyValues(**info))
-        self.rec.log("meta", rr.TextDocument("\n".join(doc), media_type="text/markdown"), static=True, strict=True)
+        self.static("meta", rr.TextDocument("\n".join(doc), media_type="text/markdown"))
 
     def diagnostics(self, agent: str) -> None:
         prefix = f"{agent}/"
@@ -487,11 +519,10 @@ class EpisodeWriter:
         abscissa = self.acc[agent]
         if all(len(q) == len(abscissa) for q in rows):
             widths = np.full(len(abscissa), 0.8 * (np.min(np.diff(abscissa)) if len(abscissa) > 1 else 1.0))
-            self.rec.log(f"q_values/{agent}",
-                         [TensorDataBatch(abscissa).described(rr.BarChart.descriptor_abscissa()),
-                          rr.components.LengthBatch(widths).described(rr.BarChart.descriptor_widths()),
-                          rr.components.ColorBatch(rgba(COLORS[agent])).described(rr.BarChart.descriptor_color())],
-                         static=True, strict=True)
+            self.static(f"q_values/{agent}",
+                        [TensorDataBatch(abscissa).described(rr.BarChart.descriptor_abscissa()),
+                         rr.components.LengthBatch(widths).described(rr.BarChart.descriptor_widths()),
+                         rr.components.ColorBatch(rgba(COLORS[agent])).described(rr.BarChart.descriptor_color())])
         self.send(f"q_values/{agent}", r.steps,
                   [rr.ComponentColumn(rr.BarChart.descriptor_values(), TensorDataBatch(tensor_array(rows)))])
 
