@@ -126,18 +126,32 @@ def trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     return idx, lengths
 
 
-_STYLES: dict[tuple, list] = {}
+class StaticColumns:
+    """Static components ready to send: ``(descriptor, one-row Arrow list)`` per component,
+    converted once from an archetype or component batches (rerun's per-call conversion
+    costs more than sending them)."""
+
+    def __init__(self, batches):
+        if hasattr(batches, "as_component_batches"):
+            batches = batches.as_component_batches()
+        self.columns = []
+        for b in batches:
+            flat = b.as_arrow_array()
+            self.columns.append((b.component_descriptor(), pa.ListArray.from_arrays(
+                pa.array(np.array([0, len(flat)], dtype=np.int32)), flat)))
 
 
-def style(key: tuple, build) -> list:
+_STYLES: dict[tuple, StaticColumns] = {}
+
+
+def style(key: tuple, build) -> StaticColumns:
     """A static archetype that is the same in every file (a vehicle's outline style, the
-    action grid, ...) as its component batches, converted once per process: rerun's
-    per-call conversion costs more than logging them (``key`` names it; ``build()`` makes it)."""
+    action grid, ...), converted once per process (``key`` names it; ``build()`` makes it)."""
     hit = _STYLES.get(key)
     if hit is None:
         if len(_STYLES) > 1024:
             _STYLES.clear()
-        hit = _STYLES[key] = list(build().as_component_batches())
+        hit = _STYLES[key] = StaticColumns(build())
     return hit
 
 
@@ -245,14 +259,11 @@ class ChunkBatches:
         self.groups: dict[bytes, tuple[np.ndarray, dict[tuple[str, str], tuple[str, object, pa.Array]]]] = {}
 
     def add_static(self, path: str, batches) -> None:
-        """``batches``: an archetype or component batches (``component_descriptor()``, ``as_arrow_array()``)."""
-        if hasattr(batches, "as_component_batches"):
-            batches = batches.as_component_batches()
-        for b in batches:
-            d = b.component_descriptor()
-            flat = b.as_arrow_array()
-            self.static_columns[(path, d.component)] = (path, d, pa.ListArray.from_arrays(
-                pa.array(np.array([0, len(flat)], dtype=np.int32)), flat))
+        """``batches``: :class:`StaticColumns`, an archetype or component batches."""
+        if not isinstance(batches, StaticColumns):
+            batches = StaticColumns(batches)
+        for d, arr in batches.columns:
+            self.static_columns[(path, d.component)] = (path, d, arr)
 
     def add(self, path: str, rows: np.ndarray, columns) -> None:
         rows = np.asarray(rows, dtype=np.int64)
@@ -289,3 +300,21 @@ class ChunkBatches:
             else:
                 chunks += rr.chunk.Chunk.from_record_batch(rb, index=None)
         rr.send_chunks(chunks, recording=rec)
+
+
+_VEC2 = pa.list_(pa.field("item", pa.float32(), nullable=False), 2)
+
+
+def vec2_column(descriptor, xy: np.ndarray, lengths: np.ndarray | None = None) -> Column:
+    """2-D points ``(M, 2)`` (positions, origins, vectors) as a component column: ``lengths[i]``
+    points in row ``i`` (one point per row without ``lengths``)."""
+    flat = pa.array(np.ascontiguousarray(np.asarray(xy, dtype=np.float32).reshape(-1)))
+    points = pa.FixedSizeListArray.from_arrays(flat, type=_VEC2)
+    if lengths is None:
+        lengths = np.ones(len(points), dtype=np.int64)
+    return list_column(descriptor, points, lengths)
+
+
+def text_column(descriptor, texts: list[str]) -> Column:
+    """One string per row (a TextLog's text or level, a TextDocument's text)."""
+    return list_column(descriptor, utf8(texts), np.ones(len(texts), dtype=np.int64))

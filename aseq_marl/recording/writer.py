@@ -24,6 +24,7 @@ from aseq_marl.episode import EpisodeLog
 from aseq_marl.recording.columns import (
     ChunkBatches,
     Rows,
+    StaticColumns,
     Timelines,
     as_scalar,
     list_column,
@@ -34,8 +35,9 @@ from aseq_marl.recording.columns import (
     strips,
     style,
     tensor_array,
+    text_column,
     trail_index,
-    utf8,
+    vec2_column,
     with_clears,
 )
 from aseq_marl.recording.scene import (
@@ -63,17 +65,21 @@ def _fmt(a: float) -> str:
 
 
 @functools.lru_cache(maxsize=512)
-def _series_style(names: tuple, colors: tuple, widths: tuple | None = None) -> list:
+def _series_style(names: tuple, colors: tuple, widths: tuple | None = None) -> StaticColumns:
     """The static ``SeriesLines`` names, colours (and line widths, px) of a plot entity, built
     once per style (immutable Arrow data, shared by every file written in the process)."""
     out = [rr.components.NameBatch(pa.array(list(names), pa.utf8())).described(rr.SeriesLines.descriptor_names()),
            rr.components.ColorBatch(rgba(*colors)).described(rr.SeriesLines.descriptor_colors())]
     if widths is not None:
         out.append(rr.components.StrokeWidthBatch(list(widths)).described(rr.SeriesLines.descriptor_widths()))
-    return out
+    return StaticColumns(out)
 
 
 _SCALARS = rr.Scalars.descriptor_scalars()
+_POSITIONS = rr.Points2D.descriptor_positions()
+_ORIGINS, _VECTORS = rr.Arrows2D.descriptor_origins(), rr.Arrows2D.descriptor_vectors()
+_LOG_TEXT, _LOG_LEVEL = rr.TextLog.descriptor_text(), rr.TextLog.descriptor_level()
+_DOC_TEXT, _DOC_MEDIA = rr.TextDocument.descriptor_text(), rr.TextDocument.descriptor_media_type()
 
 _GEOMETRY_CACHE: dict[int, tuple] = {}
 """``id(world) -> (weakref to the world, its static map entities)``: every episode of an env
@@ -100,7 +106,7 @@ def _geometry_archetypes(world) -> list[tuple[str, Any]]:
     out.append(("world/conflict_point", rr.Points2D(screen(np.array([world.conflict_xy])), radii=0.3,
                                                     colors=rgba(COLORS["conflict"]), labels=["conflict point"],
                                                     draw_order=3.0)))
-    out = [(path, list(arch.as_component_batches())) for path, arch in out]
+    out = [(path, StaticColumns(arch)) for path, arch in out]
     try:
         ref = weakref.ref(world)
     except TypeError:  # not weak-referenceable: build every time
@@ -346,8 +352,8 @@ class EpisodeWriter:
             self.static(f"world/{a}/heading", style(("heading", tuple(COLORS[a])), lambda: rr.Arrows2D.from_fields(
                 colors=rgba(COLORS[a]), radii=[0.08], draw_order=11.0)))
             self.send(f"world/{a}/heading", all_rows,
-                      rr.Arrows2D.columns(origins=screen(np.stack([x, y], axis=1)),
-                                          vectors=screen(vec)).partition(lengths))
+                      [vec2_column(_ORIGINS, screen(np.stack([x, y], axis=1)), lengths),
+                       vec2_column(_VECTORS, screen(vec), lengths)])
             idx, tl = trail_index(len(rows), self.trail_steps)
             pts = screen(np.stack([x, y], axis=1))[idx]
             self.static(f"world/{a}/trail", style(("trail", tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
@@ -361,7 +367,7 @@ class EpisodeWriter:
             self.static("world/collision", rr.Points2D.from_fields(colors=rgba(COLORS["collision"]), radii=[1.2],
                                                                     labels=["collision"], show_labels=True,
                                                                     draw_order=12.0))
-            self.send("world/collision", np.array([k]), rr.Points2D.columns(positions=screen(mid)))
+            self.send("world/collision", np.array([k]), [vec2_column(_POSITIONS, screen(mid))])
 
     def series(self) -> None:
         """The per-vehicle time series: one entity per quantity with one series per vehicle
@@ -451,7 +457,7 @@ class EpisodeWriter:
             return
         levels = [lv if lv in LEVELS else "INFO" for _, lv, _ in events]
         self.send("events", np.array([e[0] for e in events]),
-                  rr.TextLog.columns(text=utf8([e[2] for e in events]), level=utf8(levels)))
+                  [text_column(_LOG_TEXT, [e[2] for e in events]), text_column(_LOG_LEVEL, levels)])
 
     def meta(self) -> None:
         log = self.log
@@ -496,8 +502,8 @@ class EpisodeWriter:
             with self.guarded(f"{agent}/decision"):
                 r = present_rows(extras["decision"])
                 self.send(f"events/{agent}/decision", r.steps,
-                          rr.TextLog.columns(text=utf8([f"{agent}: {d}" for d in r.values]),
-                                             level=utf8(["DEBUG"] * len(r.values))))
+                          [text_column(_LOG_TEXT, [f"{agent}: {d}" for d in r.values]),
+                           text_column(_LOG_LEVEL, ["DEBUG"] * len(r.values))])
         for name, col in extras.items():
             key = f"{agent}/{name}"
             if name in KNOWN_EXTRAS:
@@ -519,10 +525,10 @@ class EpisodeWriter:
         abscissa = self.acc[agent]
         if all(len(q) == len(abscissa) for q in rows):
             widths = np.full(len(abscissa), 0.8 * (np.min(np.diff(abscissa)) if len(abscissa) > 1 else 1.0))
-            self.static(f"q_values/{agent}",
-                        [TensorDataBatch(abscissa).described(rr.BarChart.descriptor_abscissa()),
-                         rr.components.LengthBatch(widths).described(rr.BarChart.descriptor_widths()),
-                         rr.components.ColorBatch(rgba(COLORS[agent])).described(rr.BarChart.descriptor_color())])
+            self.static(f"q_values/{agent}", style(("q_values", tuple(abscissa), tuple(COLORS[agent])), lambda: [
+                TensorDataBatch(abscissa).described(rr.BarChart.descriptor_abscissa()),
+                rr.components.LengthBatch(widths).described(rr.BarChart.descriptor_widths()),
+                rr.components.ColorBatch(rgba(COLORS[agent])).described(rr.BarChart.descriptor_color())]))
         self.send(f"q_values/{agent}", r.steps,
                   [rr.ComponentColumn(rr.BarChart.descriptor_values(), TensorDataBatch(tensor_array(rows)))])
 
@@ -622,7 +628,7 @@ class EpisodeWriter:
             lengths = np.zeros(len(rows), dtype=np.int64)
             lengths[present.astype(bool)] = [len(p) for p in pts]
             self.send(f"{base}/{name}", rows,
-                      rr.Points2D.columns(positions=screen(np.vstack(pts))).partition(lengths))
+                      [vec2_column(_POSITIONS, screen(np.vstack(pts)), lengths)])
         self.summary_documents(agent, extras)
 
     def summary_documents(self, agent: str, extras: Mapping[str, list]) -> None:
@@ -655,7 +661,7 @@ class EpisodeWriter:
             steps.append(i + 1)
             docs.append("\n".join(lines))
         self.send(f"game/{agent}/summary", np.asarray(steps),
-                  rr.TextDocument.columns(text=utf8(docs), media_type=utf8(["text/markdown"] * len(docs))))
+                  [text_column(_DOC_TEXT, docs), text_column(_DOC_MEDIA, ["text/markdown"] * len(docs))])
 
     @staticmethod
     def _bimatrix_table(pe, pt, acc_e, acc_t, played) -> list[str]:
