@@ -632,32 +632,34 @@ class EpisodeWriter:
         self.summary_documents(agent, extras)
 
     def summary_documents(self, agent: str, extras: Mapping[str, list]) -> None:
+        """``game/<agent>/summary``: per step, a markdown text of the decision, the nearest and
+        played joint actions, the distance to the nearest equilibrium and the equilibria."""
         n = self.log.steps
-        get = {k: (extras[k] if k in extras else [None] * n) for k in
-               ("decision", "equilibria", "nearest", "played", "game_distance", "payoff_ego", "payoff_target")}
+        keys = ("decision", "equilibria", "nearest", "played", "game_distance", "payoff_ego", "payoff_target")
+        cols = [list(extras[k][:n]) + [None] * (n - len(extras[k][:n])) if k in extras else [None] * n for k in keys]
         acc_e, acc_t = self.acc["ego"], self.acc["target"]
+        times = self.times.tolist()
         steps, docs = [], []
-        for i in range(n):
-            vals = {k: (col[i] if i < len(col) else None) for k, col in get.items()}
-            if all(v is None for v in vals.values()):
+        for i, (decision, equilibria, nearest, played, distance, pe, pt) in enumerate(zip(*cols)):
+            if decision is None and equilibria is None and nearest is None and played is None and distance is None \
+                    and pe is None and pt is None:
                 continue
-            lines = [f"**step {i + 1}**, t = {self.times[i + 1]:.2f} s"]
-            if vals["decision"] is not None:
-                lines.append(f"- decision: {vals['decision']}")
-            for key in ("nearest", "played"):
-                if vals[key] is not None:
-                    p = np.asarray(vals[key], dtype=float).reshape(-1)
-                    lines.append(f"- {key} (a_ego, a_target): ({_fmt(p[0])}, {_fmt(p[1])}) m/s^2")
-            if vals["game_distance"] is not None:
-                lines.append(f"- distance to the nearest equilibrium: {float(vals['game_distance']):.3f} m/s^2")
-            if vals["equilibria"] is not None:
-                eq = np.asarray(vals["equilibria"], dtype=float).reshape(-1, 2)
+            lines = [f"**step {i + 1}**, t = {times[i + 1]:.2f} s"]
+            if decision is not None:
+                lines.append(f"- decision: {decision}")
+            for key, v in (("nearest", nearest), ("played", played)):
+                if v is not None:
+                    a, b = np.asarray(v, dtype=float).reshape(-1)[:2].tolist()
+                    lines.append(f"- {key} (a_ego, a_target): ({_fmt(a)}, {_fmt(b)}) m/s^2")
+            if distance is not None:
+                lines.append(f"- distance to the nearest equilibrium: {float(distance):.3f} m/s^2")
+            if equilibria is not None:
+                eq = np.asarray(equilibria, dtype=float).reshape(-1, 2).tolist()
                 lines.append(f"- equilibria ({len(eq)}): " + ", ".join(f"({_fmt(a)}, {_fmt(b)})" for a, b in eq))
-            pe, pt = vals["payoff_ego"], vals["payoff_target"]
             if self.bimatrix_table and pe is not None and pt is not None:
                 lines.append("")
                 lines.extend(self._bimatrix_table(np.atleast_2d(np.asarray(pe, float)),
-                                                  np.atleast_2d(np.asarray(pt, float)), acc_e, acc_t, vals["played"]))
+                                                  np.atleast_2d(np.asarray(pt, float)), acc_e, acc_t, played))
             steps.append(i + 1)
             docs.append("\n".join(lines))
         self.send(f"game/{agent}/summary", np.asarray(steps),
