@@ -141,6 +141,40 @@ class StaticColumns:
                 pa.array(np.array([0, len(flat)], dtype=np.int32)), flat)))
 
 
+    @classmethod
+    def of(cls, columns: list[tuple[object, pa.Array]]) -> StaticColumns:
+        """From ``(descriptor, flat Arrow array)`` pairs built by the caller."""
+        out = cls(())
+        out.columns = [(d, pa.ListArray.from_arrays(pa.array(np.array([0, len(a)], dtype=np.int32)), a))
+                       for d, a in columns]
+        return out
+
+
+def repeated(descriptor, one_row: pa.ListArray, n: int) -> Column:
+    """The one-row list ``one_row`` (a static component) repeated in ``n`` rows."""
+    flat = one_row.values
+    k = len(flat)
+    return Column(descriptor, pa.ListArray.from_arrays(pa.array(np.arange(0, n * k + 1, max(k, 1), dtype=np.int32)
+                                                                if k else np.zeros(n + 1, dtype=np.int32)),
+                                                       flat.take(pa.array(np.tile(np.arange(k), n)))))
+
+
+def any_values(values: dict) -> StaticColumns:
+    """``rr.AnyValues(**values)`` (bool, int, float, str values) without rerun's per-value parsing."""
+    cols = []
+    for k, v in values.items():
+        kind = pa.bool_() if isinstance(v, bool) else pa.int64() if isinstance(v, int) else \
+            pa.float64() if isinstance(v, float) else pa.utf8()
+        cols.append((_descriptor(k), pa.array([v if kind != pa.utf8() else str(v)], kind)))
+    return StaticColumns.of(cols)
+
+
+@functools.lru_cache(maxsize=256)
+def _descriptor(name: str):
+    import rerun as rr
+    return rr.ComponentDescriptor(name)
+
+
 _STYLES: dict[tuple, StaticColumns] = {}
 
 

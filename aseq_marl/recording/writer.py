@@ -26,17 +26,20 @@ from aseq_marl.recording.columns import (
     Rows,
     StaticColumns,
     Timelines,
+    any_values,
     as_scalar,
     list_column,
     numbers,
     on_map,
     present_rows,
+    repeated,
     rgba,
     strips,
     style,
     tensor_array,
     text_column,
     trail_index,
+    utf8,
     vec2_column,
     with_clears,
 )
@@ -241,6 +244,7 @@ class EpisodeWriter:
         self.times = np.asarray(log.time_s, dtype=float)
         self.timelines = Timelines(self.steps, self.times)
         self.batches = ChunkBatches(self.timelines)
+        self._styles: dict[str, StaticColumns] = {}
         self.entities: dict[str, int] = {}
         self.events: list[tuple[int, str, str]] = [(int(s), str(lv), str(t)) for s, lv, t in events]
         self.problems: list[str] = []
@@ -253,10 +257,19 @@ class EpisodeWriter:
     def send(self, path: str, rows: np.ndarray, columns) -> None:
         """Add an entity's columns (one row per entry of ``rows``); sent by :meth:`flush`."""
         rows = np.asarray(rows, dtype=np.int64)
+        st = self._styles.pop(path, None)
         if rows.size == 0:
             return
+        if st is not None:
+            columns = list(columns) + [repeated(d, arr, len(rows)) for d, arr in st.columns]
         self.batches.add(path, rows, columns)
         self.entities[path] = self.entities.get(path, 0) + int(rows.size)
+
+    def styled(self, path: str, archetype) -> None:
+        """The style (colours, radii, labels, draw order) of a temporal spatial entity: sent in
+        every row of its next :meth:`send` instead of a static chunk of its own (one chunk per
+        entity instead of two; a 2D view reads each component at the time cursor either way)."""
+        self._styles[path] = archetype if isinstance(archetype, StaticColumns) else StaticColumns(archetype)
 
     def static(self, path: str, archetype) -> None:
         """Add an entity's static components (an archetype or its component batches)."""
@@ -342,21 +355,21 @@ class EpisodeWriter:
             lengths = shown.astype(np.int64)
             all_rows = self.steps
             box = screen(outlines(x, y, h, veh.length_m, veh.width_m))
-            self.static(f"world/{a}/outline", style(("outline", a, tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
+            self.styled(f"world/{a}/outline", style(("outline", a, tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
                 colors=rgba(COLORS[a]), radii=[0.1], labels=[a], show_labels=True, draw_order=10.0)))
             self.send(f"world/{a}/outline", all_rows,
                       [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(),
                                           strips(box.reshape(-1, 2), np.full(len(rows), 5)), lengths=lengths)])
             reach = veh.length_m / 2 + speed * HEADING_LOOKAHEAD_S
             vec = np.stack([np.cos(h) * reach, np.sin(h) * reach], axis=1)
-            self.static(f"world/{a}/heading", style(("heading", tuple(COLORS[a])), lambda: rr.Arrows2D.from_fields(
+            self.styled(f"world/{a}/heading", style(("heading", tuple(COLORS[a])), lambda: rr.Arrows2D.from_fields(
                 colors=rgba(COLORS[a]), radii=[0.08], draw_order=11.0)))
             self.send(f"world/{a}/heading", all_rows,
                       [vec2_column(_ORIGINS, screen(np.stack([x, y], axis=1)), lengths),
                        vec2_column(_VECTORS, screen(vec), lengths)])
             idx, tl = trail_index(len(rows), self.trail_steps)
             pts = screen(np.stack([x, y], axis=1))[idx]
-            self.static(f"world/{a}/trail", style(("trail", tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
+            self.styled(f"world/{a}/trail", style(("trail", tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
                 colors=rgba(COLORS[a]), radii=[0.05], draw_order=9.0)))
             self.send(f"world/{a}/trail", all_rows,
                       [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(), strips(pts, tl), lengths=lengths)])
@@ -364,7 +377,7 @@ class EpisodeWriter:
         if k is not None:
             e, t = self.log.vehicles["ego"], self.log.vehicles["target"]
             mid = np.array([[(e["x"][k] + t["x"][k]) / 2, (e["y"][k] + t["y"][k]) / 2]])
-            self.static("world/collision", rr.Points2D.from_fields(colors=rgba(COLORS["collision"]), radii=[1.2],
+            self.styled("world/collision", rr.Points2D.from_fields(colors=rgba(COLORS["collision"]), radii=[1.2],
                                                                     labels=["collision"], show_labels=True,
                                                                     draw_order=12.0))
             self.send("world/collision", np.array([k]), [vec2_column(_POSITIONS, screen(mid))])
@@ -478,8 +491,8 @@ class EpisodeWriter:
             doc.append(f"- diagnostics skipped (not scalar): {', '.join(sorted(self.skipped_extras))}")
         if self.problems:
             doc.append("- problems: " + "; ".join(self.problems))
-        self.static("meta", rr.AnyValues(**info))
-        self.static("meta", rr.TextDocument("\n".join(doc), media_type="text/markdown"))
+        self.static("meta", any_values(info))
+        self.static("meta", StaticColumns.of([(_DOC_TEXT, utf8(["\n".join(doc)])), (_DOC_MEDIA, utf8(["text/markdown"]))]))
 
     def diagnostics(self, agent: str) -> None:
         prefix = f"{agent}/"
@@ -622,7 +635,7 @@ class EpisodeWriter:
                 continue
             pts = [np.asarray(p, dtype=float).reshape(-1, 2) for p in r.values]
             color = COLORS["equilibrium" if name == "equilibria" else name]
-            self.static(f"{base}/{name}", style(("game points", name, tuple(color), radius), lambda: rr.Points2D.from_fields(
+            self.styled(f"{base}/{name}", style(("game points", name, tuple(color), radius), lambda: rr.Points2D.from_fields(
                 colors=rgba(color), radii=[radius], labels=[name.rstrip("a")])))
             rows, present = with_clears(r.steps, self.log.steps)
             lengths = np.zeros(len(rows), dtype=np.int64)

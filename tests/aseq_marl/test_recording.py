@@ -313,6 +313,12 @@ def test_bimatrix_and_equilibria(yielding):
     for name in ("nearest", "played"):
         got = np.array([r[0] for r in data[f"game/ego/{name}"].columns["Points2D:positions"][:-1]])
         np.testing.assert_allclose(got, R.screen(np.array([ex[name][k - 1] for k in played])), rtol=1e-6)
+    for name, color, label in (("equilibria", "equilibrium", "equilibri"), ("nearest", "nearest", "nearest"),
+                               ("played", "played", "played")):
+        ent = data[f"game/ego/{name}"]  # one colour, radius and label per row, for all its points
+        assert not ent.static and len(ent.columns["Points2D:colors"]) == len(ent.steps)
+        assert all(c == rgba(R.COLORS[color]).to_pylist() for c in ent.columns["Points2D:colors"])
+        assert all(lb == [label] for lb in ent.columns["Points2D:labels"])
     gd = data["plots/game_distance/ego"]
     assert gd.steps.tolist() == played
     doc = data["game/ego/summary"].columns["TextDocument:text"][0][0]
@@ -342,6 +348,15 @@ def test_vehicle_outlines_headings_trails(yielding, env):
         trails = data[f"world/{a}/trail"].columns["LineStrips2D:strips"]
         lengths = [len(t[0]) if t else 0 for t in trails]
         assert lengths[:3] == [1, 2, 3] and max(lengths) == R.TRAIL_STEPS
+        # the style rides in every row of the entity's one chunk (no static chunk of its own)
+        color = rgba(R.COLORS[a]).to_pylist()
+        for ent, radius in (("outline", 0.1), ("heading", 0.08), ("trail", 0.05)):
+            e = data[f"world/{a}/{ent}"]
+            assert not e.static
+            kind = "Arrows2D" if ent == "heading" else "LineStrips2D"
+            assert all(c == color for c in e.columns[f"{kind}:colors"])
+            np.testing.assert_allclose(np.array(e.columns[f"{kind}:radii"]).ravel(), radius, rtol=1e-6)
+        assert all(lb == [a] for lb in data[f"world/{a}/outline"].columns["LineStrips2D:labels"])
     target_gone = ~log.vehicles["target"]["alive"].astype(bool)
     assert target_gone.any(), "the target should leave the map in this episode"
 
