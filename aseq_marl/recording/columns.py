@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import functools
+import itertools
 from dataclasses import dataclass
 from typing import Iterable
 
@@ -126,12 +127,15 @@ def trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     return idx, lengths
 
 
+_SERIALS = itertools.count()
+
+
 class StaticColumns:
     """Static components ready to send: ``(descriptor, one-row Arrow list)`` per component,
     converted once from an archetype or component batches (rerun's per-call conversion
     costs more than sending them)."""
 
-    def __init__(self, batches):
+    def __init__(self, batches, *, shared: bool = False):
         if hasattr(batches, "as_component_batches"):
             batches = batches.as_component_batches()
         self.columns = []
@@ -139,7 +143,10 @@ class StaticColumns:
             flat = b.as_arrow_array()
             self.columns.append((b.component_descriptor(), pa.ListArray.from_arrays(
                 pa.array(np.array([0, len(flat)], dtype=np.int32)), flat)))
-
+        self.shared = shared
+        """the same object in every file (a cached style or map): its chunk is cached too"""
+        self.serial = next(_SERIALS)
+        """unique in the process (unlike ``id``, never reused): a key of cached chunks"""
 
     @classmethod
     def of(cls, columns: list[tuple[object, pa.Array]]) -> StaticColumns:
@@ -185,7 +192,7 @@ def style(key: tuple, build) -> StaticColumns:
     if hit is None:
         if len(_STYLES) > 1024:
             _STYLES.clear()
-        hit = _STYLES[key] = StaticColumns(build())
+        hit = _STYLES[key] = StaticColumns(build(), shared=True)
     return hit
 
 
@@ -275,6 +282,10 @@ def _component_meta(path: str, descriptor) -> dict[bytes, bytes]:
     return meta
 
 
+_SHARED_CHUNKS: dict[tuple, list] = {}
+"""``(entity, serials) per entity -> chunks`` of shared static columns (see :meth:`ChunkBatches.shared_chunks`)"""
+
+
 class ChunkBatches:
     """Every entity's columns of one file, sent as a few Arrow record batches.
 
@@ -290,12 +301,16 @@ class ChunkBatches:
     def __init__(self, timelines: Timelines):
         self.timelines = timelines
         self.static_columns: dict[tuple[str, str], tuple[str, object, pa.Array]] = {}
+        self.shared_static: dict[str, list[StaticColumns]] = {}
         self.groups: dict[bytes, tuple[np.ndarray, dict[tuple[str, str], tuple[str, object, pa.Array]]]] = {}
 
     def add_static(self, path: str, batches) -> None:
         """``batches``: :class:`StaticColumns`, an archetype or component batches."""
         if not isinstance(batches, StaticColumns):
             batches = StaticColumns(batches)
+        if batches.shared:
+            self.shared_static.setdefault(path, []).append(batches)
+            return
         for d, arr in batches.columns:
             self.static_columns[(path, d.component)] = (path, d, arr)
 
@@ -324,10 +339,30 @@ class ChunkBatches:
                         True))
         return out
 
+    def shared_chunks(self) -> list:
+        """The chunks of the shared static columns (:attr:`StaticColumns.shared`: the map, the
+        styles), cut once per combination and process and re-sent to every file that has it."""
+        import rerun as rr
+
+        if not self.shared_static:
+            return []
+        key = tuple((p, tuple(c.serial for c in cols)) for p, cols in sorted(self.shared_static.items()))
+        hit = _SHARED_CHUNKS.get(key)
+        if hit is None:
+            cols = {(p, d.component): (p, d, arr) for p, objs in sorted(self.shared_static.items())
+                    for o in objs for d, arr in o.columns}
+            fields = [_field(f"{p}:{d.component}", a, _component_meta(p, d)) for p, d, a in cols.values()]
+            rb = pa.RecordBatch.from_arrays([a for _, a in fields], schema=pa.schema([f for f, _ in fields]))
+            hit = rr.chunk.Chunk.from_record_batch(rb, index=None)
+            if len(_SHARED_CHUNKS) > 256:
+                _SHARED_CHUNKS.clear()
+            _SHARED_CHUNKS[key] = hit
+        return hit
+
     def send(self, rec) -> None:
         import rerun as rr
 
-        chunks = []
+        chunks = list(self.shared_chunks())
         for rb, temporal in self.record_batches():
             if temporal:
                 chunks += rr.chunk.Chunk.from_record_batch(rb)

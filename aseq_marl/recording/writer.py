@@ -75,7 +75,7 @@ def _series_style(names: tuple, colors: tuple, widths: tuple | None = None) -> S
            rr.components.ColorBatch(rgba(*colors)).described(rr.SeriesLines.descriptor_colors())]
     if widths is not None:
         out.append(rr.components.StrokeWidthBatch(list(widths)).described(rr.SeriesLines.descriptor_widths()))
-    return StaticColumns(out)
+    return StaticColumns(out, shared=True)
 
 
 _SCALARS = rr.Scalars.descriptor_scalars()
@@ -109,7 +109,7 @@ def _geometry_archetypes(world) -> list[tuple[str, Any]]:
     out.append(("world/conflict_point", rr.Points2D(screen(np.array([world.conflict_xy])), radii=0.3,
                                                     colors=rgba(COLORS["conflict"]), labels=["conflict point"],
                                                     draw_order=3.0)))
-    out = [(path, StaticColumns(arch)) for path, arch in out]
+    out = [(path, StaticColumns(arch, shared=True)) for path, arch in out]
     try:
         ref = weakref.ref(world)
     except TypeError:  # not weak-referenceable: build every time

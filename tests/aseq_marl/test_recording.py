@@ -643,3 +643,19 @@ def test_cached_blueprint_equals_rerun_send_blueprint(env, tmp_path, crash):
     assert _blueprint_content(first) == reference and _blueprint_content(second) == reference
     plain = run_episode(env, {"ego": make_ego_policy("yielding", env.accelerations("ego"))}, scenario=SCENARIO)
     assert _blueprint_content(R.record_episode(plain, env.world, tmp_path / "plain.rrd")) != reference
+
+
+def test_shared_static_chunks_in_every_file(env, tmp_path, crash):
+    """The map and the styles are cut into chunks once per process and re-sent to every file:
+    a second file holds the same static data as the first, and a file of another layout too."""
+    log = crash[0]
+    a, b = (R.read_recording(R.record_episode(log, env.world, tmp_path / f"s{i}.rrd")) for i in range(2))
+    plain = run_episode(env, {"ego": make_ego_policy("yielding", env.accelerations("ego"))}, scenario=SCENARIO)
+    c = R.read_recording(R.record_episode(plain, env.world, tmp_path / "plain.rrd"))
+    statics = {k for k, v in a.items() if v.static and not k.startswith("__")}
+    assert {"world/road", "world/box", "world/paths/ego", "plots/speed", "plots/weights/ego", "q_values/ego"} <= statics
+    for k in statics:
+        assert repr(b[k].static) == repr(a[k].static), k
+    for k in ("world/road", "world/conflict_zone", "plots/speed", "plots/weights/target"):
+        assert repr(c[k].static) == repr(a[k].static), k
+    assert a["meta"].static["steps"] == [log.steps] and c["meta"].static["steps"] == [plain.steps]
