@@ -76,20 +76,30 @@ def tensor_array(rows: Iterable[np.ndarray], dim_names: tuple[str, ...] | None =
     dtype = TensorDataBatch._ARROW_DATATYPE
     rows = [np.asarray(r, dtype=np.float64) for r in rows]
     n = len(rows)
-    ndims = np.array([r.ndim for r in rows], dtype=np.int64)
-    shape_values = np.concatenate([np.asarray(r.shape, dtype=np.uint64) for r in rows]) if n else np.zeros(0, np.uint64)
+    same = n > 0 and all(r.shape == rows[0].shape for r in rows)
+    if same:  # the usual case (one game size per episode): whole-array operations
+        ndims = np.full(n, rows[0].ndim, dtype=np.int64)
+        shape_values = np.tile(np.asarray(rows[0].shape, dtype=np.uint64), n)
+        sizes = np.full(n, rows[0].size, dtype=np.int64)
+        flat = np.stack(rows).reshape(-1)
+    else:
+        ndims = np.array([r.ndim for r in rows], dtype=np.int64)
+        shape_values = np.concatenate([np.asarray(r.shape, dtype=np.uint64) for r in rows]) if n else \
+            np.zeros(0, np.uint64)
+        sizes = np.array([r.size for r in rows], dtype=np.int64)
+        flat = np.concatenate([r.ravel() for r in rows]) if n else np.zeros(0)
     shape = pa.ListArray.from_arrays(pa.array(offsets(ndims)), pa.array(shape_values, pa.uint64()),
                                      type=dtype.field("shape").type)
     names_type = dtype.field("names").type
     if dim_names is None:
         names = pa.nulls(n, type=names_type)
+    elif same:
+        names = pa.array([list(dim_names) if rows[0].ndim == len(dim_names) else None] * n, type=names_type)
     else:
         per_row = [list(dim_names) if r.ndim == len(dim_names) else None for r in rows]
         names = pa.array(per_row, type=names_type)
     union = dtype.field("buffer").type
     f64 = [f.name for f in union].index("F64")
-    sizes = np.array([r.size for r in rows], dtype=np.int64)
-    flat = np.concatenate([r.ravel() for r in rows]) if n else np.zeros(0)
     children = [pa.nulls(0, type=f.type) for f in union]
     children[f64] = pa.ListArray.from_arrays(pa.array(offsets(sizes)), pa.array(flat, pa.float64()),
                                              type=union[f64].type)
@@ -157,8 +167,19 @@ class StaticColumns:
         return out
 
 
-def repeated(descriptor, one_row: pa.ListArray, n: int) -> Column:
-    """The one-row list ``one_row`` (a static component) repeated in ``n`` rows."""
+_REPEATED: dict[tuple, pa.Array] = {}
+
+
+def repeated(descriptor, one_row: pa.ListArray, n: int, key: tuple | None = None) -> Column:
+    """The one-row list ``one_row`` (a static component) repeated in ``n`` rows; memoised
+    under ``key`` (with ``n``) when given (Arrow arrays are immutable)."""
+    if key is not None:
+        hit = _REPEATED.get((key, n))
+        if hit is None:
+            if len(_REPEATED) > 4096:
+                _REPEATED.clear()
+            hit = _REPEATED[(key, n)] = repeated(descriptor, one_row, n).array
+        return Column(descriptor, hit)
     flat = one_row.values
     k = len(flat)
     return Column(descriptor, pa.ListArray.from_arrays(pa.array(np.arange(0, n * k + 1, max(k, 1), dtype=np.int32)
@@ -238,6 +259,8 @@ def as_scalar(v) -> float | None:
 
 def numbers(col: list) -> np.ndarray:
     """A per-step scalar diagnostic as floats (NaN where missing); anything else is an error."""
+    if all(isinstance(v, (float, int)) and not isinstance(v, bool) for v in col):
+        return np.array(col, dtype=float)  # plain numbers: no per-value checks
     out = np.full(len(col), np.nan)
     for i, v in enumerate(col):
         if v is None:

@@ -261,7 +261,8 @@ class EpisodeWriter:
         if rows.size == 0:
             return
         if st is not None:
-            columns = list(columns) + [repeated(d, arr, len(rows)) for d, arr in st.columns]
+            columns = list(columns) + [repeated(d, arr, len(rows), (st.serial, j) if st.shared else None)
+                                       for j, (d, arr) in enumerate(st.columns)]
         self.batches.add(path, rows, columns)
         self.entities[path] = self.entities.get(path, 0) + int(rows.size)
 
