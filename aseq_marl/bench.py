@@ -423,7 +423,8 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
     ``fixed_ms_per_file`` and ``fixed_bytes_per_file`` (a one-step episode:
     geometry, blueprint, chunk headers, footer), ``bytes_per_100_steps``
     (file size over steps), and ``per_call_us_per_step``: 10 ``rr.log``
-    calls a step, for comparison.
+    calls a step, for comparison; ``chunks_per_file`` and ``blueprint_chunks_per_file`` (of the
+    warm-up episode's file: rerun's cost is mostly per chunk).
     """
     import tempfile
 
@@ -474,6 +475,7 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
         t3 = time.perf_counter()
         _per_call_log(warm, tmp / "per_call.rrd")
         t_per_call = time.perf_counter() - t3
+        chunks, blueprint_chunks = _chunk_counts(full_file)
     env.close()
     return {"steps": total, "episodes": episodes, "steps_per_episode": total / episodes,
             "episode_us_per_step": 1e6 * t_episode / total,
@@ -485,7 +487,18 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
             "bytes_per_100_steps": 100.0 * size / total,
             "marginal_bytes_per_100_steps": 100.0 * marginal_bytes,
             "fixed_bytes_per_file": fixed_bytes,
-            "per_call_us_per_step": 1e6 * t_per_call / warm.steps}
+            "per_call_us_per_step": 1e6 * t_per_call / warm.steps,
+            "chunks_per_file": chunks, "blueprint_chunks_per_file": blueprint_chunks}
+
+
+def _chunk_counts(path: Path) -> tuple[int, int]:
+    """Chunks of a recording's data and of its blueprint (rerun's cost is mostly per chunk)."""
+    import rerun as rr
+
+    reader = rr.chunk.RrdReader(str(path))
+    data = sum(1 for _ in reader.stream())
+    blueprint = sum(sum(1 for _ in reader.stream(store=b)) for b in reader.blueprints())
+    return data, blueprint
 
 
 # -----------------------------------------------------------------------------

@@ -4,8 +4,10 @@
 complete rerun recording: the road map with both vehicles moving on it, time
 series of everything the episode logged, the ego's Q-values as a bar chart,
 the payoff bimatrix and its equilibria, and text events. It is batched: every
-entity's per-step data is built as columns and sent with one
-``rr.send_columns`` call at the end, never ``rr.log`` per step::
+entity's per-step data is built as Arrow columns (never ``rr.log`` per step),
+entities with the same rows share one Arrow record batch, all static data
+shares one, ``rerun.chunk.Chunk.from_record_batch`` cuts them into one chunk
+per entity and kind, and one ``rr.send_chunks`` sends them (see "Cost" below)::
 
     from aseq_marl.episode import run_episode
     from aseq_marl.recording import record_episode
@@ -32,8 +34,16 @@ Entity layout
 ``<a>`` is an agent (``ego``, ``target``). Rows whose value is missing
 (``None`` or NaN, e.g. a vehicle's parts after it left the map) are left out.
 "Scalars xn" is one entity with n series (one Scalars instance each, named
-by its static ``SeriesLines``); should some of them be missing where others
-are not, each gets its own entity ``<path>/<name>`` instead.
+by its static ``SeriesLines``). The series are ordered by how many rows they
+have, most first, and a row where some are missing holds only the others:
+rerun draws a missing *trailing* instance as a break in that series (never
+a NaN, whose drawing is not defined). So ``plots/speed`` has a row of two
+values while both vehicles are on the map and of one (the vehicle still
+there, the first series) after the other left. Should the missing values of
+a row not be the last ones in that order (or the first row not be
+complete: the viewer counts the series on it), each series gets its own
+entity ``<path>/<name>`` instead. :func:`series` reads any of these back as
+``{name: (steps, values)}``.
 
 =================================  ===========  ================================================
 entity                             archetype    content
@@ -51,14 +61,15 @@ entity                             archetype    content
                                                 ``L/2 + v * HEADING_LOOKAHEAD_S``
 ``world/<a>/trail``                LineStrips2D the last ``trail_steps`` centre positions
 ``world/collision``                Points2D     the collision, at its step
-``plots/speed/<a>``                Scalars      speed (m/s), state rows
-``plots/accel/<a>``                Scalars      acceleration (m/s^2), state rows
+``plots/speed``                    Scalars x2   speed (m/s) of each vehicle (series ``ego``,
+                                                ``target``), state rows
+``plots/accel``                    Scalars x2   acceleration (m/s^2) of each vehicle, state rows
 ``plots/distance``                 Scalars      centre-to-centre distance (m)
-``plots/ttc/<a>``                  Scalars      TTC (s), eq8, shown capped at ``ttc_cap_s``
+``plots/ttc``                      Scalars x2   each vehicle's TTC (s), eq8, shown capped at ``ttc_cap_s``
 ``plots/weights/<a>``              Scalars x3   payoff weights W_s, W_e, W_c (eq13, eq14)
 ``plots/parts/<a>``                Scalars x3   payoff parts f_s, f_e, f_c (eq9-eq12)
-``plots/payoff/<a>``               Scalars      each agent's payoff U (eq5)
-``plots/reward/<a>``               Scalars      env reward (U + collision reward)
+``plots/payoff``                   Scalars x2   each agent's payoff U (eq5)
+``plots/reward``                   Scalars x2   each agent's env reward (U + collision reward)
 ``plots/belief/<a>``               Scalars xk   the belief panel: P(malicious) (eq18), then the belief
                                                 of each ToM order 1..k (when k > 1; an order equal
                                                 to P(malicious) names it instead of a line of its own)
@@ -81,7 +92,11 @@ entity                             archetype    content
 =================================  ===========  ================================================
 
 The ``world/<a>/...`` entities have a row for every state; once the vehicle
-has left the map the rows are empty (the viewer clears it). The ``game/...``
+has left the map the rows are empty (the viewer clears it). Their style
+(colour, radius, label, draw order), and that of ``world/collision`` and the
+game points, is in every row of the entity's one chunk rather than in a
+static chunk of its own (a 2D view reads each component at the time cursor,
+so it draws the same). The ``game/...``
 entities get one empty row after the last step with a game (the target has
 left), so the views do not keep showing a finished game.
 
@@ -98,6 +113,20 @@ payoff weights, payoffs and distances; the Q-value bar chart over tabs of the
 game (equilibria in acceleration space, both payoff matrices, the step's
 summary) and the episode facts. ``plots/reward`` and ``plots/parts`` are
 recorded without a view of their own (add one in the viewer).
+
+Cost
+----
+A file's cost is mostly per file, not per step (docs/benchmarks.md,
+"Recording cost"): rerun's native side charges per chunk (converting,
+encoding, the footer's manifest), so the layout keeps chunks few: one plot
+entity per quantity, styles in the rows of the 2D entities, static data in
+one record batch. The static chunks of the map and of the styles are cut
+once per process and re-sent to every file (:class:`columns.ChunkBatches`);
+the blueprint's chunks are built once per layout (:func:`writer.blueprint_chunks`,
+from rerun's own ``Blueprint.save``) and fed to one blueprint stream per
+layout (:func:`writer.send_blueprint`), so every file still carries the
+full blueprint and opens with it alone, and files of one layout carry the
+same blueprint (same content and id).
 
 BarChart and Tensor columns: one ``TensorData`` per row cannot go through
 ``BarChart.columns(values=<2-D array>)`` (rerun reads a 2-D array as one 2-D
