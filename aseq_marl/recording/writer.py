@@ -245,6 +245,7 @@ class EpisodeWriter:
         self.timelines = Timelines(self.steps, self.times)
         self.batches = ChunkBatches(self.timelines)
         self._styles: dict[str, StaticColumns] = {}
+        self._clears: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         self.entities: dict[str, int] = {}
         self.events: list[tuple[int, str, str]] = [(int(s), str(lv), str(t)) for s, lv, t in events]
         self.problems: list[str] = []
@@ -422,6 +423,15 @@ class EpisodeWriter:
     def blueprint(self) -> rrb.Blueprint:
         """The viewer's layout for this file (see the package docstring)."""
         return build_blueprint(self.layout())
+
+    def with_clears(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`columns.with_clears` up to the last step, memoised per set of steps (the game's
+        entities share theirs)."""
+        key = np.asarray(steps, dtype=np.int64).tobytes()
+        hit = self._clears.get(key)
+        if hit is None:
+            hit = self._clears[key] = with_clears(steps, self.log.steps)
+        return hit
 
     def step_of(self, t: float | None) -> int | None:
         if t is None:
@@ -623,7 +633,7 @@ class EpisodeWriter:
                 r = present_rows(extras[name])
                 if r.values:
                     mats = [np.atleast_2d(np.asarray(m, dtype=float)) for m in r.values]
-                    rows, lengths = with_clears(r.steps, self.log.steps)
+                    rows, lengths = self.with_clears(r.steps)
                     self.send(f"{base}/{name}", rows,
                               [rr.ComponentColumn(rr.Tensor.descriptor_data(),
                                                   TensorDataBatch(tensor_array(mats, ("ego action", "target action"))),
@@ -638,7 +648,7 @@ class EpisodeWriter:
             color = COLORS["equilibrium" if name == "equilibria" else name]
             self.styled(f"{base}/{name}", style(("game points", name, tuple(color), radius), lambda: rr.Points2D.from_fields(
                 colors=rgba(color), radii=[radius], labels=[name.rstrip("a")])))
-            rows, present = with_clears(r.steps, self.log.steps)
+            rows, present = self.with_clears(r.steps)
             lengths = np.zeros(len(rows), dtype=np.int64)
             lengths[present.astype(bool)] = [len(p) for p in pts]
             self.send(f"{base}/{name}", rows,
