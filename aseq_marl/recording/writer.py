@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import tempfile
 import threading
 import warnings
@@ -192,7 +193,7 @@ def blueprint_chunks(layout: tuple) -> list:
 
 
 _BLUEPRINT_STREAMS: dict[tuple, tuple] = {}
-"""``(application id, layout) -> (blueprint stream, its memory sink's storage)``, one per layout"""
+"""``(process id, application id, layout) -> (blueprint stream, its memory sink's storage)``"""
 _BLUEPRINT_LOCK = threading.Lock()
 
 
@@ -207,7 +208,7 @@ def send_blueprint(rec: rr.RecordingStream, application_id: str, layout: tuple) 
     (same content and blueprint id). Should rerun's bindings differ from 0.41's, it falls
     back to ``rec.send_blueprint``.
     """
-    key = (application_id, layout)
+    key = (os.getpid(), application_id, layout)  # a forked child makes a stream of its own
     with _BLUEPRINT_LOCK:
         try:
             bindings = rr.bindings
@@ -224,7 +225,7 @@ def send_blueprint(rec: rr.RecordingStream, application_id: str, layout: tuple) 
             stream, storage = hit
             rr.send_chunks(chunks, recording=stream)
             send = bindings.send_blueprint
-        except (AttributeError, TypeError, IndexError):
+        except (AttributeError, TypeError, IndexError, OSError, RuntimeError):  # rerun API drift, no temp folder
             rec.send_blueprint(build_blueprint(layout), make_active=True, make_default=True)
             return
         send(storage, True, True, recording=rec.to_native())

@@ -659,3 +659,17 @@ def test_shared_static_chunks_in_every_file(env, tmp_path, crash):
     for k in ("world/road", "world/conflict_zone", "plots/speed", "plots/weights/target"):
         assert repr(c[k].static) == repr(a[k].static), k
     assert a["meta"].static["steps"] == [log.steps] and c["meta"].static["steps"] == [plain.steps]
+
+
+def test_blueprint_falls_back_to_rerun_send_blueprint(env, tmp_path, crash, monkeypatch):
+    """Without a temporary folder for the cached blueprint (or with rerun bindings that differ),
+    the file still gets the full blueprint, through rerun's own send_blueprint."""
+    from aseq_marl.recording import writer as W
+
+    def no_tmp(layout):
+        raise OSError("no temporary folder")
+    path = R.record_episode(crash[0], env.world, tmp_path / "cached.rrd")
+    monkeypatch.setattr(W, "blueprint_chunks", no_tmp)
+    fallback = R.record_episode(crash[0], env.world, tmp_path / "fallback.rrd")
+    assert _blueprint_content(fallback) == _blueprint_content(path)
+    assert R.summarize_recording(fallback)["footer"]
