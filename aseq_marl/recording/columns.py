@@ -1,5 +1,6 @@
 """Columns: an :class:`aseq_marl.episode.EpisodeLog` turned into the Arrow columns rerun sends
-(timelines, colours, strips, tensors; rows where a value is present)."""
+(timelines, colours, strips, points, texts, tensors; rows where a value is present), and
+:class:`ChunkBatches`, which gathers a file's columns and sends them as a few record batches."""
 
 from __future__ import annotations
 
