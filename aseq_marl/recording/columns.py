@@ -1,9 +1,11 @@
 """Columns: an :class:`aseq_marl.episode.EpisodeLog` turned into the Arrow columns rerun sends
-(timelines, colours, strips, tensors; rows where a value is present)."""
+(timelines, colours, strips, points, texts, tensors; rows where a value is present), and
+:class:`ChunkBatches`, which gathers a file's columns and sends them as a few record batches."""
 
 from __future__ import annotations
 
 import functools
+import itertools
 from dataclasses import dataclass
 from typing import Iterable
 
@@ -75,20 +77,30 @@ def tensor_array(rows: Iterable[np.ndarray], dim_names: tuple[str, ...] | None =
     dtype = TensorDataBatch._ARROW_DATATYPE
     rows = [np.asarray(r, dtype=np.float64) for r in rows]
     n = len(rows)
-    ndims = np.array([r.ndim for r in rows], dtype=np.int64)
-    shape_values = np.concatenate([np.asarray(r.shape, dtype=np.uint64) for r in rows]) if n else np.zeros(0, np.uint64)
+    same = n > 0 and all(r.shape == rows[0].shape for r in rows)
+    if same:  # the usual case (one game size per episode): whole-array operations
+        ndims = np.full(n, rows[0].ndim, dtype=np.int64)
+        shape_values = np.tile(np.asarray(rows[0].shape, dtype=np.uint64), n)
+        sizes = np.full(n, rows[0].size, dtype=np.int64)
+        flat = np.stack(rows).reshape(-1)
+    else:
+        ndims = np.array([r.ndim for r in rows], dtype=np.int64)
+        shape_values = np.concatenate([np.asarray(r.shape, dtype=np.uint64) for r in rows]) if n else \
+            np.zeros(0, np.uint64)
+        sizes = np.array([r.size for r in rows], dtype=np.int64)
+        flat = np.concatenate([r.ravel() for r in rows]) if n else np.zeros(0)
     shape = pa.ListArray.from_arrays(pa.array(offsets(ndims)), pa.array(shape_values, pa.uint64()),
                                      type=dtype.field("shape").type)
     names_type = dtype.field("names").type
     if dim_names is None:
         names = pa.nulls(n, type=names_type)
+    elif same:
+        names = pa.array([list(dim_names) if rows[0].ndim == len(dim_names) else None] * n, type=names_type)
     else:
         per_row = [list(dim_names) if r.ndim == len(dim_names) else None for r in rows]
         names = pa.array(per_row, type=names_type)
     union = dtype.field("buffer").type
     f64 = [f.name for f in union].index("F64")
-    sizes = np.array([r.size for r in rows], dtype=np.int64)
-    flat = np.concatenate([r.ravel() for r in rows]) if n else np.zeros(0)
     children = [pa.nulls(0, type=f.type) for f in union]
     children[f64] = pa.ListArray.from_arrays(pa.array(offsets(sizes)), pa.array(flat, pa.float64()),
                                              type=union[f64].type)
@@ -126,18 +138,83 @@ def trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     return idx, lengths
 
 
-_STYLES: dict[tuple, list] = {}
+_SERIALS = itertools.count()
 
 
-def style(key: tuple, build) -> list:
+class StaticColumns:
+    """Static components ready to send: ``(descriptor, one-row Arrow list)`` per component,
+    converted once from an archetype or component batches (rerun's per-call conversion
+    costs more than sending them)."""
+
+    def __init__(self, batches, *, shared: bool = False):
+        if hasattr(batches, "as_component_batches"):
+            batches = batches.as_component_batches()
+        self.columns = []
+        for b in batches:
+            flat = b.as_arrow_array()
+            self.columns.append((b.component_descriptor(), pa.ListArray.from_arrays(
+                pa.array(np.array([0, len(flat)], dtype=np.int32)), flat)))
+        self.shared = shared
+        """the same object in every file (a cached style or map): its chunk is cached too"""
+        self.serial = next(_SERIALS)
+        """unique in the process (unlike ``id``, never reused): a key of cached chunks"""
+
+    @classmethod
+    def of(cls, columns: list[tuple[object, pa.Array]]) -> StaticColumns:
+        """From ``(descriptor, flat Arrow array)`` pairs built by the caller."""
+        out = cls(())
+        out.columns = [(d, pa.ListArray.from_arrays(pa.array(np.array([0, len(a)], dtype=np.int32)), a))
+                       for d, a in columns]
+        return out
+
+
+_REPEATED: dict[tuple, pa.Array] = {}
+
+
+def repeated(descriptor, one_row: pa.ListArray, n: int, key: tuple | None = None) -> Column:
+    """The one-row list ``one_row`` (a static component) repeated in ``n`` rows; memoised
+    under ``key`` (with ``n``) when given (Arrow arrays are immutable)."""
+    if key is not None:
+        hit = _REPEATED.get((key, n))
+        if hit is None:
+            if len(_REPEATED) > 4096:
+                _REPEATED.clear()
+            hit = _REPEATED[(key, n)] = repeated(descriptor, one_row, n).array
+        return Column(descriptor, hit)
+    flat = one_row.values
+    k = len(flat)
+    return Column(descriptor, pa.ListArray.from_arrays(pa.array(np.arange(0, n * k + 1, max(k, 1), dtype=np.int32)
+                                                                if k else np.zeros(n + 1, dtype=np.int32)),
+                                                       flat.take(pa.array(np.tile(np.arange(k), n)))))
+
+
+def any_values(values: dict) -> StaticColumns:
+    """``rr.AnyValues(**values)`` (bool, int, float, str values) without rerun's per-value parsing."""
+    cols = []
+    for k, v in values.items():
+        kind = pa.bool_() if isinstance(v, bool) else pa.int64() if isinstance(v, int) else \
+            pa.float64() if isinstance(v, float) else pa.utf8()
+        cols.append((_descriptor(k), pa.array([v if kind != pa.utf8() else str(v)], kind)))
+    return StaticColumns.of(cols)
+
+
+@functools.lru_cache(maxsize=256)
+def _descriptor(name: str):
+    import rerun as rr
+    return rr.ComponentDescriptor(name)
+
+
+_STYLES: dict[tuple, StaticColumns] = {}
+
+
+def style(key: tuple, build) -> StaticColumns:
     """A static archetype that is the same in every file (a vehicle's outline style, the
-    action grid, ...) as its component batches, converted once per process: rerun's
-    per-call conversion costs more than logging them (``key`` names it; ``build()`` makes it)."""
+    action grid, ...), converted once per process (``key`` names it; ``build()`` makes it)."""
     hit = _STYLES.get(key)
     if hit is None:
         if len(_STYLES) > 1024:
             _STYLES.clear()
-        hit = _STYLES[key] = list(build().as_component_batches())
+        hit = _STYLES[key] = StaticColumns(build(), shared=True)
     return hit
 
 
@@ -183,6 +260,8 @@ def as_scalar(v) -> float | None:
 
 def numbers(col: list) -> np.ndarray:
     """A per-step scalar diagnostic as floats (NaN where missing); anything else is an error."""
+    if all(isinstance(v, (float, int)) and not isinstance(v, bool) for v in col):
+        return np.array(col, dtype=float)  # plain numbers: no per-value checks
     out = np.full(len(col), np.nan)
     for i, v in enumerate(col):
         if v is None:
@@ -192,3 +271,143 @@ def numbers(col: list) -> np.ndarray:
             raise TypeError(f"expected a number at step {i + 1}, got {type(v).__name__}")
         out[i] = x
     return out
+
+
+class Column:
+    """A ready component column (rerun's ``ComponentColumn`` protocol: ``component_descriptor()``
+    and ``as_arrow_array()``, one list entry per row) built without rerun's per-call conversion."""
+
+    def __init__(self, descriptor, array: pa.Array):
+        self.descriptor, self.array = descriptor, array
+
+    def component_descriptor(self):
+        return self.descriptor
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
+def list_column(descriptor, values: pa.Array, lengths: np.ndarray) -> Column:
+    """``values`` (flat Arrow array) cut into rows of ``lengths`` instances."""
+    return Column(descriptor, pa.ListArray.from_arrays(pa.array(offsets(np.asarray(lengths))), values))
+
+
+def _field(name: str, array: pa.Array, meta: dict[bytes, bytes]) -> tuple[pa.Field, pa.Array]:
+    return pa.field(name, array.type, metadata=meta), array
+
+
+def _component_meta(path: str, descriptor) -> dict[bytes, bytes]:
+    meta = {b"rerun:kind": b"data", b"rerun:entity_path": path.encode(),
+            b"rerun:component": descriptor.component.encode()}
+    if descriptor.archetype:
+        meta[b"rerun:archetype"] = descriptor.archetype.encode()
+    if descriptor.component_type:
+        meta[b"rerun:component_type"] = descriptor.component_type.encode()
+    return meta
+
+
+_SHARED_CHUNKS: dict[tuple, list] = {}
+"""``(entity, serials) per entity -> chunks`` of shared static columns (see :meth:`ChunkBatches.shared_chunks`)"""
+
+
+class ChunkBatches:
+    """Every entity's columns of one file, sent as a few Arrow record batches.
+
+    Calling ``send_columns`` / ``log`` once per entity costs ~0.3 ms of CPU each
+    (rerun's Python conversion and one native call); here the columns are
+    gathered, entities with the same rows share one record batch (one column
+    per entity and component), all static data shares one, and
+    ``rerun.chunk.Chunk.from_record_batch`` cuts them into the same chunks
+    (one per entity and kind) that ``send_columns`` would make, sent with one
+    ``rr.send_chunks``.
+    """
+
+    def __init__(self, timelines: Timelines):
+        self.timelines = timelines
+        self.static_columns: dict[tuple[str, str], tuple[str, object, pa.Array]] = {}
+        self.shared_static: dict[str, list[StaticColumns]] = {}
+        self.groups: dict[bytes, tuple[np.ndarray, dict[tuple[str, str], tuple[str, object, pa.Array]]]] = {}
+
+    def add_static(self, path: str, batches) -> None:
+        """``batches``: :class:`StaticColumns`, an archetype or component batches."""
+        if not isinstance(batches, StaticColumns):
+            batches = StaticColumns(batches)
+        if batches.shared:
+            self.shared_static.setdefault(path, []).append(batches)
+            return
+        for d, arr in batches.columns:
+            self.static_columns[(path, d.component)] = (path, d, arr)
+
+    def add(self, path: str, rows: np.ndarray, columns) -> None:
+        rows = np.asarray(rows, dtype=np.int64)
+        _, cols = self.groups.setdefault(rows.tobytes(), (rows, {}))
+        for c in columns:
+            d = c.component_descriptor()
+            arr = c.as_arrow_array()
+            if len(arr) != len(rows):
+                raise ValueError(f"{path}: {d.component} has {len(arr)} rows for {len(rows)} steps")
+            cols[(path, d.component)] = (path, d, arr)
+
+    def record_batches(self) -> list[tuple[pa.RecordBatch, bool]]:
+        """``(record batch, temporal)`` of everything added."""
+        out = []
+        if self.static_columns:
+            fields = [_field(f"{p}:{d.component}", a, _component_meta(p, d)) for p, d, a in self.static_columns.values()]
+            out.append((pa.RecordBatch.from_arrays([a for _, a in fields], schema=pa.schema([f for f, _ in fields])),
+                        False))
+        for rows, cols in self.groups.values():
+            fields = [_field(ix.name, ix.array, {b"rerun:kind": b"index", b"rerun:index_name": ix.name.encode()})
+                      for ix in self.timelines.at(rows)]
+            fields += [_field(f"{p}:{d.component}", a, _component_meta(p, d)) for p, d, a in cols.values()]
+            out.append((pa.RecordBatch.from_arrays([a for _, a in fields], schema=pa.schema([f for f, _ in fields])),
+                        True))
+        return out
+
+    def shared_chunks(self) -> list:
+        """The chunks of the shared static columns (:attr:`StaticColumns.shared`: the map, the
+        styles), cut once per combination and process and re-sent to every file that has it."""
+        import rerun as rr
+
+        if not self.shared_static:
+            return []
+        key = tuple((p, tuple(c.serial for c in cols)) for p, cols in sorted(self.shared_static.items()))
+        hit = _SHARED_CHUNKS.get(key)
+        if hit is None:
+            cols = {(p, d.component): (p, d, arr) for p, objs in sorted(self.shared_static.items())
+                    for o in objs for d, arr in o.columns}
+            fields = [_field(f"{p}:{d.component}", a, _component_meta(p, d)) for p, d, a in cols.values()]
+            rb = pa.RecordBatch.from_arrays([a for _, a in fields], schema=pa.schema([f for f, _ in fields]))
+            hit = rr.chunk.Chunk.from_record_batch(rb, index=None)
+            if len(_SHARED_CHUNKS) > 256:
+                _SHARED_CHUNKS.clear()
+            _SHARED_CHUNKS[key] = hit
+        return hit
+
+    def send(self, rec) -> None:
+        import rerun as rr
+
+        chunks = list(self.shared_chunks())
+        for rb, temporal in self.record_batches():
+            if temporal:
+                chunks += rr.chunk.Chunk.from_record_batch(rb)
+            else:
+                chunks += rr.chunk.Chunk.from_record_batch(rb, index=None)
+        rr.send_chunks(chunks, recording=rec)
+
+
+_VEC2 = pa.list_(pa.field("item", pa.float32(), nullable=False), 2)
+
+
+def vec2_column(descriptor, xy: np.ndarray, lengths: np.ndarray | None = None) -> Column:
+    """2-D points ``(M, 2)`` (positions, origins, vectors) as a component column: ``lengths[i]``
+    points in row ``i`` (one point per row without ``lengths``)."""
+    flat = pa.array(np.ascontiguousarray(np.asarray(xy, dtype=np.float32).reshape(-1)))
+    points = pa.FixedSizeListArray.from_arrays(flat, type=_VEC2)
+    if lengths is None:
+        lengths = np.ones(len(points), dtype=np.int64)
+    return list_column(descriptor, points, lengths)
+
+
+def text_column(descriptor, texts: list[str]) -> Column:
+    """One string per row (a TextLog's text or level, a TextDocument's text)."""
+    return list_column(descriptor, utf8(texts), np.ones(len(texts), dtype=np.int64))

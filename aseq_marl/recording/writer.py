@@ -6,9 +6,13 @@ from __future__ import annotations
 
 import functools
 import math
+import os
+import tempfile
+import threading
 import warnings
 import weakref
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
@@ -19,18 +23,25 @@ from rerun.components import TensorDataBatch
 
 from aseq_marl.episode import EpisodeLog
 from aseq_marl.recording.columns import (
+    ChunkBatches,
     Rows,
+    StaticColumns,
     Timelines,
+    any_values,
     as_scalar,
+    list_column,
     numbers,
     on_map,
     present_rows,
+    repeated,
     rgba,
     strips,
     style,
     tensor_array,
+    text_column,
     trail_index,
     utf8,
+    vec2_column,
     with_clears,
 )
 from aseq_marl.recording.scene import (
@@ -58,15 +69,21 @@ def _fmt(a: float) -> str:
 
 
 @functools.lru_cache(maxsize=512)
-def _series_style(names: tuple, colors: tuple, widths: tuple | None = None) -> list:
+def _series_style(names: tuple, colors: tuple, widths: tuple | None = None) -> StaticColumns:
     """The static ``SeriesLines`` names, colours (and line widths, px) of a plot entity, built
     once per style (immutable Arrow data, shared by every file written in the process)."""
     out = [rr.components.NameBatch(pa.array(list(names), pa.utf8())).described(rr.SeriesLines.descriptor_names()),
            rr.components.ColorBatch(rgba(*colors)).described(rr.SeriesLines.descriptor_colors())]
     if widths is not None:
         out.append(rr.components.StrokeWidthBatch(list(widths)).described(rr.SeriesLines.descriptor_widths()))
-    return out
+    return StaticColumns(out, shared=True)
 
+
+_SCALARS = rr.Scalars.descriptor_scalars()
+_POSITIONS = rr.Points2D.descriptor_positions()
+_ORIGINS, _VECTORS = rr.Arrows2D.descriptor_origins(), rr.Arrows2D.descriptor_vectors()
+_LOG_TEXT, _LOG_LEVEL = rr.TextLog.descriptor_text(), rr.TextLog.descriptor_level()
+_DOC_TEXT, _DOC_MEDIA = rr.TextDocument.descriptor_text(), rr.TextDocument.descriptor_media_type()
 
 _GEOMETRY_CACHE: dict[int, tuple] = {}
 """``id(world) -> (weakref to the world, its static map entities)``: every episode of an env
@@ -93,7 +110,7 @@ def _geometry_archetypes(world) -> list[tuple[str, Any]]:
     out.append(("world/conflict_point", rr.Points2D(screen(np.array([world.conflict_xy])), radii=0.3,
                                                     colors=rgba(COLORS["conflict"]), labels=["conflict point"],
                                                     draw_order=3.0)))
-    out = [(path, list(arch.as_component_batches())) for path, arch in out]
+    out = [(path, StaticColumns(arch, shared=True)) for path, arch in out]
     try:
         ref = weakref.ref(world)
     except TypeError:  # not weak-referenceable: build every time
@@ -102,6 +119,116 @@ def _geometry_archetypes(world) -> list[tuple[str, Any]]:
         _GEOMETRY_CACHE.clear()
     _GEOMETRY_CACHE[id(world)] = (ref, out)
     return out
+
+
+def build_blueprint(layout: tuple) -> rrb.Blueprint:
+    """The blueprint of :meth:`EpisodeWriter.layout`: the map over the event log; speed,
+    acceleration, TTC and P(malicious) over tabs of the other plots; the Q-values over tabs
+    of the game and the episode facts."""
+    ttc_cap_s, x_range, y_range, span, belief, aseq, game_distance, extras, q_agents, games = layout
+
+    def plot(name: str, origin: str, y_range=None) -> rrb.TimeSeriesView:
+        axis = rrb.ScalarAxis(range=y_range) if y_range is not None else None
+        return rrb.TimeSeriesView(name=name, origin=origin, axis_y=axis)
+
+    map_view = rrb.Spatial2DView(name="map", origin="world", visual_bounds=rrb.VisualBounds2D(
+        x_range=list(x_range), y_range=list(y_range)))
+    left = rrb.Vertical(map_view, rrb.TextLogView(name="events", origin="events"), row_shares=[3, 1])
+    main = [plot("speed (m/s)", "plots/speed"), plot("acceleration (m/s^2)", "plots/accel"),
+            plot(f"TTC (s, capped at {ttc_cap_s:g})", "plots/ttc", [0.0, ttc_cap_s])]
+    if belief:
+        # a margin around [0, 1]: a belief pinned at its floor or ceiling is not drawn on the frame's edge
+        main.append(plot("P(malicious) and beliefs (ego)", "plots/belief/ego", [-0.05, 1.05]))
+    # plots/reward and plots/parts are in the recording but not in a view (add one in the viewer)
+    more = [plot("payoff weights W_s, W_e, W_c (ego)", "plots/weights/ego"), plot("payoff U", "plots/payoff"),
+            plot("distance (m)", "plots/distance")]
+    if aseq:
+        more.insert(0, plot("R_ToM, R_Game, R (ego)", "plots/aseq/ego"))
+    if game_distance:
+        more.append(plot("distance to the nearest equilibrium (m/s^2)", "plots/game_distance"))
+    if extras:
+        more.append(plot("other diagnostics", "plots/extras"))
+    middle = rrb.Vertical(*main, rrb.Tabs(*more), row_shares=[1] * len(main) + [1.3])
+    right: list = [rrb.BarChartView(name=f"Q-values ({a}) over a (m/s^2)", origin=f"q_values/{a}") for a in q_agents]
+    tabs = []
+    for a, present in games:
+        base = f"game/{a}"
+        tabs.append(rrb.Spatial2DView(
+            name=f"equilibria ({a}): x = a_ego, up = a_target", origin=base,
+            contents=[f"{base}/actions", f"{base}/equilibria", f"{base}/nearest", f"{base}/played"],
+            visual_bounds=rrb.VisualBounds2D(x_range=[-span, span], y_range=[-span, span])))
+        for name in ("payoff_ego", "payoff_target"):
+            if name in present:
+                tabs.append(rrb.TensorView(name=f"{name} ({a})", origin=f"{base}/{name}"))
+        if "summary" in present:
+            tabs.append(rrb.TextDocumentView(name=f"game ({a})", origin=f"{base}/summary"))
+    if tabs:
+        right.append(rrb.Tabs(*tabs))
+    right.append(rrb.TextDocumentView(name="episode", origin="meta"))
+    layout_ = rrb.Horizontal(left, middle, rrb.Vertical(*right), column_shares=[2.2, 2.0, 1.6])
+    return rrb.Blueprint(layout_, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(state="expanded", timeline=SIM_TIME))
+
+
+_BLUEPRINT_CHUNKS: dict[tuple, list] = {}
+"""``layout -> the blueprint's chunks``: building a blueprint logs ~50 archetypes through rerun's
+Python layer (~5 ms); its chunks are the same for every file of one layout."""
+
+
+def blueprint_chunks(layout: tuple) -> list:
+    """The chunks of :func:`build_blueprint` ``(layout)``, built once per layout and process:
+    the blueprint is saved with rerun's ``Blueprint.save`` to a temporary ``.rbl`` and read
+    back with ``rerun.chunk.RrdReader``."""
+    hit = _BLUEPRINT_CHUNKS.get(layout)
+    if hit is None:
+        with tempfile.TemporaryDirectory(prefix="aseq_blueprint_") as tmp:
+            path = Path(tmp) / "layout.rbl"
+            build_blueprint(layout).save("aseq_marl", path)
+            reader = rr.chunk.RrdReader(path)
+            hit = list(reader.stream(store=reader.blueprints()[0]))
+        if len(_BLUEPRINT_CHUNKS) > 64:
+            _BLUEPRINT_CHUNKS.clear()
+        _BLUEPRINT_CHUNKS[layout] = hit
+    return hit
+
+
+_BLUEPRINT_STREAMS: dict[tuple, tuple] = {}
+"""``(process id, application id, layout) -> (blueprint stream, its memory sink's storage)``"""
+_BLUEPRINT_LOCK = threading.Lock()
+
+
+def send_blueprint(rec: rr.RecordingStream, application_id: str, layout: tuple) -> None:
+    """Send the blueprint of ``layout`` to ``rec``, active and default, as
+    ``rec.send_blueprint(build_blueprint(layout))`` would, at a fraction of the cost.
+
+    One blueprint stream per application id and layout (rerun's ``new_blueprint`` and a
+    memory sink, as ``send_blueprint`` makes for every call) is kept for the process; each
+    file re-sends the layout's cached chunks (:func:`blueprint_chunks`) into it and hands
+    what the memory sink holds to ``rec``. Files of one layout thus carry the same blueprint
+    (same content and blueprint id). Should rerun's bindings differ from 0.41's, it falls
+    back to ``rec.send_blueprint``.
+    """
+    key = (os.getpid(), application_id, layout)  # a forked child makes a stream of its own
+    with _BLUEPRINT_LOCK:
+        try:
+            bindings = rr.bindings
+            chunks = blueprint_chunks(layout)
+            hit = _BLUEPRINT_STREAMS.get(key)
+            if hit is None:
+                stream = rr.RecordingStream._from_native(bindings.new_blueprint(
+                    application_id=application_id, make_default=False, make_thread_default=False,
+                    default_enabled=True))
+                hit = (stream, stream.memory_recording().storage)
+                if len(_BLUEPRINT_STREAMS) > 64:
+                    _BLUEPRINT_STREAMS.clear()
+                _BLUEPRINT_STREAMS[key] = hit
+            stream, storage = hit
+            rr.send_chunks(chunks, recording=stream)
+            send = bindings.send_blueprint
+        except (AttributeError, TypeError, IndexError, OSError, RuntimeError):  # rerun API drift, no temp folder
+            rec.send_blueprint(build_blueprint(layout), make_active=True, make_default=True)
+            return
+        send(storage, True, True, recording=rec.to_native())
 
 
 class EpisodeWriter:
@@ -117,6 +244,9 @@ class EpisodeWriter:
         self.steps = np.arange(log.steps + 1)
         self.times = np.asarray(log.time_s, dtype=float)
         self.timelines = Timelines(self.steps, self.times)
+        self.batches = ChunkBatches(self.timelines)
+        self._styles: dict[str, StaticColumns] = {}
+        self._clears: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         self.entities: dict[str, int] = {}
         self.events: list[tuple[int, str, str]] = [(int(s), str(lv), str(t)) for s, lv, t in events]
         self.problems: list[str] = []
@@ -127,15 +257,32 @@ class EpisodeWriter:
     # -- sending --------------------------------------------------------------
 
     def send(self, path: str, rows: np.ndarray, columns) -> None:
+        """Add an entity's columns (one row per entry of ``rows``); sent by :meth:`flush`."""
         rows = np.asarray(rows, dtype=np.int64)
+        st = self._styles.pop(path, None)
         if rows.size == 0:
             return
-        self.rec.send_columns(path, indexes=self.timelines.at(rows), columns=columns, strict=True)
+        if st is not None:
+            columns = list(columns) + [repeated(d, arr, len(rows), (st.serial, j) if st.shared else None)
+                                       for j, (d, arr) in enumerate(st.columns)]
+        self.batches.add(path, rows, columns)
         self.entities[path] = self.entities.get(path, 0) + int(rows.size)
 
+    def styled(self, path: str, archetype) -> None:
+        """The style (colours, radii, labels, draw order) of a temporal spatial entity: sent in
+        every row of its next :meth:`send` instead of a static chunk of its own (one chunk per
+        entity instead of two; a 2D view reads each component at the time cursor either way)."""
+        self._styles[path] = archetype if isinstance(archetype, StaticColumns) else StaticColumns(archetype)
+
     def static(self, path: str, archetype) -> None:
-        self.rec.log(path, archetype, static=True, strict=True)
+        """Add an entity's static components (an archetype or its component batches)."""
+        self.batches.add_static(path, archetype)
         self.entities.setdefault(path, 0)
+
+    def flush(self) -> None:
+        """Send everything added, as a few record batches (:class:`ChunkBatches`)."""
+        self.batches.send(self.rec)
+        self.batches = ChunkBatches(self.timelines)
 
     def scalars(self, path: str, rows: np.ndarray, values, name: str, color) -> None:
         """One time series: a row for each step with a finite value."""
@@ -145,24 +292,34 @@ class EpisodeWriter:
                      widths: Mapping[str, float] | None = None) -> None:
         """Several series in one entity, one Scalars instance each (one legend, one chunk).
 
-        A row is logged where all are finite. If some are finite where others
-        are not, each series gets an entity of its own (``path/<name>``) so
-        nothing is lost.
+        A row holds the series that are finite there. The series are ordered by
+        how many rows they have (most first, ties in the given order) and a row
+        with fewer values leaves out the *last* ones: rerun draws a missing
+        trailing instance as a break of that series (and never a NaN). That
+        covers a vehicle that has left the map (its series ends while the
+        other's goes on). If the missing values of a row are not the last ones
+        in that order, or the first row is not complete (the viewer counts the
+        series on it), each series gets an entity of its own (``path/<name>``)
+        so nothing is lost. Rows with no finite value are left out.
         """
         names = list(series)
         rows = np.asarray(rows, dtype=np.int64)
         mat = np.column_stack([np.asarray(series[n], dtype=float).reshape(-1) for n in names])
         finite = np.isfinite(mat)
-        keep = finite.all(axis=1)
-        if len(names) > 1 and (finite.any(axis=1) & ~keep).any():
+        order = np.argsort(-finite.sum(axis=0), kind="stable")
+        mat, finite, names = mat[:, order], finite[:, order], [names[i] for i in order]
+        counts = finite.sum(axis=1)
+        keep = counts > 0
+        if not keep.any():
+            return
+        prefix = (finite == (np.arange(len(names))[None, :] < counts[:, None])).all()
+        if len(names) > 1 and not (prefix and counts[keep][0] == len(names)):
             for n in names:
                 self.scalar_group(f"{path}/{n}", rows, {n: series[n]}, colors, widths)
             return
-        if not keep.any():
-            return
         self.static(path, _series_style(tuple(names), tuple(tuple(colors[n]) for n in names),
                                         None if widths is None else tuple(float(widths[n]) for n in names)))
-        self.send(path, rows[keep], rr.Scalars.columns(scalars=mat[keep]))
+        self.send(path, rows[keep], [list_column(_SCALARS, pa.array(mat[finite]), counts[keep])])
 
     @contextmanager
     def guarded(self, what: str) -> Iterator[None]:
@@ -185,6 +342,7 @@ class EpisodeWriter:
         self.episode_events()
         self.text_events()
         self.meta()
+        self.flush()
 
     def geometry(self) -> None:
         for path, archetype in _geometry_archetypes(self.world):
@@ -200,21 +358,21 @@ class EpisodeWriter:
             lengths = shown.astype(np.int64)
             all_rows = self.steps
             box = screen(outlines(x, y, h, veh.length_m, veh.width_m))
-            self.static(f"world/{a}/outline", style(("outline", a, tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
+            self.styled(f"world/{a}/outline", style(("outline", a, tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
                 colors=rgba(COLORS[a]), radii=[0.1], labels=[a], show_labels=True, draw_order=10.0)))
             self.send(f"world/{a}/outline", all_rows,
                       [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(),
                                           strips(box.reshape(-1, 2), np.full(len(rows), 5)), lengths=lengths)])
             reach = veh.length_m / 2 + speed * HEADING_LOOKAHEAD_S
             vec = np.stack([np.cos(h) * reach, np.sin(h) * reach], axis=1)
-            self.static(f"world/{a}/heading", style(("heading", tuple(COLORS[a])), lambda: rr.Arrows2D.from_fields(
+            self.styled(f"world/{a}/heading", style(("heading", tuple(COLORS[a])), lambda: rr.Arrows2D.from_fields(
                 colors=rgba(COLORS[a]), radii=[0.08], draw_order=11.0)))
             self.send(f"world/{a}/heading", all_rows,
-                      rr.Arrows2D.columns(origins=screen(np.stack([x, y], axis=1)),
-                                          vectors=screen(vec)).partition(lengths))
+                      [vec2_column(_ORIGINS, screen(np.stack([x, y], axis=1)), lengths),
+                       vec2_column(_VECTORS, screen(vec), lengths)])
             idx, tl = trail_index(len(rows), self.trail_steps)
             pts = screen(np.stack([x, y], axis=1))[idx]
-            self.static(f"world/{a}/trail", style(("trail", tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
+            self.styled(f"world/{a}/trail", style(("trail", tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
                 colors=rgba(COLORS[a]), radii=[0.05], draw_order=9.0)))
             self.send(f"world/{a}/trail", all_rows,
                       [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(), strips(pts, tl), lengths=lengths)])
@@ -222,78 +380,59 @@ class EpisodeWriter:
         if k is not None:
             e, t = self.log.vehicles["ego"], self.log.vehicles["target"]
             mid = np.array([[(e["x"][k] + t["x"][k]) / 2, (e["y"][k] + t["y"][k]) / 2]])
-            self.static("world/collision", rr.Points2D.from_fields(colors=rgba(COLORS["collision"]), radii=[1.2],
+            self.styled("world/collision", rr.Points2D.from_fields(colors=rgba(COLORS["collision"]), radii=[1.2],
                                                                     labels=["collision"], show_labels=True,
                                                                     draw_order=12.0))
-            self.send("world/collision", np.array([k]), rr.Points2D.columns(positions=screen(mid)))
+            self.send("world/collision", np.array([k]), [vec2_column(_POSITIONS, screen(mid))])
 
     def series(self) -> None:
-        rows = self.steps
+        """The per-vehicle time series: one entity per quantity with one series per vehicle
+        (speed, acceleration, TTC, payoff U, reward), and the payoff weights and parts per vehicle."""
+        rows, log = self.steps, self.log
+        veh = {a: log.vehicles[a] for a in AGENTS}
+        per_vehicle = {
+            "speed": {a: np.where(self.shown[a], veh[a]["speed"], np.nan) for a in AGENTS},
+            "accel": {a: np.where(self.shown[a], veh[a]["accel"], np.nan) for a in AGENTS},
+            "ttc": {a: np.minimum(veh[a]["TTC"], self.ttc_cap_s) for a in AGENTS},
+            "payoff": {a: veh[a]["U"] for a in AGENTS},
+            "reward": {a: veh[a]["reward"] for a in AGENTS},
+        }
+        for quantity, series in per_vehicle.items():
+            self.scalar_group(f"plots/{quantity}", rows, series, COLORS)
         for a in AGENTS:
-            v, color = self.log.vehicles[a], COLORS[a]
-            shown = self.shown[a]
-            self.scalars(f"plots/speed/{a}", rows, np.where(shown, v["speed"], np.nan), a, color)
-            self.scalars(f"plots/accel/{a}", rows, np.where(shown, v["accel"], np.nan), a, color)
-            self.scalars(f"plots/ttc/{a}", rows, np.minimum(v["TTC"], self.ttc_cap_s), a, color)
             for group, parts in (("weights", ("W_s", "W_e", "W_c")), ("parts", ("f_s", "f_e", "f_c"))):
-                self.scalar_group(f"plots/{group}/{a}", rows, {p: v[p] for p in parts}, SERIES_COLORS)
-            self.scalars(f"plots/payoff/{a}", rows, v["U"], a, color)
-            self.scalars(f"plots/reward/{a}", rows, v["reward"], a, color)
-        self.scalars("plots/distance", rows, self.log.distance(), "distance", COLORS["conflict"])
+                self.scalar_group(f"plots/{group}/{a}", rows, {p: veh[a][p] for p in parts}, SERIES_COLORS)
+        self.scalars("plots/distance", rows, log.distance(), "distance", COLORS["conflict"])
 
-    def blueprint(self) -> rrb.Blueprint:
+    def layout(self) -> tuple:
+        """Everything the blueprint depends on (which views have data, the TTC cap, the map's
+        and the game view's bounds), hashable: files with the same layout share one blueprint
+        (:func:`send_blueprint` builds its chunks once)."""
         have = set(self.entities)
 
         def under(prefix: str) -> bool:
             return any(p == prefix or p.startswith(prefix + "/") for p in have)
 
-        def plot(name: str, origin: str, y_range=None) -> rrb.TimeSeriesView:
-            axis = rrb.ScalarAxis(range=y_range) if y_range is not None else None
-            return rrb.TimeSeriesView(name=name, origin=origin, axis_y=axis)
+        span = float(max(np.abs(self.acc["ego"]).max(), np.abs(self.acc["target"]).max())) + 1.0
+        x_range, y_range = map_view_range(self.world)
+        games = tuple((a, tuple(n for n in ("payoff_ego", "payoff_target", "summary") if f"game/{a}/{n}" in have))
+                      for a in AGENTS if under(f"game/{a}"))
+        return (self.ttc_cap_s, tuple(x_range), tuple(y_range), span,
+                under("plots/belief/ego"), under("plots/aseq/ego"), under("plots/game_distance"), under("plots/extras"),
+                tuple(a for a in AGENTS if under(f"q_values/{a}")), games)
 
-        map_view = rrb.Spatial2DView(name="map", origin="world", visual_bounds=rrb.VisualBounds2D(
-            **dict(zip(("x_range", "y_range"), map_view_range(self.world)))))
-        left = rrb.Vertical(map_view, rrb.TextLogView(name="events", origin="events"), row_shares=[3, 1])
-        main = [plot("speed (m/s)", "plots/speed"), plot("acceleration (m/s^2)", "plots/accel"),
-                plot(f"TTC (s, capped at {self.ttc_cap_s:g})", "plots/ttc", [0.0, self.ttc_cap_s])]
-        if under("plots/belief/ego"):
-            # a margin around [0, 1]: a belief pinned at its floor or ceiling is not drawn on the frame's edge
-            main.append(plot("P(malicious) and beliefs (ego)", "plots/belief/ego", [-0.05, 1.05]))
-        # plots/reward and plots/parts are in the recording but not in a view (add one in the viewer)
-        more = [plot("payoff weights W_s, W_e, W_c (ego)", "plots/weights/ego"), plot("payoff U", "plots/payoff"),
-                plot("distance (m)", "plots/distance")]
-        if under("plots/aseq/ego"):
-            more.insert(0, plot("R_ToM, R_Game, R (ego)", "plots/aseq/ego"))
-        for prefix, name in (("plots/game_distance", "distance to the nearest equilibrium (m/s^2)"),
-                             ("plots/extras", "other diagnostics")):
-            if under(prefix):
-                more.append(plot(name, prefix))
-        middle = rrb.Vertical(*main, rrb.Tabs(*more), row_shares=[1] * len(main) + [1.3])
-        right: list = []
-        for a in AGENTS:
-            if under(f"q_values/{a}"):
-                right.append(rrb.BarChartView(name=f"Q-values ({a}) over a (m/s^2)", origin=f"q_values/{a}"))
-        games = []
-        for a in AGENTS:
-            base = f"game/{a}"
-            if not under(base):
-                continue
-            span = float(max(np.abs(self.acc["ego"]).max(), np.abs(self.acc["target"]).max())) + 1.0
-            games.append(rrb.Spatial2DView(
-                name=f"equilibria ({a}): x = a_ego, up = a_target", origin=base,
-                contents=[f"{base}/actions", f"{base}/equilibria", f"{base}/nearest", f"{base}/played"],
-                visual_bounds=rrb.VisualBounds2D(x_range=[-span, span], y_range=[-span, span])))
-            for name in ("payoff_ego", "payoff_target"):
-                if f"{base}/{name}" in have:
-                    games.append(rrb.TensorView(name=f"{name} ({a})", origin=f"{base}/{name}"))
-            if f"{base}/summary" in have:
-                games.append(rrb.TextDocumentView(name=f"game ({a})", origin=f"{base}/summary"))
-        if games:
-            right.append(rrb.Tabs(*games))
-        right.append(rrb.TextDocumentView(name="episode", origin="meta"))
-        layout = rrb.Horizontal(left, middle, rrb.Vertical(*right), column_shares=[2.2, 2.0, 1.6])
-        return rrb.Blueprint(layout, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-                             rrb.TimePanel(state="expanded", timeline=SIM_TIME))
+    def blueprint(self) -> rrb.Blueprint:
+        """The viewer's layout for this file (see the package docstring)."""
+        return build_blueprint(self.layout())
+
+    def with_clears(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`columns.with_clears` up to the last step, memoised per set of steps (the game's
+        entities share theirs)."""
+        key = np.asarray(steps, dtype=np.int64).tobytes()
+        hit = self._clears.get(key)
+        if hit is None:
+            hit = self._clears[key] = with_clears(steps, self.log.steps)
+        return hit
 
     def step_of(self, t: float | None) -> int | None:
         if t is None:
@@ -343,7 +482,7 @@ class EpisodeWriter:
             return
         levels = [lv if lv in LEVELS else "INFO" for _, lv, _ in events]
         self.send("events", np.array([e[0] for e in events]),
-                  rr.TextLog.columns(text=utf8([e[2] for e in events]), level=utf8(levels)))
+                  [text_column(_LOG_TEXT, [e[2] for e in events]), text_column(_LOG_LEVEL, levels)])
 
     def meta(self) -> None:
         log = self.log
@@ -364,8 +503,8 @@ class EpisodeWriter:
             doc.append(f"- diagnostics skipped (not scalar): {', '.join(sorted(self.skipped_extras))}")
         if self.problems:
             doc.append("- problems: " + "; ".join(self.problems))
-        self.static("meta", rr.AnyValues(**info))
-        self.rec.log("meta", rr.TextDocument("\n".join(doc), media_type="text/markdown"), static=True, strict=True)
+        self.static("meta", any_values(info))
+        self.static("meta", StaticColumns.of([(_DOC_TEXT, utf8(["\n".join(doc)])), (_DOC_MEDIA, utf8(["text/markdown"]))]))
 
     def diagnostics(self, agent: str) -> None:
         prefix = f"{agent}/"
@@ -388,8 +527,8 @@ class EpisodeWriter:
             with self.guarded(f"{agent}/decision"):
                 r = present_rows(extras["decision"])
                 self.send(f"events/{agent}/decision", r.steps,
-                          rr.TextLog.columns(text=utf8([f"{agent}: {d}" for d in r.values]),
-                                             level=utf8(["DEBUG"] * len(r.values))))
+                          [text_column(_LOG_TEXT, [f"{agent}: {d}" for d in r.values]),
+                           text_column(_LOG_LEVEL, ["DEBUG"] * len(r.values))])
         for name, col in extras.items():
             key = f"{agent}/{name}"
             if name in KNOWN_EXTRAS:
@@ -411,11 +550,10 @@ class EpisodeWriter:
         abscissa = self.acc[agent]
         if all(len(q) == len(abscissa) for q in rows):
             widths = np.full(len(abscissa), 0.8 * (np.min(np.diff(abscissa)) if len(abscissa) > 1 else 1.0))
-            self.rec.log(f"q_values/{agent}",
-                         [TensorDataBatch(abscissa).described(rr.BarChart.descriptor_abscissa()),
-                          rr.components.LengthBatch(widths).described(rr.BarChart.descriptor_widths()),
-                          rr.components.ColorBatch(rgba(COLORS[agent])).described(rr.BarChart.descriptor_color())],
-                         static=True, strict=True)
+            self.static(f"q_values/{agent}", style(("q_values", tuple(abscissa), tuple(COLORS[agent])), lambda: [
+                TensorDataBatch(abscissa).described(rr.BarChart.descriptor_abscissa()),
+                rr.components.LengthBatch(widths).described(rr.BarChart.descriptor_widths()),
+                rr.components.ColorBatch(rgba(COLORS[agent])).described(rr.BarChart.descriptor_color())]))
         self.send(f"q_values/{agent}", r.steps,
                   [rr.ComponentColumn(rr.BarChart.descriptor_values(), TensorDataBatch(tensor_array(rows)))])
 
@@ -496,7 +634,7 @@ class EpisodeWriter:
                 r = present_rows(extras[name])
                 if r.values:
                     mats = [np.atleast_2d(np.asarray(m, dtype=float)) for m in r.values]
-                    rows, lengths = with_clears(r.steps, self.log.steps)
+                    rows, lengths = self.with_clears(r.steps)
                     self.send(f"{base}/{name}", rows,
                               [rr.ComponentColumn(rr.Tensor.descriptor_data(),
                                                   TensorDataBatch(tensor_array(mats, ("ego action", "target action"))),
@@ -509,46 +647,48 @@ class EpisodeWriter:
                 continue
             pts = [np.asarray(p, dtype=float).reshape(-1, 2) for p in r.values]
             color = COLORS["equilibrium" if name == "equilibria" else name]
-            self.static(f"{base}/{name}", style(("game points", name, tuple(color), radius), lambda: rr.Points2D.from_fields(
+            self.styled(f"{base}/{name}", style(("game points", name, tuple(color), radius), lambda: rr.Points2D.from_fields(
                 colors=rgba(color), radii=[radius], labels=[name.rstrip("a")])))
-            rows, present = with_clears(r.steps, self.log.steps)
+            rows, present = self.with_clears(r.steps)
             lengths = np.zeros(len(rows), dtype=np.int64)
             lengths[present.astype(bool)] = [len(p) for p in pts]
             self.send(f"{base}/{name}", rows,
-                      rr.Points2D.columns(positions=screen(np.vstack(pts))).partition(lengths))
+                      [vec2_column(_POSITIONS, screen(np.vstack(pts)), lengths)])
         self.summary_documents(agent, extras)
 
     def summary_documents(self, agent: str, extras: Mapping[str, list]) -> None:
+        """``game/<agent>/summary``: per step, a markdown text of the decision, the nearest and
+        played joint actions, the distance to the nearest equilibrium and the equilibria."""
         n = self.log.steps
-        get = {k: (extras[k] if k in extras else [None] * n) for k in
-               ("decision", "equilibria", "nearest", "played", "game_distance", "payoff_ego", "payoff_target")}
+        keys = ("decision", "equilibria", "nearest", "played", "game_distance", "payoff_ego", "payoff_target")
+        cols = [list(extras[k][:n]) + [None] * (n - len(extras[k][:n])) if k in extras else [None] * n for k in keys]
         acc_e, acc_t = self.acc["ego"], self.acc["target"]
+        times = self.times.tolist()
         steps, docs = [], []
-        for i in range(n):
-            vals = {k: (col[i] if i < len(col) else None) for k, col in get.items()}
-            if all(v is None for v in vals.values()):
+        for i, (decision, equilibria, nearest, played, distance, pe, pt) in enumerate(zip(*cols)):
+            if decision is None and equilibria is None and nearest is None and played is None and distance is None \
+                    and pe is None and pt is None:
                 continue
-            lines = [f"**step {i + 1}**, t = {self.times[i + 1]:.2f} s"]
-            if vals["decision"] is not None:
-                lines.append(f"- decision: {vals['decision']}")
-            for key in ("nearest", "played"):
-                if vals[key] is not None:
-                    p = np.asarray(vals[key], dtype=float).reshape(-1)
-                    lines.append(f"- {key} (a_ego, a_target): ({_fmt(p[0])}, {_fmt(p[1])}) m/s^2")
-            if vals["game_distance"] is not None:
-                lines.append(f"- distance to the nearest equilibrium: {float(vals['game_distance']):.3f} m/s^2")
-            if vals["equilibria"] is not None:
-                eq = np.asarray(vals["equilibria"], dtype=float).reshape(-1, 2)
+            lines = [f"**step {i + 1}**, t = {times[i + 1]:.2f} s"]
+            if decision is not None:
+                lines.append(f"- decision: {decision}")
+            for key, v in (("nearest", nearest), ("played", played)):
+                if v is not None:
+                    a, b = np.asarray(v, dtype=float).reshape(-1)[:2].tolist()
+                    lines.append(f"- {key} (a_ego, a_target): ({_fmt(a)}, {_fmt(b)}) m/s^2")
+            if distance is not None:
+                lines.append(f"- distance to the nearest equilibrium: {float(distance):.3f} m/s^2")
+            if equilibria is not None:
+                eq = np.asarray(equilibria, dtype=float).reshape(-1, 2).tolist()
                 lines.append(f"- equilibria ({len(eq)}): " + ", ".join(f"({_fmt(a)}, {_fmt(b)})" for a, b in eq))
-            pe, pt = vals["payoff_ego"], vals["payoff_target"]
             if self.bimatrix_table and pe is not None and pt is not None:
                 lines.append("")
                 lines.extend(self._bimatrix_table(np.atleast_2d(np.asarray(pe, float)),
-                                                  np.atleast_2d(np.asarray(pt, float)), acc_e, acc_t, vals["played"]))
+                                                  np.atleast_2d(np.asarray(pt, float)), acc_e, acc_t, played))
             steps.append(i + 1)
             docs.append("\n".join(lines))
         self.send(f"game/{agent}/summary", np.asarray(steps),
-                  rr.TextDocument.columns(text=utf8(docs), media_type=utf8(["text/markdown"] * len(docs))))
+                  [text_column(_DOC_TEXT, docs), text_column(_DOC_MEDIA, ["text/markdown"] * len(docs))])
 
     @staticmethod
     def _bimatrix_table(pe, pt, acc_e, acc_t, played) -> list[str]:
