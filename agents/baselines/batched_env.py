@@ -55,8 +55,8 @@ from agents.baselines.common import DrivingRewardConfig, _ASEQStepReward, drivin
 from agents.batched import _clone_belief
 from agents.registry import make_target_policy
 from agents.scripted import ScriptedPolicy
-from envs.batched import EGO, TARGET, BatchedIntersection
 from envs import observation as O
+from envs.batched import EGO, TARGET, BatchedIntersection
 from envs.intersection import IntersectionEnv
 
 

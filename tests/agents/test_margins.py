@@ -113,8 +113,8 @@ def test_a_jerk_limited_ego_margins_count_the_ramp():
     from the observed acceleration: going first from -6 m/s^2 leaves less margin than from +3
     (where there is no ramp and the margin is the unlimited one), and the ramped stopping
     distance is the env's own within the equivalent-delay approximation (0-0.25 m longer here)."""
-    from aseq_marl.model.config import EnvConfig
     from agents.margins import MarginGeometry, margins, ramped_stop
+    from aseq_marl.model.config import EnvConfig
     from envs import observation as O
     from envs.intersection import IntersectionEnv
     from envs.scenarios import EgoInit, Scenario, TargetInit
