@@ -28,7 +28,7 @@ previous acceleration and the belief. A "nothing in the way" bin (target
 gone, or stopped short of the conflict) and a "target stopped" bin keep a
 waiting target apart from a far one. The margins are where the decision
 is made, so this puts the bin edges where the outcome changes:
-11 (go) x 10 (yield/slack) x 7 x 4 x 2 = 6,160 states for case C.
+11 (go) x 10 (yield/slack) x 7 x 10 x 2 = 15,400 states for case C.
 
 ``scheme = "kinematic"`` bins
 
@@ -78,7 +78,7 @@ class DiscretisationConfig(Config):
     gap_edges_s: tuple[float, ...] = param((-3.0, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0), "s", "edges of the arrival-gap bins (target_feature='gap')")
     distance_edges_m: tuple[float, ...] = param((2.0, 5.0, 8.0, 12.0, 16.0, 20.0, 25.0, 30.0, 40.0, 50.0), "m", "edges of the ego distance-to-conflict bins (ego_feature='distance')", low=0.0)
     speed_edges_mps: tuple[float, ...] = param((1.0, 3.0, 5.0, 7.0, 9.0, 11.0), "m/s", "edges of the ego speed bins", low=0.0)
-    accel_edges_mps2: tuple[float, ...] = param((-2.5, -0.5, 0.5), "m/s^2", "edges of the previous-acceleration bins")
+    accel_edges_mps2: tuple[float, ...] = param((-5.5, -4.5, -3.5, -2.5, -1.5, -0.5, 0.5, 1.5, 2.5), "m/s^2", "edges of the previous-acceleration bins (one bin per action of the default grid: with a jerk-limited actuator the current acceleration decides what can be reached)")
     belief_edges: tuple[float, ...] = param((0.5,), "-", "edges of the P(malicious) bins (ToM order >= 1)", low=0.0, high=1.0)
     stopped_speed_mps: float = param(1.0, "m/s", "a target slower than this before the conflict point is 'stopped'", low=0.0)
     scheme: str = param("margins", "-", "'kinematic': ego progress x target time-to-conflict (above); 'margins': the go and yield time margins of agents.margins", choices=("kinematic", "margins"))
@@ -113,7 +113,7 @@ class QLearningConfig(Config):
     validation_scenarios: int = param(200, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1, high=10_000)
     trace_lambda: float = param(0.95, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
     batch_size: int = param(64, "episodes", "episodes run in lockstep on the shared table (agents.batched; 1 = Algorithm 1 one episode at a time, exactly); each episode's update lands when it ends. Training uses at most 1 % of the budget (training_batch_size)", low=1, high=4096)
-    decision_steps: int = param(1, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition", low=1, high=50)
+    decision_steps: int = param(3, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition (default 3: 0.3 s, docs/model.md 'Comfort')", low=1, high=50)
 
     @property
     def training_batch_size(self) -> int:

@@ -48,11 +48,11 @@ class ASEQRewardConfig(Config):
     delta: float = param(1.0, "s^2/m", "delta: sensitivity of R_Game to the distance from equilibrium (eq17)", low=0.0)
     game_form: str = param("stated", "-", "R_Game form: 'stated' 2σ(-δd) (SPEC §3) or 'literal' σ(δd) as printed", choices=("stated", "literal"))
     baseline: float = param(1.0, "-", "subtracted from R every step so that delay costs (SPEC §5); 0 gives the paper's raw R")
-    step_cost: float = param(0.0, "-", "further cost per step: R can reach 1 while braking at a believed-malicious target, so without it waiting can be free", low=0.0, high=1e6)
+    step_cost: float = param(0.3, "-", "further cost per step: R can reach 1 while braking at a believed-malicious target, so without it waiting can be free", low=0.0, high=1e6)
     collision_penalty: float = param(-300.0, "-", "added on a collision (terminal)", low=-1e6, high=0.0)
     exit_bonus: float = param(0.0, "-", "added when the ego clears the intersection (terminal)", low=0.0, high=1e6)
     timeout_penalty: float = param(-100.0, "-", "added when the episode times out before the ego clears", low=-1e6, high=0.0)
-    jerk_cost: float = param(0.0, "1/(m/s^2)^2", "comfort in the learning signal: subtracted per step times the squared change of the ego's applied acceleration (m/s^2 per step), for every ablation alike; 0: comfort only through the game's f_c (eq12)", low=0.0, high=1e6)
+    jerk_cost: float = param(0.8, "1/(m/s^2)^2", "comfort in the learning signal: subtracted per step times the squared change of the ego's applied acceleration (m/s^2 per step), for every ablation alike; 0: comfort only through the game's f_c (eq12)", low=0.0, high=1e6)
     tom_while_conflict: bool = param(True, "-", "R_ToM reads the belief only while a conflict remains (neither vehicle past its conflict window); afterwards P = 0 and R_ToM = 1/2 for every action. False: the belief always counts, so braking — even at a standstill — keeps earning R_ToM ≈ 1 after a malicious target has gone by")
 
     def check(self) -> None:

@@ -134,6 +134,8 @@ def test_a_jerk_limited_learner_only_commands_what_its_actuator_applies(batch_si
     sequential learner and the batched one: every command is applied exactly as chosen."""
     from agents.batched import BatchedLearner
     cfg = _limited(AgentConfig(ablation="B"))
+    # decisions every step: a decision held over a stop (where the actuator settles at 0) is clipped
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(decision_steps=1))
     env = IntersectionEnv(scenarios=load_scenarios("paper"), config=cfg.env)
     learner = make_learner(cfg, env, seed=1)
     acc = np.array(env.accelerations("ego"))
@@ -180,7 +182,7 @@ def test_the_jerk_cost_enters_the_learning_signal():
     from aseq_marl.model.payoffs import make_payoff
     env = IntersectionEnv()
     rw = ASEQReward(env.world, make_payoff("standard", env.config, "ego"), env.payoffs["target"],
-                    ASEQRewardConfig(jerk_cost=0.3))
+                    ASEQRewardConfig(jerk_cost=0.3, step_cost=0.0))
     assert rw.shaped(0.8, False, False, False, accel_change=2.0) == pytest.approx(0.8 - 1.0 - 0.3 * 4.0)
     assert rw.shaped(0.8, False, False, False) == pytest.approx(-0.2)
 
@@ -192,5 +194,5 @@ def test_a_table_refuses_an_env_with_another_actuator(tmp_path):
     cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=20, validate_every=0))
     train(cfg, seed=0, out_dir=tmp_path / "run", progress=False)
     with pytest.raises(CheckpointError, match="jerk_limit_mps3"):
-        policy_from_checkpoint(tmp_path / "run", IntersectionEnv())
+        policy_from_checkpoint(tmp_path / "run", IntersectionEnv(config={"world": {"ego": {"jerk_limit_mps3": None}}}))
     policy_from_checkpoint(tmp_path / "run", IntersectionEnv(config=cfg.env))

@@ -16,7 +16,10 @@ def _obs(d_e, v_e, d_t, v_t, present=True):
 
 @pytest.fixture(scope="module")
 def world():
-    return IntersectionWorld()
+    """The paper's instant actuator (the jerk-limited ramp has its own test below)."""
+    from aseq_marl.model.config import WorldConfig
+    w = WorldConfig()
+    return IntersectionWorld(w.replace(ego=w.ego.replace(jerk_limit_mps3=None)))
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +86,7 @@ def test_margin_discretiser_bins(geom):
     from agents.aseq import DiscretisationConfig, Discretiser, state_shape
     cfg = DiscretisationConfig(scheme="margins")
     d = Discretiser(cfg, tom_order=1, n_actions=10, geometry=geom)
-    assert d.n_states == int(np.prod(state_shape(cfg, 1, 10)[:-1])) == 6160
+    assert d.n_states == int(np.prod(state_shape(cfg, 1, 10)[:-1])) == 15400  # 10 x 11 x 7 x 10 x 2
 
     def bins(o, p=0.9):
         return np.unravel_index(d.index(o, p), d.shape)

@@ -35,7 +35,8 @@ def test_oracle_with_free_road_is_full_acceleration():
     env.reset()
     plan = plan_crossing(env)
     n = len(env.accelerations("ego"))
-    assert plan.actions[:5] == [n - 1] * 5
+    # the jerk-limited actuator (10 m/s^3) reaches +3 m/s^2 from 0 in three steps: +1, +2, +3
+    assert plan.actions[:6] == [n - 3, n - 2] + [n - 1] * 4
 
 
 def test_oracle_rejects_random_target():
@@ -62,9 +63,9 @@ def _both(sc, beam, target_policy=None):
             plan_crossing(env, target_policy=target_policy, beam=beam, method="beam"))
 
 
-def _replay(sc, plan, target_policy=None):
+def _replay(sc, plan, target_policy=None, config=None):
     """Play the plan open-loop in the env; the episode's metrics."""
-    env = IntersectionEnv(scenarios=sc)
+    env = IntersectionEnv(scenarios=sc, config=config)
     pols = {"ego": _Replay(plan.actions, len(env.accelerations("ego")))}
     if target_policy is not None:
         pols["target"] = target_policy
@@ -135,12 +136,13 @@ def test_plans_against_the_given_target_policy():
     acc_t = env.accelerations("target")
     # the actual driver brakes to a stop before the box: the ego can go first, at full acceleration
     braking = make_target_policy("lawful", acc_t, cruise_speed_mps=0.0)
-    default = plan_crossing(env, beam=300)
-    given = plan_crossing(env, target_policy=braking, beam=300)
+    default = plan_crossing(env, beam=2000)
+    given = plan_crossing(env, target_policy=braking, beam=2000)
     assert given.crossing_time_s < default.crossing_time_s
-    assert set(given.actions) == {len(env.accelerations('ego')) - 1}
-    assert plan_crossing(env, target_policy=_NoBatch(braking), beam=300).actions == given.actions
-    assert plan_crossing(env, target_policy=_NoBatch(braking), beam=300, method="beam").actions == given.actions
+    n = len(env.accelerations('ego'))
+    assert given.actions[:3] == [n - 3, n - 2, n - 1]  # the ramp to full acceleration
+    assert plan_crossing(env, target_policy=_NoBatch(braking), beam=2000).actions == given.actions
+    assert plan_crossing(env, target_policy=_NoBatch(braking), beam=2000, method="beam").actions == given.actions
     m = _replay(sc, given, target_policy=make_target_policy("lawful", acc_t, cruise_speed_mps=0.0))
     assert not m.collided and m.crossing_time_s == pytest.approx(given.crossing_time_s)
 
@@ -168,7 +170,8 @@ def test_no_crossing_is_reported_as_none():
 
 @pytest.mark.parametrize("sc", load_scenarios("paper")[:1] + MIXED[:4], ids=lambda s: f"{s.name}_{s.target.behavior}")
 def test_jerk_bounded_oracle(sc):
-    env = IntersectionEnv(scenarios=sc)
+    """``max_jerk_mps3`` on the paper's instant actuator (a jerk-limited ego: the test below)."""
+    env = IntersectionEnv(scenarios=sc, config=_limited_config(None))
     env.reset()
     free = plan_crossing(env, beam=150)
     fast = plan_crossing(env, beam=150, max_jerk_mps3=10.0)
@@ -180,7 +183,7 @@ def test_jerk_bounded_oracle(sc):
     acc = np.array(env.accelerations("ego"))[fast.actions]
     jumps = np.abs(np.diff(np.concatenate([[sc.ego.accel_mps2], acc])))
     assert jumps.max() <= 1.0 + 1e-9  # 10 m/s^3 x 0.1 s
-    m = _replay(sc, fast)
+    m = _replay(sc, fast, config=_limited_config(None))
     assert not m.collided and m.crossing_time_s == pytest.approx(fast.crossing_time_s)
 
 

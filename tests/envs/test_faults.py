@@ -116,7 +116,7 @@ def test_action_delay_applies_the_action_of_k_steps_ago():
     k = 2
     env = ActionDelay(IntersectionEnv(), steps=k)
     env.reset(seed=0)
-    chosen = [9, 0, 3, 8, 1, 5]
+    chosen = [7, 6, 5, 6, 7, 8]  # each within the jerk-limited ego's reach of the one before
     applied = []
     for a in chosen:
         _, _, _, _, infos = env.step({"ego": a, "target": HOLD})

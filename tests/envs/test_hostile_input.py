@@ -116,18 +116,18 @@ def test_invalid_actions_raise_one_env_error(paper_env, action):
     assert one_line(info.value)
 
 
-@pytest.mark.parametrize("action", [3, np.int64(3), np.uint8(3), np.array(3), np.array([3]), 3.0, np.float32(3.0)])
+@pytest.mark.parametrize("action", [5, np.int64(5), np.uint8(5), np.array(5), np.array([5]), 5.0, np.float32(5.0)])
 def test_integer_indices_are_accepted(paper_env, action):
     paper_env.reset(seed=0)
     _, _, _, _, infos = paper_env.step({"ego": action, "target": 6})
-    assert infos["ego"]["accel"] == -3.0
+    assert infos["ego"]["accel"] == -1.0  # index 5 (reachable from 0 m/s^2 by the ego's jerk-limited actuator)
 
 
 def test_torch_integer_tensors_are_indices(paper_env):
     torch = pytest.importorskip("torch")
     paper_env.reset(seed=0)
-    _, _, _, _, infos = paper_env.step({"ego": torch.tensor(3), "target": torch.tensor([6])})
-    assert infos["ego"]["accel"] == -3.0
+    _, _, _, _, infos = paper_env.step({"ego": torch.tensor(5), "target": torch.tensor([6])})
+    assert infos["ego"]["accel"] == -1.0
     with pytest.raises(EnvError):
         paper_env.step({"ego": torch.tensor(True), "target": 6})
 

@@ -182,7 +182,7 @@ def test_short_duration_scenario_truncates_early():
 def test_info_reports_the_reward_parts(paper_env):
     env = paper_env
     env.reset(seed=0, options={"scenario": "case_a"})
-    _, rewards, _, _, infos = env.step({"ego": 3, "target": 7})
+    _, rewards, _, _, infos = env.step({"ego": 5, "target": 7})
     for a in ("ego", "target"):
         info = infos[a]
         for key in ("f_s", "f_e", "f_c", "W_s", "W_e", "W_c", "TTC", "U", "speed", "accel", "x", "y",
@@ -191,9 +191,9 @@ def test_info_reports_the_reward_parts(paper_env):
         assert rewards[a] == pytest.approx(info["U"])
         assert info["U"] == pytest.approx(info["W_s"] * info["f_s"] + info["W_e"] * info["f_e"]
                                           + info["W_c"] * info["f_c"])
-    assert infos["ego"]["accel"] == -3.0 and infos["target"]["accel"] == 1.0
-    assert infos["ego"]["speed"] == pytest.approx(9.7)
-    assert infos["ego"]["f_c"] == pytest.approx(1 - 3 / 9)  # from a_prev = 0 to -3 over the 9 m/s^2 span
+    assert infos["ego"]["accel"] == -1.0 and infos["target"]["accel"] == 1.0
+    assert infos["ego"]["speed"] == pytest.approx(9.9)
+    assert infos["ego"]["f_c"] == pytest.approx(1 - 1 / 9)  # from a_prev = 0 to -1 over the 9 m/s^2 span
     assert infos["target"]["f_c"] == 0.0  # malicious payoff
 
 
@@ -292,11 +292,11 @@ def test_action_outside_the_space_is_rejected_naming_the_agent(paper_env, action
         paper_env.step({"ego": 6, "target": action})
 
 
-@pytest.mark.parametrize("action", [np.int64(3), 3.0, np.array(3)])
+@pytest.mark.parametrize("action", [np.int64(5), 5.0, np.array(5)])
 def test_integer_like_actions_are_accepted(paper_env, action):
     paper_env.reset(seed=0)
     _, _, _, _, infos = paper_env.step({"ego": action, "target": 6})
-    assert infos["ego"]["accel"] == -3.0
+    assert infos["ego"]["accel"] == -1.0
 
 
 def test_step_needs_every_live_agent(paper_env):
@@ -326,9 +326,11 @@ def test_bad_constructor_arguments():
 
 
 def test_config_as_a_dict_is_validated():
-    env = intersection_v0.parallel_env(config={"world": {"dt_s": 0.05}})
-    assert env.config.world.dt_s == 0.05
     from aseq_marl.model.config import ConfigError
+    env = intersection_v0.parallel_env(config={"world": {"dt_s": 0.05, "ego": {"jerk_limit_mps3": 20.0}}})
+    assert env.config.world.dt_s == 0.05
+    with pytest.raises(ConfigError, match="jerk_limit_mps3"):  # 10 m/s^3 x 0.05 s is off the 1 m/s^2 grid
+        intersection_v0.parallel_env(config={"world": {"dt_s": 0.05}})
     with pytest.raises(ConfigError, match="unknown config field 'dt' in WorldConfig"):
         intersection_v0.parallel_env(config={"world": {"dt": 0.05}})
 
@@ -341,11 +343,12 @@ def test_longer_approach_fits_far_scenarios():
 
 
 def test_custom_dt_changes_the_clock():
-    env = intersection_v0.parallel_env(config=EnvConfig(world=WorldConfig(dt_s=0.25)))
+    w = WorldConfig()
+    env = intersection_v0.parallel_env(config=EnvConfig(world=w.replace(dt_s=0.25, ego=w.ego.replace(jerk_limit_mps3=12.0))))
     env.reset(seed=0, options={"scenario": "case_a"})
     _, _, _, _, infos = env.step({"ego": 9, "target": 6})
     assert infos["ego"]["time_s"] == 0.25
-    assert infos["ego"]["speed"] == pytest.approx(10.75)
+    assert infos["ego"]["speed"] == pytest.approx(10.75)  # 12 m/s^3 x 0.25 s reaches +3 in one step
 
 
 def test_docstring_example_runs():

@@ -125,7 +125,7 @@ def test_malformed_checkpoints_are_rejected(run_dir, tmp_path_factory):
 
 
 def test_action_set_mismatch_is_rejected(run_dir):
-    cfg = {"world": {"ego": {"actions": {"values": [-3.0, 0.0, 3.0]}}}}
+    cfg = {"world": {"ego": {"actions": {"values": [-3.0, 0.0, 3.0]}, "jerk_limit_mps3": None}}}
     env = IntersectionEnv(config=cfg)
     assert len(env.accelerations("ego")) == 3
     with pytest.raises(BaselineCheckpointError, match="trained with actions"):
@@ -189,6 +189,6 @@ def test_aseq_reward_option():
         rewards.append(r)
         done = term or trunc
     assert env.inner.collided and info["r_collision"] < 0
-    pen = ASEQRewardConfig().collision_penalty
-    assert pen - 1.0 < rewards[-1] <= pen
-    assert all(-1.0 < r <= 0.0 for r in rewards[:-1])
+    pen, sc = ASEQRewardConfig().collision_penalty, ASEQRewardConfig().step_cost
+    assert pen - 1.0 - sc < rewards[-1] <= pen - sc  # holding 0 m/s^2: no jerk cost
+    assert all(-1.0 - sc < r <= -sc for r in rewards[:-1])

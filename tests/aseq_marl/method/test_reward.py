@@ -12,7 +12,9 @@ from envs.intersection import IntersectionEnv
 
 
 def _env():
-    env = IntersectionEnv()
+    """Case A in the paper's instant actuator, so any action applies as played (the jerk-limited
+    game: tests/aseq_marl/method/test_reward_batch.py)."""
+    env = IntersectionEnv(config={"world": {"ego": {"jerk_limit_mps3": None}}})
     env.reset(options={"scenario": "case_a"})
     return env
 

@@ -256,7 +256,10 @@ def test_scalar_and_array_backends_agree(kps, model):
 @pytest.mark.parametrize("scenario", ["case_a", "case_d_50"])
 @pytest.mark.parametrize("ego_payoff", ["standard", "malicious"])
 def test_lookahead_payoff_equals_the_env_info(scenario, ego_payoff):
-    env = intersection_v0.parallel_env(config={"ego_payoff": ego_payoff, "target_payoff": "malicious"})
+    # the paper's instant actuator: every random action applies as chosen (the jerk-limited
+    # world's reachable rows are checked in tests/aseq_marl/method/test_reward_batch.py)
+    env = intersection_v0.parallel_env(config={"ego_payoff": ego_payoff, "target_payoff": "malicious",
+                                               "world": {"ego": {"jerk_limit_mps3": None}}})
     world = env.world
     rng = np.random.default_rng(1)
     env.reset(seed=0, options={"scenario": scenario})
