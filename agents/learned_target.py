@@ -72,7 +72,9 @@ from aseq_marl.model.config import Config, ConfigError, param
 from envs import observation as O
 
 ROLE = "learned-target"
-"""``meta["role"]`` of a learned target's checkpoint (an ego's has none)."""
+"""``meta["role"]`` of a tabular learned target's checkpoint (an ego's has none)."""
+PPO_ROLE = "learned-target-ppo"
+"""``meta["role"]`` of a PPO-trained target's checkpoint (:mod:`agents.learned_target_ppo`)."""
 TARGET_SCHEMA = 1
 """Version of :class:`LearnedTargetConfig`'s layout in the checkpoint."""
 OBJECTIVES = ("payoff", "adversarial")
@@ -305,21 +307,31 @@ def checkpoint_file(path: str | Path) -> Path:
 _CACHE: dict[tuple, tuple] = {}
 
 
-def load_target(path: str | Path) -> tuple[np.ndarray, LearnedTargetConfig, dict]:
-    """``(q, config, meta)`` of a learned target's checkpoint, verified (SHA-256, format, role,
-    schema, table shape). Raises :class:`agents.aseq.CheckpointError` naming the file.
-    Loaded files are cached by path, size and modification time."""
-    ck = checkpoint_file(path)
+def read_checkpoint(path: str | Path) -> tuple[np.ndarray, dict, dict]:
+    """``(q, meta, arrays)`` of a verified checkpoint file (:func:`agents.aseq.load_checkpoint`:
+    format, SHA-256), whatever its role; cached by path, size and modification time (the
+    arrays are made read-only). Raises :class:`agents.aseq.CheckpointError` naming the file."""
+    ck = Path(path)
     try:
         st = os.stat(ck)
         key = (str(ck.resolve()), st.st_size, st.st_mtime_ns)
     except OSError:
         raise CheckpointError(f"learned target checkpoint {str(ck)!r} does not exist") from None
-    if key in _CACHE:
-        return _CACHE[key]
-    q, meta = load_checkpoint(ck)
+    if key not in _CACHE:
+        q, meta, arrays = load_checkpoint(ck, arrays=True)
+        for a in (q, *arrays.values()):
+            a.setflags(write=False)
+        _CACHE[key] = (q, meta, arrays)
+    return _CACHE[key]
+
+
+def load_target(path: str | Path) -> tuple[np.ndarray, LearnedTargetConfig, dict]:
+    """``(q, config, meta)`` of a tabular learned target's checkpoint, verified (SHA-256, format,
+    role, schema, table shape). Raises :class:`agents.aseq.CheckpointError` naming the file."""
+    ck = checkpoint_file(path)
+    q, meta, _ = read_checkpoint(ck)
     if meta.get("role") != ROLE:
-        raise CheckpointError(f"checkpoint {str(ck)!r} is not a learned target (an ego's table? its role is "
+        raise CheckpointError(f"checkpoint {str(ck)!r} is not a tabular learned target (an ego's table? its role is "
                               f"{meta.get('role')!r}, expected {ROLE!r})")
     if meta.get("target_schema") != TARGET_SCHEMA:
         raise CheckpointError(f"checkpoint {str(ck)!r} has target schema {meta.get('target_schema')!r}, "
@@ -331,16 +343,24 @@ def load_target(path: str | Path) -> tuple[np.ndarray, LearnedTargetConfig, dict
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {str(ck)!r}: invalid learned-target metadata: "
                               f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
-    q.setflags(write=False)
-    _CACHE[key] = (q, cfg, meta)
     return q, cfg, meta
 
 
-def learned_behavior(accelerations, checkpoint: str) -> LearnedTarget:
+def _is_ppo(checkpoint) -> bool:
+    """Whether a learned target's checkpoint is a PPO target's (:mod:`agents.learned_target_ppo`)."""
+    return read_checkpoint(checkpoint_file(checkpoint))[1].get("role") == PPO_ROLE
+
+
+def learned_behavior(accelerations, checkpoint: str):
     """The registry's ``learned`` behaviour: ``params = {checkpoint = PATH}`` (a scenario file's
-    ``target.checkpoint``, resolved by :mod:`envs.scenarios` against the file's folder)."""
+    ``target.checkpoint``, resolved by :mod:`envs.scenarios` against the file's folder).
+    Dispatches on the checkpoint's role: a tabular :class:`LearnedTarget` (``"learned-target"``)
+    or a :class:`agents.learned_target_ppo.PPOTarget` (``"learned-target-ppo"``)."""
     if not isinstance(checkpoint, (str, os.PathLike)):
         raise TypeError(f"checkpoint must be a path, got {checkpoint!r}")
+    if _is_ppo(checkpoint):
+        from agents.learned_target_ppo import ppo_behavior
+        return ppo_behavior(accelerations, checkpoint)
     q, cfg, meta = load_target(checkpoint)
     acc = [float(a) for a in accelerations]
     if acc != meta["accelerations"]:
@@ -357,7 +377,11 @@ def _check_learned(checkpoint: str = None, **unknown) -> None:
         raise ValueError("behaviour 'learned' needs 'checkpoint = \"PATH\"' in the target table")
     if not isinstance(checkpoint, (str, os.PathLike)):
         raise TypeError(f"checkpoint must be a path, got {checkpoint!r}")
-    load_target(checkpoint)
+    if _is_ppo(checkpoint):
+        from agents.learned_target_ppo import load_ppo_target
+        load_ppo_target(checkpoint)
+    else:
+        load_target(checkpoint)
 
 
 learned_behavior.check_params = _check_learned

@@ -41,12 +41,15 @@ from pathlib import Path
 import numpy as np
 
 from agents.learned_target import LearnedTargetConfig, ReplayTarget, TargetLearner, save_target
+from agents.learned_target_ppo import PPOTargetConfig
 from aseq_marl.episode import run_episode
 from aseq_marl.model.config import Config, param
 from envs import scenarios as S
 from envs.intersection import IntersectionEnv
 from envs.kinematics import VehicleState
 
+LEARNERS = ("tabular", "ppo")
+"""How a target is trained: tabular Q-learning (:func:`train_target`) or torchrl PPO (:func:`train_target_ppo`)."""
 SCRIPTED_SUITES = ("malicious", "lawful", "aggressive", "deceptive")
 """Scripted behaviours of the evaluation suites (each a random suite with the eval seed)."""
 
@@ -57,6 +60,10 @@ class AdversaryConfig(Config):
 
     generations: int = param(2, "generations", "alternations target -> ego", low=1, high=100)
     target: LearnedTargetConfig = param(LearnedTargetConfig(), "-", "the learned target and its training")
+    learner: str = param("tabular", "-", "how each target is trained: 'tabular' Q-learning (config: target) or "
+                         "torchrl 'ppo' (config: ppo_target)", choices=LEARNERS)
+    ppo_target: PPOTargetConfig = param(PPOTargetConfig(), "-", "the PPO target and its training (learner 'ppo'); "
+                                        "its own objective and limits in ppo_target.target")
     target_scenarios: int = param(400, "scenarios", "conflict scenarios (random_suite initial conditions) each target trains on", low=1, high=100_000)
     ego_episodes: int | None = param(None, "episodes", "the ego's training budget per generation (None: the default config's)", low=1, high=100_000_000)
     pool_scenarios: int = param(200, "scenarios", "scenarios against each generation's target in the ego's training suite", low=1, high=100_000)
@@ -208,6 +215,60 @@ def train_target(cfg: LearnedTargetConfig, ego, scenarios, seed: int = 0, *, env
     if bar is not None:
         bar.close()
     return TargetResult(learner.table.q.copy(), curve, time.perf_counter() - t0)
+
+
+def adversarial_judge(cfg: LearnedTargetConfig, judge_env):
+    """The adversarial objective's terminal reward for :class:`agents.learned_target_ppo.TargetEnv`:
+    ``judge(scenario, obs, actions, collided, d_min) -> (reward, avoidable or None)`` with
+    :func:`adversarial_reward` and :func:`avoidable` on a replay of the realised trajectory,
+    planned on ``judge_env`` (an env of the same suite)."""
+    acc = judge_env.accelerations("target")
+
+    def judge(scenario, obs, actions, collided: bool, d_min: float):
+        judged = {}
+
+        def is_avoidable():
+            judged["avoidable"] = avoidable(judge_env, scenario, ReplayTarget(obs, actions, acc))
+            return judged["avoidable"]
+        return adversarial_reward(cfg, collided, d_min, is_avoidable), judged.get("avoidable")
+    return judge
+
+
+def train_target_ppo(cfg: PPOTargetConfig, ego, scenarios, seed: int = 0, *, env_config=None,
+                     progress: str | None = None):
+    """:func:`train_target` with torchrl PPO (:func:`agents.learned_target_ppo.train`): the same
+    egos (:func:`make_ego`), objectives (``cfg.target.objective``; the adversarial one judged by
+    :func:`adversarial_judge`), path and speed cap. Returns a
+    :class:`agents.learned_target_ppo.PPOTargetResult` (the network's arrays, the curve)."""
+    from agents import learned_target_ppo
+    scenarios = list(scenarios)
+    judge = None
+    if cfg.target.objective == "adversarial":
+        judge = adversarial_judge(cfg.target, IntersectionEnv(scenarios=scenarios, config=env_config))
+    return learned_target_ppo.train(cfg, lambda env: make_ego(ego, env), scenarios, seed, judge=judge,
+                                    env_config=env_config, progress=progress)
+
+
+def train_and_save(cfg: AdversaryConfig, ego, scenarios, seed: int, out: Path, progress: str | None = None,
+                   **meta) -> dict:
+    """Train one target with ``cfg.learner`` against ``ego`` on ``scenarios`` and write it to
+    ``out`` (``checkpoint.npz``); returns its training summary (episodes, seconds, collisions
+    and avoidable collisions of the last 500 training episodes)."""
+    env = IntersectionEnv(scenarios="paper")
+    acc, dt = env.accelerations("target"), env.config.world.dt_s
+    if cfg.learner == "ppo":
+        from agents.learned_target_ppo import save_ppo_target
+        res = train_target_ppo(cfg.ppo_target, ego, scenarios, seed, progress=progress)
+        save_ppo_target(out, res.arrays, cfg.ppo_target, acc, dt, trained_against=str(ego), seed=seed,
+                        frames=res.frames, **meta)
+    else:
+        res = train_target(cfg.target, ego, scenarios, seed, progress=progress)
+        save_target(out, res.q, cfg.target, acc, dt, trained_against=str(ego), seed=seed,
+                    episodes=cfg.target.qlearning.episodes, **meta)
+    last = res.curve[-500:]
+    return {"learner": cfg.learner, "trained_against": str(ego), "episodes": len(res.curve), "seconds": res.seconds,
+            "collisions_last_500": sum(c["collided"] for c in last),
+            "avoidable_last_500": sum(bool(c["avoidable"]) and c["collided"] for c in last)}
 
 
 # ----------------------------------------------------------------------------
@@ -401,6 +462,30 @@ def rewrite_report(out: str | Path) -> dict:
     return report
 
 
+def duel(out: str | Path, cfg: AdversaryConfig | None = None, ego: str = "yielding", seed: int = 0, *,
+         progress: bool = True, force: bool = False) -> dict:
+    """One target against one fixed ego (``aseq adversary target``): train a target with
+    ``cfg.learner`` against ``ego`` (a ``--policy`` spec: run folder, checkpoint or scripted
+    ego name) on the suite and seed of generation 1 of :func:`iterated_best_response`, then
+    evaluate the ego against it on the evaluation suite (:func:`evaluate_ego`, :func:`summarize_eval`:
+    avoidable collisions, crossing time, the oracle's ratio). Writes ``out/target/checkpoint.npz``,
+    ``out/target/scenarios.toml`` (a suite naming it), ``out/report.json``; returns the report."""
+    from aseq_marl.runs import atomic_write_text, prepare_out_dir
+    cfg = cfg or AdversaryConfig()
+    root = prepare_out_dir(out, force=force)
+    atomic_write_text(root / "adversary_config.json", json.dumps({"adversary": cfg.to_dict(), "seed": seed}, indent=2))
+    t0 = time.perf_counter()
+    t = train_and_save(cfg, ego, target_training_suite(cfg.target_scenarios, seed, 1), seed + 1, root / "target",
+                       progress="target" if progress else None)
+    suite = write_suite(root / "target" / "scenarios.toml",
+                        with_learned(eval_initial_conditions(cfg.eval_scenarios), "checkpoint.npz"))
+    summary = summarize_eval(evaluate_ego(ego, str(suite)), oracle_times(str(suite)))
+    report = {"ego": str(ego), "learner": cfg.learner, "seed": seed, "target": t, "against_target": summary,
+              "seconds": time.perf_counter() - t0}
+    atomic_write_text(root / "report.json", json.dumps(report, indent=2))
+    return report
+
+
 def iterated_best_response(out: str | Path, cfg: AdversaryConfig | None = None, seed: int = 0, *,
                            ego: str | None = None, progress: bool = True, force: bool = False) -> dict:
     """Run ``cfg.generations`` generations of target -> ego best responses into ``out``
@@ -430,17 +515,11 @@ def iterated_best_response(out: str | Path, cfg: AdversaryConfig | None = None, 
     for g in range(1, G + 1):
         gdir = root / f"generation_{g}"
         say(f"generation {g}: training the target against {current}")
-        res = train_target(cfg.target, current, target_training_suite(cfg.target_scenarios, seed, g), seed + g,
-                           progress=f"target {g}" if progress else None)
-        env = IntersectionEnv(scenarios="paper")
-        save_target(gdir / "target", res.q, cfg.target, env.accelerations("target"), env.config.world.dt_s,
-                    generation=g, trained_against=current, seed=seed + g, episodes=cfg.target.qlearning.episodes)
+        t = train_and_save(cfg, current, target_training_suite(cfg.target_scenarios, seed, g), seed + g,
+                           gdir / "target", progress=f"target {g}" if progress else None, generation=g)
         gen_suites[f"generation_{g}"] = write_suite(gdir / "target" / "scenarios.toml",
                                                     with_learned(ics, "checkpoint.npz"))
-        last = res.curve[-500:]
-        targets.append({"generation": g, "trained_against": current, "episodes": len(res.curve), "seconds": res.seconds,
-                        "collisions_last_500": sum(c["collided"] for c in last),
-                        "avoidable_last_500": sum(bool(c["avoidable"]) and c["collided"] for c in last)})
+        targets.append({"generation": g, **t})
         suite_file = write_suite(gdir / "ego_suite.toml", ego_training_suite(g, cfg.pool_scenarios, seed))
         say(f"generation {g}: hardening the ego against generations 1..{g} and the scripted suite")
         current = str(_train_ego(cfg, gdir / "ego", seed + g, suite_file, progress))
@@ -470,5 +549,5 @@ def iterated_best_response(out: str | Path, cfg: AdversaryConfig | None = None, 
     return report
 
 
-__all__ = ["AdversaryConfig", "train_target", "avoidable", "adversarial_reward", "replay_from_log",
+__all__ = ["AdversaryConfig", "train_target", "train_target_ppo", "train_and_save", "duel", "avoidable", "adversarial_reward", "replay_from_log",
            "evaluate_ego", "iterated_best_response", "with_learned"]

@@ -11,7 +11,8 @@ generalize the paper's generalization test: ASEQ (and baselines) trained at the 
            evaluated at the roundabout -> DIR/report.md
 baselines  torchrl baselines: ``baselines train --algo {dqn,pg,a3c,ppo}``, ``baselines bench``
 compare    every framework (ASEQ runs, baselines, the oracle) on the same scenarios -> DIR/report.md
-adversary  ``adversary train``: learned adversarial targets by iterated best response -> DIR/generation_<g>/
+adversary  ``adversary train``: learned adversarial targets by iterated best response -> DIR/generation_<g>/;
+           ``adversary target``: one learned target (tabular or PPO) against one fixed ego
 scenarios  generate a seeded randomized scenario suite as TOML
 tom fit    fit the theory-of-mind Bayesian network from simulated history
 replay     open / serve / summarize a rerun recording
@@ -131,12 +132,12 @@ def _cmd_eval(args) -> int:
     return 0
 
 
-def _cmd_adversary_train(args) -> int:
+def _adversary_config(args):
+    """The :class:`aseq_marl.adversary.AdversaryConfig` of ``aseq adversary train|target``: ``--config``
+    (a JSON object of its fields, or a run's ``adversary_config.json``) with the flags applied."""
     from dataclasses import replace
 
-    from aseq_marl import runs
-    from aseq_marl.adversary import AdversaryConfig, iterated_best_response
-    runs.check_out_path(args.out)
+    from aseq_marl.adversary import AdversaryConfig
     from aseq_marl.model.config import ConfigError
     cfg = AdversaryConfig()
     if args.config:
@@ -149,15 +150,48 @@ def _cmd_adversary_train(args) -> int:
         if not isinstance(data, dict):
             raise ConfigError(f"config file {args.config!r} must hold a JSON object of AdversaryConfig fields")
         cfg = AdversaryConfig.from_dict(data)
-    over = {k: v for k, v in (("generations", args.generations), ("ego_episodes", args.ego_episodes),
-                              ("eval_scenarios", args.eval_scenarios), ("workers", args.workers)) if v is not None}
+    over = {k: v for k, v in (("generations", getattr(args, "generations", None)),
+                              ("ego_episodes", getattr(args, "ego_episodes", None)),
+                              ("eval_scenarios", args.eval_scenarios), ("workers", getattr(args, "workers", None)),
+                              ("learner", args.learner)) if v is not None}
     cfg = replace(cfg, **over) if over else cfg
     if args.target_episodes is not None:
         cfg = replace(cfg, target=replace(cfg.target, qlearning=replace(cfg.target.qlearning, episodes=args.target_episodes)))
-    cfg = AdversaryConfig.from_dict(cfg.to_dict())  # validated, errors name the field
+    if args.target_frames is not None:
+        p = cfg.ppo_target
+        cfg = replace(cfg, ppo_target=replace(p, ppo=replace(p.ppo, base=replace(p.ppo.base, frames=args.target_frames))))
+    if args.objective is not None:
+        cfg = replace(cfg, target=replace(cfg.target, objective=args.objective),
+                      ppo_target=replace(cfg.ppo_target, target=replace(cfg.ppo_target.target, objective=args.objective)))
+    return AdversaryConfig.from_dict(cfg.to_dict())  # validated, errors name the field
+
+
+def _cmd_adversary_train(args) -> int:
+    from aseq_marl import runs
+    from aseq_marl.adversary import iterated_best_response
+    runs.check_out_path(args.out)
+    cfg = _adversary_config(args)
     report = iterated_best_response(args.out, cfg, seed=args.seed, ego=args.ego, progress=not args.quiet,
                                     force=args.force)
     print(json.dumps({"out": str(args.out), "goals": report["goals"], "seconds": round(report["seconds"], 1)}, indent=2))
+    return 0
+
+
+def _cmd_adversary_target(args) -> int:
+    from aseq_marl import runs
+    from aseq_marl.adversary import duel
+    from aseq_marl.experiments import check_policy_spec, make_policy
+    from envs.intersection import IntersectionEnv
+    runs.check_out_path(args.out)
+    cfg = _adversary_config(args)
+    check_policy_spec(args.ego)
+    make_policy(args.ego, IntersectionEnv(scenarios="paper"))  # a bad --ego fails before any training
+    report = duel(args.out, cfg, args.ego, seed=args.seed, progress=not args.quiet, force=args.force)
+    print(json.dumps({"out": str(args.out), "learner": report["learner"], "ego": report["ego"],
+                      "against_target": {k: report["against_target"][k] for k in
+                                         ("episodes", "collisions", "avoidable_collisions", "avoidable_collision_rate",
+                                          "avoidable_vs_policy", "timeouts")},
+                      "seconds": round(report["seconds"], 1)}, indent=2))
     return 0
 
 
@@ -405,12 +439,38 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--quiet", action="store_true", help="no progress bars")
     a.add_argument("--config", help="JSON file with AdversaryConfig fields (aseq_marl/adversary.py)")
     a.add_argument("--ego", help="start from this 'aseq train' run folder instead of training the default ego")
-    a.add_argument("--target-episodes", type=_int_arg(1), help="each target's training budget (config: target.qlearning.episodes)")
+    a.add_argument("--learner", choices=("tabular", "ppo"), help="how each target is trained: tabular Q-learning "
+                   "(default) or torchrl PPO (config: learner, ppo_target)")
+    a.add_argument("--objective", choices=("payoff", "adversarial"), help="the target's objective (default: the "
+                   "config's, adversarial)")
+    a.add_argument("--target-episodes", type=_int_arg(1), help="each tabular target's training budget (config: target.qlearning.episodes)")
+    a.add_argument("--target-frames", type=_int_arg(1), help="each PPO target's training budget in target steps "
+                   "(config: ppo_target.ppo.base.frames)")
     a.add_argument("--ego-episodes", type=_int_arg(1), help="each ego's training budget (default: the default config's)")
     a.add_argument("--eval-scenarios", type=_int_arg(1), help="scenarios per evaluation suite (default: 100)")
     a.add_argument("--workers", type=_int_arg(1), help="parallel evaluation processes (default: 2)")
     a.add_argument("--force", action="store_true", help="replace the files of an existing --out folder")
     a.set_defaults(func=_cmd_adversary_train)
+    a = asub.add_parser("target", help="one learned target against one fixed ego, and the ego's avoidable collision "
+                        "rate against it -> DIR/target/checkpoint.npz, DIR/target/scenarios.toml, DIR/report.json",
+                        description="Train one learned target (tabular Q-learning, or torchrl PPO with --learner ppo) "
+                        "against a fixed ego on the suite of generation 1 of 'adversary train', then evaluate the ego "
+                        "against it on the evaluation suite: avoidable collisions, crossing time, the oracle's ratio. "
+                        "The checkpoint plays in a scenario file as behavior = \"learned\", checkpoint = \"PATH\".")
+    a.add_argument("--out", required=True, help="folder to write")
+    a.add_argument("--ego", required=True, help="the fixed ego: an 'aseq train' run folder or checkpoint, or a scripted "
+                   "ego name (as 'aseq eval --policy')")
+    a.add_argument("--learner", choices=("tabular", "ppo"), help="tabular Q-learning (default) or torchrl PPO")
+    a.add_argument("--objective", choices=("payoff", "adversarial"), help="the target's objective (default: adversarial)")
+    a.add_argument("--seed", type=_int_arg(0), default=0, help="seed of suites and training (default: %(default)s)")
+    a.add_argument("--config", help="JSON file with AdversaryConfig fields (aseq_marl/adversary.py): target, "
+                   "ppo_target, learner, target_scenarios, eval_scenarios")
+    a.add_argument("--target-episodes", type=_int_arg(1), help="tabular budget (config: target.qlearning.episodes)")
+    a.add_argument("--target-frames", type=_int_arg(1), help="PPO budget in target steps (config: ppo_target.ppo.base.frames)")
+    a.add_argument("--eval-scenarios", type=_int_arg(1), help="scenarios of the evaluation suite (default: 100)")
+    a.add_argument("--quiet", action="store_true", help="no progress bars")
+    a.add_argument("--force", action="store_true", help="replace the files of an existing --out folder")
+    a.set_defaults(func=_cmd_adversary_target)
 
     p = sub.add_parser("compare", help="every framework on the same scenarios -> a comparative table beside the paper's")
     p.add_argument("--run", action="append", required=True, metavar="NAME=RUN_DIR",

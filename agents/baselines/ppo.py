@@ -61,47 +61,68 @@ def make_actor_critic(b: BaselineConfig, action_spec):
     return net, actor, critic
 
 
-def train(cfg: PPOConfig = PPOConfig(), out_dir=None, progress: bool = True, scenarios=None) -> dict:
-    """Train; write the run to ``out_dir`` if given; return the summary."""
+def make_loss(cfg: PPOConfig, actor, critic):
+    """``(advantage, loss, optimiser)`` of a PPO run: torchrl's :class:`~torchrl.objectives.value.GAE`
+    on ``critic``, :class:`~torchrl.objectives.ClipPPOLoss` of ``actor`` and ``critic`` with
+    ``cfg``'s coefficients, and Adam over the loss's parameters (the ego's run here, a learned
+    target's in :mod:`agents.learned_target_ppo`)."""
     import torch
-    from torchrl.collectors import Collector
-    from torchrl.data import LazyTensorStorage, ReplayBuffer
-    from torchrl.data.replay_buffers import SamplerWithoutReplacement
-    from torchrl.envs import RewardSum, TransformedEnv
     from torchrl.objectives import ClipPPOLoss
     from torchrl.objectives.value import GAE
+    advantage = GAE(gamma=cfg.base.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False)
+    loss = ClipPPOLoss(actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
+                       critic_coeff=cfg.critic_coeff, normalize_advantage=True)
+    return advantage, loss, torch.optim.Adam(loss.parameters(), lr=cfg.base.lr)
+
+
+def make_buffer(cfg: PPOConfig, fpb: int):
+    """The replay buffer one batch of ``fpb`` frames is optimised from (minibatches without replacement)."""
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+    from torchrl.data.replay_buffers import SamplerWithoutReplacement
+    return ReplayBuffer(storage=LazyTensorStorage(fpb), sampler=SamplerWithoutReplacement(),
+                        batch_size=min(cfg.minibatch, fpb))
+
+
+def optimise(cfg: PPOConfig, batch, advantage, loss, optim, buffer, fpb: int):
+    """One PPO update on a collected ``batch``: GAE advantages, then ``cfg.epochs`` passes of
+    clipped-loss minibatches (gradient norm clipped); returns the last minibatch's losses."""
+    import torch
+    with torch.no_grad():
+        advantage(batch)
+    buffer.empty()
+    buffer.extend(batch.reshape(-1))
+    for _ in range(cfg.epochs):
+        for _ in range(max(1, fpb // buffer.batch_size)):
+            out = loss(buffer.sample())
+            total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+            optim.zero_grad()
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.max_grad_norm)
+            optim.step()
+    return out
+
+
+def train(cfg: PPOConfig = PPOConfig(), out_dir=None, progress: bool = True, scenarios=None) -> dict:
+    """Train; write the run to ``out_dir`` if given; return the summary."""
+    from torchrl.collectors import Collector
+    from torchrl.envs import RewardSum, TransformedEnv
 
     b = cfg.base
     setup_torch(b)
     env = TransformedEnv(make_env(b, scenarios), RewardSum())
     seed_env(env, b.seed)
     net, actor, critic = make_actor_critic(b, env.action_spec_unbatched)
-    advantage = GAE(gamma=b.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False)
-    loss = ClipPPOLoss(actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
-                       critic_coeff=cfg.critic_coeff, normalize_advantage=True)
-    optim = torch.optim.Adam(loss.parameters(), lr=b.lr)
+    advantage, loss, optim = make_loss(cfg, actor, critic)
     fpb = frames_per_batch(b, env)
     collector = Collector(env, actor, frames_per_batch=fpb, total_frames=b.frames,
                           auto_register_policy_transforms=False)
-    buffer = ReplayBuffer(storage=LazyTensorStorage(fpb), sampler=SamplerWithoutReplacement(),
-                          batch_size=min(cfg.minibatch, fpb))
+    buffer = make_buffer(cfg, fpb)
     log = RunLog("ppo", out_dir, b.frames, progress, b.log_every_s)
     frames = 0
     for batch in collector:
         frames += batch.numel()
         log.add(episode_returns(batch), frames)
-        with torch.no_grad():
-            advantage(batch)
-        buffer.empty()
-        buffer.extend(batch.reshape(-1))
-        for _ in range(cfg.epochs):
-            for _ in range(max(1, fpb // buffer.batch_size)):
-                out = loss(buffer.sample())
-                total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
-                optim.zero_grad()
-                total.backward()
-                torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.max_grad_norm)
-                optim.step()
+        out = optimise(cfg, batch, advantage, loss, optim, buffer, fpb)
         collector.update_policy_weights_()
         recent = log.episode_returns[-50:]
         log.update(frames, {"episode_return": sum(recent) / len(recent) if recent else 0.0,
