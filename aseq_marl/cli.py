@@ -171,8 +171,9 @@ def _cmd_adversary_train(args) -> int:
     from aseq_marl.adversary import iterated_best_response
     runs.check_out_path(args.out)
     cfg = _adversary_config(args)
-    report = iterated_best_response(args.out, cfg, seed=args.seed, ego=args.ego, progress=not args.quiet,
-                                    force=args.force)
+    with contextlib.redirect_stdout(sys.stderr):  # progress, and torchrl's logger (PPO learner): keep stdout for the JSON
+        report = iterated_best_response(args.out, cfg, seed=args.seed, ego=args.ego, progress=not args.quiet,
+                                        force=args.force)
     print(json.dumps({"out": str(args.out), "goals": report["goals"], "seconds": round(report["seconds"], 1)}, indent=2))
     return 0
 
@@ -186,7 +187,8 @@ def _cmd_adversary_target(args) -> int:
     cfg = _adversary_config(args)
     check_policy_spec(args.ego)
     make_policy(args.ego, IntersectionEnv(scenarios="paper"))  # a bad --ego fails before any training
-    report = duel(args.out, cfg, args.ego, seed=args.seed, progress=not args.quiet, force=args.force)
+    with contextlib.redirect_stdout(sys.stderr):  # torchrl's logger writes to stdout: keep it for the JSON
+        report = duel(args.out, cfg, args.ego, seed=args.seed, progress=not args.quiet, force=args.force)
     print(json.dumps({"out": str(args.out), "learner": report["learner"], "ego": report["ego"],
                       "against_target": {k: report["against_target"][k] for k in
                                          ("episodes", "collisions", "avoidable_collisions", "avoidable_collision_rate",
