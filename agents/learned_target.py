@@ -330,8 +330,11 @@ def load_target(path: str | Path) -> tuple[np.ndarray, LearnedTargetConfig, dict
     role, schema, table shape). Raises :class:`agents.aseq.CheckpointError` naming the file."""
     ck = checkpoint_file(path)
     q, meta, _ = read_checkpoint(ck)
+    if meta.get("role") == PPO_ROLE:
+        raise CheckpointError(f"checkpoint {str(ck)!r} is a PPO learned target, not a tabular one "
+                              "(agents.learned_target_ppo.load_ppo_target reads it)")
     if meta.get("role") != ROLE:
-        raise CheckpointError(f"checkpoint {str(ck)!r} is not a tabular learned target (an ego's table? its role is "
+        raise CheckpointError(f"checkpoint {str(ck)!r} is not a learned target (an ego's table? its role is "
                               f"{meta.get('role')!r}, expected {ROLE!r})")
     if meta.get("target_schema") != TARGET_SCHEMA:
         raise CheckpointError(f"checkpoint {str(ck)!r} has target schema {meta.get('target_schema')!r}, "

@@ -92,7 +92,7 @@ def test_checkpoint_round_trip_and_registry_dispatch(tmp_path):
     with pytest.raises(ValueError, match="trained with actions"):
         learned_behavior(ACC[:-1], str(ck))
     # and each loader refuses the other's file in one line
-    with pytest.raises(CheckpointError, match="not a tabular learned target"):
+    with pytest.raises(CheckpointError, match="is a PPO learned target, not a tabular one"):
         load_target(ck)
     tab = save_target(tmp_path / "tab", np.zeros((3024, len(ACC))), LearnedTargetConfig(), ACC, 0.1)
     with pytest.raises(CheckpointError, match="not a PPO learned target"):
