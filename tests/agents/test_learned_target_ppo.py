@@ -225,3 +225,18 @@ def test_a_small_ppo_budget_learns_the_payoff_objective_against_the_yielding_ego
     before = np.mean([e.ret for e in P.play(P.untrained(cfg, acc, seed=0), env, names)])
     print(f"mean return on 20 held-out scenarios: untrained {before:.2f}, trained {trained:.2f}")
     assert trained > before + 2.0
+
+
+def test_playing_a_ppo_checkpoint_does_not_import_torch(tmp_path):
+    """Eval, the oracle and the batched env load a PPO target through the registry: numpy only."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    ck = P.save_ppo_target(tmp_path / "t.npz", random_arrays(), P.PPOTargetConfig(), ACC, 0.1)
+    code = ("import sys, numpy as np; from agents.registry import make_target_policy; "
+            f"p = make_target_policy('learned', {list(ACC)!r}, checkpoint={str(ck)!r}); "
+            "p.act_batch(np.zeros((3, 20), dtype=np.float32)); print('torch' in sys.modules)")
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root,
+                         env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"}, check=True)
+    assert out.stdout.strip() == "False"
