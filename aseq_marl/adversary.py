@@ -10,6 +10,11 @@ trajectory (:func:`agents.oracle.plan_crossing` against
 :class:`agents.learned_target.ReplayTarget`, from the episode's initial state)
 crosses without collision (:func:`avoidable`); an unavoidable collision is penalised.
 
+:func:`train_target_ppo` is the torchrl PPO variant (:mod:`agents.learned_target_ppo`: the
+same egos, objectives, judge, path and speed cap); ``AdversaryConfig.learner`` picks one for
+:func:`train_and_save`, which every generation and :func:`duel` (``aseq adversary target``:
+one target against one fixed ego, and the ego's avoidable collision rate against it) use.
+
 :func:`iterated_best_response` alternates: train the target of generation ``g``
 against the current ego, then train the ego (ASEQ, default config) on a suite of
 the default scripted training scenarios plus scenarios against *every* target so
