@@ -66,10 +66,12 @@ PPO_TARGET_SCHEMA = 1
 MASKED = -1e9
 """The logit of an action the speed cap forbids (probability 0 after the softmax)."""
 
-_TARGET_PPO = PPOConfig(base=BaselineConfig(frames=150_000, frames_per_batch=2000, lr=3e-4, gamma=0.99),
-                        epochs=4, minibatch=250, entropy_coeff=0.01)
-"""The PPO target's default run: 150,000 target steps (about 2,000-3,000 episodes, the scale of
-the tabular target's 2,000), the ego baseline's PPO hyper-parameters otherwise."""
+_TARGET_PPO = PPOConfig(base=BaselineConfig(frames=150_000, frames_per_batch=2000, lr=1e-3, gamma=0.99),
+                        epochs=4, minibatch=250, entropy_coeff=0.001)
+"""The PPO target's default run: 150,000 target steps (about 3,000 episodes, the scale of the
+tabular target's 2,000), lr 1e-3 and entropy 0.001 (against the default ASEQ ego these made
+40 avoidable collisions in 100 evaluation scenarios where the ego baseline's lr 3e-4 and
+entropy 0.01 made 4: docs/model.md), the ego baseline's PPO hyper-parameters otherwise."""
 
 
 @dataclass(frozen=True)

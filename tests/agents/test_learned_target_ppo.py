@@ -213,7 +213,9 @@ def test_a_small_ppo_budget_learns_the_payoff_objective_against_the_yielding_ego
     initialised network of the same seed."""
     from aseq_marl.adversary import make_ego, target_training_suite
     cfg = P.PPOTargetConfig(target=LearnedTargetConfig(objective="payoff"))
-    cfg = cfg.replace(ppo=cfg.ppo.replace(base=cfg.ppo.base.replace(frames=4000, frames_per_batch=500, lr=3e-3)))
+    # a budget of a few seconds: small batches, a large step, more exploration than the default
+    cfg = cfg.replace(ppo=cfg.ppo.replace(entropy_coeff=0.01,
+                                          base=cfg.ppo.base.replace(frames=4000, frames_per_batch=500, lr=3e-3)))
     ego = lambda e: make_ego("yielding", e)  # noqa: E731
     res = P.train(cfg, ego, target_training_suite(50, 0, 1), seed=0)
     assert res.frames == 4000 and len(res.curve) > 30
