@@ -24,7 +24,8 @@ def test_learns(learns):
     """One asynchronous worker: with two, the interleaving of Hogwild updates depends on the
     machine's load, and so does the learned policy (a loaded CI machine once missed the margin);
     one worker keeps the learning check deterministic. The two-worker path is the smoke test's."""
-    learns("a3c", {"base": {"frames": 4000, "lr": 1e-3}, "workers": 1})
+    # on the paper's instant actuator: 4,000 frames are too few to learn the jerk-limited ramp
+    learns("a3c", {"base": {"frames": 4000, "lr": 1e-3, "env": {"world": {"ego": {"jerk_limit_mps3": None}}}}, "workers": 1})
 
 
 def test_smoke_batched_workers(smoke):

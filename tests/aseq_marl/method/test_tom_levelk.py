@@ -265,9 +265,11 @@ def test_a_recording_of_an_order_two_ego_draws_every_orders_belief(model, tmp_pa
     env = intersection_v0.parallel_env(scenarios=suite)
     q = np.random.default_rng(1).normal(size=(cfg_states(cfg, env), len(env.accelerations("ego"))))
     log = run_episode(env, {"ego": ASEQPolicy(cfg, q, env, tom_model=model)}, seed=0, scenario=suite[0].name)
-    beliefs = np.array(log.extras["ego/beliefs"], dtype=float)
-    assert beliefs.shape == (log.steps, 2)
-    np.testing.assert_array_equal(beliefs[:, 0], log.extras["ego/p_malicious"])
+    acted = [k for k, b in enumerate(log.extras["ego/beliefs"]) if b is not None]  # the ego's steps
+    assert len(acted) > 10
+    beliefs = np.array([log.extras["ego/beliefs"][k] for k in acted], dtype=float)
+    assert beliefs.shape == (len(acted), 2)
+    np.testing.assert_array_equal(beliefs[:, 0], [log.extras["ego/p_malicious"][k] for k in acted])
     data = R.read_recording(R.record_episode(log, env.world, tmp_path / "order2.rrd"))
     panel = data["plots/belief/ego"]  # P(malicious) is order 1 here, so it names that line; then order 2
     assert panel.static["SeriesLines:names"] == ["P(malicious) = order 1", "order 2"]
