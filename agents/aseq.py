@@ -113,6 +113,7 @@ class QLearningConfig(Config):
     validation_scenarios: int = param(200, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1, high=10_000)
     trace_lambda: float = param(0.95, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
     batch_size: int = param(64, "episodes", "episodes run in lockstep on the shared table (agents.batched; 1 = Algorithm 1 one episode at a time, exactly); each episode's update lands when it ends. Training uses at most 1 % of the budget (training_batch_size)", low=1, high=4096)
+    interrupt: bool = param(False, "-", "a held decision closes early when going first got worse (the go-margin bin fell, or a vehicle came into the way) or the belief bin changed (scheme='margins'): an interruptible SMDP option, so a decision held for decision_steps still reacts within a step")
     decision_steps: int = param(3, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition (default 3: 0.3 s, docs/model.md 'Comfort')", low=1, high=50)
 
     @property
@@ -188,6 +189,19 @@ class Discretiser:
             else:
                 tgt_t = self._time_bin(t_t)
         return ego_t, tgt_t
+
+    def interrupts(self, s_decision: int, s_now: int) -> bool:
+        """Whether a decision taken in state ``s_decision`` should close early in ``s_now``
+        (:attr:`QLearningConfig.interrupt`): the go-margin bin fell, something came into the
+        way (a regular go bin after "nothing in the way" or "target stopped"), or the belief
+        bin changed. Only for ``scheme='margins'``."""
+        if self.cfg.scheme != "margins" or s_decision == s_now:
+            return False
+        m, n_go = self._mult, len(self.cfg.go_edges_s) + 1
+        g0, g1 = (s_decision // m[1]) % self.shape[1], (s_now // m[1]) % self.shape[1]
+        if (g0 < n_go and g1 < g0) or (g0 >= n_go > g1):
+            return True
+        return self.use_belief and (s_decision // m[4]) % self.shape[4] != (s_now // m[4]) % self.shape[4]
 
     def index_batch(self, obs: np.ndarray, belief=0.0) -> np.ndarray:
         """:meth:`index` of each row of ``obs`` (``(N, 20)``), vectorised for ``scheme='kinematic'``

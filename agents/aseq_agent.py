@@ -172,9 +172,11 @@ class TablePlayer:
     returns whether the held decision closed in that step.
     """
 
-    def __init__(self, table: QTable, disc: Discretiser, belief, decision_steps: int = 1, feasible=None):
+    def __init__(self, table: QTable, disc: Discretiser, belief, decision_steps: int = 1, feasible=None,
+                 interrupt: bool = False):
         self.table, self.disc, self.belief = table, disc, belief
         self.k = decision_steps
+        self.interrupt = interrupt
         self.feasible = feasible
         """``feasible(a_prev) -> bool (n,)``: the actions a jerk-limited actuator can apply after the
         observed acceleration (:meth:`envs.world.World.feasible`); None: every action"""
@@ -209,9 +211,12 @@ class TablePlayer:
         if target_seen:
             self.p = self.belief.update(obs)
         self.held += 1
-        if done or self.held == self.k:
+        s_now = None
+        if self.interrupt and not done and self.held < self.k:
+            s_now = self.disc.index(obs, self.p)
+        if done or self.held == self.k or (s_now is not None and self.disc.interrupts(self.s_decision, s_now)):
             if not done:
-                self.s = self.disc.index(obs, self.p)
+                self.s = self.disc.index(obs, self.p) if s_now is None else s_now
                 self.mask = self._mask(obs)
             self.held = 0
             return True
@@ -246,7 +251,8 @@ class Learner:
         self.belief = _belief(cfg, tom_model)
         limited = env.world.jerk_reach["ego"] != float("inf")
         self.feasible = (lambda a_prev: env.world.feasible("ego", a_prev)) if limited else None
-        self.player = TablePlayer(self.table, self.disc, self.belief, cfg.qlearning.decision_steps, self.feasible)
+        self.player = TablePlayer(self.table, self.disc, self.belief, cfg.qlearning.decision_steps, self.feasible,
+                                  cfg.qlearning.interrupt)
         self._targets: dict[str, object] = {}
 
     def target_policy(self, sc):

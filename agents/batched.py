@@ -182,6 +182,7 @@ class BatchedLearner:
         table, disc, reward = L.table, L.disc, L.reward
         w = reward.cfg
         k_hold, gamma = L.cfg.qlearning.decision_steps, L.cfg.qlearning.gamma
+        interrupt = L.cfg.qlearning.interrupt
         lam = L.cfg.qlearning.trace_lambda
         slots: list[_Slot | None] = [None] * B
         schedule = iter(schedule)
@@ -241,8 +242,9 @@ class BatchedLearner:
                 sl.macro_r += sl.discount * r
                 sl.discount *= gamma
                 sl.held += 1
-                if done or sl.held == k_hold:
-                    s2 = disc.index(sl.obs_ego, sl.p) if not done else sl.s
+                s_now = (disc.index(sl.obs_ego, sl.p) if interrupt and not done and sl.held < k_hold else None)
+                if done or sl.held == k_hold or (s_now is not None and disc.interrupts(sl.s_dec, s_now)):
+                    s2 = (disc.index(sl.obs_ego, sl.p) if s_now is None else s_now) if not done else sl.s
                     if learn and lam > 0.0:
                         sl.transitions.append((sl.s_dec, sl.a, sl.macro_r, s2, done, sl.discount))
                     elif learn:

@@ -196,3 +196,40 @@ def test_a_table_refuses_an_env_with_another_actuator(tmp_path):
     with pytest.raises(CheckpointError, match="jerk_limit_mps3"):
         policy_from_checkpoint(tmp_path / "run", IntersectionEnv(config={"world": {"ego": {"jerk_limit_mps3": None}}}))
     policy_from_checkpoint(tmp_path / "run", IntersectionEnv(config=cfg.env))
+
+
+def test_an_interruptible_decision_closes_when_going_first_gets_worse():
+    """qlearning.interrupt: a decision held for k steps closes early when the go-margin bin falls
+    (or the belief bin changes), and not while the state stays put."""
+    from agents.aseq import Discretiser
+    from agents.aseq_agent import TablePlayer
+    from agents.margins import MarginGeometry
+    from envs import observation as O
+    cfg = AgentConfig()
+    env = IntersectionEnv()
+    d = Discretiser(cfg.discretisation, 1, 10, MarginGeometry.from_world(env.world))
+    far = O.make(own_to_conflict=30.0, own_speed=10.0, own_time_to_conflict=3.0, other_present=1.0,
+                 other_to_conflict=60.0, other_speed=12.0, other_time_to_conflict=5.0)
+    near = far.copy()
+    near[O.OTHER_TO_CONFLICT], near[O.OTHER_TIME_TO_CONFLICT] = 36.0, 3.0  # the target much closer: go margin fell
+    s_far, s_near = d.index(far, 0.2), d.index(near, 0.2)
+    assert s_far != s_near and d.interrupts(s_far, s_near) and not d.interrupts(s_near, s_far)
+    assert d.interrupts(s_far, d.index(far, 0.9)) and not d.interrupts(s_far, s_far)
+
+    class Belief:
+        beliefs = ()
+
+        def reset(self):
+            pass
+
+        def update(self, obs):
+            return 0.2
+
+    from agents.aseq import QTable
+    table = QTable(d.n_states, 10, cfg.qlearning, np.random.default_rng(0))
+    for interrupt, closes in ((False, [False, False, True]), (True, [True])):
+        p = TablePlayer(table, d, Belief(), decision_steps=3, interrupt=interrupt)
+        p.start(far)
+        p.decide()
+        got = [p.observe(near, target_seen=True, done=False) for _ in range(len(closes))]
+        assert got == closes
