@@ -239,15 +239,18 @@ def default_model(cache_dir: str | os.PathLike | None = None, *, cfg: ToMConfig 
 
     The fitted model is memoised in-process and cached as JSON in ``cache_dir``
     (default :func:`cache_root` ``/ "tom"``), named by a SHA-256 content hash of
-    the fit config (network fields, prior, episodes, seed, file version). What is
+    the fit config (network fields, prior, episodes, seed, file version) and of the
+    default env config the history is simulated in (its world: the actuator). What is
     loaded is verified — the file's SHA-256 against its ``.sha256`` companion, the
     hash key in its metadata, its network fields — and refitted (and rewritten)
     when anything fails; an unwritable cache (read-only, no home) only costs the
-    refit. Delete the folder to refit after simulator changes.
+    refit. Delete the folder to refit after changes of the simulator's code.
     """
     cfg = cfg or ToMConfig()
+    # the simulated history depends on the default world too (e.g. the ego's actuator): a model
+    # fitted before a change of it must not be loaded after it
     key_src = json.dumps({"cfg": cfg.model_fields(), "prior": cfg.prior_malicious, "episodes": episodes,
-                          "seed": seed, "version": VERSION}, sort_keys=True)
+                          "seed": seed, "version": VERSION, "env": EnvConfig().to_dict()}, sort_keys=True)
     key = hashlib.sha256(key_src.encode()).hexdigest()
     model = _MEMO.get(key) if use_cache else None
     if model is None:

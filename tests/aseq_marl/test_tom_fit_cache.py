@@ -110,3 +110,18 @@ def test_training_case_c_writes_nothing_into_the_current_folder(monkeypatch, tmp
     train(cfg, seed=0, out_dir=tmp_path / "run", progress=False, scenarios=load_scenarios("paper")[:1])
     assert list(cwd.iterdir()) == []
     assert (tmp_path / "run" / "train_summary.json").is_file()
+
+
+def test_the_cache_key_holds_the_default_world(monkeypatch, tmp_path):
+    """A model fitted on history from another default world (e.g. the instant actuator) is not
+    the cached one: the key holds the env config the history is simulated in."""
+    from aseq_marl.model.config import EnvConfig
+    tom.default_model(tmp_path, episodes=20, seed=3)
+    before = {p.name for p in tmp_path.glob("tom_default_*.json")}
+    w = EnvConfig().world
+    other = EnvConfig().replace(world=w.replace(ego=w.ego.replace(jerk_limit_mps3=None)))
+    monkeypatch.setattr(tom, "EnvConfig", lambda: other)
+    tom._MEMO.clear()
+    tom.default_model(tmp_path, episodes=20, seed=3)
+    after = {p.name for p in tmp_path.glob("tom_default_*.json")}
+    assert len(before) == 1 and len(after) == 2
