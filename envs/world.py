@@ -141,8 +141,9 @@ class World:
         r = self.jerk_reach[agent]
         if r == math.inf:
             return command
-        return np.clip(command, np.asarray(a_prev) - r, np.asarray(a_prev) + r) if isinstance(
-            command, np.ndarray) or isinstance(a_prev, np.ndarray) else min(max(command, a_prev - r), a_prev + r)
+        if isinstance(command, np.ndarray) or isinstance(a_prev, np.ndarray):
+            return np.clip(command, np.asarray(a_prev) - r, np.asarray(a_prev) + r)
+        return min(max(command, a_prev - r), a_prev + r)  # the env's per-step scalar path
 
     def feasible(self, agent: str, a_prev) -> np.ndarray:
         """Which of ``agent``'s actions the actuator can apply after ``a_prev``: a bool array
