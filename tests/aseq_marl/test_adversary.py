@@ -160,9 +160,12 @@ def test_best_response_target_beats_the_scripted_malicious_one_for_a_fixed_ego(t
     initial conditions. The fixed ego is the scripted 'constant' one (a trained ASEQ ego takes
     minutes; the real run against it is in the README). What was found: the scripted
     'yielding' ego re-plans every step and was never hit by any target, learned or scripted
-    (0/30 each, 600 training episodes), so it cannot show a difference."""
+    (0/30 each, 600 training episodes), so it cannot show a difference. 300 training episodes
+    were enough while the judge (the oracle) planned for the paper's instant actuator; with the
+    jerk-limited ego's oracle, which finds more crossings and so counts more of the scripted
+    target's collisions as avoidable, 300 gave 0.37 against 0.30 and 600 give 0.70."""
     base = LearnedTargetConfig()
-    cfg = replace(base, qlearning=replace(base.qlearning, episodes=300, epsilon_decay_fraction=0.7))
+    cfg = replace(base, qlearning=replace(base.qlearning, episodes=600, epsilon_decay_fraction=0.7))
     res = A.train_target(cfg, "constant", S.random_suite(40, 3, prefix="adv"), seed=0)
     save_target(tmp_path / "t", res.q, cfg, ACC, 0.1)
     ics = S.random_suite(30, 11)
