@@ -244,6 +244,12 @@ class Discretiser:
         return ego_t * m[0] + tgt_t * m[1] + v * m[2] + a * m[3] + b * m[4]
 
 
+def error_text(exc: BaseException) -> str:
+    """The first line of an exception's message (its type's name when it has none), for the
+    one-line errors that name a checkpoint file."""
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
 class QTable:
     """A tabular action-value function with ε-greedy selection (Algorithm 1).
 
@@ -389,7 +395,7 @@ def load_checkpoint(path: str | Path, *, arrays: bool = False):
     except CheckpointError:
         raise
     except Exception as exc:  # zip, npy or JSON corruption
-        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        text = error_text(exc)
         if "pickle" in text:
             text = "not an .npz of plain arrays (pickled objects are never loaded)"
         raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or not a Q-table file: {text}") from None

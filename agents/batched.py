@@ -183,6 +183,7 @@ class BatchedLearner:
         w = reward.cfg
         k_hold, gamma = L.cfg.qlearning.decision_steps, L.cfg.qlearning.gamma
         interrupt = L.cfg.qlearning.interrupt
+        limited = L.feasible is not None  # a jerk-limited ego: choices among the reachable actions
         lam = L.cfg.qlearning.trace_lambda
         slots: list[_Slot | None] = [None] * B
         schedule = iter(schedule)
@@ -200,7 +201,6 @@ class BatchedLearner:
             run = [b for b in range(B) if slots[b] is not None]
             target_live = kern.alive[1].copy()
             deciding = [slots[b] for b in run if slots[b].held == 0]
-            limited = L.feasible is not None
             if B == 1:  # exactly Learner.episode's draws
                 for sl in deciding:
                     sl.a = table.act(sl.s, sl.epsilon, L.feasible(float(sl.obs_ego[O.OWN_ACCEL])) if limited else None)

@@ -64,6 +64,7 @@ from agents.aseq import (
     Discretiser,
     QLearningConfig,
     QTable,
+    error_text,
     load_checkpoint,
     save_checkpoint,
 )
@@ -333,20 +334,25 @@ def load_target(path: str | Path) -> tuple[np.ndarray, LearnedTargetConfig, dict
     if meta.get("role") == PPO_ROLE:
         raise CheckpointError(f"checkpoint {str(ck)!r} is a PPO learned target, not a tabular one "
                               "(agents.learned_target_ppo.load_ppo_target reads it)")
-    if meta.get("role") != ROLE:
-        raise CheckpointError(f"checkpoint {str(ck)!r} is not a learned target (an ego's table? its role is "
-                              f"{meta.get('role')!r}, expected {ROLE!r})")
-    if meta.get("target_schema") != TARGET_SCHEMA:
-        raise CheckpointError(f"checkpoint {str(ck)!r} has target schema {meta.get('target_schema')!r}, "
-                              f"this code reads {TARGET_SCHEMA}")
+    check_role(ck, meta, ROLE, TARGET_SCHEMA, "a learned target (an ego's table? its role is", "target schema")
     try:
         cfg = LearnedTargetConfig.from_dict(meta["target_config"])
         acc = [float(a) for a in meta["accelerations"]]
         LearnedTarget(q, cfg, acc, float(meta.get("dt_s", 0.1)))
     except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint {str(ck)!r}: invalid learned-target metadata: "
-                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        raise CheckpointError(f"checkpoint {str(ck)!r}: invalid learned-target metadata: {error_text(exc)}") from None
     return q, cfg, meta
+
+
+def check_role(ck, meta: dict, role: str, schema: int, what: str, schema_name: str) -> None:
+    """Refuse a checkpoint whose metadata is not of ``role`` and ``schema``: a
+    :class:`agents.aseq.CheckpointError` naming the file, ``what`` it is not (``"... its role
+    is"``) and the ``schema_name`` it has."""
+    if meta.get("role") != role:
+        raise CheckpointError(f"checkpoint {str(ck)!r} is not {what} {meta.get('role')!r}, expected {role!r})")
+    if meta.get("target_schema") != schema:
+        raise CheckpointError(f"checkpoint {str(ck)!r} has {schema_name} {meta.get('target_schema')!r}, "
+                              f"this code reads {schema}")
 
 
 def _is_ppo(checkpoint) -> bool:

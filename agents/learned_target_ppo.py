@@ -51,10 +51,10 @@ from typing import Any, Callable
 import gymnasium
 import numpy as np
 
-from agents.aseq import CheckpointError, save_checkpoint
+from agents.aseq import CheckpointError, error_text, save_checkpoint
 from agents.baselines.common import BaselineConfig
 from agents.baselines.ppo import PPOConfig
-from agents.learned_target import PPO_ROLE, LearnedTargetConfig, checkpoint_file, read_checkpoint, speed_ok
+from agents.learned_target import PPO_ROLE, LearnedTargetConfig, check_role, checkpoint_file, read_checkpoint, speed_ok
 from aseq_marl import __version__
 from aseq_marl.model.config import Config, ConfigError, param
 from envs.intersection import IntersectionEnv
@@ -203,19 +203,13 @@ def load_ppo_target(path: str | Path) -> PPOTarget:
     config, network shapes); raises :class:`agents.aseq.CheckpointError` naming the file."""
     ck = checkpoint_file(path)
     q, meta, arrays = read_checkpoint(ck)
-    if meta.get("role") != ROLE:
-        raise CheckpointError(f"checkpoint {str(ck)!r} is not a PPO learned target (its role is "
-                              f"{meta.get('role')!r}, expected {ROLE!r})")
-    if meta.get("target_schema") != PPO_TARGET_SCHEMA:
-        raise CheckpointError(f"checkpoint {str(ck)!r} has PPO target schema {meta.get('target_schema')!r}, "
-                              f"this code reads {PPO_TARGET_SCHEMA}")
+    check_role(ck, meta, ROLE, PPO_TARGET_SCHEMA, "a PPO learned target (its role is", "PPO target schema")
     try:
         cfg = PPOTargetConfig.from_dict(meta["target_config"])
         acc = [float(a) for a in meta["accelerations"]]
         return PPOTarget(arrays, cfg, acc, float(meta.get("dt_s", 0.1)))
     except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint {str(ck)!r}: invalid PPO target: "
-                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        raise CheckpointError(f"checkpoint {str(ck)!r}: invalid PPO target: {error_text(exc)}") from None
 
 
 def ppo_behavior(accelerations, checkpoint) -> PPOTarget:

@@ -25,25 +25,13 @@ from envs import observation as O
 ACC = tuple(float(a) for a in range(-6, 4))
 
 
-def _random_obs(rng, n):
-    obs = np.zeros((n, O.SIZE), dtype=np.float32)
-    obs[:, O.OWN_SPEED] = rng.uniform(0, 20, n)
-    obs[:, O.OWN_ACCEL] = rng.choice(ACC, n)
-    obs[:, O.OWN_TO_CONFLICT] = rng.uniform(-10, 60, n)
-    obs[:, O.OWN_TIME_TO_CONFLICT] = np.where(obs[:, O.OWN_TO_CONFLICT] < 0, -1, rng.uniform(0, 8, n))
-    obs[:, O.OTHER_SPEED] = rng.uniform(0, 12, n)
-    obs[:, O.OTHER_TIME_TO_CONFLICT] = rng.choice([-1.0, 0.3, 1.7, 4.2, 9.0], n)
-    obs[:, O.OTHER_PRESENT] = rng.choice([0.0, 1.0], n, p=[0.1, 0.9])
-    return obs
-
-
 @pytest.mark.parametrize("disc", [
     DiscretisationConfig(scheme="kinematic", ego_feature="distance", target_feature="gap"),
     DiscretisationConfig(scheme="kinematic", ego_feature="time", target_feature="time"),
 ])
-def test_index_batch_equals_index_row_by_row(disc):
+def test_index_batch_equals_index_row_by_row(disc, random_obs):
     rng = np.random.default_rng(0)
-    obs = _random_obs(rng, 500)
+    obs = random_obs(rng, 500)
     belief = rng.uniform(0, 1, 500)
     for order in (0, 1):
         d = Discretiser(disc, order, len(ACC))
@@ -58,9 +46,9 @@ def _target(seed=0, cfg=None):
     return LearnedTarget(q, cfg, ACC, 0.1)
 
 
-def test_greedy_policy_is_deterministic_stateless_and_batched():
+def test_greedy_policy_is_deterministic_stateless_and_batched(random_obs):
     pol = _target()
-    obs = _random_obs(np.random.default_rng(1), 300)
+    obs = random_obs(np.random.default_rng(1), 300)
     one = [pol.act(o) for o in obs]
     assert pol.act_batch(obs).tolist() == one
     # any order, any number of times: the same answers (no hidden state)
@@ -70,13 +58,13 @@ def test_greedy_policy_is_deterministic_stateless_and_batched():
     assert [pol.act(o) for o in obs] == one
 
 
-def test_speed_cap_is_kept():
+def test_speed_cap_is_kept(random_obs):
     cfg = LearnedTargetConfig(max_speed_mps=15.0)
     d = Discretiser(cfg.discretisation, 0, len(ACC))
     q = np.zeros((d.n_states, len(ACC)))
     q[:, -1] = 10.0  # it wants full throttle everywhere
     pol = LearnedTarget(q, cfg, ACC, 0.1)
-    obs = _random_obs(np.random.default_rng(3), 400)
+    obs = random_obs(np.random.default_rng(3), 400)
     acts = np.asarray(ACC)[pol.act_batch(obs)]
     v = obs[:, O.OWN_SPEED].astype(float)
     assert np.all((acts <= 0) | (v + 0.1 * acts <= 15.0 + 1e-9))
@@ -92,10 +80,10 @@ def test_the_margin_scheme_is_refused_for_a_target():
         LearnedTargetConfig(discretisation=DiscretisationConfig(scheme="margins"))
 
 
-def test_learner_update_moves_values_towards_the_terminal_reward():
+def test_learner_update_moves_values_towards_the_terminal_reward(random_obs):
     cfg = LearnedTargetConfig()
     learner = TargetLearner(cfg, ACC, np.random.default_rng(0), 0.1)
-    obs = _random_obs(np.random.default_rng(4), 5)
+    obs = random_obs(np.random.default_rng(4), 5)
     learner.epsilon = 0.0
     for o in obs:
         learner.act(o)
@@ -120,14 +108,14 @@ def test_replay_reproduces_and_detects_ambiguity():
     assert not ReplayTarget(rest, [6, 6, 6], ACC).ambiguous
 
 
-def test_checkpoint_roundtrip_and_rejections(tmp_path):
+def test_checkpoint_roundtrip_and_rejections(tmp_path, random_obs):
     pol = _target(3)
     path = save_target(tmp_path / "t", pol.q, pol.cfg, ACC, 0.1, generation=1)
     assert path == tmp_path / "t" / "checkpoint.npz"
     q, cfg, meta = load_target(tmp_path / "t")
     assert np.array_equal(q, pol.q) and cfg == pol.cfg and meta["generation"] == 1
     again = learned_behavior(ACC, str(tmp_path / "t"))
-    obs = _random_obs(np.random.default_rng(5), 50)
+    obs = random_obs(np.random.default_rng(5), 50)
     assert again.act_batch(obs).tolist() == pol.act_batch(obs).tolist()
     with pytest.raises(ValueError, match="trained with actions"):
         learned_behavior((-3.0, 0.0, 3.0), str(path))

@@ -35,21 +35,9 @@ def random_arrays(seed: int = 0, hidden=(16, 16), n_out: int = len(ACC), scale: 
     return out
 
 
-def _random_obs(rng, n):
-    obs = np.zeros((n, O.SIZE), dtype=np.float32)
-    obs[:, O.OWN_SPEED] = rng.uniform(0, 20, n)
-    obs[:, O.OWN_ACCEL] = rng.choice(ACC, n)
-    obs[:, O.OWN_TO_CONFLICT] = rng.uniform(-10, 60, n)
-    obs[:, O.OWN_TIME_TO_CONFLICT] = np.where(obs[:, O.OWN_TO_CONFLICT] < 0, -1, rng.uniform(0, 8, n))
-    obs[:, O.OTHER_SPEED] = rng.uniform(0, 12, n)
-    obs[:, O.OTHER_TIME_TO_CONFLICT] = rng.choice([-1.0, 0.3, 1.7, 4.2, 9.0], n)
-    obs[:, O.OTHER_PRESENT] = rng.choice([0.0, 1.0], n, p=[0.1, 0.9])
-    return obs
-
-
-def test_greedy_policy_is_the_argmax_deterministic_stateless_and_batched():
+def test_greedy_policy_is_the_argmax_deterministic_stateless_and_batched(random_obs):
     pol = P.PPOTarget(random_arrays(), P.PPOTargetConfig(), ACC)
-    obs = _random_obs(np.random.default_rng(1), 400)
+    obs = random_obs(np.random.default_rng(1), 400)
     one = [pol.act(o) for o in obs]
     assert len(set(one)) > 2  # a real function of the observation, not a constant
     assert pol.act_batch(obs).tolist() == one
@@ -61,20 +49,20 @@ def test_greedy_policy_is_the_argmax_deterministic_stateless_and_batched():
     assert P.PPOTarget.stateless  # the batched env may share one instance between slots
 
 
-def test_speed_cap_is_kept():
+def test_speed_cap_is_kept(random_obs):
     arrays = random_arrays()
     last = max(int(k.split(".")[1]) for k in arrays if k.endswith(".weight"))
     arrays[f"mlp.{last}.bias"][-1] = 1e4  # it wants full throttle everywhere
     cfg = P.PPOTargetConfig(target=LearnedTargetConfig(max_speed_mps=15.0))
     pol = P.PPOTarget(arrays, cfg, ACC, 0.1)
-    obs = _random_obs(np.random.default_rng(3), 400)
+    obs = random_obs(np.random.default_rng(3), 400)
     acts = np.asarray(ACC)[pol.act_batch(obs)]
     v = obs[:, O.OWN_SPEED]
     assert ((v + acts * 0.1 <= 15.0 + 1e-9) | (acts <= 0)).all()
     assert (acts[v < 14.0] == ACC[-1]).all()  # below the cap it does accelerate
 
 
-def test_checkpoint_round_trip_and_registry_dispatch(tmp_path):
+def test_checkpoint_round_trip_and_registry_dispatch(tmp_path, random_obs):
     arrays = random_arrays(4)
     cfg = P.PPOTargetConfig(target=LearnedTargetConfig(objective="payoff"))
     ck = P.save_ppo_target(tmp_path / "t", arrays, cfg, ACC, 0.1, frames=123)
@@ -82,7 +70,7 @@ def test_checkpoint_round_trip_and_registry_dispatch(tmp_path):
     with zipfile.ZipFile(ck) as z:  # plain arrays only: nothing to unpickle
         assert all(n.endswith(".npy") for n in z.namelist())
     got = P.load_ppo_target(tmp_path / "t")
-    obs = _random_obs(np.random.default_rng(5), 300)
+    obs = random_obs(np.random.default_rng(5), 300)
     want = P.PPOTarget(arrays, cfg, ACC, 0.1).act_batch(obs)
     assert got.act_batch(obs).tolist() == want.tolist()
     assert got.cfg == cfg
@@ -134,7 +122,7 @@ def test_save_refuses_a_network_that_does_not_fit(tmp_path):
     assert not (tmp_path / "t.npz").exists()
 
 
-def test_numpy_play_equals_the_torch_actor():
+def test_numpy_play_equals_the_torch_actor(random_obs):
     """The greedy play (numpy) computes the trained actor's masked logits (torch)."""
     import torch
     cfg = P.PPOTargetConfig(target=LearnedTargetConfig(objective="payoff", max_speed_mps=12.0))
@@ -143,7 +131,7 @@ def test_numpy_play_equals_the_torch_actor():
     torch.manual_seed(0)
     net, actor, _ = P.make_actor_critic(cfg, env, None)
     pol = P.PPOTarget({k: v.numpy() for k, v in net.state_dict().items()}, cfg, env.inner.accelerations("target"))
-    obs = _random_obs(np.random.default_rng(6), 500)
+    obs = random_obs(np.random.default_rng(6), 500)
     with torch.no_grad():
         want = actor.module[0].module(torch.as_tensor(obs)).numpy()
     got = pol.logits(obs)
