@@ -29,6 +29,9 @@ gone, or stopped short of the conflict) and a "target stopped" bin keep a
 waiting target apart from a far one. The margins are where the decision
 is made, so this puts the bin edges where the outcome changes:
 11 (go) x 10 (yield/slack) x 7 x 10 x 2 = 15,400 states for case C.
+The margins assume the target holds its observed acceleration
+(``target_motion = "accel"``, default) or its speed (``"speed"``, the choice
+before issue 11's aggressive targets: docs/model.md, "Comfort").
 
 ``scheme = "kinematic"`` bins
 
@@ -80,6 +83,9 @@ class DiscretisationConfig(Config):
     speed_edges_mps: tuple[float, ...] = param((1.0, 3.0, 5.0, 7.0, 9.0, 11.0), "m/s", "edges of the ego speed bins", low=0.0)
     accel_edges_mps2: tuple[float, ...] = param((-5.5, -4.5, -3.5, -2.5, -1.5, -0.5, 0.5, 1.5, 2.5), "m/s^2", "edges of the previous-acceleration bins (one bin per action of the default grid: with a jerk-limited actuator the current acceleration decides what can be reached)")
     belief_edges: tuple[float, ...] = param((0.5,), "-", "edges of the P(malicious) bins (ToM order >= 1)", low=0.0, high=1.0)
+    target_motion: str = param("accel", "-", "what the margins assume the target keeps (scheme='margins'): 'speed' "
+                               "(its speed) or 'accel' (its observed acceleration, speed capped)",
+                               choices=("speed", "accel"))
     stopped_speed_mps: float = param(1.0, "m/s", "a target slower than this before the conflict point is 'stopped'", low=0.0)
     scheme: str = param("margins", "-", "'kinematic': ego progress x target time-to-conflict (above); 'margins': the go and yield time margins of agents.margins", choices=("kinematic", "margins"))
     go_edges_s: tuple[float, ...] = param((-1.5, -0.75, -0.25, 0.0, 0.25, 0.5, 1.0, 2.0), "s", "edges of the go-margin bins (scheme='margins')")
@@ -159,7 +165,7 @@ class Discretiser:
 
     def _margin_bins(self, obs) -> tuple[int, int]:
         c = self.cfg
-        m = margins(obs, self.geometry, c.stopped_speed_mps)
+        m = margins(obs, self.geometry, c.stopped_speed_mps, c.target_motion == "accel")
         n_go = len(c.go_edges_s) + 1
         if m.go_s == math.inf:  # nothing in the way (for now): the yield side does not matter
             stopped = obs[O.OTHER_PRESENT] >= 0.5 and obs[O.OTHER_SPEED] < c.stopped_speed_mps

@@ -70,7 +70,11 @@ class SuiteConfig(Config):
 
     n: int = param(400, "scenarios", "number of scenarios", low=1, high=100_000)
     seed: int = param(1, "-", "suite seed (independent of the training seed)", low=0, high=2**63 - 1)
-    malicious_fraction: float = param(0.7, "-", "share of malicious targets; the rest are lawful", low=0.0, high=1.0)
+    malicious_fraction: float = param(0.7, "-", "share of malicious targets", low=0.0, high=1.0)
+    aggressive_fraction: float = param(0.0, "-", "share of aggressive targets (accelerate into the gap)", low=0.0,
+                                       high=1.0)
+    deceptive_fraction: float = param(0.0, "-", "share of deceptive targets (feint a yield, then go); the targets "
+                                      "not malicious, aggressive or deceptive are lawful", low=0.0, high=1.0)
     target_speed_min_mps: float = param(S.TARGET_SPEED_RANGE_MPS[0], "m/s", "lowest target speed", low=0.0, high=100.0)
     target_speed_max_mps: float = param(S.TARGET_SPEED_RANGE_MPS[1], "m/s", "highest target speed", low=0.0, high=100.0)
     gap_min_s: float = param(S.ARRIVAL_GAP_RANGE_S[0], "s", "earliest target arrival relative to the ego's", low=-60.0, high=0.0)
@@ -80,6 +84,17 @@ class SuiteConfig(Config):
 
     def check(self) -> None:
         self._check_order("target_speed_min_mps", "target_speed_max_mps", "m/s")
+        shares = self.malicious_fraction + self.aggressive_fraction + self.deceptive_fraction
+        if shares > 1.0 + 1e-9:
+            raise ConfigError(f"suite.malicious_fraction + suite.aggressive_fraction + suite.deceptive_fraction "
+                              f"must not exceed 1 (the rest are lawful), got {shares:g}")
+
+    def mix(self) -> dict[str, float]:
+        """The behaviour weights of the random suite (lawful: what the named shares leave)."""
+        named = {"malicious": self.malicious_fraction, "aggressive": self.aggressive_fraction,
+                 "deceptive": self.deceptive_fraction}
+        mix = dict(named, lawful=max(0.0, 1.0 - sum(named.values())))
+        return {k: v for k, v in mix.items() if v > 1e-12}
 
     def scenarios(self):
         if self.file is not None:
@@ -87,10 +102,8 @@ class SuiteConfig(Config):
             suite = S.load_scenarios(self.file)
             check_scenarios(suite)
             return suite
-        mix = {"malicious": self.malicious_fraction, "lawful": 1.0 - self.malicious_fraction}
         return S.random_suite(self.n, self.seed, target_speed_mps=(self.target_speed_min_mps, self.target_speed_max_mps),
-                              arrival_gap_s=(self.gap_min_s, self.gap_max_s),
-                              behaviors={k: v for k, v in mix.items() if v > 0}, prefix="train")
+                              arrival_gap_s=(self.gap_min_s, self.gap_max_s), behaviors=self.mix(), prefix="train")
 
 
 @dataclass(frozen=True)
@@ -374,7 +387,7 @@ class ASEQPolicy:
 # checkpoints of the agent: the config schema travels with the table
 # ----------------------------------------------------------------------------
 
-CONFIG_SCHEMA = 3
+CONFIG_SCHEMA = 4
 """Version of the config layout in checkpoints. A field added later reads, in an older
 checkpoint, as what the older code did — not as today's default (:data:`_SCHEMA_PAST`)."""
 
@@ -383,6 +396,8 @@ _SCHEMA_PAST = {
     1: {("discretisation", "scheme"): "kinematic", ("qlearning", "trace_lambda"): 0.0,
         ("reward", "tom_while_conflict"): False},
     2: {},
+    # schema 3 -> 4: the margins read the target's observed acceleration (discretisation.target_motion)
+    3: {("discretisation", "target_motion"): "speed"},
 }
 _SCHEMA_DROP = {
     # schema 2 -> 3: tom.order and env.standard.adaptive_weights were overridden by the ablation

@@ -25,8 +25,13 @@ margins hold ``a0`` for that equivalent delay first.
 
 The windows are :meth:`envs.world.IntersectionWorld.conflict_windows`: the
 stretch of each path on which the two footprints can touch. The target is
-assumed to hold its speed — the margins are *features* of the state, not a
-prediction; a braking target simply shows a growing go margin.
+assumed to hold its speed (``target_accel=False``) or its observed acceleration
+(``OTHER_ACCEL``, speed clipped to ``[0, target_v_cap]``; ``target_accel=True``) — the
+margins are *features* of the state, not a prediction. Holding its speed, a braking
+target shows a growing go margin and one that accelerates into the gap a falling one,
+a step at a time; holding its acceleration, the margins show at once where that
+motion leads (a target that would stop short of its window counts as never entering
+it: the go margin is large but finite, the yield side open).
 """
 
 from __future__ import annotations
@@ -55,6 +60,8 @@ class MarginGeometry:
     ego_jerk_mps3: float | None = None
     """the ego actuator's jerk limit (None: the acceleration jumps to the command)"""
     dt_s: float = 0.1
+    target_v_cap: float = INF
+    """the target's speed cap (m/s): a predicted accelerating target stops gaining speed there"""
 
     @classmethod
     def from_world(cls, world) -> "MarginGeometry":
@@ -62,7 +69,8 @@ class MarginGeometry:
         acc = world.accelerations["ego"]
         return cls(w["ego"][0], w["ego"][1], w["target"][0], w["target"][1],
                    float(acc.max()), float(acc.min()), float(world.vehicles["ego"].max_speed_mps),
-                   world.vehicles["ego"].jerk_limit_mps3, world.cfg.dt_s)
+                   world.vehicles["ego"].jerk_limit_mps3, world.cfg.dt_s,
+                   float(world.vehicles["target"].max_speed_mps))
 
     def delay_s(self, a0: float, a1: float) -> float:
         """How long the ramp from ``a0`` to ``a1`` counts as holding ``a0`` (module docstring)."""
@@ -125,8 +133,20 @@ class Margins:
     """while it can stop: how long it may hold its speed before it must brake (s)"""
 
 
-def margins(obs, g: MarginGeometry, stopped_speed_mps: float = 1.0) -> Margins:
-    """The margins of one ego observation (layout :mod:`envs.observation`)."""
+_FAR_S = 1e3  # s: the entry time of a target predicted to stop short of its window
+
+
+def _target_times(d_t: float, v_t: float, a_t: float, g: MarginGeometry) -> tuple[float, float]:
+    """The target's entry and exit times of its window holding ``a_t`` (speed in ``[0, cap]``)."""
+    t_in = time_to_travel(max(d_t - g.target_before_m, 0.0), v_t, a_t, g.target_v_cap)
+    if t_in == INF:  # it stops short: never in the way
+        return _FAR_S, -INF
+    return t_in, time_to_travel(d_t + g.target_after_m, v_t, a_t, g.target_v_cap)
+
+
+def margins(obs, g: MarginGeometry, stopped_speed_mps: float = 1.0, target_accel: bool = False) -> Margins:
+    """The margins of one ego observation (layout :mod:`envs.observation`); ``target_accel``:
+    the target holds its observed acceleration rather than its speed (module docstring)."""
     d_e, v_e = float(obs[O.OWN_TO_CONFLICT]), float(obs[O.OWN_SPEED])
     a0 = float(obs[O.OWN_ACCEL]) if g.ego_jerk_mps3 is not None else 0.0
     x_out = d_e + g.ego_after_m
@@ -140,8 +160,11 @@ def margins(obs, g: MarginGeometry, stopped_speed_mps: float = 1.0) -> Margins:
         t_out_t = -INF
     else:  # (a target stopped inside its window blocks it: its exit time is huge)
         v_t = max(v_t, _V_FLOOR)
-        t_in_t = max(d_t - g.target_before_m, 0.0) / v_t
-        t_out_t = (d_t + g.target_after_m) / v_t
+        if target_accel:
+            t_in_t, t_out_t = _target_times(d_t, v_t, float(obs[O.OTHER_ACCEL]), g)
+        else:
+            t_in_t = max(d_t - g.target_before_m, 0.0) / v_t
+            t_out_t = (d_t + g.target_after_m) / v_t
         go = t_in_t - ramped_time(x_out, v_e, a0, g.ego_a_max, g)
     if x_in <= 0.0:
         return Margins(go, False, -INF, 0.0)

@@ -101,6 +101,19 @@ def test_schema_2_checkpoints_keep_their_meaning():
     assert "order" not in upgrade_config(old["config"], 2)["tom"]
 
 
+def test_schema_3_checkpoints_keep_the_margins_they_were_trained_with():
+    """Before schema 4 the margins assumed a target holding its speed: a checkpoint without
+    discretisation.target_motion loads as 'speed', not today's 'accel' (same table shape,
+    other states)."""
+    meta = checkpoint_meta(AgentConfig(), seed=0, episodes_done=1)
+    old = json.loads(json.dumps(meta))
+    old["config_schema"] = 3
+    del old["config"]["discretisation"]["target_motion"]
+    assert AgentConfig().discretisation.target_motion == "accel"
+    assert check_compatible(old).discretisation.target_motion == "speed"
+    assert check_compatible(meta).discretisation.target_motion == "accel"
+
+
 @pytest.mark.slow
 def test_a_longer_run_learns_the_random_suite():
     """Full ASEQ at its default budget on the default randomized suite: on 40 held-out random

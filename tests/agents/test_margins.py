@@ -144,3 +144,47 @@ def test_a_jerk_limited_ego_margins_count_the_ramp():
             env.step({"ego": 0, "target": 6})
         true = env.vehicles["ego"].s - s0
         assert true - 1e-9 <= ramped_stop(10.0, a0, g) <= true + 0.25  # never shorter: a cautious feature
+
+
+def _obs_a(d_e, v_e, d_t, v_t, a_t):
+    o = _obs(d_e, v_e, d_t, v_t)
+    o[O.OTHER_ACCEL] = a_t
+    return o
+
+
+def test_target_motion_accel_predicts_the_target_holding_its_acceleration(geom, world):
+    """target_accel=True: the target's entry and exit times are time_to_travel at its observed
+    acceleration (speed capped at its max), so a target accelerating into the gap closes the go
+    margin at once, one holding its speed reads as before, and one braking to a stop short of its
+    window is never in the way (a large finite go margin, the yield side open)."""
+    from agents.margins import _FAR_S
+    d_e, v_e, d_t, v_t = 30.0, 10.0, 40.0, 12.0
+    assert margins(_obs_a(d_e, v_e, d_t, v_t, 0.0), geom, target_accel=True) == margins(_obs(d_e, v_e, d_t, v_t), geom)
+    held = margins(_obs_a(d_e, v_e, d_t, v_t, 3.0), geom)
+    fast = margins(_obs_a(d_e, v_e, d_t, v_t, 3.0), geom, target_accel=True)
+    assert held == margins(_obs(d_e, v_e, d_t, v_t), geom)  # the default ignores the acceleration
+    t_in = time_to_travel(d_t - geom.target_before_m, v_t, 3.0, geom.target_v_cap)
+    assert fast.go_s == pytest.approx(held.go_s - ((d_t - geom.target_before_m) / v_t - t_in))
+    assert fast.go_s < held.go_s - 0.3
+    assert geom.target_v_cap == world.vehicles["target"].max_speed_mps
+    # braking at 3 m/s^2 from 12 m/s stops within 24 m, short of a window 40 m away
+    stops = margins(_obs_a(geom.ego_before_m + 1.0, 12.0, 40.0, 12.0, -3.0), geom, target_accel=True)
+    assert 0.9 * _FAR_S < stops.go_s < _FAR_S and not stops.can_stop and stops.yield_s == math.inf
+    # a target braking gently still gets there, later than at its speed
+    later = margins(_obs_a(d_e, v_e, d_t, v_t, -1.0), geom, target_accel=True)
+    assert held.go_s < later.go_s < _FAR_S / 2
+
+
+def test_discretiser_target_motion_reads_the_targets_acceleration(geom):
+    """discretisation.target_motion = 'accel': the same scene with a target accelerating into the
+    gap falls into a lower go-margin bin than with 'speed', and a target holding its speed into
+    the same bin as before."""
+    from agents.aseq import DiscretisationConfig, Discretiser
+    by = {m: Discretiser(DiscretisationConfig(target_motion=m), tom_order=1, n_actions=10, geometry=geom)
+          for m in ("speed", "accel")}
+    go = {m: np.unravel_index(d.index(_obs_a(27.0, 8.3, 62.0, 17.9, 3.0), 0.9), d.shape)[1] for m, d in by.items()}
+    assert go["accel"] < go["speed"]
+    o = _obs_a(27.0, 8.3, 62.0, 17.9, 0.0)
+    assert by["accel"].index(o, 0.9) == by["speed"].index(o, 0.9)
+    with pytest.raises(Exception, match="target_motion"):
+        DiscretisationConfig(target_motion="jerk")

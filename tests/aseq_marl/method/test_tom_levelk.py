@@ -230,7 +230,8 @@ def test_reward_state_and_diagnostics_use_the_configured_order(model):
         np.testing.assert_array_equal(d["beliefs"], bel)
         if live and "R_ToM" in d:
             p = bel[-1] if rw.conflict_remains(pre_e, pre_t) else 0.0
-            assert d["R_ToM"] == pytest.approx(tom_reward(float(acc[a]), p, cfg.tom.epsilon), abs=1e-15)
+            applied = env.world.applied_index("ego", pre_e.a, a)  # a held command ramps (jerk limit)
+            assert d["R_ToM"] == pytest.approx(tom_reward(float(acc[applied]), p, cfg.tom.epsilon), abs=1e-15)
             checked += 1
             differ += int(abs(bel[-1] - bel[0]) > 0.05 and p > 0)
     assert checked > 10 and differ > 0  # the order-2 belief, not P(malicious), entered eq18

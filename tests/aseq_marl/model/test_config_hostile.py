@@ -156,3 +156,20 @@ def test_fuzz_world_config(data):
         assert "\n" not in str(exc)
         return
     assert isinstance(cfg, Config)
+
+
+def test_suite_behaviour_shares_are_checked_and_mix_the_suite():
+    """The behaviour shares may not exceed 1 together (the error names the fields); lawful gets the
+    rest; the default mix draws exactly the malicious/lawful suite it always drew."""
+    from envs.scenarios import random_suite
+    with pytest.raises(ConfigError, match=r"suite\.malicious_fraction \+ suite\.aggressive_fraction"):
+        SuiteConfig(malicious_fraction=0.7, aggressive_fraction=0.4)
+    mixed = SuiteConfig(n=400, malicious_fraction=0.5, aggressive_fraction=0.2, deceptive_fraction=0.1)
+    assert mixed.mix() == pytest.approx({"malicious": 0.5, "aggressive": 0.2, "deceptive": 0.1, "lawful": 0.2})
+    counts = {}
+    for sc in mixed.scenarios():
+        counts[sc.target.behavior] = counts.get(sc.target.behavior, 0) + 1
+    assert set(counts) == {"malicious", "aggressive", "deceptive", "lawful"} and 50 < counts["aggressive"] < 110
+    default = SuiteConfig()
+    assert default.mix() == pytest.approx({"malicious": 0.7, "lawful": 0.3})
+    assert default.scenarios() == random_suite(400, 1, behaviors={"malicious": 0.7, "lawful": 0.3}, prefix="train")
