@@ -79,8 +79,8 @@ import numpy as np
 from agents.registry import make_target
 from agents.scripted import RandomPolicy
 
-METHODS = ("dp", "beam")
-"""Search implementations of :func:`plan_crossing`."""
+METHODS = ("dp", "beam", "suite")
+"""Search implementations of :func:`plan_crossing` (``"suite"``: :mod:`agents.oracle_suite` on one scenario)."""
 
 
 @dataclass
@@ -106,7 +106,8 @@ def plan_crossing(env, target_policy=None, beam: int = 2000, method: str = "dp",
         behaviour. Deterministic and stateless given the observation (not
         :class:`agents.scripted.RandomPolicy`)
     beam : nodes kept per step (the furthest along the ego's path)
-    method : ``"dp"`` (vectorised layers, default) or ``"beam"`` (node by node, the reference)
+    method : ``"dp"`` (vectorised layers, default), ``"beam"`` (node by node, the reference) or
+        ``"suite"`` (the suite search of :mod:`agents.oracle_suite` on this one state; the same plan)
     max_jerk_mps3 : comfort bound (m/s^3, None: none): from one step to the next the
         ego's acceleration may change by at most ``max_jerk_mps3 * dt`` (the first step
         is measured from the scenario's ``ego.accel_mps2``), so the plan's RMS jerk is at
@@ -114,19 +115,57 @@ def plan_crossing(env, target_policy=None, beam: int = 2000, method: str = "dp",
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    check_search_args(beam, max_jerk_mps3)
+    env = getattr(env, "unwrapped", env)
+    max_jerk_mps3 = jerk_bound(env, max_jerk_mps3)
+    tpol = target_for(env, env.scenario, target_policy)
+    if method == "suite":
+        from agents.oracle_suite import search
+        return search(env, [(env.vehicles["ego"], env.vehicles["target"], env.scenario.duration_s, tpol)],
+                      beam, max_jerk_mps3)[0]
+    return (_plan_layers if method == "dp" else _plan_beam)(env, tpol, beam, max_jerk_mps3)
+
+
+def check_search_args(beam, max_jerk_mps3) -> None:
+    """ValueError naming the argument unless ``beam`` is an integer >= 1 and
+    ``max_jerk_mps3`` is None or > 0 (shared by :func:`plan_crossing` and
+    :func:`agents.oracle_suite.plan_suite`)."""
     if not (isinstance(beam, int) and beam >= 1):
         raise ValueError(f"beam must be an integer >= 1, got {beam!r}")
     if max_jerk_mps3 is not None and not max_jerk_mps3 > 0:
         raise ValueError(f"max_jerk_mps3 must be > 0 m/s^3 or None, got {max_jerk_mps3!r}")
-    env = getattr(env, "unwrapped", env)
+
+
+def jerk_bound(env, max_jerk_mps3: float | None) -> float | None:
+    """The jerk bound the plan obeys: the ego's actuator limit (``world.ego.jerk_limit_mps3``)
+    and any tighter ``max_jerk_mps3`` asked for (m/s^3; None: none)."""
     limit = env.world.vehicles["ego"].jerk_limit_mps3
-    if limit is not None:  # the ego's actuator: the plan obeys its jerk limit (and any tighter bound asked for)
-        max_jerk_mps3 = limit if max_jerk_mps3 is None else min(max_jerk_mps3, limit)
-    sc = env.scenario
-    tpol = target_policy or make_target(sc.target, env.accelerations("target"))
+    if limit is not None:
+        return limit if max_jerk_mps3 is None else min(max_jerk_mps3, limit)
+    return max_jerk_mps3
+
+
+def target_for(env, scenario, target_policy=None, cache: dict | None = None):
+    """The policy the oracle plans against in ``scenario``: ``target_policy``, or the
+    scenario's own behaviour built through the registry (with ``cache``, one object per
+    distinct behaviour and parameters). ValueError for :class:`agents.scripted.RandomPolicy`."""
+    tpol = target_policy
+    if tpol is None:
+        key = None
+        if cache is not None:
+            try:
+                key = (scenario.target.behavior, frozenset(dict(scenario.target.params).items()))
+                hash(key)
+            except TypeError:  # unhashable parameters: built for this scenario alone
+                key = None
+        tpol = cache.get(key) if key is not None else None
+        if tpol is None:
+            tpol = make_target(scenario.target, env.accelerations("target"))
+            if key is not None:
+                cache[key] = tpol
     if isinstance(tpol, RandomPolicy):
         raise ValueError("the oracle needs a deterministic target policy, not 'random'")
-    return (_plan_layers if method == "dp" else _plan_beam)(env, tpol, beam, max_jerk_mps3)
+    return tpol
 
 
 def _plan_beam(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Plan:

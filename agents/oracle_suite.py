@@ -1,0 +1,298 @@
+"""The oracle over a whole scenario suite at once (issue 12, "a fast oracle").
+
+:func:`plan_suite` runs the oracle's search (:func:`agents.oracle.plan_crossing`,
+``method="dp"``: breadth-first over decision steps, dominance on (ego speed,
+target state), a beam of the furthest nodes) for many scenarios together. A
+search layer holds the nodes of every scenario still searching, tagged by
+scenario, so each numpy call of a layer serves the whole suite instead of one
+scenario: the fixed cost per call (~100 calls a layer) is paid once per layer,
+not once per layer and scenario. Each scenario keeps its own state, time limit
+and target policy, and drops out at the layer where it finds its crossing, has
+no node left or reaches its time limit.
+
+Every step is the per-scenario search's, element by element, so the plans are
+the same (same actions, crossing time and node count, checked by
+``tests/agents/test_oracle_suite.py``):
+
+* a target that ignores the ego (its policy's ``ignores_other``) is stepped by
+  the reference's own scalar calls (``env.observe``, ``act``,
+  ``world.advance``) beside the scenario's first node, once per layer, and its
+  state is shared by all the scenario's nodes;
+* a reactive target's nodes are observed together (:func:`envs.batch.observe`)
+  and asked in one ``act_batch`` call per policy object (scenarios whose target
+  is built from the same behaviour and parameters share one object);
+* the ego's children are only those its actuator allows: under a jerk bound
+  (``max_jerk_mps3``, or the ego's own ``jerk_limit_mps3``) the actions out of
+  reach are never expanded, which the per-scenario search masks out after
+  computing them (a third of the work there with the default actuator);
+* dominance and the beam are per scenario: the key gains the scenario, and the
+  ``beam`` survivors of each scenario are its furthest, ties by where their key
+  first appeared (the reference's dict order), as in
+  :func:`agents.oracle._survivors`.
+
+Scenarios are searched ``chunk`` at a time, which bounds the memory of the
+back-pointers (one small integer pair per node and layer).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from agents.oracle import Plan, check_search_args, jerk_bound, target_for
+
+
+def plan_suite(env, scenarios=None, target_policies=None, beam: int = 2000,
+               max_jerk_mps3: float | None = None, chunk: int = 16) -> list[Plan]:
+    """The oracle's plan for each scenario, from its initial state (as ``env.reset`` sets it).
+
+    Parameters
+    ----------
+    env : the intersection (or roundabout) env whose world, action sets and
+        observations the scenarios run in (a wrapper is unwrapped)
+    scenarios : the scenarios (:class:`envs.scenarios.Scenario`); None: ``env.scenarios``
+    target_policies : None, or one entry per scenario: the policy that drives its
+        target, or None for the scenario's own behaviour (built through the
+        registry, one object per distinct behaviour and parameters). Deterministic
+        and stateless given the observation, as for :func:`agents.oracle.plan_crossing`
+    beam, max_jerk_mps3 : see :func:`agents.oracle.plan_crossing`
+    chunk : scenarios searched together (memory: back-pointers of ``chunk * beam`` nodes a layer)
+
+    Returns
+    -------
+    One :class:`agents.oracle.Plan` per scenario, in order, equal to
+    ``plan_crossing(env, method="dp")`` after ``env.reset`` on that scenario.
+    """
+    check_search_args(beam, max_jerk_mps3)
+    if not (isinstance(chunk, int) and chunk >= 1):
+        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+    env = getattr(env, "unwrapped", env)
+    scenarios = list(env.scenarios if scenarios is None else scenarios)
+    if target_policies is None:
+        target_policies = [None] * len(scenarios)
+    target_policies = list(target_policies)
+    if len(target_policies) != len(scenarios):
+        raise ValueError(f"target_policies must hold one entry per scenario ({len(scenarios)}), "
+                         f"got {len(target_policies)}")
+    cache: dict = {}
+    starts = []
+    for sc, tp in zip(scenarios, target_policies):
+        state = env._initial_states(sc)
+        starts.append((state["ego"], state["target"], sc.duration_s, target_for(env, sc, tp, cache)))
+    jerk = jerk_bound(env, max_jerk_mps3)
+    plans: list[Plan] = []
+    for lo in range(0, len(starts), chunk):
+        plans += search(env, starts[lo:lo + chunk], beam, jerk)
+    return plans
+
+
+def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None) -> list[Plan]:
+    """The layered search for several start states at once.
+
+    ``starts``: per scenario ``(ego state, target state, duration_s, target policy)``
+    (:class:`envs.kinematics.VehicleState`, s); ``max_jerk_mps3`` is the final bound
+    (the actuator's already folded in). Nodes are kept scenario by scenario, each
+    scenario's in the per-scenario search's order.
+    """
+    from aseq_marl.model.ops import ARRAY
+    from envs import batch
+    from envs.kinematics import VehicleState, advance
+    world = env.world
+    dt = world.cfg.dt_s
+    acc_e = np.asarray(env.accelerations("ego"), dtype=float)
+    acc_t = np.asarray(env.accelerations("target"), dtype=float)
+    n_e = len(acc_e)
+    order_e = np.arange(n_e - 1, -1, -1)  # strongest acceleration first, as the reference
+    a_order = acc_e[order_e]
+    cap_e, cap_t = world.vehicles["ego"].max_speed_mps, world.vehicles["target"].max_speed_mps
+    s_clear_e, s_clear_t = world.s_clear["ego"], world.s_clear["target"]
+    da_max = None if max_jerk_mps3 is None else max_jerk_mps3 * dt + 1e-9
+    m = len(starts)
+    max_steps = np.array([int(round(d / dt)) for _, _, d, _ in starts], dtype=np.int64)
+    pols = [p for _, _, _, p in starts]
+    shared_scn = np.array([bool(getattr(p, "ignores_other", False)) for p in pols], dtype=bool)
+    all_shared = bool(shared_scn.all())
+    tgt = [t for _, t, _, _ in starts]  # a shared target's state, per scenario
+    # reactive targets: one act_batch call per policy object and layer
+    group_of: dict[int, int] = {}
+    group_pol: list = []
+    grp_scn = np.full(m, -1, dtype=np.int64)
+    for i, p in enumerate(pols):
+        if not shared_scn[i]:
+            grp_scn[i] = group_of.setdefault(id(p), len(group_of))
+            if grp_scn[i] == len(group_pol):
+                group_pol.append(p)
+    sid = np.arange(m, dtype=np.int64)  # the scenario of each node (nodes sorted by scenario)
+    es, ev, ea = (np.array([getattr(e, k) for e, _, _, _ in starts], dtype=float) for k in "sva")
+    ts, tv, ta = (np.array([getattr(t, k) for t in tgt], dtype=float) for k in "sva")
+    plans: list[Plan | None] = [None] * m
+    expanded = np.zeros(m, dtype=np.int64)
+    parents: list[tuple[np.ndarray, np.ndarray]] = []  # per layer: (parent node, action index)
+    for step in range(int(max_steps.max(initial=0))):
+        n = es.size
+        if n == 0:
+            break
+        counts = np.bincount(sid, minlength=m)
+        expanded += counts * n_e
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]])  # each scenario's first node
+        live = np.flatnonzero(counts)
+        here = ts < s_clear_t  # the target is still in play (once it has cleared it is frozen and harmless)
+        ts2, tv2, ta2 = ts.copy(), tv.copy(), ta.copy()
+        a_sw = ta.copy()  # the target's acceleration over the step, for the swept test
+        shared = shared_scn[sid]
+        if shared.any():
+            sh_s, sh_v, sh_a = np.zeros(m), np.zeros(m), np.zeros(m)
+            for i in live[shared_scn[live]]:
+                t = tgt[i]
+                if not t.s < s_clear_t:
+                    continue
+                f = first[i]  # beside the scenario's first node, as the per-scenario search asks
+                e = VehicleState(float(es[f]), float(ev[f]), float(ea[f]))
+                j = int(pols[i].act(env.observe("target", {"ego": e, "target": t})))
+                tgt[i] = t2 = world.advance("target", t, float(acc_t[j]))
+                sh_s[i], sh_v[i], sh_a[i] = t2.s, t2.v, t2.a
+            rows = np.flatnonzero(shared & here)
+            if rows.size:
+                k = sid[rows]
+                ts2[rows], tv2[rows], ta2[rows], a_sw[rows] = sh_s[k], sh_v[k], sh_a[k], sh_a[k]
+        rows = np.flatnonzero(~shared & here)
+        if rows.size:
+            obs = batch.observe(env, "target", {"ego": es[rows], "target": ts[rows]},
+                                {"ego": ev[rows], "target": tv[rows]}, {"ego": ea[rows], "target": ta[rows]})
+            j = _target_actions(group_pol, grp_scn[sid[rows]], obs)
+            a_here = acc_t[j]
+            ds_t, v_t = advance(tv[rows], a_here, dt, cap_t, ARRAY)
+            ts2[rows], tv2[rows], ta2[rows], a_sw[rows] = ts[rows] + ds_t, v_t, a_here, a_here
+        # the children, node by node, each node's actions from the strongest acceleration down
+        if da_max is None:
+            c_par = np.repeat(np.arange(n), n_e)
+            c_col = np.tile(np.arange(n_e), n)
+        else:  # only the actions within the actuator's reach (the per-scenario search masks the others)
+            flat = np.flatnonzero(np.abs(a_order[None, :] - ea[:, None]) <= da_max)
+            c_par = flat // n_e
+            c_col = flat - c_par * n_e
+        a_c = a_order[c_col]
+        ds_e, v_e = advance(ev[c_par], a_c, dt, cap_e, ARRAY)
+        s_e = es[c_par] + ds_e
+        ok = np.ones(c_par.size, dtype=bool)
+        near = np.flatnonzero(here[c_par])
+        if near.size:
+            p = c_par[near]
+            ok[near] = ~batch.swept_collision(world, es[p], ev[p], ts[p], tv[p], a_c[near], a_sw[p])
+        c_sid = sid[c_par]
+        done = ok & (s_e >= s_clear_e)
+        ended = np.zeros(m, dtype=bool)
+        if done.any():
+            for i in np.unique(c_sid[done]):
+                lo, hi = np.searchsorted(c_sid, [i, i + 1])
+                f = lo + int(np.argmax(np.where(done[lo:hi], s_e[lo:hi], -np.inf)))  # the first furthest
+                actions = _backtrack(parents, int(c_par[f]), int(order_e[c_col[f]]))
+                plans[i] = Plan(actions, round((step + 1) * dt, 9), int(expanded[i]))
+                ended[i] = True
+        ended |= max_steps <= step + 1  # at its time limit: no crossing
+        keep = ok & ~done & ~ended[c_sid]
+        if not keep.any():
+            break
+        flat = np.flatnonzero(keep)
+        cs, cv, k_par, k_col = s_e[flat], v_e[flat], c_par[flat], c_col[flat]
+        ca = world.settled("ego", cv, a_order[k_col])  # the acceleration each child goes on from
+        sel = survivors(cs, cv, sid[k_par], k_par, ts2, tv2, sid, beam,
+                        None if max_jerk_mps3 is None else np.searchsorted(acc_e, ca - 1e-9), all_shared)
+        p = k_par[sel]
+        parents.append((p.astype(np.int32), order_e[k_col[sel]].astype(np.int8)))
+        es, ev, ea = cs[sel], cv[sel], ca[sel]
+        ts, tv, ta, sid = ts2[p], tv2[p], ta2[p], sid[p]
+    return [pl if pl is not None else Plan([], None, int(expanded[i])) for i, pl in enumerate(plans)]
+
+
+def _target_actions(group_pol: list, grp: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """The reactive targets' action indices for the observation rows ``obs``, row ``r`` asked of
+    ``group_pol[grp[r]]`` (``act_batch`` on all its rows at once, else ``act`` row by row)."""
+    j = np.empty(len(obs), dtype=np.int64)
+    present = np.unique(grp) if len(group_pol) > 1 else np.array([0])
+    for g in present:
+        rows = slice(None) if present.size == 1 else np.flatnonzero(grp == g)
+        pol, o = group_pol[g], obs[rows]
+        act_batch = getattr(pol, "act_batch", None)
+        j[rows] = (np.asarray(act_batch(o), dtype=np.int64) if act_batch is not None
+                   else np.fromiter((int(pol.act(r)) for r in o), dtype=np.int64, count=len(o)))
+    return j
+
+
+def survivors(cs, cv, c_sid, k_par, ts2, tv2, sid, beam: int, extra=None, one_target: bool = False) -> np.ndarray:
+    """Indices into the candidates ``cs, cv`` (ego arc length and speed; ``c_sid`` their
+    scenario, ``k_par`` their parent node) that survive into the next layer: per scenario
+    exactly :func:`agents.oracle._survivors`.
+
+    The dominance key is (scenario, the parent's next target state ``ts2, tv2``: arc length
+    to 1 mm, speed to 1e-6 m/s, ego speed to 1e-6 m/s, ``extra``); per key the furthest
+    candidate survives, the first among equals; each scenario's survivors are ranked by
+    arc length (descending), ties by where their key first appeared, and its first ``beam``
+    are kept. The result is ordered by scenario, then by that rank. ``one_target``: every
+    scenario's nodes share one target state (targets that ignore the ego), so the target
+    part of the key is the scenario alone.
+    """
+    m = cs.size
+    if one_target:  # every scenario has one target state for all its nodes: one group per scenario
+        gid = c_sid.astype(np.int64)
+    else:  # the parents' target groups: (scenario, target arc length, target speed), numbered densely
+        tq = np.rint(ts2 * 1e3).astype(np.int64)
+        tvq = np.rint(tv2 * 1e6).astype(np.int64)
+        tbits = max(int(tvq.max()).bit_length(), 1)
+        qbits = max(int(tq.max()).bit_length(), 1)
+        sbits = max(int(sid.max()).bit_length(), 1)
+        if tq.min() < 0 or tvq.min() < 0 or sbits + qbits + tbits > 62:  # pragma: no cover
+            raise OverflowError("oracle search keys do not fit in 63 bits")
+        _, gid = np.unique((((sid << qbits) | tq) << tbits) | tvq, return_inverse=True)
+        gid = gid.reshape(-1)[k_par].astype(np.int64)
+    vq = np.rint(cv * 1e6).astype(np.int64)
+    vbits = max(int(vq.max()).bit_length(), 1)
+    key = (gid << vbits) | vq
+    kbits = max(int(gid.max()).bit_length(), 1) + vbits
+    if extra is not None:  # a further small non-negative integer joins the key (the action under a jerk bound)
+        ebits = max(int(extra.max()).bit_length(), 1)
+        key = (key << ebits) | extra.astype(np.int64)
+        kbits += ebits
+    ibits = max(int(m).bit_length(), 1)
+    if kbits + ibits <= 62:  # a value sort of packed (key, index) is several times faster than an argsort
+        packed = np.sort((key << ibits) | np.arange(m, dtype=np.int64))
+        idx = packed & ((1 << ibits) - 1)
+        ks = packed >> ibits
+    else:  # the same order: by key, ties by index
+        idx = np.argsort(key, kind="stable")
+        ks = key[idx]
+    new_key = np.empty(m, dtype=bool)
+    new_key[0] = True
+    np.not_equal(ks[1:], ks[:-1], out=new_key[1:])
+    starts = np.flatnonzero(new_key)
+    first = idx[starts]  # where each key first appeared (the reference's dict order)
+    s_sorted = cs[idx]
+    best = np.maximum.reduceat(s_sorted, starts)
+    kid = np.cumsum(new_key) - 1
+    win = np.minimum.reduceat(np.where(s_sorted == best[kid], idx, m), starts)  # first furthest per key
+    s_win, w_sid = cs[win], c_sid[win]
+    order = np.argsort(-s_win)  # then by scenario, keeping that order (a radix sort of small integers)
+    order = order[np.argsort(w_sid[order].astype(np.int32 if w_sid.max() >= 2 ** 15 else np.int16), kind="stable")]
+    w_sid = w_sid[order]
+    so = s_win[order]
+    if np.any((so[1:] == so[:-1]) & (w_sid[1:] == w_sid[:-1])):  # equal arc lengths in a scenario
+        order = np.lexsort((first, -s_win, c_sid[win]))
+        w_sid = c_sid[win][order]
+    counts = np.bincount(w_sid)
+    if counts.max() > beam:
+        rank = np.arange(order.size) - (np.cumsum(counts) - counts)[w_sid]
+        order = order[rank < beam]
+    return win[order]
+
+
+def _backtrack(parents, k: int, last: int) -> list[int]:
+    """The actions from the root to node ``k`` of the last layer, then ``last``."""
+    actions = [last]
+    for par, act in reversed(parents):
+        actions.append(int(act[k]))
+        k = int(par[k])
+    return actions[::-1]
+
+
+__all__ = ["plan_suite"]
