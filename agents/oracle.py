@@ -408,32 +408,63 @@ class OraclePolicy:
     never sees noisy or late observations, and does not know of a delay in its
     own actions). When no collision-free crossing exists it brakes (index 0).
 
+    With ``method="dp"`` and ``batch > 1``, an episode that starts from one of
+    ``env.scenarios``' initial states takes its plan from a suite search
+    (:func:`agents.oracle_suite.plan_suite`, the same plans): the first such
+    episode plans it together with the next ``batch - 1`` scenarios of
+    ``env.scenarios`` not planned yet, so a pass over a suite plans ``batch``
+    scenarios at a time. Any other start (a scenario passed in ``options``, a
+    state set by hand) is planned alone, as before.
+
     Parameters
     ----------
     env : the env the episode runs in
     beam, method, max_jerk_mps3 : see :func:`plan_crossing`
     target_policy : the policy that drives the target; None: the scenario's scripted behaviour
+    batch : scenarios planned together (1: each alone, by :func:`plan_crossing`)
     """
 
     name = "oracle"
 
     def __init__(self, env, beam: int = 2000, target_policy=None, method: str = "dp",
-                 max_jerk_mps3: float | None = None):
+                 max_jerk_mps3: float | None = None, batch: int = 16):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if not (isinstance(batch, int) and batch >= 1):
+            raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
         self.env, self.beam, self.method = env, beam, method
         self.target_policy = target_policy
         self.max_jerk_mps3 = max_jerk_mps3
+        self.batch = batch
         self.plan: Plan | None = None
         self._k = 0
+        self._plans: dict[int, Plan] = {}  # suite plans by scenario index, until their episode uses them
 
     def reset(self, seed=None):
         self.plan, self._k = None, 0
 
+    def _suite_plan(self) -> Plan | None:
+        """The plan of the current episode from the suite search, or None when it does not
+        start from its scenario's initial state (then it is planned alone)."""
+        env = getattr(self.env, "unwrapped", self.env)
+        i = env.scenario_index
+        if i < 0 or env.time_s != 0.0 or env.vehicles != env._initial_states(env.scenario):
+            return None
+        if i not in self._plans:
+            from agents.oracle_suite import plan_suite
+            todo = [k for k in range(i, len(env.scenarios)) if k not in self._plans][:self.batch]
+            plans = plan_suite(env, [env.scenarios[k] for k in todo], [self.target_policy] * len(todo),
+                               beam=self.beam, max_jerk_mps3=self.max_jerk_mps3, chunk=self.batch)
+            self._plans.update(zip(todo, plans))
+        return self._plans.pop(i)
+
     def act(self, obs) -> int:
         if self.plan is None:
-            self.plan = plan_crossing(self.env, target_policy=self.target_policy, beam=self.beam, method=self.method,
-                                      max_jerk_mps3=self.max_jerk_mps3)
+            if self.method == "dp" and self.batch > 1:
+                self.plan = self._suite_plan()
+            if self.plan is None:
+                self.plan = plan_crossing(self.env, target_policy=self.target_policy, beam=self.beam,
+                                          method=self.method, max_jerk_mps3=self.max_jerk_mps3)
         a = self.plan.actions[self._k] if self._k < len(self.plan.actions) else (
             len(self.env.accelerations("ego")) - 1 if self.plan.actions else 0)
         self._k += 1

@@ -1,0 +1,144 @@
+"""The suite oracle (agents.oracle_suite.plan_suite): the per-scenario dp plans, a whole suite at once."""
+
+import dataclasses
+
+import pytest
+
+from agents.oracle import OraclePolicy, plan_crossing
+from agents.oracle_suite import plan_suite
+from agents.registry import make_target_policy
+from agents.scripted import BEHAVIORS, LEVEL_K_BEHAVIORS, RandomPolicy
+from aseq_marl.episode import run_episode
+from aseq_marl.metrics import episode_metrics
+from aseq_marl.model.config import EnvConfig
+from envs.intersection import IntersectionEnv
+from envs.scenarios import EgoInit, Scenario, TargetInit, load_scenarios, random_suite
+
+EVERY = {b: 1.0 for b in (*BEHAVIORS, *LEVEL_K_BEHAVIORS)}
+
+
+def _suite():
+    """Paper cases, random scenarios of every behaviour (reactive included), behaviour parameters,
+    a scenario without a crossing and scenarios of other durations."""
+    extra = [
+        Scenario("blocked", EgoInit(20.0, 5.0), TargetInit(0.0, 0.0, behavior="malicious"), duration_s=3.0),
+        Scenario("short", EgoInit(30.0, 9.0), TargetInit(33.0, 11.0, behavior="lawful"), duration_s=2.0),
+        Scenario("speeding", EgoInit(35.0, 10.0), TargetInit(40.0, 11.0, behavior="malicious",
+                                                               params={"overspeed": 0.25}), duration_s=7.0),
+        Scenario("stops", EgoInit(40.0, 10.0), TargetInit(45.0, 13.2, behavior="lawful",
+                                                          params={"cruise_speed_mps": 0.0})),
+    ]
+    mixed = random_suite(14, 31, behaviors=EVERY, prefix="st")
+    return load_scenarios("paper")[:2] + mixed[:7] + extra + mixed[7:]
+
+
+SUITE = _suite()
+
+
+def _instant():
+    w = EnvConfig().world
+    return EnvConfig().replace(world=w.replace(ego=w.ego.replace(jerk_limit_mps3=None)))
+
+
+def _dp(env, sc, method="dp", **kw):
+    env.reset(options={"scenario": sc.name})
+    return plan_crossing(env, method=method, **kw)
+
+
+def _same(a, b):
+    return (a.actions, a.crossing_time_s, a.expanded) == (b.actions, b.crossing_time_s, b.expanded)
+
+
+def test_the_suite_covers_what_it_should():
+    assert {s.target.behavior for s in SUITE} == set(EVERY)
+    assert len({s.duration_s for s in SUITE}) >= 3
+
+
+@pytest.mark.parametrize("world,beam,jerk", [("jerk-limited", 150, None), ("instant", 150, None),
+                                             ("instant", 150, 10.0), ("jerk-limited", 2000, None)])
+def test_suite_plans_equal_the_per_scenario_plans(world, beam, jerk):
+    env = IntersectionEnv(scenarios=SUITE, config=_instant() if world == "instant" else None)
+    scenarios = SUITE if beam < 2000 else SUITE[:4] + SUITE[9:12]  # the full beam on a few: the slowest
+    plans = plan_suite(env, scenarios, beam=beam, max_jerk_mps3=jerk, chunk=5)
+    assert len(plans) == len(scenarios)
+    for sc, got in zip(scenarios, plans):
+        want = _dp(env, sc, beam=beam, max_jerk_mps3=jerk)
+        assert _same(got, want), sc.name
+    by_name = dict(zip((s.name for s in scenarios), plans))
+    assert by_name["blocked"].crossing_time_s is None and by_name["blocked"].actions == []
+    assert sum(p.crossing_time_s is not None for p in plans) >= len(plans) // 2  # real plans, not only failures
+
+
+def test_suite_plans_equal_the_node_by_node_reference():
+    env = IntersectionEnv(scenarios=SUITE)
+    picks = [SUITE[0], *(next(s for s in SUITE if s.target.behavior == b) for b in ("lawful", "reactive"))]
+    for sc, got in zip(picks, plan_suite(env, picks, beam=100)):
+        assert _same(got, _dp(env, sc, method="beam", beam=100)), sc.name
+
+
+def test_the_result_does_not_depend_on_how_the_suite_is_cut():
+    env = IntersectionEnv(scenarios=SUITE, config=_instant())
+    a = plan_suite(env, beam=60, chunk=1)
+    b = plan_suite(env, beam=60, chunk=len(SUITE))
+    assert all(_same(x, y) for x, y in zip(a, b))
+
+
+class _NoBatch:
+    """A deterministic target without ``act_batch`` (asked row by row)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def act(self, obs):
+        return self.inner.act(obs)
+
+
+def test_given_target_policies_are_planned_against():
+    env = IntersectionEnv(scenarios=SUITE)
+    acc = env.accelerations("target")
+    braking = make_target_policy("lawful", acc, cruise_speed_mps=0.0)
+    picks = SUITE[:3]
+    given = [braking, _NoBatch(braking), None]  # one object for two scenarios, one row by row, one default
+    for sc, tp, got in zip(picks, given, plan_suite(env, picks, given, beam=150)):
+        assert _same(got, _dp(env, sc, beam=150, target_policy=tp)), sc.name
+
+
+def test_bad_arguments_are_refused():
+    env = IntersectionEnv(scenarios=SUITE[:2])
+    with pytest.raises(ValueError, match="target_policies"):
+        plan_suite(env, target_policies=[None])
+    with pytest.raises(ValueError, match="chunk"):
+        plan_suite(env, chunk=0)
+    with pytest.raises(ValueError, match="beam"):
+        plan_suite(env, beam=0)
+    with pytest.raises(ValueError, match="deterministic"):
+        plan_suite(env, target_policies=[RandomPolicy(env.accelerations("target")), None])
+
+
+def test_plan_crossing_suite_method_plans_from_the_current_state():
+    env = IntersectionEnv(scenarios=SUITE[0])
+    env.reset()
+    env.step({"ego": 3, "target": 4})
+    env.step({"ego": 4, "target": 4})
+    assert _same(plan_crossing(env, method="suite", beam=150), plan_crossing(env, beam=150))
+
+
+def test_the_oracle_policy_plans_a_suite_in_batches_with_the_same_episodes():
+    """``OraclePolicy``'s suite batches give the same episodes as planning each alone; an
+    episode that does not start from one of the env's scenarios is planned alone."""
+    scenarios = SUITE[:2] + SUITE[9:13]
+    env = IntersectionEnv(scenarios=scenarios)
+
+    def metrics(policy):
+        return [episode_metrics(run_episode(env, {"ego": policy}, seed=0, scenario=sc.name)).to_dict()
+                for sc in scenarios]
+
+    batched = OraclePolicy(env, beam=150, batch=4)
+    assert metrics(batched) == metrics(OraclePolicy(env, beam=150, batch=1))
+    assert batched._plans == {}  # every plan was used by its episode
+    other = dataclasses.replace(scenarios[1], name="not_in_the_env")
+    m = episode_metrics(run_episode(env, {"ego": batched}, scenario=other))
+    ref = episode_metrics(run_episode(env, {"ego": OraclePolicy(env, beam=150, batch=1)}, scenario=other))
+    assert m.to_dict() == ref.to_dict()
+    with pytest.raises(ValueError, match="batch"):
+        OraclePolicy(env, batch=0)
