@@ -24,7 +24,7 @@ name              what one repetition measures
 ``env_batched``   the batched world kernel's episode-steps/s for several B
 ``train_batched`` 200 ASEQ training episodes one at a time and in lockstep batches
 ``reward_batched`` the full ASEQ reward per episode-step, scalar and batched
-``oracle_methods`` the oracle's vectorised search against the node-by-node one
+``oracle_methods`` the oracle's suite and per-scenario vectorised searches against the node-by-node one
 ``baselines``     the torchrl baselines' collection frames/s (wrapped single env and batched
                   env, B = 16, 64, 256) and training frames/s per algorithm and backend
 ================  =============================================================
@@ -710,21 +710,41 @@ def bench_reward_batched(n: int = 2048, batch_sizes=(64, 256), seed: int = 0) ->
 # the oracle's two methods, side by side
 # -----------------------------------------------------------------------------
 
-def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int = 2000) -> Figures:
-    """CPU seconds per scenario of :func:`agents.oracle.plan_crossing` with ``method="dp"``
-    (vectorised) and ``"beam"`` (node by node), interleaved on each scenario so both see
-    the same load, on the paper cases and ``n`` seeded random scenarios of every scripted
-    behaviour; with the speed-up and how many plans (and crossing times) agree."""
+def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int = 2000, suite_repeats: int = 3,
+                         malicious_n: int = 200, malicious_beam_sample: int = 10) -> Figures:
+    """CPU seconds per scenario of the oracle's three searches on the same scenarios: the
+    suite search (:func:`agents.oracle_suite.plan_suite`, all scenarios of a group at once),
+    :func:`agents.oracle.plan_crossing` with ``method="dp"`` (vectorised, per scenario) and
+    ``"beam"`` (node by node, the original), on the paper cases and ``n`` seeded random
+    scenarios of every scripted behaviour; with the speed-ups against ``beam`` and how many
+    plans (and crossing times) agree.
+
+    dp and beam are interleaved on each scenario so both see the same load; the suite search
+    is timed per group (and over all) as the median of ``suite_repeats`` runs after a warm-up.
+    Then the same on ``malicious_n`` random malicious scenarios (``malicious_*`` figures),
+    where beam is timed on the first ``malicious_beam_sample`` of them only (it takes about a
+    second each): its figure is that sample's mean, and the speed-ups there divide it by the
+    suite's and dp's means over all ``malicious_n``."""
     from agents.oracle import plan_crossing
+    from agents.oracle_suite import plan_suite
     from agents.scripted import BEHAVIORS
     from envs.intersection import IntersectionEnv
     from envs.scenarios import load_scenarios, random_suite
 
+    def suite_time(env, scs):
+        plan_suite(env, scs, beam=beam)  # warm-up
+        times = []
+        for _ in range(suite_repeats):
+            t0 = time.process_time()
+            plans = plan_suite(env, scs, beam=beam)
+            times.append(time.process_time() - t0)
+        return statistics.median(times) / len(scs), plans
+
     suite = load_scenarios("paper") + random_suite(n, seed, behaviors={b: 1.0 for b in BEHAVIORS}, prefix="mix")
+    env = IntersectionEnv(scenarios=suite)
     rows = []
     for sc in suite:
-        env = IntersectionEnv(scenarios=sc)
-        env.reset()
+        env.reset(options={"scenario": sc.name})
         row = {"group": "paper" if not sc.name.startswith("mix") else sc.target.behavior}
         for method in ("dp", "beam"):
             t0 = time.process_time()
@@ -733,15 +753,47 @@ def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int = 2000) -> Figure
         rows.append(row)
     out: Figures = {"scenarios": len(rows)}
     for group in ("paper", *BEHAVIORS, "all"):
-        sel = [r for r in rows if group in ("all", r["group"])]
-        if not sel:
+        pick = [i for i, r in enumerate(rows) if group in ("all", r["group"])]
+        if not pick:
             continue
-        dp, bm = sum(r["dp"][0] for r in sel), sum(r["beam"][0] for r in sel)
-        out[f"{group}_dp_s_per_scenario"] = dp / len(sel)
-        out[f"{group}_beam_s_per_scenario"] = bm / len(sel)
+        sel = [rows[i] for i in pick]
+        per_suite, plans = suite_time(env, [suite[i] for i in pick])
+        dp, bm = (sum(r[k][0] for r in sel) / len(sel) for k in ("dp", "beam"))
+        out[f"{group}_suite_s_per_scenario"] = per_suite
+        out[f"{group}_dp_s_per_scenario"] = dp
+        out[f"{group}_beam_s_per_scenario"] = bm
+        out[f"{group}_suite_speedup"] = bm / max(per_suite, 1e-12)
         out[f"{group}_speedup"] = bm / max(dp, 1e-12)
         out[f"{group}_same_plan"] = sum(r["dp"][2] == r["beam"][2] for r in sel)
         out[f"{group}_same_crossing"] = sum(r["dp"][1] == r["beam"][1] for r in sel)
+        out[f"{group}_suite_same_plan"] = sum(p.actions == r["dp"][2] and p.crossing_time_s == r["dp"][1]
+                                              for p, r in zip(plans, sel))
+    if malicious_n:
+        mal = random_suite(malicious_n, seed + 1, prefix="mal")
+        env = IntersectionEnv(scenarios=mal)
+        per_suite, plans = suite_time(env, mal)
+        dp_plans, t_dp = [], 0.0
+        for sc in mal:
+            env.reset(options={"scenario": sc.name})
+            t0 = time.process_time()
+            dp_plans.append(plan_crossing(env, beam=beam))
+            t_dp += time.process_time() - t0
+        t_bm, same_bm = 0.0, 0
+        sample = mal[:max(1, min(malicious_beam_sample, malicious_n))]
+        for sc, p in zip(sample, dp_plans):
+            env.reset(options={"scenario": sc.name})
+            t0 = time.process_time()
+            ref = plan_crossing(env, beam=beam, method="beam")
+            t_bm += time.process_time() - t0
+            same_bm += ref.actions == p.actions and ref.crossing_time_s == p.crossing_time_s
+        dp, bm = t_dp / malicious_n, t_bm / len(sample)
+        out.update({"malicious_scenarios": malicious_n, "malicious_beam_sampled": len(sample),
+                    "malicious_suite_s_per_scenario": per_suite, "malicious_dp_s_per_scenario": dp,
+                    "malicious_beam_s_per_scenario": bm, "malicious_suite_speedup": bm / max(per_suite, 1e-12),
+                    "malicious_speedup": bm / max(dp, 1e-12), "malicious_suite_vs_dp": dp / max(per_suite, 1e-12),
+                    "malicious_suite_same_plan": sum(a.actions == b.actions and a.crossing_time_s == b.crossing_time_s
+                                                     for a, b in zip(plans, dp_plans)),
+                    "malicious_sample_same_plan": same_bm})
     return out
 
 
@@ -792,7 +844,8 @@ QUICK: dict[str, dict] = {
     "tom": {"n": 200}, "decision": {"n": 500}, "oracle": {"limit": 2}, "recording": {"steps": 100},
     "highway_env": {"steps": 50, "our_steps": 2000},
     "env_batched": {"batch_sizes": (1, 8), "seconds": 0.2}, "train_batched": {"episodes": 4, "batch_sizes": (1, 2)},
-    "reward_batched": {"n": 64, "batch_sizes": (8,)}, "oracle_methods": {"n": 2, "beam": 200},
+    "reward_batched": {"n": 64, "batch_sizes": (8,)},
+    "oracle_methods": {"n": 2, "beam": 200, "suite_repeats": 1, "malicious_n": 3, "malicious_beam_sample": 1},
     "baselines": {"seconds": 0.2, "batch_sizes": (16,), "train_frames": 2000},
 }
 """Small sizes for ``aseq bench --quick`` (checks that every benchmark runs; figures are noisy)."""

@@ -165,7 +165,9 @@ def test_env_and_reward_benchmarks_report_figures():
 
 
 def test_oracle_methods_agree_and_report_figures():
-    r = bench.bench_oracle_methods(n=2, beam=200)
+    r = bench.bench_oracle_methods(n=2, beam=200, suite_repeats=1, malicious_n=3, malicious_beam_sample=1)
     assert r["scenarios"] == 7
-    assert r["all_same_plan"] == 7 and r["all_same_crossing"] == 7
-    assert r["all_dp_s_per_scenario"] > 0 and r["all_beam_s_per_scenario"] > 0
+    assert r["all_same_plan"] == 7 and r["all_same_crossing"] == 7 and r["all_suite_same_plan"] == 7
+    assert r["all_dp_s_per_scenario"] > 0 and r["all_beam_s_per_scenario"] > 0 and r["all_suite_s_per_scenario"] > 0
+    assert r["malicious_scenarios"] == 3 and r["malicious_beam_sampled"] == 1
+    assert r["malicious_suite_same_plan"] == 3 and r["malicious_sample_same_plan"] == 1
