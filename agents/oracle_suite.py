@@ -176,10 +176,13 @@ def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None)
         ds_e, v_e = advance(ev[c_par], a_c, dt, cap_e, ARRAY)
         s_e = es[c_par] + ds_e
         ok = np.ones(c_par.size, dtype=bool)
-        near = np.flatnonzero(here[c_par])
-        if near.size:
-            p = c_par[near]
-            ok[near] = ~batch.swept_collision(world, es[p], ev[p], ts[p], tv[p], a_c[near], a_sw[p])
+        if here.all():  # the swept test: each node's poses once, its children's accelerations
+            ok = ~batch.swept_collision(world, es, ev, ts, tv, a_c, a_sw[c_par], rows=c_par)
+        elif here.any():  # (only the children of nodes whose target is still in play can collide)
+            at = np.flatnonzero(here[c_par])
+            node = np.cumsum(here) - 1  # a node's row among those
+            ok[at] = ~batch.swept_collision(world, es[here], ev[here], ts[here], tv[here], a_c[at],
+                                            a_sw[c_par[at]], rows=node[c_par[at]])
         c_sid = sid[c_par]
         done = ok & (s_e >= s_clear_e)
         ended = np.zeros(m, dtype=bool)

@@ -91,17 +91,38 @@ def _pick(x: np.ndarray, near: tuple, shape: tuple) -> np.ndarray:
     return x[tuple(i if d > 1 else 0 for i, d in zip(near, x.shape))]
 
 
-def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
+def swept_collision(world, se, ve, st, vt, a_ego, a_tgt, rows=None) -> np.ndarray:
     """Boolean array: :meth:`IntersectionWorld.swept_collision` for each element.
 
     ``se, ve`` / ``st, vt`` are the ego's / target's arc length (m) and speed
     (m/s) at the start of the step; ``a_ego``, ``a_tgt`` the accelerations
     (m/s^2) held over it. All broadcast to one shape.
+
+    With ``rows`` (an integer array, one entry per element) ``se, ve, st, vt``
+    are given once per joint state (1-D) and ``a_ego, a_tgt`` per element (1-D,
+    like ``rows``): element ``k`` is state ``rows[k]`` under ``a_ego[k], a_tgt[k]``.
+    A planner that tries several accelerations per state then computes each
+    state's poses once, and only the elements near a contact are gathered.
     """
+    dt = world.cfg.dt_s
+    if rows is not None:
+        se, ve, st, vt = (np.asarray(x, dtype=float) for x in (se, ve, st, vt))
+        a_ego, a_tgt, rows = np.asarray(a_ego, dtype=float), np.asarray(a_tgt, dtype=float), np.asarray(rows)
+        xe, ye, ce, sne = world.paths["ego"].poses_cs(se)
+        xt, yt, ct, snt = world.paths["target"].poses_cs(st)
+        ve_k, vt_k = ve[rows], vt[rows]
+        reach = ve_k * dt + 0.5 * np.maximum(a_ego, 0.0) * dt * dt + vt_k * dt + 0.5 * np.maximum(a_tgt, 0.0) * dt * dt
+        out = np.zeros(rows.shape, dtype=bool)
+        near = np.flatnonzero(np.hypot(xe - xt, ye - yt)[rows] - reach <= world._reach)
+        if not near.size:
+            return out
+        r = rows[near]
+        gap = rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY)[r]
+        out[near] = _decide(world, se[r], ve_k[near], st[r], vt_k[near], a_ego[near], a_tgt[near], gap)
+        return out
     args = [np.asarray(x, dtype=float) for x in (se, ve, st, vt, a_ego, a_tgt)]
     shape = np.broadcast_shapes(*(x.shape for x in args))
     se, ve, st, vt, a_ego, a_tgt = args
-    dt = world.cfg.dt_s
     # the quick rejection on the unbroadcast poses (a planner passes one pose per node, many actions)
     xe, ye, ce, sne = world.paths["ego"].poses_cs(se)
     xt, yt, ct, snt = world.paths["target"].poses_cs(st)
@@ -113,6 +134,14 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
     se, ve, st, vt, a_ego, a_tgt = (_pick(x, near, shape) for x in args)
     # the gap at the interval's start depends on the start poses only: taken on them, then spread
     gap = _pick(rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY), near, shape)
+    out[near] = _decide(world, se, ve, st, vt, a_ego, a_tgt, gap)
+    return out
+
+
+def _decide(world, se, ve, st, vt, a_ego, a_tgt, gap) -> np.ndarray:
+    """The swept test of elements that passed the quick rejection (1-D arrays; ``gap``: the
+    separating-axis gap at the interval's start)."""
+    dt = world.cfg.dt_s
     cap_e, cap_t = world._cap["ego"], world._cap["target"]
     if world.cfg.collision_check == "substeps":
         n = world.cfg.collision_substeps
@@ -122,8 +151,7 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
             ds_e, _ = advance(ve, a_ego, tau, cap_e, ARRAY)
             ds_t, _ = advance(vt, a_tgt, tau, cap_t, ARRAY)
             hit |= _gap(world, se + ds_e, st + ds_t) <= 0.0
-        out[near] = hit
-        return out
+        return hit
     v_e = np.maximum(ve, np.minimum(np.maximum(ve + a_ego * dt, 0.0), cap_e))
     v_t = np.maximum(vt, np.minimum(np.maximum(vt + a_tgt * dt, 0.0), cap_t))
     bound = v_e * world._spin[0] + v_t * world._spin[1]
@@ -154,8 +182,7 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
         hit[live[touching]] = True
         go_on = ~touching & ~(g > bound[live] * (dt - t))
         live, g, tau = live[go_on], g[go_on], t[go_on]
-    out[near] = hit
-    return out
+    return hit
 
 
 __all__ = ["observe", "swept_collision"]

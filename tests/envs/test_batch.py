@@ -57,6 +57,23 @@ def test_swept_collision_broadcasts_nodes_against_actions():
     np.testing.assert_array_equal(grid.ravel(), flat)
 
 
+@pytest.mark.parametrize("check", ["swept", "substeps"])
+def test_swept_collision_of_states_by_rows_equals_the_world_test(check):
+    """``rows``: states given once, each element a state (by row) under its own accelerations,
+    as the suite oracle passes a layer's nodes and their children."""
+    env = IntersectionEnv(config=EnvConfig(world=WorldConfig(collision_check=check)))
+    se, ve, _, st, vt, _ = _states(env, 1500, seed=7)
+    rng = np.random.default_rng(8)
+    rows = np.sort(rng.integers(0, se.size, 4000))
+    ae, at = (rng.integers(-6, 4, rows.size).astype(float) for _ in range(2))
+    got = batch.swept_collision(env.world, se, ve, st, vt, ae, at, rows=rows)
+    ref = np.array([env.world.swept_collision(VehicleState(se[r], ve[r]), VehicleState(st[r], vt[r]), ae[k], at[k])
+                    for k, r in enumerate(rows)])
+    assert ref.sum() > 100
+    np.testing.assert_array_equal(got, ref)
+    assert not batch.swept_collision(env.world, se, ve, st, vt, ae[:0], at[:0], rows=rows[:0]).size
+
+
 @pytest.mark.parametrize("tail", [0, 16, 10_000])
 def test_swept_collision_scalar_tail_gives_the_same_answers(tail, monkeypatch):
     """The array loop, the scalar finish (batch.SCALAR_TAIL) and any mix of both give
