@@ -62,6 +62,14 @@ hands its last few undecided elements to the world's scalar conservative
 advancement (:mod:`envs.batch`), which continues them from where the array
 loop stopped.
 
+``"suite"`` runs the suite search of :mod:`agents.oracle_suite` on the env's
+one state: :func:`agents.oracle_suite.plan_suite` plans many scenarios at
+once (one layer holds the nodes of every scenario still searching), with the
+same plans as ``"dp"`` scenario by scenario. :class:`OraclePolicy` plans a
+suite that way, ``batch`` scenarios at a time, and evaluation's oracle pass
+(:func:`aseq_marl.experiments.run_suite`) goes through it. ``"dp"`` stays the
+per-scenario search the suite search is tested against.
+
 Comfort: ``max_jerk_mps3`` bounds the change of acceleration between steps
 (issue 11); an ego with a jerk-limited actuator (``world.ego.jerk_limit_mps3``)
 is planned under that limit (the tighter of the two when both are given), so
