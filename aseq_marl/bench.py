@@ -721,7 +721,7 @@ def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int = 2000, suite_rep
 
     dp and beam are interleaved on each scenario so both see the same load; the suite search
     is timed per group (and over all) as the median of ``suite_repeats`` runs after a warm-up.
-    Then the same on ``malicious_n`` random malicious scenarios (``malicious_*`` figures),
+    Then the same on ``malicious_n`` random malicious scenarios (``big_malicious_*`` figures),
     where beam is timed on the first ``malicious_beam_sample`` of them only (it takes about a
     second each): its figure is that sample's mean, and the speed-ups there divide it by the
     suite's and dp's means over all ``malicious_n``."""
@@ -787,13 +787,13 @@ def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int = 2000, suite_rep
             t_bm += time.process_time() - t0
             same_bm += ref.actions == p.actions and ref.crossing_time_s == p.crossing_time_s
         dp, bm = t_dp / malicious_n, t_bm / len(sample)
-        out.update({"malicious_scenarios": malicious_n, "malicious_beam_sampled": len(sample),
-                    "malicious_suite_s_per_scenario": per_suite, "malicious_dp_s_per_scenario": dp,
-                    "malicious_beam_s_per_scenario": bm, "malicious_suite_speedup": bm / max(per_suite, 1e-12),
-                    "malicious_speedup": bm / max(dp, 1e-12), "malicious_suite_vs_dp": dp / max(per_suite, 1e-12),
-                    "malicious_suite_same_plan": sum(a.actions == b.actions and a.crossing_time_s == b.crossing_time_s
+        out.update({"big_malicious_scenarios": malicious_n, "big_malicious_beam_sampled": len(sample),
+                    "big_malicious_suite_s_per_scenario": per_suite, "big_malicious_dp_s_per_scenario": dp,
+                    "big_malicious_beam_s_per_scenario": bm, "big_malicious_suite_speedup": bm / max(per_suite, 1e-12),
+                    "big_malicious_speedup": bm / max(dp, 1e-12), "big_malicious_suite_vs_dp": dp / max(per_suite, 1e-12),
+                    "big_malicious_suite_same_plan": sum(a.actions == b.actions and a.crossing_time_s == b.crossing_time_s
                                                      for a, b in zip(plans, dp_plans)),
-                    "malicious_sample_same_plan": same_bm})
+                    "big_malicious_sample_same_plan": same_bm})
     return out
 
 

@@ -169,5 +169,5 @@ def test_oracle_methods_agree_and_report_figures():
     assert r["scenarios"] == 7
     assert r["all_same_plan"] == 7 and r["all_same_crossing"] == 7 and r["all_suite_same_plan"] == 7
     assert r["all_dp_s_per_scenario"] > 0 and r["all_beam_s_per_scenario"] > 0 and r["all_suite_s_per_scenario"] > 0
-    assert r["malicious_scenarios"] == 3 and r["malicious_beam_sampled"] == 1
-    assert r["malicious_suite_same_plan"] == 3 and r["malicious_sample_same_plan"] == 1
+    assert r["big_malicious_scenarios"] == 3 and r["big_malicious_beam_sampled"] == 1
+    assert r["big_malicious_suite_same_plan"] == 3 and r["big_malicious_sample_same_plan"] == 1
