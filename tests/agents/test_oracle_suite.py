@@ -69,6 +69,14 @@ def test_suite_plans_equal_the_per_scenario_plans(world, beam, jerk):
     assert sum(p.crossing_time_s is not None for p in plans) >= len(plans) // 2  # real plans, not only failures
 
 
+def test_suite_plans_equal_the_per_scenario_plans_in_the_roundabout():
+    from envs.roundabout import RoundaboutEnv
+    picks = SUITE[:2] + SUITE[9:13]
+    env = RoundaboutEnv(scenarios=picks)
+    for sc, got in zip(picks, plan_suite(env, beam=150)):
+        assert _same(got, _dp(env, sc, beam=150)), sc.name
+
+
 def test_suite_plans_equal_the_node_by_node_reference():
     env = IntersectionEnv(scenarios=SUITE)
     picks = [SUITE[0], *(next(s for s in SUITE if s.target.behavior == b) for b in ("lawful", "reactive"))]
