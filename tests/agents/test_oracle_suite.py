@@ -150,3 +150,11 @@ def test_the_oracle_policy_plans_a_suite_in_batches_with_the_same_episodes():
     assert m.to_dict() == ref.to_dict()
     with pytest.raises(ValueError, match="batch"):
         OraclePolicy(env, batch=0)
+
+
+@pytest.mark.slow
+def test_suite_plans_equal_the_per_scenario_plans_full_width_on_60_mixed_scenarios():
+    suite = random_suite(60, 7, behaviors=EVERY, prefix="mix")
+    env = IntersectionEnv(scenarios=suite)
+    for sc, got in zip(suite, plan_suite(env)):
+        assert _same(got, _dp(env, sc)), sc.name
