@@ -418,11 +418,13 @@ class OraclePolicy:
 
     With ``method="dp"`` and ``batch > 1``, an episode that starts from one of
     ``env.scenarios``' initial states takes its plan from a suite search
-    (:func:`agents.oracle_suite.plan_suite`, the same plans): the first such
-    episode plans it together with the next ``batch - 1`` scenarios of
+    (:func:`agents.oracle_suite.plan_suite`, the same plans). When the episodes
+    follow the suite's order (the first scenario, or the one after the last),
+    an episode without a plan yet plans the next ``batch`` scenarios of
     ``env.scenarios`` not planned yet, so a pass over a suite plans ``batch``
-    scenarios at a time. Any other start (a scenario passed in ``options``, a
-    state set by hand) is planned alone, as before.
+    scenarios at a time; an episode out of order (a scenario drawn at random)
+    plans its own only. Any other start (a scenario passed in ``options``, a
+    state set by hand) is planned by :func:`plan_crossing`, as before.
 
     Parameters
     ----------
@@ -447,6 +449,7 @@ class OraclePolicy:
         self.plan: Plan | None = None
         self._k = 0
         self._plans: dict[int, Plan] = {}  # suite plans by scenario index, until their episode uses them
+        self._last: int | None = None  # the scenario index of the last episode planned from the suite
 
     def reset(self, seed=None):
         self.plan, self._k = None, 0
@@ -460,10 +463,13 @@ class OraclePolicy:
             return None
         if i not in self._plans:
             from agents.oracle_suite import plan_suite
-            todo = [k for k in range(i, len(env.scenarios)) if k not in self._plans][:self.batch]
+            # a pass in suite order plans ahead; episodes drawn out of order (training) plan their own only
+            ahead = self.batch if i == 0 or (self._last is not None and i == self._last + 1) else 1
+            todo = [k for k in range(i, len(env.scenarios)) if k not in self._plans][:ahead]
             plans = plan_suite(env, [env.scenarios[k] for k in todo], [self.target_policy] * len(todo),
                                beam=self.beam, max_jerk_mps3=self.max_jerk_mps3, chunk=self.batch)
             self._plans.update(zip(todo, plans))
+        self._last = i
         return self._plans.pop(i)
 
     def act(self, obs) -> int:

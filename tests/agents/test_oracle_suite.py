@@ -152,6 +152,14 @@ def test_the_oracle_policy_plans_a_suite_in_batches_with_the_same_episodes():
         OraclePolicy(env, batch=0)
 
 
+def test_the_oracle_policy_plans_ahead_only_in_suite_order():
+    env = IntersectionEnv(scenarios=SUITE[:6])
+    pol = OraclePolicy(env, beam=60, batch=3)
+    for k, left in ((4, set()), (0, {1, 2}), (1, {2}), (2, set()), (3, {4, 5})):
+        run_episode(env, {"ego": pol}, scenario=SUITE[k].name)
+        assert set(pol._plans) == left, k
+
+
 @pytest.mark.slow
 def test_suite_plans_equal_the_per_scenario_plans_full_width_on_60_mixed_scenarios():
     suite = random_suite(60, 7, behaviors=EVERY, prefix="mix")
