@@ -62,6 +62,14 @@ hands its last few undecided elements to the world's scalar conservative
 advancement (:mod:`envs.batch`), which continues them from where the array
 loop stopped.
 
+``"suite"`` runs the suite search of :mod:`agents.oracle_suite` on the env's
+one state: :func:`agents.oracle_suite.plan_suite` plans many scenarios at
+once (one layer holds the nodes of every scenario still searching), with the
+same plans as ``"dp"`` scenario by scenario. :class:`OraclePolicy` plans a
+suite that way, ``batch`` scenarios at a time, and evaluation's oracle pass
+(:func:`aseq_marl.experiments.run_suite`) goes through it. ``"dp"`` stays the
+per-scenario search the suite search is tested against.
+
 Comfort: ``max_jerk_mps3`` bounds the change of acceleration between steps
 (issue 11); an ego with a jerk-limited actuator (``world.ego.jerk_limit_mps3``)
 is planned under that limit (the tighter of the two when both are given), so
@@ -79,8 +87,8 @@ import numpy as np
 from agents.registry import make_target
 from agents.scripted import RandomPolicy
 
-METHODS = ("dp", "beam")
-"""Search implementations of :func:`plan_crossing`."""
+METHODS = ("dp", "beam", "suite")
+"""Search implementations of :func:`plan_crossing` (``"suite"``: :mod:`agents.oracle_suite` on one scenario)."""
 
 
 @dataclass
@@ -106,7 +114,8 @@ def plan_crossing(env, target_policy=None, beam: int = 2000, method: str = "dp",
         behaviour. Deterministic and stateless given the observation (not
         :class:`agents.scripted.RandomPolicy`)
     beam : nodes kept per step (the furthest along the ego's path)
-    method : ``"dp"`` (vectorised layers, default) or ``"beam"`` (node by node, the reference)
+    method : ``"dp"`` (vectorised layers, default), ``"beam"`` (node by node, the reference) or
+        ``"suite"`` (the suite search of :mod:`agents.oracle_suite` on this one state; the same plan)
     max_jerk_mps3 : comfort bound (m/s^3, None: none): from one step to the next the
         ego's acceleration may change by at most ``max_jerk_mps3 * dt`` (the first step
         is measured from the scenario's ``ego.accel_mps2``), so the plan's RMS jerk is at
@@ -114,19 +123,57 @@ def plan_crossing(env, target_policy=None, beam: int = 2000, method: str = "dp",
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    check_search_args(beam, max_jerk_mps3)
+    env = getattr(env, "unwrapped", env)
+    max_jerk_mps3 = jerk_bound(env, max_jerk_mps3)
+    tpol = target_for(env, env.scenario, target_policy)
+    if method == "suite":
+        from agents.oracle_suite import search
+        return search(env, [(env.vehicles["ego"], env.vehicles["target"], env.scenario.duration_s, tpol)],
+                      beam, max_jerk_mps3)[0]
+    return (_plan_layers if method == "dp" else _plan_beam)(env, tpol, beam, max_jerk_mps3)
+
+
+def check_search_args(beam, max_jerk_mps3) -> None:
+    """ValueError naming the argument unless ``beam`` is an integer >= 1 and
+    ``max_jerk_mps3`` is None or > 0 (shared by :func:`plan_crossing` and
+    :func:`agents.oracle_suite.plan_suite`)."""
     if not (isinstance(beam, int) and beam >= 1):
         raise ValueError(f"beam must be an integer >= 1, got {beam!r}")
     if max_jerk_mps3 is not None and not max_jerk_mps3 > 0:
         raise ValueError(f"max_jerk_mps3 must be > 0 m/s^3 or None, got {max_jerk_mps3!r}")
-    env = getattr(env, "unwrapped", env)
+
+
+def jerk_bound(env, max_jerk_mps3: float | None) -> float | None:
+    """The jerk bound the plan obeys: the ego's actuator limit (``world.ego.jerk_limit_mps3``)
+    and any tighter ``max_jerk_mps3`` asked for (m/s^3; None: none)."""
     limit = env.world.vehicles["ego"].jerk_limit_mps3
-    if limit is not None:  # the ego's actuator: the plan obeys its jerk limit (and any tighter bound asked for)
-        max_jerk_mps3 = limit if max_jerk_mps3 is None else min(max_jerk_mps3, limit)
-    sc = env.scenario
-    tpol = target_policy or make_target(sc.target, env.accelerations("target"))
+    if limit is not None:
+        return limit if max_jerk_mps3 is None else min(max_jerk_mps3, limit)
+    return max_jerk_mps3
+
+
+def target_for(env, scenario, target_policy=None, cache: dict | None = None):
+    """The policy the oracle plans against in ``scenario``: ``target_policy``, or the
+    scenario's own behaviour built through the registry (with ``cache``, one object per
+    distinct behaviour and parameters). ValueError for :class:`agents.scripted.RandomPolicy`."""
+    tpol = target_policy
+    if tpol is None:
+        key = None
+        if cache is not None:
+            try:
+                key = (scenario.target.behavior, frozenset(dict(scenario.target.params).items()))
+                hash(key)
+            except TypeError:  # unhashable parameters: built for this scenario alone
+                key = None
+        tpol = cache.get(key) if key is not None else None
+        if tpol is None:
+            tpol = make_target(scenario.target, env.accelerations("target"))
+            if key is not None:
+                cache[key] = tpol
     if isinstance(tpol, RandomPolicy):
         raise ValueError("the oracle needs a deterministic target policy, not 'random'")
-    return (_plan_layers if method == "dp" else _plan_beam)(env, tpol, beam, max_jerk_mps3)
+    return tpol
 
 
 def _plan_beam(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Plan:
@@ -369,32 +416,69 @@ class OraclePolicy:
     never sees noisy or late observations, and does not know of a delay in its
     own actions). When no collision-free crossing exists it brakes (index 0).
 
+    With ``method="dp"`` and ``batch > 1``, an episode that starts from one of
+    ``env.scenarios``' initial states takes its plan from a suite search
+    (:func:`agents.oracle_suite.plan_suite`, the same plans). When the episodes
+    follow the suite's order (the first scenario, or the one after the last),
+    an episode without a plan yet plans the next ``batch`` scenarios of
+    ``env.scenarios`` not planned yet, so a pass over a suite plans ``batch``
+    scenarios at a time; an episode out of order (a scenario drawn at random)
+    plans its own only. Any other start (a scenario passed in ``options``, a
+    state set by hand) is planned by :func:`plan_crossing`, as before.
+
     Parameters
     ----------
     env : the env the episode runs in
     beam, method, max_jerk_mps3 : see :func:`plan_crossing`
     target_policy : the policy that drives the target; None: the scenario's scripted behaviour
+    batch : scenarios planned together (1: each alone, by :func:`plan_crossing`)
     """
 
     name = "oracle"
 
     def __init__(self, env, beam: int = 2000, target_policy=None, method: str = "dp",
-                 max_jerk_mps3: float | None = None):
+                 max_jerk_mps3: float | None = None, batch: int = 16):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if not (isinstance(batch, int) and batch >= 1):
+            raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
         self.env, self.beam, self.method = env, beam, method
         self.target_policy = target_policy
         self.max_jerk_mps3 = max_jerk_mps3
+        self.batch = batch
         self.plan: Plan | None = None
         self._k = 0
+        self._plans: dict[int, Plan] = {}  # suite plans by scenario index, until their episode uses them
+        self._last: int | None = None  # the scenario index of the last episode planned from the suite
 
     def reset(self, seed=None):
         self.plan, self._k = None, 0
 
+    def _suite_plan(self) -> Plan | None:
+        """The plan of the current episode from the suite search, or None when it does not
+        start from its scenario's initial state (then it is planned alone)."""
+        env = getattr(self.env, "unwrapped", self.env)
+        i = env.scenario_index
+        if i < 0 or env.time_s != 0.0 or env.vehicles != env._initial_states(env.scenario):
+            return None
+        if i not in self._plans:
+            from agents.oracle_suite import plan_suite
+            # a pass in suite order plans ahead; episodes drawn out of order (training) plan their own only
+            ahead = self.batch if i == 0 or (self._last is not None and i == self._last + 1) else 1
+            todo = [k for k in range(i, len(env.scenarios)) if k not in self._plans][:ahead]
+            plans = plan_suite(env, [env.scenarios[k] for k in todo], [self.target_policy] * len(todo),
+                               beam=self.beam, max_jerk_mps3=self.max_jerk_mps3, chunk=self.batch)
+            self._plans.update(zip(todo, plans))
+        self._last = i
+        return self._plans.pop(i)
+
     def act(self, obs) -> int:
         if self.plan is None:
-            self.plan = plan_crossing(self.env, target_policy=self.target_policy, beam=self.beam, method=self.method,
-                                      max_jerk_mps3=self.max_jerk_mps3)
+            if self.method == "dp" and self.batch > 1:
+                self.plan = self._suite_plan()
+            if self.plan is None:
+                self.plan = plan_crossing(self.env, target_policy=self.target_policy, beam=self.beam,
+                                          method=self.method, max_jerk_mps3=self.max_jerk_mps3)
         a = self.plan.actions[self._k] if self._k < len(self.plan.actions) else (
             len(self.env.accelerations("ego")) - 1 if self.plan.actions else 0)
         self._k += 1
