@@ -459,7 +459,7 @@ class OraclePolicy:
         start from its scenario's initial state (then it is planned alone)."""
         env = getattr(self.env, "unwrapped", self.env)
         i = env.scenario_index
-        if i < 0 or env.time_s != 0.0 or env.vehicles != env._initial_states(env.scenario):
+        if i < 0 or env.time_s != 0.0 or env.vehicles != env.initial_states(env.scenario):
             return None
         if i not in self._plans:
             from agents.oracle_suite import plan_suite

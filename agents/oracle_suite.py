@@ -78,7 +78,7 @@ def plan_suite(env, scenarios=None, target_policies=None, beam: int = 2000,
     cache: dict = {}
     starts = []
     for sc, tp in zip(scenarios, target_policies):
-        state = env._initial_states(sc)
+        state = env.initial_states(sc)
         starts.append((state["ego"], state["target"], sc.duration_s, target_for(env, sc, tp, cache)))
     jerk = jerk_bound(env, max_jerk_mps3)
     plans: list[Plan] = []

@@ -103,7 +103,7 @@ class BatchedIntersection:
         self.collision_reward = env.config.world.collision_reward
         self.obs_low = env.observation_space("ego").low
         self.obs_high = env.observation_space("ego").high
-        init = [env._initial_states(sc) for sc in self.scenarios]
+        init = [env.initial_states(sc) for sc in self.scenarios]
         self._init = np.array([[[st[a].s, st[a].v, st[a].a] for a in AGENTS] for st in init])  # (n_sc, 2, 3)
         self._duration = np.array([sc.duration_s for sc in self.scenarios])
         self._times = [0.0]  # the env's clock: time_s = round(time_s + dt, 9) each step

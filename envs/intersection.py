@@ -247,7 +247,7 @@ class IntersectionEnv(ParallelEnv):
         # a scenario is relative to the conflict point, so it runs in either world (its
         # `world` field records where it was written for); fail at construction, not mid-run
         for sc in self.scenarios:
-            self._initial_states(sc)
+            self.initial_states(sc)
         self.payoffs: dict[str, PayoffModel] = {
             "ego": make_payoff(self.config.ego_payoff, self.config, "ego"),
             "target": make_payoff(self.config.target_payoff, self.config, "target"),
@@ -321,7 +321,7 @@ class IntersectionEnv(ParallelEnv):
 
     # -- episode --------------------------------------------------------------
 
-    def _initial_states(self, sc: Scenario) -> dict[str, VehicleState]:
+    def initial_states(self, sc: Scenario) -> dict[str, VehicleState]:
         """The scenario's initial states; :class:`ScenarioError` if this env cannot run it:
         a vehicle off its approach road or above its speed cap, an episode shorter than
         one step, or footprints that overlap at the start (e.g. both at the conflict point)."""
@@ -358,7 +358,7 @@ class IntersectionEnv(ParallelEnv):
         if seed is not None:
             self.np_random, _ = gymnasium.utils.seeding.np_random(int(seed))
         self.scenario = self._pick_scenario(options or {})
-        self.vehicles = self._initial_states(self.scenario)
+        self.vehicles = self.initial_states(self.scenario)
         self.time_s = 0.0
         self.collided = False
         self.agents = list(self.possible_agents)
@@ -400,7 +400,7 @@ class IntersectionEnv(ParallelEnv):
                 return self.scenarios[0]
             return self.scenarios[int(self.np_random.integers(len(self.scenarios)))]
         if isinstance(chosen, Scenario):
-            self._initial_states(chosen)
+            self.initial_states(chosen)
             return chosen
         if not isinstance(chosen, str):
             raise EnvError(f"options['scenario'] must be a scenario name or a Scenario, got {type(chosen).__name__}")
