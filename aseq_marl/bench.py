@@ -894,10 +894,12 @@ def median_figures(runs: list[Figures]) -> Figures:
 
 def run_benchmark(name: str, *, repeats: int | None = None, warmup: int = 1, memory: bool = True,
                   quick: bool = False, **kwargs) -> Figures:
-    """Run one benchmark of :data:`BENCHMARKS`: ``warmup`` untimed runs, one run under
-    :mod:`tracemalloc` (``peak_memory_mib``: peak of the Python heap, numpy arrays
-    included, native libraries' own allocations not), then ``repeats`` runs whose
-    figures are reduced to their medians (``repeats`` is added to the figures)."""
+    """Run one benchmark of :data:`BENCHMARKS`: ``warmup`` untimed runs, the last of them
+    under :mod:`tracemalloc` (``peak_memory_mib``: peak of the Python heap, numpy arrays
+    included, native libraries' own allocations not; with ``warmup = 0`` an extra untimed
+    run), then ``repeats`` runs whose figures are reduced to their medians (``repeats`` is
+    added to the figures). Tracing slows Python-heavy code several times over (the
+    node-by-node oracle most), so the traced run is never a timed one and is not added to one."""
     if name not in BENCHMARKS:
         raise ValueError(f"unknown benchmark {name!r}; choose from {', '.join(BENCHMARKS)}")
     repeats = REPEATS.get(name, DEFAULT_REPEATS) if repeats is None else repeats
@@ -907,7 +909,7 @@ def run_benchmark(name: str, *, repeats: int | None = None, warmup: int = 1, mem
         raise ValueError(f"warmup must be a non-negative integer, got {warmup!r}")
     fn = BENCHMARKS[name]
     args = {**(QUICK.get(name, {}) if quick else {}), **kwargs}
-    for _ in range(warmup):
+    for _ in range(warmup - 1 if memory and warmup else warmup):
         fn(**args)
     peak = None
     if memory:

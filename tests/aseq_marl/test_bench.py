@@ -56,10 +56,13 @@ def test_run_benchmark_warms_up_takes_the_median_and_measures_memory(monkeypatch
 
     monkeypatch.setitem(bench.BENCHMARKS, "fake", fake)
     out = run_benchmark("fake", repeats=3, warmup=2, size=20)
-    # 2 warm-ups + 1 memory run + 3 timed runs; the timed runs return 4, 5, 6
-    assert calls == [20] * 6
-    assert out["value"] == 5.0 and out["size"] == 20 and out["repeats"] == 3
+    # 2 warm-ups, the second one traced for memory, + 3 timed runs; the timed runs return 3, 4, 5
+    assert calls == [20] * 5
+    assert out["value"] == 4.0 and out["size"] == 20 and out["repeats"] == 3
     assert out["peak_memory_mib"] > 20 * 1000 * 8 / 2**20 * 0.9
+    calls.clear()
+    out = run_benchmark("fake", repeats=2, warmup=0)  # no warm-up: the memory run is still untimed
+    assert calls == [10] * 3 and out["value"] == 2.5 and out["peak_memory_mib"] > 0
     with pytest.raises(ValueError, match="unknown benchmark"):
         run_benchmark("no_such")
     with pytest.raises(ValueError, match="repeats"):
