@@ -358,21 +358,9 @@ def _survivors(cs, cv, k_par, ts2, tv2, beam: int, extra=None) -> np.ndarray:
         ebits = max(int(extra.max()).bit_length(), 1)
         key = (key << ebits) | extra.astype(np.int64)
         gbits += ebits
-    m = cs.size
     if gbits + vbits + ibits > 62:  # pragma: no cover
         raise OverflowError("oracle search keys do not fit in 63 bits; lower beam")
-    packed = np.sort((key << ibits) | np.arange(m, dtype=np.int64))
-    idx = packed & ((1 << ibits) - 1)
-    ks = packed >> ibits
-    new_key = np.empty(m, dtype=bool)
-    new_key[0] = True
-    np.not_equal(ks[1:], ks[:-1], out=new_key[1:])
-    starts = np.flatnonzero(new_key)
-    first = idx[starts]  # where each key first appeared (the reference's dict order)
-    s_sorted = cs[idx]
-    best = np.maximum.reduceat(s_sorted, starts)
-    kid = np.cumsum(new_key) - 1
-    win = np.minimum.reduceat(np.where(s_sorted == best[kid], idx, m), starts)  # first furthest per key
+    win, first = first_furthest(key, cs, ibits)
     s_win = cs[win]
     if win.size > beam:
         thr = -np.partition(-s_win, beam - 1)[beam - 1]
@@ -387,6 +375,31 @@ def _survivors(cs, cv, k_par, ts2, tv2, beam: int, extra=None) -> np.ndarray:
     if sp.size > 1 and np.any(sp[1:] == sp[:-1]):  # ties in arc length: order them by first appearance
         order = np.lexsort((first[pick], -s_win[pick]))
     return win[pick[order]]
+
+
+def first_furthest(key: np.ndarray, cs: np.ndarray, ibits: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Per distinct ``key`` (ascending): the index of its furthest candidate (largest ``cs``,
+    the first among equals) and the index where the key first appeared (the reference's dict
+    order). ``ibits``: bits of a candidate index, when ``key << ibits`` fits in 63 bits — a
+    value sort of packed (key, index) is several times faster than an argsort; None: a stable
+    argsort, the same order."""
+    m = cs.size
+    if ibits is not None:
+        packed = np.sort((key << ibits) | np.arange(m, dtype=np.int64))
+        idx = packed & ((1 << ibits) - 1)
+        ks = packed >> ibits
+    else:
+        idx = np.argsort(key, kind="stable")
+        ks = key[idx]
+    new_key = np.empty(m, dtype=bool)
+    new_key[0] = True
+    np.not_equal(ks[1:], ks[:-1], out=new_key[1:])
+    starts = np.flatnonzero(new_key)
+    s_sorted = cs[idx]
+    best = np.maximum.reduceat(s_sorted, starts)
+    kid = np.cumsum(new_key) - 1
+    win = np.minimum.reduceat(np.where(s_sorted == best[kid], idx, m), starts)
+    return win, idx[starts]
 
 
 def _backtrack_layers(parents) -> list[int]:

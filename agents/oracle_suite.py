@@ -40,7 +40,7 @@ from typing import Sequence
 
 import numpy as np
 
-from agents.oracle import Plan, check_search_args, jerk_bound, target_for
+from agents.oracle import Plan, check_search_args, first_furthest, jerk_bound, target_for
 
 
 def plan_suite(env, scenarios=None, target_policies=None, beam: int = 2000,
@@ -258,22 +258,7 @@ def survivors(cs, cv, c_sid, k_par, ts2, tv2, sid, beam: int, extra=None, one_ta
         key = (key << ebits) | extra.astype(np.int64)
         kbits += ebits
     ibits = max(int(m).bit_length(), 1)
-    if kbits + ibits <= 62:  # a value sort of packed (key, index) is several times faster than an argsort
-        packed = np.sort((key << ibits) | np.arange(m, dtype=np.int64))
-        idx = packed & ((1 << ibits) - 1)
-        ks = packed >> ibits
-    else:  # the same order: by key, ties by index
-        idx = np.argsort(key, kind="stable")
-        ks = key[idx]
-    new_key = np.empty(m, dtype=bool)
-    new_key[0] = True
-    np.not_equal(ks[1:], ks[:-1], out=new_key[1:])
-    starts = np.flatnonzero(new_key)
-    first = idx[starts]  # where each key first appeared (the reference's dict order)
-    s_sorted = cs[idx]
-    best = np.maximum.reduceat(s_sorted, starts)
-    kid = np.cumsum(new_key) - 1
-    win = np.minimum.reduceat(np.where(s_sorted == best[kid], idx, m), starts)  # first furthest per key
+    win, first = first_furthest(key, cs, ibits if kbits + ibits <= 62 else None)
     s_win, w_sid = cs[win], c_sid[win]
     order = np.argsort(-s_win)  # then by scenario, keeping that order (a radix sort of small integers)
     order = order[np.argsort(w_sid[order].astype(np.int32 if w_sid.max() >= 2 ** 15 else np.int16), kind="stable")]
