@@ -81,7 +81,7 @@ class DiscretisationConfig(Config):
     gap_edges_s: tuple[float, ...] = param((-3.0, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0), "s", "edges of the arrival-gap bins (target_feature='gap')")
     distance_edges_m: tuple[float, ...] = param((2.0, 5.0, 8.0, 12.0, 16.0, 20.0, 25.0, 30.0, 40.0, 50.0), "m", "edges of the ego distance-to-conflict bins (ego_feature='distance')", low=0.0)
     speed_edges_mps: tuple[float, ...] = param((1.0, 3.0, 5.0, 7.0, 9.0, 11.0), "m/s", "edges of the ego speed bins", low=0.0)
-    accel_edges_mps2: tuple[float, ...] = param((-5.5, -4.5, -3.5, -2.5, -1.5, -0.5, 0.5, 1.5, 2.5), "m/s^2", "edges of the previous-acceleration bins (one bin per action of the default grid: with a jerk-limited actuator the current acceleration decides what can be reached)")
+    accel_edges_mps2: tuple[float, ...] = param(tuple(-5.75 + 0.5 * i for i in range(18)), "m/s^2", "edges of the previous-acceleration bins (one bin per action of the default 0.5 m/s^2 ego grid, edges half-way between actions: with a jerk-limited actuator the current acceleration decides what can be reached)")
     belief_edges: tuple[float, ...] = param((0.5,), "-", "edges of the P(malicious) bins (ToM order >= 1)", low=0.0, high=1.0)
     target_motion: str = param("accel", "-", "what the margins assume the target keeps (scheme='margins'): 'speed' "
                                "(its speed) or 'accel' (its observed acceleration, speed capped)",

@@ -35,6 +35,7 @@ import numpy as np
 from agents.aseq import CheckpointError, DiscretisationConfig, Discretiser, QLearningConfig, QTable, load_checkpoint
 from agents.margins import MarginGeometry
 from agents.registry import make_target
+from agents.shield import Shield, ShieldConfig
 from aseq_marl import __version__
 from aseq_marl.method import tom
 from aseq_marl.method.reward import ASEQReward, ASEQRewardConfig
@@ -119,6 +120,7 @@ class AgentConfig(Config):
     discretisation: DiscretisationConfig = param(DiscretisationConfig(), "-", "tabular state")
     qlearning: QLearningConfig = param(QLearningConfig(), "-", "eq20 hyper-parameters and budget")
     suite: SuiteConfig = param(SuiteConfig(), "-", "training scenarios")
+    shield: ShieldConfig = param(ShieldConfig(), "-", "the braking shield under the table (agents.shield)")
 
     def __post_init__(self) -> None:
         ab = ABLATIONS.get(self.ablation) if isinstance(self.ablation, str) else None
@@ -186,8 +188,11 @@ class TablePlayer:
     """
 
     def __init__(self, table: QTable, disc: Discretiser, belief, decision_steps: int = 1, feasible=None,
-                 interrupt: bool = False):
+                 interrupt: bool = False, shield: Shield | None = None):
         self.table, self.disc, self.belief = table, disc, belief
+        self.shield = shield
+        """:class:`agents.shield.Shield` checked every step (None: the table alone)"""
+        self.obs = None
         self.k = decision_steps
         self.interrupt = interrupt
         self.feasible = feasible
@@ -201,6 +206,7 @@ class TablePlayer:
         self.held = 0
 
     def start(self, obs: np.ndarray) -> None:
+        self.obs = obs
         self.belief.reset()
         self.p = self.belief.update(obs)
         self.s = self.disc.index(obs, self.p)
@@ -211,16 +217,20 @@ class TablePlayer:
         return None if self.feasible is None else self.feasible(float(obs[O.OWN_ACCEL]))
 
     def decide(self, epsilon: float = 0.0) -> int:
-        """The action for this step: a new ε-greedy choice at a decision point, else the held one."""
+        """The action for this step: a new ε-greedy choice at a decision point, else the held one;
+        the shield's brake instead when it fires (:attr:`a` stays the table's decision)."""
         if self.held == 0:
             self.a = self.table.act(self.s, epsilon, self.mask)
             self.s_decision = self.s
-        return self.a
+        if self.shield is None:
+            return self.a
+        return self.shield.action(self.obs, self.a, float(self.obs[O.OWN_ACCEL]))
 
     def observe(self, obs: np.ndarray, *, target_seen: bool, done: bool) -> bool:
         """Take the observation after a step; ``target_seen``: the target was on the map before
         or after it (the belief only updates on evidence of it). Returns True when the
         decision closed (held ``decision_steps`` steps, or the episode ended)."""
+        self.obs = obs
         if target_seen:
             self.p = self.belief.update(obs)
         self.held += 1
@@ -264,8 +274,13 @@ class Learner:
         self.belief = _belief(cfg, tom_model)
         limited = env.world.jerk_reach["ego"] != float("inf")
         self.feasible = (lambda a_prev: env.world.feasible("ego", a_prev)) if limited else None
+        self.shield = (Shield(cfg.shield, MarginGeometry.from_world(env.world),
+                              stopped_speed_mps=cfg.discretisation.stopped_speed_mps,
+                              target_accel=cfg.discretisation.target_motion == "accel", n_actions=n_act,
+                              feasible=self.feasible)
+                       if cfg.shield.enabled else None)
         self.player = TablePlayer(self.table, self.disc, self.belief, cfg.qlearning.decision_steps, self.feasible,
-                                  cfg.qlearning.interrupt)
+                                  cfg.qlearning.interrupt, self.shield)
         self._targets: dict[str, object] = {}
 
     def target_policy(self, sc):
@@ -312,11 +327,11 @@ class Learner:
             r = self.reward.shaped(R, env.collided, cleared, bool(truncs["ego"]), infos["ego"]["accel"] - pre_e.a)
             macro_r += discount * r
             discount *= gamma
-            if closed:
+            if closed:  # the table's decision is credited (a: the shield's brake where it fired)
                 if learn and lam > 0.0:
-                    transitions.append((player.s_decision, a, macro_r, player.s, done, discount))
+                    transitions.append((player.s_decision, player.a, macro_r, player.s, done, discount))
                 elif learn:
-                    table.update(player.s_decision, a, macro_r, player.s, terminal=done, discount=discount)
+                    table.update(player.s_decision, player.a, macro_r, player.s, terminal=done, discount=discount)
                 macro_r, discount = 0.0, 1.0
             ret_raw += R
             ret += r
@@ -387,7 +402,7 @@ class ASEQPolicy:
 # checkpoints of the agent: the config schema travels with the table
 # ----------------------------------------------------------------------------
 
-CONFIG_SCHEMA = 4
+CONFIG_SCHEMA = 5
 """Version of the config layout in checkpoints. A field added later reads, in an older
 checkpoint, as what the older code did — not as today's default (:data:`_SCHEMA_PAST`)."""
 
@@ -398,6 +413,8 @@ _SCHEMA_PAST = {
     2: {},
     # schema 3 -> 4: the margins read the target's observed acceleration (discretisation.target_motion)
     3: {("discretisation", "target_motion"): "speed"},
+    # schema 4 -> 5: the braking shield (agents.shield) came in, on by default
+    4: {("shield", "enabled"): False},
 }
 _SCHEMA_DROP = {
     # schema 2 -> 3: tom.order and env.standard.adaptive_weights were overridden by the ablation

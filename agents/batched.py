@@ -185,6 +185,7 @@ class BatchedLearner:
         interrupt = L.cfg.qlearning.interrupt
         limited = L.feasible is not None  # a jerk-limited ego: choices among the reachable actions
         lam = L.cfg.qlearning.trace_lambda
+        shield = L.shield
         slots: list[_Slot | None] = [None] * B
         schedule = iter(schedule)
 
@@ -211,9 +212,9 @@ class BatchedLearner:
                     sl.a = a
             for sl in deciding:  # a new decision; it is held for k env steps (an SMDP transition)
                 sl.s_dec, sl.macro_r, sl.discount = sl.s, 0.0, 1.0
-            for b in run:
+            for b in run:  # the table's decision, or the shield's brake where it fires (sl.a is credited)
                 sl = slots[b]
-                actions[0, b] = sl.a
+                actions[0, b] = sl.a if shield is None else shield.action(sl.obs_ego, sl.a, float(sl.obs_ego[O.OWN_ACCEL]))
                 if target_live[b]:
                     actions[1, b] = int(sl.policy.act(sl.obs_target))
             pre = (kern.s.copy(), kern.v.copy(), kern.a.copy())
@@ -232,7 +233,7 @@ class BatchedLearner:
                     R[idx] = step.R
                 for b in run:
                     if not target_live[b]:  # no opponent left: no conflict, the game term is at its maximum
-                        R[b] = w.w1 * tom_reward(float(self._acc_ego[slots[b].a]), 0.0, reward.epsilon) + w.w2
+                        R[b] = w.w1 * tom_reward(float(self._acc_ego[actions[0, b]]), 0.0, reward.epsilon) + w.w2
             for b in run:
                 sl = slots[b]
                 cleared, timed_out = bool(out.cleared[0, b]), bool(out.truncated[0, b])

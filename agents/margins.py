@@ -131,6 +131,10 @@ class Margins:
     """yield margin (s) when it cannot stop; -inf once it is inside its window"""
     slack_s: float
     """while it can stop: how long it may hold its speed before it must brake (s)"""
+    flow_s: float = INF
+    """while it can stop: its entry time into its window holding its current acceleration minus
+    the target's exit time (s; positive: it would arrive after the target has left, so it need
+    not stop; +inf with nothing in the way). :mod:`agents.shield` reads it; the state does not"""
 
 
 _FAR_S = 1e3  # s: the entry time of a target predicted to stop short of its window
@@ -171,5 +175,6 @@ def margins(obs, g: MarginGeometry, stopped_speed_mps: float = 1.0, target_accel
     stop_dist = ramped_stop(v_e, a0, g)
     if stop_dist < x_in:
         slack = (x_in - stop_dist) / v_e if v_e > 0.0 else INF
-        return Margins(go, True, INF, slack)
+        flow = INF if t_out_t == -INF else time_to_travel(x_in, v_e, a0, g.ego_v_cap) - t_out_t
+        return Margins(go, True, INF, slack, flow)
     return Margins(go, False, ramped_time(x_in, v_e, a0, g.ego_a_min, g) - t_out_t, 0.0)

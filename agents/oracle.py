@@ -88,6 +88,14 @@ from agents.registry import make_target
 from agents.scripted import RandomPolicy
 
 METHODS = ("dp", "beam", "suite")
+DEFAULT_BEAM = 10_000
+"""nodes kept per step by default. On the ego's 0.5 m/s^2 grid with the jerk limit a layer holds
+a node per (speed, acceleration) even against a malicious target, several thousand after a few
+seconds; a beam of 2,000 (enough on the 1 m/s^2 grid) then dropped the slow, yielding plans
+and found no crossing in 17 of 60 random malicious scenarios (``random:60:2024``) and 7 of 40
+aggressive ones, where 10,000 and 50,000 find one in every scenario, at equal times for all 60
+malicious and 39 of the 40 aggressive (one 0.4 s later). 10,000 costs 0.3 s per malicious
+scenario with the suite search (docs/benchmarks.md)"""
 """Search implementations of :func:`plan_crossing` (``"suite"``: :mod:`agents.oracle_suite` on one scenario)."""
 
 
@@ -103,7 +111,7 @@ class Plan:
     """search nodes expanded"""
 
 
-def plan_crossing(env, target_policy=None, beam: int = 2000, method: str = "dp",
+def plan_crossing(env, target_policy=None, beam: int = DEFAULT_BEAM, method: str = "dp",
                   max_jerk_mps3: float | None = None) -> Plan:
     """Plan from ``env``'s current state (call right after ``env.reset``).
 
@@ -449,7 +457,7 @@ class OraclePolicy:
 
     name = "oracle"
 
-    def __init__(self, env, beam: int = 2000, target_policy=None, method: str = "dp",
+    def __init__(self, env, beam: int = DEFAULT_BEAM, target_policy=None, method: str = "dp",
                  max_jerk_mps3: float | None = None, batch: int = 16):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")

@@ -40,10 +40,10 @@ from typing import Sequence
 
 import numpy as np
 
-from agents.oracle import Plan, check_search_args, first_furthest, jerk_bound, target_for
+from agents.oracle import DEFAULT_BEAM, Plan, check_search_args, first_furthest, jerk_bound, target_for
 
 
-def plan_suite(env, scenarios=None, target_policies=None, beam: int = 2000,
+def plan_suite(env, scenarios=None, target_policies=None, beam: int = DEFAULT_BEAM,
                max_jerk_mps3: float | None = None, chunk: int = 16) -> list[Plan]:
     """The oracle's plan for each scenario, from its initial state (as ``env.reset`` sets it).
 

@@ -710,7 +710,7 @@ def bench_reward_batched(n: int = 2048, batch_sizes=(64, 256), seed: int = 0) ->
 # the oracle's two methods, side by side
 # -----------------------------------------------------------------------------
 
-def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int = 2000, suite_repeats: int = 3,
+def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int | None = None, suite_repeats: int = 3,
                          malicious_n: int = 200, malicious_beam_sample: int = 10) -> Figures:
     """CPU seconds per scenario of the oracle's three searches on the same scenarios: the
     suite search (:func:`agents.oracle_suite.plan_suite`, all scenarios of a group at once),
@@ -725,8 +725,9 @@ def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int = 2000, suite_rep
     where beam is timed on the first ``malicious_beam_sample`` of them only (it takes about a
     second each): its figure is that sample's mean, and the speed-ups there divide it by the
     suite's and dp's means over all ``malicious_n``."""
-    from agents.oracle import plan_crossing
+    from agents.oracle import DEFAULT_BEAM, plan_crossing
     from agents.oracle_suite import plan_suite
+    beam = DEFAULT_BEAM if beam is None else beam
     from agents.scripted import BEHAVIORS
     from envs.intersection import IntersectionEnv
     from envs.scenarios import load_scenarios, random_suite

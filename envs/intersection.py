@@ -117,7 +117,10 @@ name in `config.ego_payoff` / `config.target_payoff` does the same from a file
 >>> obs, infos = env.reset(seed=123)
 >>> sorted(obs)
 ['ego', 'target']
->>> obs, rewards, terms, truncs, infos = env.step({"ego": 6, "target": 6})
+>>> hold = {a: env.accelerations(a).index(0.0) for a in env.agents}  # 0 m/s^2
+>>> hold
+{'ego': 12, 'target': 6}
+>>> obs, rewards, terms, truncs, infos = env.step(hold)
 >>> round(float(infos["ego"]["speed"]), 2)
 10.0
 
@@ -336,7 +339,7 @@ class IntersectionEnv(ParallelEnv):
         for a in AGENTS:  # a jerk-limited actuator starts on its action set (it stays there: WorldConfig.check)
             if self.world.jerk_reach[a] != math.inf and min(abs(x - states[a].a) for x in self.world.accelerations[a]) > 1e-6:
                 raise ScenarioError(f"scenario {sc.name!r}: {a}.accel_mps2 = {states[a].a} m/s^2 is not one of the "
-                                    f"{a}'s actions {list(self.world.accelerations[a])}, which its jerk-limited "
+                                    f"{a}'s actions {[float(x) for x in self.world.accelerations[a]]}, which its jerk-limited "
                                     f"actuator needs")
         dt = self.config.world.dt_s
         if sc.duration_s < dt - 1e-9:

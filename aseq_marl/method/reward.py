@@ -52,7 +52,7 @@ class ASEQRewardConfig(Config):
     collision_penalty: float = param(-300.0, "-", "added on a collision (terminal)", low=-1e6, high=0.0)
     exit_bonus: float = param(0.0, "-", "added when the ego clears the intersection (terminal)", low=0.0, high=1e6)
     timeout_penalty: float = param(-100.0, "-", "added when the episode times out before the ego clears", low=-1e6, high=0.0)
-    jerk_cost: float = param(0.8, "1/(m/s^2)^2", "comfort in the learning signal: subtracted per step times the squared change of the ego's applied acceleration (m/s^2 per step), for every ablation alike; 0: comfort only through the game's f_c (eq12)", low=0.0, high=1e6)
+    jerk_cost: float = param(2.0, "1/(m/s^2)^2", "comfort in the learning signal: subtracted per step times the squared change of the ego's applied acceleration (m/s^2 per step), for every ablation alike; 0: comfort only through the game's f_c (eq12)", low=0.0, high=1e6)
     tom_while_conflict: bool = param(True, "-", "R_ToM reads the belief only while a conflict remains (neither vehicle past its conflict window); afterwards P = 0 and R_ToM = 1/2 for every action. False: the belief always counts, so braking — even at a standstill — keeps earning R_ToM ≈ 1 after a malicious target has gone by")
 
     def check(self) -> None:

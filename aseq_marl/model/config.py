@@ -318,7 +318,7 @@ class WorldConfig(Config):
     collision_substeps: int = param(4, "-", "poses checked per step for overlap when collision_check is 'substeps'", low=1, high=100)
     ttc_cap_s: float = param(100.0, "s", "TTC reported in observations is clipped to this (the payoffs use the true, possibly infinite TTC)", low=1.0, high=10_000.0)
     collision_reward: float = param(-1.0, "-", "added to each agent's reward on the step a collision happens", low=-1e6, high=1e6)
-    ego: VehicleConfig = param(VehicleConfig(jerk_limit_mps3=10.0), "-", "the ego (autonomous) vehicle; its speed cap must not exceed the speed limit; its actuator is jerk-limited (10 m/s^3: one 1 m/s^2 action step per 0.1 s; docs/model.md, 'Actuator')")
+    ego: VehicleConfig = param(VehicleConfig(actions=ActionSetConfig(step=0.5), jerk_limit_mps3=10.0), "-", "the ego (autonomous) vehicle; its speed cap must not exceed the speed limit; its actions are a 0.5 m/s^2 grid (19 from -6 to +3; the paper's is 1 m/s^2) and its actuator is jerk-limited (10 m/s^3: at most two 0.5 m/s^2 action steps per 0.1 s; docs/model.md, 'Comfort')")
     target: VehicleConfig = param(VehicleConfig(max_speed_mps=25.0), "-", "the target vehicle (may speed)")
     collision_check: str = param("swept", "-", "how overlaps within a step are found: 'swept' (conservative advancement; misses no overlap deeper than collision_tolerance_m) or 'substeps' (poses at collision_substeps times only; can miss a corner grazing through between them)", choices=("swept", "substeps"))
     collision_tolerance_m: float = param(1e-3, "m", "swept collision test: an overlap shallower than this may be missed (the smallest advance of the test)", low=0.0, low_open=True, high=0.5)

@@ -191,8 +191,8 @@ def test_small_budget_learning_on_the_roundabout():
     of full ASEQ against a malicious target that reaches the ring's merge point with the ego.
     The ego's way through the ring is longer (53 m from the start to clear, 27 m at the
     intersection) and this budget is enough for some seeds only: seed 1 learns it (training is
-    deterministic), seed 0 still waits at 300 episodes. On the paper's instant actuator, one
-    decision per step and the paper's raw shaping: with the default jerk-limited actuator,
+    deterministic), seed 0 still waits at 300 episodes. On the paper's instant actuator and
+    action grid, one decision per step, the paper's raw shaping and no shield: with the default jerk-limited actuator,
     3-step decisions and the jerk cost, 800 episodes of this one scenario were not enough
     (seeds 0, 1: it still collides) — the default budget is 12,000 on the random suite."""
     from agents.scripted import make_ego_policy
@@ -203,7 +203,9 @@ def test_small_budget_learning_on_the_roundabout():
     cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=150, alpha=0.3, validate_every=0, decision_steps=1),
                       reward=cfg.reward.replace(jerk_cost=0.0, step_cost=0.0),
                       discretisation=cfg.discretisation.replace(accel_edges_mps2=(-2.5, -0.5, 0.5)),
-                      env=cfg.env.replace(world=w.replace(layout="roundabout", ego=w.ego.replace(jerk_limit_mps3=None))))
+                      shield=cfg.shield.replace(enabled=False),
+                      env=cfg.env.replace(world=w.replace(layout="roundabout", ego=w.ego.replace(
+                          jerk_limit_mps3=None, actions=w.ego.actions.replace(step=1.0)))))
     env = IntersectionEnv(scenarios=sc, config=cfg.env)
     assert env.metadata["name"] == "roundabout_v0"
     assert run_episode(env, {"ego": make_ego_policy("constant", env.accelerations("ego"))}, seed=0).collided

@@ -85,8 +85,9 @@ def test_yield_side_slack_then_margin_then_committed(geom):
 def test_margin_discretiser_bins(geom):
     from agents.aseq import DiscretisationConfig, Discretiser, state_shape
     cfg = DiscretisationConfig(scheme="margins")
-    d = Discretiser(cfg, tom_order=1, n_actions=10, geometry=geom)
-    assert d.n_states == int(np.prod(state_shape(cfg, 1, 10)[:-1])) == 15400  # 10 x 11 x 7 x 10 x 2
+    d = Discretiser(cfg, tom_order=1, n_actions=19, geometry=geom)
+    # 10 x 11 x 7 x 19 x 2: one acceleration bin per action of the ego's 0.5 m/s^2 grid
+    assert d.n_states == int(np.prod(state_shape(cfg, 1, 19)[:-1])) == 29260
 
     def bins(o, p=0.9):
         return np.unravel_index(d.index(o, p), d.shape)

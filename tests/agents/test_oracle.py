@@ -34,9 +34,9 @@ def test_oracle_with_free_road_is_full_acceleration():
     env = IntersectionEnv(scenarios=sc)
     env.reset()
     plan = plan_crossing(env)
-    n = len(env.accelerations("ego"))
+    acc = np.asarray(env.accelerations("ego"))
     # the jerk-limited actuator (10 m/s^3) reaches +3 m/s^2 from 0 in three steps: +1, +2, +3
-    assert plan.actions[:6] == [n - 3, n - 2] + [n - 1] * 4
+    assert acc[plan.actions[:6]].tolist() == [1.0, 2.0, 3.0, 3.0, 3.0, 3.0]
 
 
 def test_oracle_rejects_random_target():
@@ -139,8 +139,8 @@ def test_plans_against_the_given_target_policy():
     default = plan_crossing(env, beam=2000)
     given = plan_crossing(env, target_policy=braking, beam=2000)
     assert given.crossing_time_s < default.crossing_time_s
-    n = len(env.accelerations('ego'))
-    assert given.actions[:3] == [n - 3, n - 2, n - 1]  # the ramp to full acceleration
+    acc = np.asarray(env.accelerations("ego"))
+    assert acc[given.actions[:3]].tolist() == [1.0, 2.0, 3.0]  # the ramp to full acceleration
     assert plan_crossing(env, target_policy=_NoBatch(braking), beam=2000).actions == given.actions
     assert plan_crossing(env, target_policy=_NoBatch(braking), beam=2000, method="beam").actions == given.actions
     m = _replay(sc, given, target_policy=make_target_policy("lawful", acc_t, cruise_speed_mps=0.0))

@@ -9,6 +9,8 @@ from envs import observation as O
 from envs.intersection import IntersectionEnv
 
 ACC = IntersectionEnv().accelerations("target")
+EGO_PLUS_2 = int(np.argmin(np.abs(np.asarray(IntersectionEnv().accelerations("ego")) - 2.0)))
+"""the ego's +2 m/s^2 action (the ego's grid is finer than the target's)"""
 
 
 def _random_obs(n=3000, seed=0):
@@ -31,7 +33,7 @@ def _rollout_obs():
         pol = make_target_policy("lawful", ACC)
         while env.agents:
             out.append(obs["target"])
-            obs, *_ = env.step({a: (pol.act(obs[a]) if a == "target" else 8) for a in env.agents})
+            obs, *_ = env.step({a: (pol.act(obs[a]) if a == "target" else EGO_PLUS_2) for a in env.agents})
     return np.array(out)
 
 

@@ -84,18 +84,20 @@ def test_seeded_random_policies_replay(env):
 class _Diag:
     """A policy exposing per-step diagnostics, like the ASEQ agent."""
 
-    def __init__(self):
+    def __init__(self, full_throttle: int):
         self.k = 0
         self.diagnostics = {}
+        self.full = full_throttle
 
     def act(self, obs):
         self.k += 1
         self.diagnostics = {"k": self.k}
-        return 9
+        return self.full
 
 
 def test_diagnostics_are_recorded(env):
-    log = run_episode(env, {"ego": _Diag(), "target": make_ego_policy("brake", env.accelerations("target"))},
+    ego = _Diag(len(env.accelerations("ego")) - 1)
+    log = run_episode(env, {"ego": ego, "target": make_ego_policy("brake", env.accelerations("target"))},
                       seed=0, scenario="case_a")
     col = log.extras["ego/k"]
     assert len(col) == log.steps

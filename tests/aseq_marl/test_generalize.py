@@ -71,8 +71,9 @@ def test_probe_reads_the_action_taken_at_half_a_second():
             self.t = getattr(self, "t", -1) + 1
             return 9 if self.t < 5 else 2
 
-    env = roundabout_v0.parallel_env(config={"world": {"layout": "roundabout", "ego": {"jerk_limit_mps3": None}}})
-    log = run_episode(env, {"ego": Brake()}, seed=0, scenario="case_c")  # the paper's instant actuator
+    env = roundabout_v0.parallel_env(config={"world": {"layout": "roundabout",
+                                                       "ego": {"jerk_limit_mps3": None, "actions": {"step": 1.0}}}})
+    log = run_episode(env, {"ego": Brake()}, seed=0, scenario="case_c")  # the paper's world: grid, instant actuator
     p = _probe(log)
     assert p["accel_mps2"] == -4.0 and p["speed_mps"] == pytest.approx(10.0 + 3.0 * 0.5)
 

@@ -49,17 +49,23 @@ def _rollout(env: IntersectionEnv, B: int, n_episodes: int, seed: int, scripted:
     for b in range(B):
         for i, a in enumerate(AGENTS):
             np.testing.assert_array_equal(obs[i, b], ref_obs[b][a])
+    # action indices per agent: all of them, and the ones at or above a threshold (the ego's
+    # action set is finer than the target's, so the same index means different accelerations)
+    acc = {a: np.asarray(env.accelerations(a)) for a in AGENTS}
+    n_ego, n_tgt = len(acc["ego"]), len(acc["target"])
+    ego_fast = np.nonzero(acc["ego"] >= 1.0)[0]  # +1..+3 m/s^2
+    tgt_fast = np.nonzero(acc["target"] >= 0.0)[0]  # hold..+3 m/s^2
     active = np.ones(B, dtype=bool)
     while active.any():
         actions = np.zeros((2, B), dtype=np.int64)
         for b in np.nonzero(active)[0]:
             # random ego actions biased to accelerate (so collisions happen); scripted or random targets
-            actions[0, b] = rng.integers(10) if rng.random() < 0.6 else rng.integers(7, 10)
+            actions[0, b] = rng.integers(n_ego) if rng.random() < 0.6 else rng.choice(ego_fast)
             if "target" in refs[b].agents:
                 if scripted:
                     actions[1, b] = pols[b].act(ref_obs[b]["target"])
                 else:
-                    actions[1, b] = rng.integers(10) if rng.random() < 0.5 else rng.integers(6, 10)
+                    actions[1, b] = rng.integers(n_tgt) if rng.random() < 0.5 else rng.choice(tgt_fast)
         out = kern.step(actions)
         for b in np.nonzero(active)[0]:
             ref = refs[b]

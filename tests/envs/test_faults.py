@@ -19,7 +19,13 @@ from envs.faults import (
 from envs.intersection import IntersectionEnv
 from envs.scenarios import EgoInit, Scenario, TargetInit
 
-HOLD = 6  # index of 0 m/s^2 in the default action set -6..+3
+_ACC = {a: IntersectionEnv().accelerations(a) for a in ("ego", "target")}
+
+
+def _idx(agent, accel):
+    """The index of the action of ``agent`` that accelerates at ``accel`` m/s^2 (the ego's action set
+    is finer than the target's, so the same index means different accelerations)."""
+    return _ACC[agent].index(accel)
 
 
 def _rollout(env, actions, seed=3, n=30):
@@ -35,11 +41,11 @@ def _rollout(env, actions, seed=3, n=30):
 
 
 def _const(a, k):
-    return HOLD
+    return _idx(a, 0.0)
 
 
 def _varying(a, k):
-    return [9, 0, 4, 7, 2][k % 5] if a == "ego" else HOLD
+    return _idx(a, [3.0, -6.0, -2.0, 1.0, -4.0][k % 5] if a == "ego" else 0.0)
 
 
 def test_no_fault_is_no_wrapper():
@@ -116,13 +122,13 @@ def test_action_delay_applies_the_action_of_k_steps_ago():
     k = 2
     env = ActionDelay(IntersectionEnv(), steps=k)
     env.reset(seed=0)
-    chosen = [7, 6, 5, 6, 7, 8]  # each within the jerk-limited ego's reach of the one before
+    # each within the jerk-limited ego's reach (1 m/s^2 per step) of the one before, and of 0 m/s^2
+    chosen = [1.0, 0.0, -1.0, 0.0, 1.0, 2.0]
     applied = []
     for a in chosen:
-        _, _, _, _, infos = env.step({"ego": a, "target": HOLD})
+        _, _, _, _, infos = env.step({"ego": _idx("ego", a), "target": _idx("target", 0.0)})
         applied.append(infos["ego"]["accel"])
-    acc = IntersectionEnv().accelerations("ego")
-    assert applied == [0.0] * k + [acc[a] for a in chosen[:-k]]  # default: the action nearest 0 m/s^2
+    assert applied == [0.0] * k + chosen[:-k]  # default: the action nearest 0 m/s^2
 
 
 def test_faults_seeded_episode_is_deterministic():

@@ -32,6 +32,19 @@ from envs.scenarios import (
 
 PROJECT_ERRORS = (ScenarioError, EnvError)
 
+_ACC = {a: IntersectionEnv().accelerations(a) for a in ("ego", "target")}
+N_ACTIONS = {a: len(acc) for a, acc in _ACC.items()}
+
+
+def idx(agent, accel):
+    """The index of the action of ``agent`` that accelerates at ``accel`` m/s^2 (the ego's action set
+    is finer than the target's, so the same index means different accelerations)."""
+    return _ACC[agent].index(accel)
+
+
+HOLD = {a: idx(a, 0.0) for a in _ACC}
+SMALL = idx("ego", -0.5)  # reachable from 0 m/s^2 by the ego's jerk-limited actuator, next to hold
+
 
 def raw(name="s", **kw):
     d = {"name": name, "ego": {"distance_to_conflict_m": 40.0, "speed_mps": 10.0},
@@ -108,28 +121,36 @@ def test_duplicate_check_is_linear():
 # -- env: actions ----------------------------------------------------------------------------
 
 @pytest.mark.parametrize("action", [True, False, np.True_, 1.5, math.inf, -math.inf, math.nan, None, "3",
-                                    [3], np.array([1, 2]), -1, 10, 2**70, np.float64("nan"), object()])
+                                    [3], np.array([1, 2]), -1, N_ACTIONS["ego"], 2**70, np.float64("nan"),
+                                    object()])
 def test_invalid_actions_raise_one_env_error(paper_env, action):
     paper_env.reset(seed=0)
     with pytest.raises(EnvError, match=r"invalid action .* for agent 'ego'") as info:
-        paper_env.step({"ego": action, "target": 6})
+        paper_env.step({"ego": action, "target": HOLD["target"]})
     assert one_line(info.value)
 
 
-@pytest.mark.parametrize("action", [5, np.int64(5), np.uint8(5), np.array(5), np.array([5]), 5.0, np.float32(5.0)])
-def test_integer_indices_are_accepted(paper_env, action):
+def test_the_first_index_past_each_agents_action_set_is_invalid(paper_env):
     paper_env.reset(seed=0)
-    _, _, _, _, infos = paper_env.step({"ego": action, "target": 6})
-    assert infos["ego"]["accel"] == -1.0  # index 5 (reachable from 0 m/s^2 by the ego's jerk-limited actuator)
+    paper_env.step({"ego": N_ACTIONS["ego"] - 1, "target": N_ACTIONS["target"] - 1})  # the last ones are valid
+    with pytest.raises(EnvError, match=r"invalid action .* for agent 'target'"):
+        paper_env.step({"ego": HOLD["ego"], "target": N_ACTIONS["target"]})
+
+
+@pytest.mark.parametrize("kind", [int, np.int64, np.uint8, np.array, lambda i: np.array([i]), float, np.float32])
+def test_integer_indices_are_accepted(paper_env, kind):
+    paper_env.reset(seed=0)
+    _, _, _, _, infos = paper_env.step({"ego": kind(SMALL), "target": HOLD["target"]})
+    assert infos["ego"]["accel"] == -0.5  # the action's own acceleration (within the actuator's reach)
 
 
 def test_torch_integer_tensors_are_indices(paper_env):
     torch = pytest.importorskip("torch")
     paper_env.reset(seed=0)
-    _, _, _, _, infos = paper_env.step({"ego": torch.tensor(5), "target": torch.tensor([6])})
-    assert infos["ego"]["accel"] == -1.0
+    _, _, _, _, infos = paper_env.step({"ego": torch.tensor(SMALL), "target": torch.tensor([HOLD["target"]])})
+    assert infos["ego"]["accel"] == -0.5
     with pytest.raises(EnvError):
-        paper_env.step({"ego": torch.tensor(True), "target": 6})
+        paper_env.step({"ego": torch.tensor(True), "target": HOLD["target"]})
 
 
 @pytest.mark.parametrize("actions", [None, [6, 6], 6, "ego", (("ego", 6), ("target", 6))])
@@ -192,7 +213,7 @@ def test_both_stopped_short_of_the_conflict_point_runs_to_the_time_limit():
     env.reset(seed=0)
     steps = 0
     while env.agents:
-        obs, rew, *_ = env.step({a: 6 for a in env.agents})  # hold: nobody moves
+        obs, rew, *_ = env.step({a: HOLD[a] for a in env.agents})  # hold: nobody moves
         assert all(np.isfinite(o).all() for o in obs.values())
         assert all(math.isfinite(r) for r in rew.values())
         steps += 1
@@ -230,7 +251,8 @@ _START = st.tuples(st.floats(0.0, 160.0), st.floats(0.0, 12.0), st.floats(0.0, 1
 
 
 @settings(max_examples=50, suppress_health_check=[HealthCheck.too_slow])
-@given(start=_START, actions=st.lists(st.tuples(st.one_of(st.integers(0, 9), _ANY), st.one_of(st.integers(0, 9), _ANY)),
+@given(start=_START, actions=st.lists(st.tuples(st.one_of(st.integers(0, N_ACTIONS["ego"] - 1), _ANY),
+                                                st.one_of(st.integers(0, N_ACTIONS["target"] - 1), _ANY)),
                                       min_size=1, max_size=60))
 def test_fuzz_env_step(start, actions):
     """Arbitrary starts (stopped, at the line, at full speed, wild previous accelerations)

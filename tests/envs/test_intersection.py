@@ -14,7 +14,17 @@ from envs import observation as O
 from envs.intersection import IntersectionEnv
 from envs.scenarios import EgoInit, Scenario, TargetInit
 
-HOLD = 6  # index of 0 m/s^2 in the default action set -6..+3
+
+def idx(env, agent, accel):
+    """The index of the action of ``agent`` that accelerates at ``accel`` m/s^2 (the ego's default action
+    set is a 0.5 m/s^2 grid, the target's the paper's 1 m/s^2 one: the same index means different
+    accelerations)."""
+    return env.accelerations(agent).index(accel)
+
+
+def hold(env):
+    """A policy ``(agent, obs) -> action``: every agent holds its speed (0 m/s^2)."""
+    return lambda a, o: idx(env, a, 0.0)
 
 
 def scenario(d_ego=40.0, v_ego=10.0, d_tgt=52.8, v_tgt=13.2, name="s", duration_s=12.0, **kw):
@@ -35,16 +45,18 @@ def rollout(env, policy, seed=0, options=None):
 
 
 def test_hold_action_is_zero_acceleration(paper_env):
-    assert paper_env.accelerations("ego")[HOLD] == 0.0
-    assert paper_env.accelerations("target")[HOLD] == 0.0
-    assert paper_env.accelerations("ego") == (-6.0, -5.0, -4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
+    # the ego's default action set is the 0.5 m/s^2 grid -6..+3 (19 actions), the target's the paper's 1 m/s^2 one
+    assert paper_env.accelerations("ego") == tuple(-6.0 + 0.5 * i for i in range(19))
+    assert paper_env.accelerations("target") == (-6.0, -5.0, -4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
+    assert paper_env.accelerations("ego")[12] == 0.0 and idx(paper_env, "ego", 0.0) == 12
+    assert paper_env.accelerations("target")[6] == 0.0 and idx(paper_env, "target", 0.0) == 6
 
 
 # -- physics --------------------------------------------------------------------
 
 def test_both_holding_speed_collide_and_terminate_together(paper_env):
     env = paper_env
-    steps = rollout(env, lambda a, o: HOLD, options={"scenario": "case_a"})
+    steps = rollout(env, hold(env), options={"scenario": "case_a"})
     _, obs, rewards, terms, truncs, infos = steps[-1]
     assert env.collided
     assert terms == {"ego": True, "target": True}
@@ -81,7 +93,7 @@ def test_ego_braking_hard_avoids_the_malicious_target(paper_env):
 def test_lawful_target_yields_to_an_ego_holding_speed(paper_env, case):
     env = paper_env
     law = Lawful(env.accelerations("target"))
-    steps = rollout(env, lambda a, o: HOLD if a == "ego" else law.act(o), options={"scenario": case})
+    steps = rollout(env, lambda a, o: idx(env, "ego", 0.0) if a == "ego" else law.act(o), options={"scenario": case})
     assert not env.collided
     cleared = {}
     before_pass, on_map = math.inf, math.inf
@@ -107,7 +119,7 @@ def test_speed_never_negative_nor_above_cap_in_random_rollouts():
     for ep in range(25):
         obs, _ = env.reset(seed=ep)
         while env.agents:
-            _, _, _, _, infos = env.step({a: int(rng.integers(10)) for a in env.agents})
+            _, _, _, _, infos = env.step({a: int(rng.integers(env.action_space(a).n)) for a in env.agents})
             for a, info in infos.items():
                 assert 0.0 <= info["speed"] <= caps[a]
                 assert env.vehicles[a].v == info["speed"]
@@ -121,12 +133,12 @@ def test_env_catches_a_collision_between_step_ends(d_tgt):
     # 39.75 m, lets them drive through each other; the swept test does not.
     sc = scenario(d_ego=24.0, v_ego=12.0, d_tgt=d_tgt, v_tgt=25.0)
     swept = intersection_v0.parallel_env(scenarios=sc)
-    rollout(swept, lambda a, o: HOLD)
+    rollout(swept, hold(swept))
     assert swept.collided and swept.time_s == pytest.approx(1.8)
     for n in (1, 4) if d_tgt == 39.75 else (1,):
         cfg = EnvConfig(world=WorldConfig(collision_check="substeps", collision_substeps=n))
         blind = intersection_v0.parallel_env(scenarios=sc, config=cfg)
-        steps = rollout(blind, lambda a, o: HOLD)
+        steps = rollout(blind, hold(blind))
         assert not blind.collided
         assert all(any(s[5][a]["cleared"] for s in steps if a in s[5]) for a in ("ego", "target"))
 
@@ -136,7 +148,7 @@ def test_agent_that_clears_is_removed_while_the_other_drives_on(paper_env):
     env.reset(seed=0, options={"scenario": "case_a"})
     # the ego floors it, the target brakes hard: the ego clears first
     while "ego" in env.agents:
-        _, _, terms, _, infos = env.step({a: 9 if a == "ego" else 0 for a in env.agents})
+        _, _, terms, _, infos = env.step({a: idx(env, a, 3.0 if a == "ego" else -6.0) for a in env.agents})
     assert infos["ego"]["cleared"] and terms["ego"] and not terms["target"]
     assert env.agents == ["target"]
     # the ego is gone: the target steps alone, and an action for the ego
@@ -144,9 +156,9 @@ def test_agent_that_clears_is_removed_while_the_other_drives_on(paper_env):
     with pytest.raises(ValueError, match=r"missing \['target'\]"):
         env.step({})
     with pytest.raises(ValueError, match=r"missing \['target'\]"):
-        env.step({"ego": 6})
+        env.step({"ego": idx(env, "ego", 0.0)})
     before = env.vehicles["target"]
-    obs, rewards, terms, truncs, infos = env.step({"ego": 0, "target": 9})
+    obs, rewards, terms, truncs, infos = env.step({"ego": 0, "target": idx(env, "target", 3.0)})
     assert env.vehicles["target"].v == pytest.approx(before.v + 0.3)
     assert env.vehicles["ego"].s > 0
     assert list(obs) == list(rewards) == list(infos) == ["target"]
@@ -155,7 +167,7 @@ def test_agent_that_clears_is_removed_while_the_other_drives_on(paper_env):
     assert not infos["target"]["collision"]
     # the ego is frozen where it left
     s_ego = env.vehicles["ego"].s
-    env.step({"target": 9})
+    env.step({"target": idx(env, "target", 3.0)})
     assert env.vehicles["ego"].s == s_ego
 
 
@@ -182,7 +194,7 @@ def test_short_duration_scenario_truncates_early():
 def test_info_reports_the_reward_parts(paper_env):
     env = paper_env
     env.reset(seed=0, options={"scenario": "case_a"})
-    _, rewards, _, _, infos = env.step({"ego": 5, "target": 7})
+    _, rewards, _, _, infos = env.step({"ego": idx(env, "ego", -1.0), "target": idx(env, "target", 1.0)})
     for a in ("ego", "target"):
         info = infos[a]
         for key in ("f_s", "f_e", "f_c", "W_s", "W_e", "W_c", "TTC", "U", "speed", "accel", "x", "y",
@@ -264,7 +276,7 @@ def test_final_observation_still_sees_the_other_vehicle(paper_env):
     # on the step that ends both episodes (collision or time-out) the other vehicle
     # is still on the map: its distance is real, not "absent"
     env = paper_env
-    for policy in (lambda a, o: HOLD, lambda a, o: 0):
+    for policy in (hold(env), lambda a, o: 0):
         steps = rollout(env, policy, options={"scenario": "case_a"})
         obs = steps[-1][1]
         for a in ("ego", "target"):
@@ -289,14 +301,15 @@ def test_observations_are_clipped_into_the_space():
 def test_action_outside_the_space_is_rejected_naming_the_agent(paper_env, action):
     paper_env.reset(seed=0)
     with pytest.raises(ValueError, match=r"invalid action .* for agent 'target'.*\[0, 9\].*Discrete\(10\)"):
-        paper_env.step({"ego": 6, "target": action})
+        paper_env.step({"ego": idx(paper_env, "ego", 0.0), "target": action})
 
 
-@pytest.mark.parametrize("action", [np.int64(5), 5.0, np.array(5)])
-def test_integer_like_actions_are_accepted(paper_env, action):
+@pytest.mark.parametrize("kind", [np.int64, float, np.array])
+def test_integer_like_actions_are_accepted(paper_env, kind):
     paper_env.reset(seed=0)
-    _, _, _, _, infos = paper_env.step({"ego": action, "target": 6})
-    assert infos["ego"]["accel"] == -1.0
+    # -0.5 m/s^2: next to hold, and within the jerk-limited ego's reach of its start at 0 m/s^2
+    _, _, _, _, infos = paper_env.step({"ego": kind(idx(paper_env, "ego", -0.5)), "target": idx(paper_env, "target", 0.0)})
+    assert infos["ego"]["accel"] == -0.5
 
 
 def test_step_needs_every_live_agent(paper_env):
@@ -329,8 +342,8 @@ def test_config_as_a_dict_is_validated():
     from aseq_marl.model.config import ConfigError
     env = intersection_v0.parallel_env(config={"world": {"dt_s": 0.05, "ego": {"jerk_limit_mps3": 20.0}}})
     assert env.config.world.dt_s == 0.05
-    with pytest.raises(ConfigError, match="jerk_limit_mps3"):  # 10 m/s^3 x 0.05 s is off the 1 m/s^2 grid
-        intersection_v0.parallel_env(config={"world": {"dt_s": 0.05}})
+    with pytest.raises(ConfigError, match="jerk_limit_mps3"):  # the ego's 10 m/s^3 x 0.025 s is off its 0.5 m/s^2 grid
+        intersection_v0.parallel_env(config={"world": {"dt_s": 0.025}})
     with pytest.raises(ConfigError, match="unknown config field 'dt' in WorldConfig"):
         intersection_v0.parallel_env(config={"world": {"dt": 0.05}})
 
@@ -346,7 +359,7 @@ def test_custom_dt_changes_the_clock():
     w = WorldConfig()
     env = intersection_v0.parallel_env(config=EnvConfig(world=w.replace(dt_s=0.25, ego=w.ego.replace(jerk_limit_mps3=12.0))))
     env.reset(seed=0, options={"scenario": "case_a"})
-    _, _, _, _, infos = env.step({"ego": 9, "target": 6})
+    _, _, _, _, infos = env.step({"ego": idx(env, "ego", 3.0), "target": idx(env, "target", 0.0)})
     assert infos["ego"]["time_s"] == 0.25
     assert infos["ego"]["speed"] == pytest.approx(10.75)  # 12 m/s^3 x 0.25 s reaches +3 in one step
 

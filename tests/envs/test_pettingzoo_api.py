@@ -66,7 +66,9 @@ def test_spaces_are_cached_and_metadata_declared():
     assert env.agents == []
     assert env.observation_space("ego") is env.observation_space("ego")
     assert env.action_space("target") is env.action_space("target")
-    assert env.action_space("ego").n == 10
+    # the ego's 0.5 m/s^2 action grid (19 actions) and the target's paper grid (10)
+    assert env.action_space("ego").n == len(env.accelerations("ego")) == 19
+    assert env.action_space("target").n == len(env.accelerations("target")) == 10
     assert env.observation_space("ego").shape == (20,)
     assert env.metadata["name"] == "intersection_v0"
     assert "rgb_array" in env.metadata["render_modes"]

@@ -34,7 +34,7 @@ def test_gone_vehicle_is_not_drawn():
     env = intersection_v0.parallel_env(scenarios=NEAR, render_mode="rgb_array")
     env.reset(seed=0)
     while "ego" in env.agents:  # the ego floors it and leaves, the target waits
-        env.step({a: 9 if a == "ego" else 0 for a in env.agents})
+        env.step({a: env.accelerations(a).index(3.0 if a == "ego" else -6.0) for a in env.agents})
     img = env.render()
     assert has_colour(img, _EGO) == 0 and has_colour(img, _TARGET) > 100
 

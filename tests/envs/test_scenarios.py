@@ -51,9 +51,9 @@ target = {{ {target} }}
 def collides_holding_speed(sc: Scenario) -> bool:
     env = intersection_v0.parallel_env(scenarios=sc)
     env.reset(seed=0)
-    hold = env.accelerations("ego").index(0.0)
+    hold = {a: env.accelerations(a).index(0.0) for a in env.possible_agents}  # per agent: their grids differ
     while env.agents:
-        env.step({a: hold for a in env.agents})
+        env.step({a: hold[a] for a in env.agents})
     return env.collided
 
 

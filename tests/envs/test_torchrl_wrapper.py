@@ -67,8 +67,9 @@ def test_masked_episode_runs_on_after_the_target_clears():
     env = wrap("case_a", use_mask=True, done_on_any=False)
     env.set_seed(0)
     td = env.reset()
-    n_act = env.full_action_spec["ego", "action"].space.n
-    brake, floor = 0, n_act - 1
+    # each agent's own action set (the ego's is finer than the target's): its strongest brake and throttle
+    brake = 0
+    floor = env.full_action_spec["target", "action"].space.n - 1
     rows = []
     while True:
         td["ego", "action"] = torch.tensor([brake])  # the ego waits
@@ -98,7 +99,7 @@ def test_wrapper_transitions_match_the_raw_env():
     obs, _ = raw.reset(seed=5)
     rng = np.random.default_rng(0)
     for _ in range(40):
-        acts = {a: int(rng.integers(10)) for a in raw.possible_agents}
+        acts = {a: int(rng.integers(raw.action_space(a).n)) for a in raw.possible_agents}
         for a in acts:
             td[a, "action"] = torch.tensor([acts[a]])
         td = env.step(td)

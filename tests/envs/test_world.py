@@ -165,7 +165,8 @@ def test_collision_check_is_validated():
 def test_lookahead_matches_stepping_each_action():
     st_ = VehicleState(WORLD.s_conflict["target"] - 30.0, 13.2, 1.0)
     k = WORLD.lookahead("target", st_, axis=1)
-    assert k.v.shape == (1, 10) and k.x.shape == (1, 10)
+    n_t = len(WORLD.accelerations["target"])
+    assert n_t == 10 and k.v.shape == (1, n_t) and k.x.shape == (1, n_t)
     for j, a in enumerate(WORLD.accelerations["target"]):
         nxt = WORLD.advance("target", st_, float(a))
         kin = WORLD.kin("target", nxt, a_prev=st_.a)
@@ -173,7 +174,7 @@ def test_lookahead_matches_stepping_each_action():
             assert np.asarray(getattr(k, field))[0, j] == pytest.approx(getattr(kin, field), abs=1e-9), field
         assert k.a_prev == st_.a
     ke = WORLD.lookahead("ego", VehicleState(10.0, 5.0), axis=0)
-    assert ke.v.shape == (10, 1)
+    assert ke.v.shape == (len(WORLD.accelerations["ego"]), 1) == (19, 1)  # the ego's finer grid
 
 
 def test_world_constants():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import pytest
@@ -22,20 +23,29 @@ def small_suite():
     return random_suite(4, seed=11, behaviors={"lawful": 1.0, "malicious": 1.0}, prefix="t")
 
 
+PAPER_GRID = {"world": {"ego": {"actions": {"step": 1.0}}}}
+"""the paper's 10-action ego grid (the default is 19 actions on 0.5 m/s^2): the learning checks'
+budgets of a few thousand frames are sized for it; the default world is trained in the smoke tests"""
+
+
 def check_learns(algo: str, config: dict, scenarios, tmp_path, margin: float = 1.0) -> dict:
-    """Train ``algo`` with ``config`` on ``scenarios``; its greedy return there must beat an
-    untrained network's (same architecture, seeded) by ``margin``."""
+    """Train ``algo`` with ``config`` on ``scenarios`` in the paper's action grid (:data:`PAPER_GRID`,
+    unless ``config`` sets the env); its greedy return there must beat an untrained network's
+    (same architecture, seeded) by ``margin``."""
     import torch
 
     from agents.baselines import common
     mod = common.algo_module(algo)
+    config = json.loads(json.dumps(config))
+    config.setdefault("base", {}).setdefault("env", PAPER_GRID)
     cfg = mod.Config.from_dict(config)
     torch.manual_seed(0)
     initial = common.GreedyPolicy(common.make_net(cfg.base, common.ego_space(cfg.base), common.n_actions(cfg.base)))
     before = common.greedy_return(initial, scenarios, cfg.base)
     summary = mod.train(cfg, out_dir=tmp_path, progress=False, scenarios=scenarios)
     from envs.intersection import IntersectionEnv
-    after = common.greedy_return(common.load_policy(tmp_path, IntersectionEnv(scenarios=scenarios)), scenarios, cfg.base)
+    after = common.greedy_return(common.load_policy(tmp_path, IntersectionEnv(scenarios=scenarios, config=cfg.base.env)),
+                                 scenarios, cfg.base)
     assert after["return"] > before["return"] + margin, (before, after, summary)
     return {"before": before, "after": after, "summary": summary}
 

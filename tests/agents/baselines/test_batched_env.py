@@ -8,8 +8,10 @@ import torch
 
 from agents.baselines.batched_env import BatchedEgoEnv
 from agents.baselines.common import BaselineConfig, DrivingRewardConfig, EgoEnv, driving_reward, make_env
+from envs.intersection import IntersectionEnv
 from envs.scenarios import load_scenarios, random_suite
 
+EGO_ACC = IntersectionEnv().accelerations("ego")
 BEHAVIOURS = {"malicious": 1.0, "lawful": 1.0, "aggressive": 1.0, "deceptive": 1.0, "wobbly": 1.0}
 
 
@@ -32,8 +34,9 @@ def _suite():
 def _ego_actions(rng, B: int, t: int) -> np.ndarray:
     """Slot 0 full throttle (collides with malicious targets), slot 1 brakes to a stand (times
     out), slot 2 holds its speed; the others random, biased to accelerate."""
-    a = np.where(rng.random(B) < 0.6, rng.integers(10, size=B), rng.integers(6, 10, size=B))
-    a[:3] = [9, 0, 6][:B]
+    n, hold = len(EGO_ACC), EGO_ACC.index(0.0)
+    a = np.where(rng.random(B) < 0.6, rng.integers(n, size=B), rng.integers(hold, n, size=B))
+    a[:3] = [n - 1, 0, hold][:B]
     return a
 
 

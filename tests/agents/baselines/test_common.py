@@ -184,8 +184,9 @@ def test_aseq_reward_option():
     env = EgoEnv(load_scenarios("paper"), reward="aseq", tom_model=default_model())
     env.reset(seed=0, options={"scenario": "case_a"})
     rewards, done = [], False
+    hold = env.inner.accelerations("ego").index(0.0)
     while not done:
-        _, r, term, trunc, info = env.step(6)  # hold the speed into the malicious target
+        _, r, term, trunc, info = env.step(hold)  # hold the speed into the malicious target
         rewards.append(r)
         done = term or trunc
     assert env.inner.collided and info["r_collision"] < 0

@@ -12,9 +12,10 @@ from envs.intersection import IntersectionEnv
 
 
 def _env():
-    """Case A in the paper's instant actuator, so any action applies as played (the jerk-limited
-    game: tests/aseq_marl/method/test_reward_batch.py)."""
-    env = IntersectionEnv(config={"world": {"ego": {"jerk_limit_mps3": None}}})
+    """Case A in the paper's world: its action grid (10 actions, index 3 = -3 m/s^2) and instant
+    actuator, so any action applies as played (the jerk-limited game on the default finer grid:
+    tests/aseq_marl/method/test_reward_batch.py)."""
+    env = IntersectionEnv(config={"world": {"ego": {"jerk_limit_mps3": None, "actions": {"step": 1.0}}}})
     env.reset(options={"scenario": "case_a"})
     return env
 

@@ -26,7 +26,11 @@ def test_defaults_follow_the_spec():
     assert (w.lane_width_m, w.dt_s, w.speed_limit_mps) == (3.5, 0.1, 12.0)
     assert (w.ego.length_m, w.ego.width_m) == (4.5, 1.8)
     assert w.ego.max_speed_mps == 12.0 and w.target.max_speed_mps == 25.0
-    assert w.ego.actions.accelerations == (-6.0, -5.0, -4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
+    # SPEC eq4's set is the target's; the ego's default is the same range on a 0.5 m/s^2 grid
+    # (issue 11's comfort, docs/model.md "A finer action grid"), and step=1 restores the paper's
+    assert w.target.actions.accelerations == (-6.0, -5.0, -4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
+    assert w.ego.actions.accelerations == tuple(-6.0 + 0.5 * k for k in range(19))
+    assert w.ego.actions.replace(step=1.0).accelerations == w.target.actions.accelerations
     assert w.collision_check == "swept"
     assert cfg.standard.fixed_weights == (0.4, 0.3, 0.3)
     assert (cfg.ego_payoff, cfg.target_payoff) == ("standard", "malicious")

@@ -264,17 +264,18 @@ def test_lookahead_payoff_equals_the_env_info(scenario, ego_payoff):
     rng = np.random.default_rng(1)
     env.reset(seed=0, options={"scenario": scenario})
     checked = 0
+    n_e, n_t = len(env.accelerations("ego")), len(env.accelerations("target"))
     while len(env.agents) == 2:
         e0, t0 = env.vehicles["ego"], env.vehicles["target"]
         ke = world.lookahead("ego", e0, axis=0)
         kt = world.lookahead("target", t0, axis=1)
         parts_e = env.payoffs["ego"].evaluate(ke, kt, ARRAY)
         parts_t = env.payoffs["target"].evaluate(kt, ke, ARRAY)
-        i, j = int(rng.integers(10)), int(rng.integers(10))
+        i, j = int(rng.integers(n_e)), int(rng.integers(n_t))
         _, _, _, _, infos = env.step({"ego": i, "target": j})
         for parts, agent in ((parts_e, "ego"), (parts_t, "target")):
             for name in PayoffParts._fields:
-                got = float(np.broadcast_to(getattr(parts, name), (10, 10))[i, j])
+                got = float(np.broadcast_to(getattr(parts, name), (n_e, n_t))[i, j])
                 want = infos[agent][name]
                 if math.isinf(want):
                     assert got == want, (agent, name)

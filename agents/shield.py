@@ -1,0 +1,115 @@
+"""A braking shield: the last moment to stop short of the conflict is not left to the table.
+
+A tabular policy is exact only at its bin centres. Near the edge of the last chance to
+stop, the greedy action of a bin that also holds states with room to spare can be a
+gentle brake that no longer suffices (issue 11: a malicious target at 15.6 m/s, the ego
+easing −0.5 m/s² at a time and reaching its stop line at 2 m/s). The shield watches
+every env step, whether or not a held decision closes, and commands full braking when
+
+* the ego can still stop short of its conflict window, but by less than ``slack_s``
+  seconds of driving on (:func:`agents.margins.margins`' braking slack, computed with the
+  jerk-limited ramp from the current acceleration), and
+* going first is not open by at least ``go_margin_s`` (the go margin at full throttle,
+  with the target holding its observed acceleration or speed, as the state reads it), and
+* nor is flowing in behind it: holding its current acceleration, the ego would enter its
+  window less than ``flow_margin_s`` after the target has left its own
+  (:attr:`agents.margins.Margins.flow_s`).
+
+Past that point, when it can no longer stop short and yielding is closed too (braking as
+hard as it can it would enter its window less than ``commit_yield_s`` after the target
+has left), the ego is committed: while going first is tight (the go margin below
+``commit_go_s``) the shield takes whichever way has the larger margin, full throttle
+(going first) or full braking (letting the target through first). A table that had
+decided to go but eases off would otherwise let the go margin it relied on melt away.
+
+It is checked once per step, so a slack above one step's worth (0.1 s) at the firing step
+still leaves room to stop: the ramp from the applied acceleration down to ``a_min`` is the
+one :func:`agents.margins.ramped_stop` assumed. Nothing else changes: the table still
+decides every other step, and learning credits the table's decision (the shield is part
+of the environment the table learns in), for ablations A, B and C alike. It is the kind
+of rule-based safety layer (a "shield", Alshiekh et al., 2018) an automated-driving stack
+puts under a learned planner; ``shield.enabled = false`` gives the table alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.margins import MarginGeometry, margins
+from aseq_marl.model.config import Config, param
+
+
+@dataclass(frozen=True)
+class ShieldConfig(Config):
+    """When the shield overrides the table with full braking (module docstring)."""
+
+    enabled: bool = param(True, "-", "brake in full when the last chance to stop short of the conflict is near "
+                          "and going first is not open (false: the table alone)")
+    slack_s: float = param(0.2, "s", "fire when the braking slack (how long the ego can drive on before it must "
+                           "brake to stop short) falls below this; at least one step (dt) of room", low=0.0, high=10.0)
+    go_margin_s: float = param(0.1, "s", "...and the go margin (the target's entry minus the ego's exit at full "
+                               "throttle) is below this", low=-10.0, high=10.0)
+    flow_margin_s: float = param(0.2, "s", "...and the ego, holding its acceleration, would enter its window less "
+                                 "than this after the target has left its own", low=-10.0, high=10.0)
+    commit_yield_s: float = param(0.2, "s", "committed (it can no longer stop short): take the larger margin at full "
+                                  "throttle or full braking when the yield margin is below this...", low=-10.0, high=10.0)
+    commit_go_s: float = param(0.5, "s", "...and the go margin below this (a wide-open go is left to the table)",
+                               low=-10.0, high=10.0)
+
+
+class Shield:
+    """The override of one ego (:class:`ShieldConfig`); ``feasible(a_prev)`` as
+    :meth:`envs.world.World.feasible` for the ego (None: no jerk limit, every action reachable).
+
+    ``stopped_speed_mps`` and ``target_accel`` read the target as the state does
+    (``discretisation.stopped_speed_mps``, ``discretisation.target_motion == "accel"``)."""
+
+    def __init__(self, cfg: ShieldConfig, geometry: MarginGeometry, *, stopped_speed_mps: float,
+                 target_accel: bool, n_actions: int, feasible=None):
+        self.cfg, self.geometry, self.n_actions = cfg, geometry, n_actions
+        self.stopped, self.target_accel = stopped_speed_mps, target_accel
+        self.feasible = feasible
+        self.fired = 0
+        """on how many steps it changed the table's action (since construction)"""
+
+    def verdict(self, obs) -> int:
+        """What the shield does on this ego observation: 0 nothing, -1 full braking, +1 full throttle."""
+        if not self.cfg.enabled:
+            return 0
+        m = margins(obs, self.geometry, self.stopped, self.target_accel)
+        c = self.cfg
+        if m.can_stop:
+            return -1 if m.slack_s < c.slack_s and m.go_s < c.go_margin_s and m.flow_s < c.flow_margin_s else 0
+        if m.yield_s < c.commit_yield_s and m.go_s < c.commit_go_s:
+            return 1 if m.go_s >= m.yield_s else -1
+        return 0
+
+    def fires(self, obs) -> bool:
+        """Whether the shield overrides the table on this ego observation."""
+        return self.verdict(obs) != 0
+
+    def brake(self, a_prev: float) -> int:
+        """The action of the strongest braking the actuator reaches from ``a_prev`` (m/s^2)."""
+        if self.feasible is None:
+            return 0
+        return int(np.argmax(self.feasible(float(a_prev))))
+
+    def throttle(self, a_prev: float) -> int:
+        """The action of the strongest acceleration the actuator reaches from ``a_prev`` (m/s^2)."""
+        if self.feasible is None:
+            return self.n_actions - 1
+        f = self.feasible(float(a_prev))
+        return int(len(f) - 1 - np.argmax(f[::-1]))
+
+    def action(self, obs, a: int, a_prev: float) -> int:
+        """The table's action ``a``, or the shield's when it fires on ``obs`` (actions are in
+        ascending order of acceleration)."""
+        v = self.verdict(obs)
+        if v == 0:
+            return a
+        # a command at least as strong as the shield's stands (the actuator clips it alike)
+        out = min(a, self.brake(a_prev)) if v < 0 else max(a, self.throttle(a_prev))
+        self.fired += out != a
+        return out
