@@ -224,7 +224,7 @@ class TablePlayer:
             self.s_decision = self.s
         if self.shield is None:
             return self.a
-        return self.shield.action(self.obs, self.a, float(self.obs[O.OWN_ACCEL]))
+        return self.shield.action(self.obs, self.a)
 
     def observe(self, obs: np.ndarray, *, target_seen: bool, done: bool) -> bool:
         """Take the observation after a step; ``target_seen``: the target was on the map before
@@ -274,10 +274,9 @@ class Learner:
         self.belief = _belief(cfg, tom_model)
         limited = env.world.jerk_reach["ego"] != float("inf")
         self.feasible = (lambda a_prev: env.world.feasible("ego", a_prev)) if limited else None
-        self.shield = (Shield(cfg.shield, MarginGeometry.from_world(env.world),
+        self.shield = (Shield(cfg.shield, self.disc.geometry, env.world,
                               stopped_speed_mps=cfg.discretisation.stopped_speed_mps,
-                              target_accel=cfg.discretisation.target_motion == "accel", n_actions=n_act,
-                              feasible=self.feasible)
+                              target_accel=cfg.discretisation.target_motion == "accel")
                        if cfg.shield.enabled else None)
         self.player = TablePlayer(self.table, self.disc, self.belief, cfg.qlearning.decision_steps, self.feasible,
                                   cfg.qlearning.interrupt, self.shield)

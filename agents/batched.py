@@ -214,7 +214,7 @@ class BatchedLearner:
                 sl.s_dec, sl.macro_r, sl.discount = sl.s, 0.0, 1.0
             for b in run:  # the table's decision, or the shield's brake where it fires (sl.a is credited)
                 sl = slots[b]
-                actions[0, b] = sl.a if shield is None else shield.action(sl.obs_ego, sl.a, float(sl.obs_ego[O.OWN_ACCEL]))
+                actions[0, b] = sl.a if shield is None else shield.action(sl.obs_ego, sl.a)
                 if target_live[b]:
                     actions[1, b] = int(sl.policy.act(sl.obs_target))
             pre = (kern.s.copy(), kern.v.copy(), kern.a.copy())

@@ -35,10 +35,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from agents.margins import MarginGeometry, margins
 from aseq_marl.model.config import Config, param
+from envs import observation as O
 
 
 @dataclass(frozen=True)
@@ -60,17 +59,17 @@ class ShieldConfig(Config):
 
 
 class Shield:
-    """The override of one ego (:class:`ShieldConfig`); ``feasible(a_prev)`` as
-    :meth:`envs.world.World.feasible` for the ego (None: no jerk limit, every action reachable).
+    """The override of one ego (:class:`ShieldConfig`) in ``world`` (its actuator:
+    :meth:`envs.world.World.applied_index`), with the margins' ``geometry``.
 
     ``stopped_speed_mps`` and ``target_accel`` read the target as the state does
     (``discretisation.stopped_speed_mps``, ``discretisation.target_motion == "accel"``)."""
 
-    def __init__(self, cfg: ShieldConfig, geometry: MarginGeometry, *, stopped_speed_mps: float,
-                 target_accel: bool, n_actions: int, feasible=None):
-        self.cfg, self.geometry, self.n_actions = cfg, geometry, n_actions
+    def __init__(self, cfg: ShieldConfig, geometry: MarginGeometry, world, *, stopped_speed_mps: float,
+                 target_accel: bool):
+        self.cfg, self.geometry, self.world = cfg, geometry, world
         self.stopped, self.target_accel = stopped_speed_mps, target_accel
-        self.feasible = feasible
+        self._full = len(world.accelerations["ego"]) - 1
         self.fired = 0
         """on how many steps it changed the table's action (since construction)"""
 
@@ -92,23 +91,20 @@ class Shield:
 
     def brake(self, a_prev: float) -> int:
         """The action of the strongest braking the actuator reaches from ``a_prev`` (m/s^2)."""
-        if self.feasible is None:
-            return 0
-        return int(np.argmax(self.feasible(float(a_prev))))
+        return self.world.applied_index("ego", a_prev, 0)
 
     def throttle(self, a_prev: float) -> int:
         """The action of the strongest acceleration the actuator reaches from ``a_prev`` (m/s^2)."""
-        if self.feasible is None:
-            return self.n_actions - 1
-        f = self.feasible(float(a_prev))
-        return int(len(f) - 1 - np.argmax(f[::-1]))
+        return self.world.applied_index("ego", a_prev, self._full)
 
-    def action(self, obs, a: int, a_prev: float) -> int:
-        """The table's action ``a``, or the shield's when it fires on ``obs`` (actions are in
-        ascending order of acceleration)."""
+    def action(self, obs, a: int) -> int:
+        """The table's action ``a``, or the shield's when it fires on the ego observation ``obs``
+        (which holds the applied acceleration it ramps from; actions are in ascending order of
+        acceleration)."""
         v = self.verdict(obs)
         if v == 0:
             return a
+        a_prev = float(obs[O.OWN_ACCEL])
         # a command at least as strong as the shield's stands (the actuator clips it alike)
         out = min(a, self.brake(a_prev)) if v < 0 else max(a, self.throttle(a_prev))
         self.fired += out != a

@@ -65,9 +65,7 @@ def test_the_shield_leaves_a_crossing_alone_when_the_target_is_gone_in_time():
 def _shield(enabled=True) -> tuple[Shield, MarginGeometry]:
     env = IntersectionEnv(scenarios=SUITE)
     g = MarginGeometry.from_world(env.world)
-    feas = lambda a_prev: env.world.feasible("ego", a_prev)  # noqa: E731
-    return Shield(ShieldConfig(enabled=enabled), g, stopped_speed_mps=1.0, target_accel=True,
-                    n_actions=len(env.accelerations("ego")), feasible=feas), g
+    return Shield(ShieldConfig(enabled=enabled), g, env.world, stopped_speed_mps=1.0, target_accel=True), g
 
 
 def _obs(d_e, v_e, d_t, v_t, a_e=0.0):
@@ -140,8 +138,8 @@ def test_a_committed_ego_takes_the_larger_margin_while_going_first_is_tight():
             assert m.go_s >= 0.5 and v == 0
         elif expect == 1:  # going first is tight but the better way: full throttle
             assert 0.0 < m.go_s < 0.5 and m.go_s >= m.yield_s and v == 1
-            assert acc[sh.action(_obs(x, 10.0, d_t, 12.0), 12, 0.0)] == pytest.approx(1.0)
+            assert acc[sh.action(_obs(x, 10.0, d_t, 12.0), 12)] == pytest.approx(1.0)
         else:  # the target is nearly there: braking leaves the larger margin
             assert m.go_s < m.yield_s and v == -1
     # a command stronger than the shield's stands
-    assert sh.action(_obs(x, 10.0, 21.0, 12.0), 18, 0.0) == 18
+    assert sh.action(_obs(x, 10.0, 21.0, 12.0), 18) == 18
