@@ -88,15 +88,16 @@ from agents.registry import make_target
 from agents.scripted import RandomPolicy
 
 METHODS = ("dp", "beam", "suite")
+"""Search implementations of :func:`plan_crossing` (``"suite"``: :mod:`agents.oracle_suite` on one scenario)."""
 DEFAULT_BEAM = 10_000
 """nodes kept per step by default. On the ego's 0.5 m/s^2 grid with the jerk limit a layer holds
 a node per (speed, acceleration) even against a malicious target, several thousand after a few
 seconds; a beam of 2,000 (enough on the 1 m/s^2 grid) then dropped the slow, yielding plans
 and found no crossing in 17 of 60 random malicious scenarios (``random:60:2024``) and 7 of 40
 aggressive ones, where 10,000 and 50,000 find one in every scenario, at equal times for all 60
-malicious and 39 of the 40 aggressive (one 0.4 s later). 10,000 costs 0.3 s per malicious
-scenario with the suite search (docs/benchmarks.md)"""
-"""Search implementations of :func:`plan_crossing` (``"suite"``: :mod:`agents.oracle_suite` on one scenario)."""
+malicious and 39 of the 40 aggressive (one 0.4 s later). 10,000 cost about 0.3 s per malicious
+and 0.5 s per aggressive scenario with the suite search there (plan_suite on those suites, the
+2-core machine with other jobs running; not yet in aseq bench's figures)"""
 
 
 @dataclass

@@ -727,10 +727,10 @@ def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int | None = None, su
     suite's and dp's means over all ``malicious_n``."""
     from agents.oracle import DEFAULT_BEAM, plan_crossing
     from agents.oracle_suite import plan_suite
-    beam = DEFAULT_BEAM if beam is None else beam
     from agents.scripted import BEHAVIORS
     from envs.intersection import IntersectionEnv
     from envs.scenarios import load_scenarios, random_suite
+    beam = DEFAULT_BEAM if beam is None else beam
 
     def suite_time(env, scs):
         plan_suite(env, scs, beam=beam)  # warm-up
