@@ -387,7 +387,7 @@ class ASEQPolicy:
         beliefs = tuple(self.player.belief.beliefs)
         # p_malicious: the order-1 belief (eq18 at order 1); beliefs: every order's, the last enters eq18
         d = {"q_values": self._q, "p_malicious": float(beliefs[0]) if beliefs else 0.0, "action": a,
-             "decision": f"{'brake' if acc_e[a] < 0 else 'accelerate' if acc_e[a] > 0 else 'hold'} {acc_e[a]:+.0f} m/s^2"}
+             "decision": f"{'brake' if acc_e[a] < 0 else 'accelerate' if acc_e[a] > 0 else 'hold'} {acc_e[a]:+g} m/s^2"}
         if len(beliefs) > 1:
             d["beliefs"] = np.asarray(beliefs, dtype=float)
         rw = self.learner.reward

@@ -491,6 +491,59 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
             "chunks_per_file": chunks, "blueprint_chunks_per_file": blueprint_chunks}
 
 
+def bench_recording_aseq(episodes: int = 20, train_episodes: int = 300, seed: int = 0,
+                         directory: str | os.PathLike | None = None) -> Figures:
+    """Cost of recording what ``aseq eval --record`` records: ASEQ episodes.
+
+    :func:`bench_recording` measures the logging against a scripted ego's episode (the
+    cheapest episode there is); here the episode is the full ASEQ ego's (case C config, a
+    table trained for ``train_episodes`` episodes, greedy, with the diagnostics
+    :class:`agents.aseq_agent.ASEQPolicy` computes for every step: belief, Q-values, the
+    step's bimatrix game and its equilibria) on ``episodes`` seeded random malicious
+    scenarios, each recorded as ``aseq eval --record`` does
+    (:func:`aseq_marl.recording.record_episode` with the action grids). Returns
+    ``episode_us_per_step``, ``logging_us_per_step``, ``logging_cpu_fraction`` (CPU time of
+    the process, logging / episode) and ``logging_fraction`` (wall)."""
+    import tempfile
+
+    import torch
+    torch.set_num_threads(1)
+    from agents.aseq_agent import ASEQPolicy
+    from aseq_marl import tom_fit as tom
+    from aseq_marl.episode import run_episode
+    from aseq_marl.recording import record_episode
+    from aseq_marl.training import train
+    from envs.intersection import IntersectionEnv
+    from envs.scenarios import random_suite
+
+    _check_steps(episodes, "episodes")
+    cfg = _agent_cfg(train_episodes)
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(validate_every=0))
+    res = train(cfg, seed=seed, progress=False)
+    suite = random_suite(episodes + 1, seed + 101)
+    env = IntersectionEnv(scenarios=suite, config=cfg.env)
+    pol = ASEQPolicy(cfg, res.q, env, tom_model=tom.default_model(cfg=cfg.tom))
+    acc = {a: env.accelerations(a) for a in ("ego", "target")}
+    total = 0
+    c_ep = c_rec = t_ep = t_rec = 0.0
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        tmp = Path(tmp)
+        warm = run_episode(env, {"ego": pol}, seed=seed, scenario=suite[0].name)  # rerun's imports
+        record_episode(warm, env.world, tmp / "warm_up.rrd", accelerations=acc)
+        for k, sc in enumerate(suite[1:]):
+            c0, t0 = time.process_time(), time.perf_counter()
+            log = run_episode(env, {"ego": pol}, seed=seed + k, scenario=sc.name)
+            c1, t1 = time.process_time(), time.perf_counter()
+            record_episode(log, env.world, tmp / f"ep{k}.rrd", accelerations=acc)
+            c2, t2 = time.process_time(), time.perf_counter()
+            c_ep, c_rec, t_ep, t_rec = c_ep + c1 - c0, c_rec + c2 - c1, t_ep + t1 - t0, t_rec + t2 - t1
+            total += log.steps
+    env.close()
+    return {"episodes": episodes, "steps": total, "steps_per_episode": total / episodes,
+            "episode_us_per_step": 1e6 * t_ep / total, "logging_us_per_step": 1e6 * t_rec / total,
+            "logging_fraction": t_rec / max(t_ep, 1e-12), "logging_cpu_fraction": c_rec / max(c_ep, 1e-12)}
+
+
 def _chunk_counts(path: Path) -> tuple[int, int]:
     """Chunks of a recording's data and of its blueprint (rerun's cost is mostly per chunk)."""
     import rerun as rr
@@ -829,6 +882,7 @@ BENCHMARKS: dict[str, Callable[..., Figures]] = {
     "decision": bench_decision,
     "oracle": bench_oracle,
     "recording": bench_recording,
+    "recording_aseq": bench_recording_aseq,
     "highway_env": bench_highway_env,
     "env_batched": bench_env_batched,
     "train_batched": bench_train_batched,
@@ -843,6 +897,7 @@ Plug-in hooks, one line each (the functions live with their code):
 QUICK: dict[str, dict] = {
     "env": {"steps": 3000}, "train": {"episodes": 5}, "reward": {"n": 100}, "game": {"n_games": 100},
     "tom": {"n": 200}, "decision": {"n": 500}, "oracle": {"limit": 2}, "recording": {"steps": 100},
+    "recording_aseq": {"episodes": 2, "train_episodes": 5},
     "highway_env": {"steps": 50, "our_steps": 2000},
     "env_batched": {"batch_sizes": (1, 8), "seconds": 0.2}, "train_batched": {"episodes": 4, "batch_sizes": (1, 2)},
     "reward_batched": {"n": 64, "batch_sizes": (8,)},
@@ -853,7 +908,7 @@ QUICK: dict[str, dict] = {
 
 DEFAULT_REPEATS = 5
 """Timed repetitions of each benchmark; the median of each figure is reported."""
-REPEATS: dict[str, int] = {"train": 3, "recording": 3, "highway_env": 3, "env_batched": 3, "train_batched": 3,
+REPEATS: dict[str, int] = {"train": 3, "recording": 3, "recording_aseq": 3, "highway_env": 3, "env_batched": 3, "train_batched": 3,
                            "reward_batched": 3, "oracle_methods": 1, "baselines": 1}
 """Fewer repetitions for the long ones (seconds each)."""
 

@@ -246,3 +246,21 @@ def test_an_interruptible_decision_closes_when_going_first_gets_worse():
         p.decide()
         got = [p.observe(near, target_seen=True, done=False) for _ in range(len(closes))]
         assert got == closes
+
+
+def test_the_decision_label_names_the_half_step_acceleration_played():
+    """The recordings' decision text reads the played acceleration from the 0.5 m/s^2 grid
+    as it is (−1.5 is not rounded to −2)."""
+    from agents.aseq_agent import ASEQPolicy
+    from aseq_marl.episode import run_episode
+    cfg = AgentConfig(ablation="A")
+    env = IntersectionEnv(scenarios=load_scenarios("paper"), config=cfg.env)
+    learner = make_learner(cfg, env, seed=0)
+    q = np.random.default_rng(3).normal(size=learner.table.q.shape)
+    log = run_episode(env, {"ego": ASEQPolicy(cfg, q, env)}, seed=0, scenario="case_a")
+    acc = env.accelerations("ego")
+    played = [int(a) for a in log.actions["ego"] if a >= 0]
+    labels = [t for t in log.extras["ego/decision"] if t is not None]
+    assert any(acc[a] % 1.0 for a in played), "the random table should play a half step somewhere"
+    for a, text in zip(played, labels):
+        assert float(text.split()[1]) == acc[a], text

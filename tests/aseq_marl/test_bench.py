@@ -174,3 +174,13 @@ def test_oracle_methods_agree_and_report_figures():
     assert r["all_dp_s_per_scenario"] > 0 and r["all_beam_s_per_scenario"] > 0 and r["all_suite_s_per_scenario"] > 0
     assert r["big_malicious_scenarios"] == 3 and r["big_malicious_beam_sampled"] == 1
     assert r["big_malicious_suite_same_plan"] == 3 and r["big_malicious_sample_same_plan"] == 1
+
+
+def test_bench_recording_aseq_small():
+    """The ASEQ episodes' recording benchmark reports both sides of the ratio, over the
+    steps it actually played (every episode at least one step)."""
+    out = bench.bench_recording_aseq(episodes=2, train_episodes=3)
+    assert out["episodes"] == 2 and out["steps"] >= 2
+    for key in ("episode_us_per_step", "logging_us_per_step", "logging_fraction", "logging_cpu_fraction"):
+        assert math.isfinite(out[key]) and out[key] > 0, key
+    assert out["logging_fraction"] == pytest.approx(out["logging_us_per_step"] / out["episode_us_per_step"])
