@@ -48,7 +48,7 @@ class ASEQRewardConfig(Config):
     delta: float = param(1.0, "s^2/m", "delta: sensitivity of R_Game to the distance from equilibrium (eq17)", low=0.0)
     game_form: str = param("stated", "-", "R_Game form: 'stated' 2σ(-δd) (SPEC §3) or 'literal' σ(δd) as printed", choices=("stated", "literal"))
     baseline: float = param(1.0, "-", "subtracted from R every step so that delay costs (SPEC §5); 0 gives the paper's raw R")
-    step_cost: float = param(0.3, "-", "further cost per step: R can reach 1 while braking at a believed-malicious target, so without it waiting can be free", low=0.0, high=1e6)
+    step_cost: float = param(1.0, "-", "further cost per step: R can reach 1 while braking at a believed-malicious target, so without it waiting can be free (docs/model.md, \"The price of time\": 0.3 crossed 1.20x slower than the oracle, 1.0 1.14x)", low=0.0, high=1e6)
     collision_penalty: float = param(-300.0, "-", "added on a collision (terminal)", low=-1e6, high=0.0)
     exit_bonus: float = param(0.0, "-", "added when the ego clears the intersection (terminal)", low=0.0, high=1e6)
     timeout_penalty: float = param(-100.0, "-", "added when the episode times out before the ego clears", low=-1e6, high=0.0)
