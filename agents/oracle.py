@@ -406,9 +406,10 @@ def first_furthest(key: np.ndarray, cs: np.ndarray, ibits: int | None) -> tuple[
     starts = np.flatnonzero(new_key)
     s_sorted = cs[idx]
     best = np.maximum.reduceat(s_sorted, starts)
-    kid = np.cumsum(new_key) - 1
-    win = np.minimum.reduceat(np.where(s_sorted == best[kid], idx, m), starts)
-    return win, idx[starts]
+    # the positions at their key's best; a key's first of them has its smallest index (a key's
+    # candidates are sorted by index), and it lies in the key's own run (each run holds one)
+    top = np.flatnonzero(s_sorted == np.repeat(best, np.diff(np.append(starts, m))))
+    return idx[top[np.searchsorted(top, starts)]], idx[starts]
 
 
 def _backtrack_layers(parents) -> list[int]:

@@ -24,7 +24,12 @@ the same (same actions, crossing time and node count, checked by
 * the ego's children are only those its actuator allows: under a jerk bound
   (``max_jerk_mps3``, or the ego's own ``jerk_limit_mps3``) the actions out of
   reach are never expanded, which the per-scenario search masks out after
-  computing them (a third of the work there with the default actuator);
+  computing them (a third of the work there with the default actuator); which
+  actions are in reach is looked up by the node's acceleration class
+  (:func:`_reach_table`), not recomputed per node;
+* the swept test runs only on the children of nodes near their target: a node
+  that :func:`envs.batch.apart` clears under the strongest acceleration is
+  cleared for all its actions (the test's own quick rejection would clear each);
 * dominance and the beam are per scenario: the key gains the scenario, and the
   ``beam`` survivors of each scenario are its furthest, ties by where their key
   first appeared (the reference's dict order), as in
@@ -97,7 +102,7 @@ def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None)
     """
     from aseq_marl.model.ops import ARRAY
     from envs import batch
-    from envs.kinematics import VehicleState, advance
+    from envs.kinematics import VehicleState, advance, advance_free
     world = env.world
     dt = world.cfg.dt_s
     acc_e = np.asarray(env.accelerations("ego"), dtype=float)
@@ -105,6 +110,8 @@ def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None)
     n_e = len(acc_e)
     order_e = np.arange(n_e - 1, -1, -1)  # strongest acceleration first, as the reference
     a_order = acc_e[order_e]
+    a_dt, half_a_dt2 = a_order * dt, 0.5 * a_order * dt * dt  # envs.kinematics.advance's products, once
+    a_top = float(a_order.max())
     cap_e, cap_t = world.vehicles["ego"].max_speed_mps, world.vehicles["target"].max_speed_mps
     s_clear_e, s_clear_t = world.s_clear["ego"], world.s_clear["target"]
     da_max = None if max_jerk_mps3 is None else max_jerk_mps3 * dt + 1e-9
@@ -125,6 +132,8 @@ def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None)
                 group_pol.append(p)
     sid = np.arange(m, dtype=np.int64)  # the scenario of each node (nodes sorted by scenario)
     es, ev, ea = (np.array([getattr(e, k) for e, _, _, _ in starts], dtype=float) for k in "sva")
+    col0, n_reach, cls_key = _reach_table(acc_e, a_order, da_max, ea)
+    ec = np.arange(n_e + 1, n_e + 1 + m)  # each node's acceleration class (the roots': their own)
     ts, tv, ta = (np.array([getattr(t, k) for t in tgt], dtype=float) for k in "sva")
     plans: list[Plan | None] = [None] * m
     expanded = np.zeros(m, dtype=np.int64)
@@ -164,25 +173,11 @@ def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None)
             a_here = acc_t[j]
             ds_t, v_t = advance(tv[rows], a_here, dt, cap_t, ARRAY)
             ts2[rows], tv2[rows], ta2[rows], a_sw[rows] = ts[rows] + ds_t, v_t, a_here, a_here
-        # the children, node by node, each node's actions from the strongest acceleration down
-        if da_max is None:
-            c_par = np.repeat(np.arange(n), n_e)
-            c_col = np.tile(np.arange(n_e), n)
-        else:  # only the actions within the actuator's reach (the per-scenario search masks the others)
-            flat = np.flatnonzero(np.abs(a_order[None, :] - ea[:, None]) <= da_max)
-            c_par = flat // n_e
-            c_col = flat - c_par * n_e
-        a_c = a_order[c_col]
-        ds_e, v_e = advance(ev[c_par], a_c, dt, cap_e, ARRAY)
+        c_par, c_col = _children(col0, n_reach, ec)
+        a_c, ev_c = a_order[c_col], ev[c_par]
+        ds_e, v_e = advance_free(ev_c, a_c, dt, cap_e, ev_c + a_dt[c_col], (ev * dt)[c_par] + half_a_dt2[c_col])
         s_e = es[c_par] + ds_e
-        ok = np.ones(c_par.size, dtype=bool)
-        if here.all():  # the swept test: each node's poses once, its children's accelerations
-            ok = ~batch.swept_collision(world, es, ev, ts, tv, a_c, a_sw[c_par], rows=c_par)
-        elif here.any():  # (only the children of nodes whose target is still in play can collide)
-            at = np.flatnonzero(here[c_par])
-            node = np.cumsum(here) - 1  # a node's row among those
-            ok[at] = ~batch.swept_collision(world, es[here], ev[here], ts[here], tv[here], a_c[at],
-                                            a_sw[c_par[at]], rows=node[c_par[at]])
+        ok = _collision_free(world, es, ev, ts, tv, a_sw, here, c_par, a_c, a_top)
         c_sid = sid[c_par]
         done = ok & (s_e >= s_clear_e)
         ended = np.zeros(m, dtype=bool)
@@ -198,15 +193,70 @@ def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None)
         if not keep.any():
             break
         flat = np.flatnonzero(keep)
-        cs, cv, k_par, k_col = s_e[flat], v_e[flat], c_par[flat], c_col[flat]
-        ca = world.settled("ego", cv, a_order[k_col])  # the acceleration each child goes on from
+        cs, cv, k_par, k_col, a_k = s_e[flat], v_e[flat], c_par[flat], c_col[flat], a_c[flat]
+        ca = world.settled("ego", cv, a_k)  # the acceleration each child goes on from: its own or 0
+        k_cls = np.where(ca == a_k, k_col, n_e)
         sel = survivors(cs, cv, sid[k_par], k_par, ts2, tv2, sid, beam,
-                        None if max_jerk_mps3 is None else np.searchsorted(acc_e, ca - 1e-9), all_shared)
+                        None if max_jerk_mps3 is None else cls_key[k_cls], all_shared)
         p = k_par[sel]
         parents.append((p.astype(np.int32), order_e[k_col[sel]].astype(np.int8)))
-        es, ev, ea = cs[sel], cv[sel], ca[sel]
+        es, ev, ea, ec = cs[sel], cv[sel], ca[sel], k_cls[sel]
         ts, tv, ta, sid = ts2[p], tv2[p], ta2[p], sid[p]
     return [pl if pl is not None else Plan([], None, int(expanded[i])) for i, pl in enumerate(plans)]
+
+
+def _reach_table(acc_e: np.ndarray, a_order: np.ndarray, da_max: float | None, roots: np.ndarray):
+    """The ego's reachable actions per acceleration class: ``(lo, count, key)``, class ``k``'s
+    children are the action columns ``lo[k] .. lo[k] + count[k] - 1`` of ``a_order`` and
+    ``key[k]`` is its part of the dominance key (``searchsorted(acc_e, a - 1e-9)``, as the
+    per-scenario search takes it of a node's acceleration ``a``).
+
+    A node's acceleration (the one it goes on from, :meth:`envs.world.World.settled`) is
+    either its action's or 0, so its class is its action column ``c`` (``a_order[c]``), or
+    ``n_e`` (0.0), or, at the root, ``n_e + 1 + i`` (``roots[i]``, the scenario's own). The
+    reach is the per-scenario search's mask (``|a - ea| <= da_max``) taken once per class
+    instead of once per node and layer; it is one run of columns since ``a_order`` is sorted.
+    ``da_max`` None: every action."""
+    cls_a = np.concatenate([a_order, [0.0], roots])
+    n_e = a_order.size
+    if da_max is None:
+        lo, count = np.zeros(cls_a.size, dtype=np.int64), np.full(cls_a.size, n_e, dtype=np.int64)
+    else:
+        within = np.abs(a_order[None, :] - cls_a[:, None]) <= da_max
+        lo, count = within.argmax(axis=1), within.sum(axis=1)
+    return lo, count, np.searchsorted(acc_e, cls_a - 1e-9)
+
+
+def _children(lo: np.ndarray, count: np.ndarray, ec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The children of the nodes of acceleration classes ``ec`` (see :func:`_reach_table`):
+    ``(parent node, action column)``, node by node, each node's actions from the strongest
+    acceleration down (the per-scenario search's order)."""
+    k = count[ec]
+    c_par = np.repeat(np.arange(ec.size), k)
+    return c_par, np.arange(c_par.size) + (lo[ec] - (np.cumsum(k) - k))[c_par]
+
+
+def _collision_free(world, es, ev, ts, tv, a_sw, here, c_par, a_c, a_top: float) -> np.ndarray:
+    """Per child (parent ``c_par``, acceleration ``a_c``): True unless the swept test finds a
+    contact over the step (``a_sw``: each node's target acceleration; only a node whose
+    target is still in play, ``here``, can collide).
+
+    A node that :func:`envs.batch.apart` clears under ``a_top``, the strongest acceleration,
+    is cleared for all its children at once (the test's own quick rejection would clear each
+    of them); only the children of the others are tested, each node's poses once."""
+    from envs import batch
+    ok = np.ones(c_par.size, dtype=bool)
+    rows = np.flatnonzero(here)
+    rows = rows[~batch.apart(world, es[rows], ev[rows], ts[rows], tv[rows], a_top, a_sw[rows])]
+    if not rows.size:
+        return ok
+    near = np.zeros(es.size, dtype=bool)
+    near[rows] = True
+    at = np.flatnonzero(near[c_par])
+    node = np.cumsum(near) - 1  # a node's row among the near ones
+    ok[at] = ~batch.swept_collision(world, es[rows], ev[rows], ts[rows], tv[rows], a_c[at], a_sw[c_par[at]],
+                                    rows=node[c_par[at]])
+    return ok
 
 
 def _target_actions(group_pol: list, grp: np.ndarray, obs: np.ndarray) -> np.ndarray:
@@ -259,19 +309,33 @@ def survivors(cs, cv, c_sid, k_par, ts2, tv2, sid, beam: int, extra=None, one_ta
         kbits += ebits
     ibits = max(int(m).bit_length(), 1)
     win, first = first_furthest(key, cs, ibits if kbits + ibits <= 62 else None)
-    s_win, w_sid = cs[win], c_sid[win]
-    order = np.argsort(-s_win)  # then by scenario, keeping that order (a radix sort of small integers)
-    order = order[np.argsort(w_sid[order].astype(np.int32 if w_sid.max() >= 2 ** 15 else np.int16), kind="stable")]
+    w_sid = c_sid[win]
+    order = _ranked(cs[win], w_sid, first, ibits)
     w_sid = w_sid[order]
-    so = s_win[order]
-    if np.any((so[1:] == so[:-1]) & (w_sid[1:] == w_sid[:-1])):  # equal arc lengths in a scenario
-        order = np.lexsort((first, -s_win, c_sid[win]))
-        w_sid = c_sid[win][order]
     counts = np.bincount(w_sid)
     if counts.max() > beam:
         rank = np.arange(order.size) - (np.cumsum(counts) - counts)[w_sid]
         order = order[rank < beam]
     return win[order]
+
+
+def _ranked(s: np.ndarray, sid: np.ndarray, first: np.ndarray, fbits: int) -> np.ndarray:
+    """``np.lexsort((first, -s, sid))``: the order by scenario, then arc length (descending),
+    then first appearance (distinct integers below ``2 ** fbits``), as one sort of packed
+    integers (scenario, the dense rank of ``-s``, ``first``): equal arc lengths are common
+    (nodes at a standstill), and a lexsort of three keys costs several such sorts."""
+    o = np.argsort(-s)
+    so = s[o]
+    step = np.empty(s.size, dtype=np.int64)
+    step[:1] = 0
+    np.not_equal(so[1:], so[:-1], out=step[1:])
+    rank = np.empty(s.size, dtype=np.int64)
+    rank[o] = np.cumsum(step)
+    rbits = max(int(rank.max(initial=0)).bit_length(), 1)
+    sbits = max(int(sid.max(initial=0)).bit_length(), 1)
+    if sbits + rbits + fbits > 62:  # pragma: no cover
+        return np.lexsort((first, -s, sid))
+    return np.argsort((((sid.astype(np.int64) << rbits) | rank) << fbits) | first)
 
 
 def _backtrack(parents, k: int, last: int) -> list[int]:

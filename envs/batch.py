@@ -111,9 +111,8 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt, rows=None) -> np.ndarra
         xe, ye, ce, sne = world.paths["ego"].poses_cs(se)
         xt, yt, ct, snt = world.paths["target"].poses_cs(st)
         ve_k, vt_k = ve[rows], vt[rows]
-        reach = ve_k * dt + 0.5 * np.maximum(a_ego, 0.0) * dt * dt + vt_k * dt + 0.5 * np.maximum(a_tgt, 0.0) * dt * dt
         out = np.zeros(rows.shape, dtype=bool)
-        near = np.flatnonzero(np.hypot(xe - xt, ye - yt)[rows] - reach <= world._reach)
+        near = np.flatnonzero(np.hypot(xe - xt, ye - yt)[rows] - _travel(dt, ve_k, vt_k, a_ego, a_tgt) <= world._reach)
         if not near.size:
             return out
         r = rows[near]
@@ -126,9 +125,9 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt, rows=None) -> np.ndarra
     # the quick rejection on the unbroadcast poses (a planner passes one pose per node, many actions)
     xe, ye, ce, sne = world.paths["ego"].poses_cs(se)
     xt, yt, ct, snt = world.paths["target"].poses_cs(st)
-    reach = ve * dt + 0.5 * np.maximum(a_ego, 0.0) * dt * dt + vt * dt + 0.5 * np.maximum(a_tgt, 0.0) * dt * dt
     out = np.zeros(shape, dtype=bool)
-    near = np.nonzero(np.broadcast_to(np.hypot(xe - xt, ye - yt) - reach <= world._reach, shape))
+    near = np.nonzero(np.broadcast_to(np.hypot(xe - xt, ye - yt) - _travel(dt, ve, vt, a_ego, a_tgt) <= world._reach,
+                                      shape))
     if not near[0].size:
         return out
     se, ve, st, vt, a_ego, a_tgt = (_pick(x, near, shape) for x in args)
@@ -136,6 +135,25 @@ def swept_collision(world, se, ve, st, vt, a_ego, a_tgt, rows=None) -> np.ndarra
     gap = _pick(rectangle_gap(xe, ye, ce, sne, xt, yt, ct, snt, *world._halves, ops=ARRAY), near, shape)
     out[near] = _decide(world, se, ve, st, vt, a_ego, a_tgt, gap)
     return out
+
+
+def apart(world, se, ve, st, vt, a_ego, a_tgt) -> np.ndarray:
+    """Boolean array: True where :func:`swept_collision`'s quick rejection clears the pair (the
+    centres end further apart than touching distance, however both move within the step), so
+    the swept test is False there. Arguments as for :func:`swept_collision` without ``rows``.
+
+    The reach it subtracts only grows with the accelerations (each of its float operations is
+    monotone in them), so a pair apart under an ``a_ego`` is apart under every smaller one: a
+    planner can clear a state for all its actions at once, under the largest."""
+    dt = world.cfg.dt_s
+    xe, ye, _, _ = world.paths["ego"].poses_cs(se)
+    xt, yt, _, _ = world.paths["target"].poses_cs(st)
+    return np.hypot(xe - xt, ye - yt) - _travel(dt, ve, vt, a_ego, a_tgt) > world._reach
+
+
+def _travel(dt, ve, vt, a_ego, a_tgt):
+    """The most both vehicles travel together within a step of ``dt`` s (the quick rejection's reach, m)."""
+    return ve * dt + 0.5 * np.maximum(a_ego, 0.0) * dt * dt + vt * dt + 0.5 * np.maximum(a_tgt, 0.0) * dt * dt
 
 
 def _decide(world, se, ve, st, vt, a_ego, a_tgt, gap) -> np.ndarray:
@@ -185,4 +203,4 @@ def _decide(world, se, ve, st, vt, a_ego, a_tgt, gap) -> np.ndarray:
     return hit
 
 
-__all__ = ["observe", "swept_collision"]
+__all__ = ["apart", "observe", "swept_collision"]

@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from agents.oracle import OraclePolicy, plan_crossing
@@ -166,3 +167,24 @@ def test_suite_plans_equal_the_per_scenario_plans_full_width_on_60_mixed_scenari
     env = IntersectionEnv(scenarios=suite)
     for sc, got in zip(suite, plan_suite(env)):
         assert _same(got, _dp(env, sc)), sc.name
+
+
+def test_ranked_is_the_lexsort_of_scenario_arc_length_and_first_appearance():
+    from agents.oracle_suite import _ranked
+    rng = np.random.default_rng(5)
+    s = rng.choice(rng.uniform(0.0, 50.0, 300), 2000)  # many equal arc lengths
+    sid = np.sort(rng.integers(0, 7, 2000))
+    first = rng.permutation(5000)[:2000]
+    np.testing.assert_array_equal(_ranked(s, sid, first, 13), np.lexsort((first, -s, sid)))
+
+
+def test_first_furthest_is_each_keys_furthest_first_among_equals():
+    from agents.oracle import first_furthest
+    rng = np.random.default_rng(6)
+    key = rng.integers(0, 400, 3000)
+    cs = rng.choice(np.arange(20.0), 3000)  # ties within keys
+    win, first = first_furthest(key, cs, 12)
+    for k, w, f in zip(np.unique(key), win, first):
+        at = np.flatnonzero(key == k)
+        assert w == at[np.flatnonzero(cs[at] == cs[at].max())[0]] and f == at[0]
+    np.testing.assert_array_equal(first_furthest(key, cs, None)[0], win)

@@ -97,3 +97,17 @@ def test_swept_collision_with_one_target_state_for_many_nodes():
         ref = np.array([[env.world.swept_collision(VehicleState(se[i], ve[i]), VehicleState(st[k], vt[k]), a, at[k])
                          for a in acc] for i in range(len(se))])
         np.testing.assert_array_equal(one, ref)
+
+
+def test_apart_clears_only_pairs_the_swept_test_clears_for_every_smaller_acceleration():
+    """A pair apart under an ego acceleration is collision-free under it and every smaller one
+    (the oracle clears a node for all its actions by one test under the strongest)."""
+    env = IntersectionEnv()
+    se, ve, _, st, vt, at = _states(env)
+    acc = np.array(env.accelerations("ego"))
+    far = batch.apart(env.world, se, ve, st, vt, acc.max(), at)
+    assert 0 < far.sum() < far.size
+    for a in acc:
+        hit = batch.swept_collision(env.world, se, ve, st, vt, np.full(se.size, a), at)
+        assert not (hit & far).any()
+        assert (batch.apart(env.world, se, ve, st, vt, a, at) >= far).all()  # monotone in the acceleration

@@ -117,3 +117,22 @@ def test_scalar_advance_equals_the_array_path_bit_for_bit():
     np.testing.assert_array_equal(ds, [r[0] for r in ref])
     np.testing.assert_array_equal(vn, [r[1] for r in ref])
     assert (v + a * tau < 0).sum() > 10 and (v + a * tau > 13.9).sum() > 10  # both branches were taken
+
+
+def test_advance_free_equals_advance_bit_for_bit():
+    """advance_free (the limit formulas on the elements at a limit only) gives advance's values."""
+    from envs.kinematics import advance_free
+    rng = np.random.default_rng(3)
+    v = rng.uniform(0.0, 20.0, 5000)
+    v[:200] = 0.0
+    v[200:400] = 20.0
+    a = rng.choice(np.arange(-6.0, 3.01, 0.5), v.size)
+    for tau in (0.1, 0.37):
+        want = advance(v, a, tau, 20.0, ARRAY)
+        got = advance_free(v, a, tau, 20.0, v + a * tau, v * tau + 0.5 * a * tau * tau)
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
+    free = rng.uniform(1.0, 2.0, 10)  # nobody at a limit: the free motion itself
+    ds, v1 = advance_free(free, np.zeros(10), 0.1, 20.0, free + 0.0, free * 0.1)
+    np.testing.assert_array_equal(ds, free * 0.1)
+    np.testing.assert_array_equal(v1, free)
