@@ -46,35 +46,30 @@ def advance(v, a, tau, v_cap, ops=SCALAR):
             return ds_free, v_new  # the usual step: neither stops nor saturates
     elif not (np.any(stopped) or np.any(capped)):
         return ds_free, v_new  # arrays where nobody stops or saturates (a planner's usual layer)
-    return _limited(v, a, tau, v_cap, ds_free, stopped, capped, ops), v_new
-
-
-def _limited(v, a, tau, v_cap, ds_free, stopped, capped, ops):
-    """:func:`advance`'s distance where the speed limits bind (``stopped``, ``capped``); ``ds_free``
-    elsewhere."""
     # braking to a stop inside the interval: ds = v^2 / (2|a|)
     ds_stop = v * v / (2.0 * ops.maximum(-a, _TINY))
     # saturating at the cap after t_sat = (v_cap - v) / a
     t_sat = ops.clip((v_cap - v) / ops.maximum(a, _TINY), 0.0, tau)
     ds_sat = v * t_sat + 0.5 * a * t_sat * t_sat + v_cap * (tau - t_sat)
-    return ops.where(stopped, ds_stop, ops.where(capped, ds_sat, ds_free))
+    ds = ops.where(stopped, ds_stop, ops.where(capped, ds_sat, ds_free))
+    return ds, v_new
 
 
 def advance_free(v, a, tau: float, v_cap: float, v_free: np.ndarray, ds_free: np.ndarray):
     """:func:`advance` (``ops=ARRAY``) on 1-D arrays ``v, a`` of one shape, from their free motion
     ``v_free = v + a * tau`` and ``ds_free = v * tau + 0.5 * a * tau * tau`` (the caller may have
-    them from products computed once; the same values). The stopping and saturating distances
-    are computed on the elements that stop or saturate only: a planner's layer has many
-    elements and few of them at a limit, and these formulas, divisions among them, cost
-    several times the free motion. The same values, element by element."""
+    them from products computed once; the same values). Only the elements that stop or
+    saturate go through :func:`advance` again: a planner's layer has many elements and few of
+    them at a limit, and its limit formulas, divisions among them, cost several times the free
+    motion. The same values, element by element."""
     stopped = v_free < 0.0
     capped = v_free > v_cap
-    v_new = ARRAY.clip(v_free, 0.0, v_cap)
     at = np.flatnonzero(stopped | capped)
+    v_new = ARRAY.clip(v_free, 0.0, v_cap)
     if not at.size:
         return ds_free, v_new
     ds = ds_free.copy()
-    ds[at] = _limited(v[at], a[at], tau, v_cap, ds_free[at], stopped[at], capped[at], ARRAY)
+    ds[at] = advance(v[at], a[at], tau, v_cap, ARRAY)[0]
     return ds, v_new
 
 
