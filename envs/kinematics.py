@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aseq_marl.model.ops import SCALAR
+from aseq_marl.model.ops import ARRAY, SCALAR
 
 _TINY = 1e-12
 
@@ -52,6 +52,24 @@ def advance(v, a, tau, v_cap, ops=SCALAR):
     t_sat = ops.clip((v_cap - v) / ops.maximum(a, _TINY), 0.0, tau)
     ds_sat = v * t_sat + 0.5 * a * t_sat * t_sat + v_cap * (tau - t_sat)
     ds = ops.where(stopped, ds_stop, ops.where(capped, ds_sat, ds_free))
+    return ds, v_new
+
+
+def advance_free(v, a, tau: float, v_cap: float, v_free: np.ndarray, ds_free: np.ndarray):
+    """:func:`advance` (``ops=ARRAY``) on 1-D arrays ``v, a`` of one shape, from their free motion
+    ``v_free = v + a * tau`` and ``ds_free = v * tau + 0.5 * a * tau * tau`` (the caller may have
+    them from products computed once; the same values). Only the elements that stop or
+    saturate go through :func:`advance` again: a planner's layer has many elements and few of
+    them at a limit, and its limit formulas, divisions among them, cost several times the free
+    motion. The same values, element by element."""
+    stopped = v_free < 0.0
+    capped = v_free > v_cap
+    at = np.flatnonzero(stopped | capped)
+    v_new = ARRAY.clip(v_free, 0.0, v_cap)
+    if not at.size:
+        return ds_free, v_new
+    ds = ds_free.copy()
+    ds[at] = advance(v[at], a[at], tau, v_cap, ARRAY)[0]
     return ds, v_new
 
 
