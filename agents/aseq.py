@@ -60,7 +60,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.margins import MarginGeometry, margins
+from agents.margins import MarginGeometry, Margins, margins
 from aseq_marl.model.config import Config, ConfigError, param
 from aseq_marl.model.files import atomic_write_bytes
 from envs import observation as O
@@ -163,9 +163,15 @@ class Discretiser:
     def _time_bin(self, t: float) -> int:
         return bisect.bisect_right(self.cfg.time_edges_s, t)
 
-    def _margin_bins(self, obs) -> tuple[int, int]:
+    def margins(self, obs) -> Margins:
+        """The margins ``scheme='margins'`` bins on this ego observation (any sequence of its
+        20 entries)."""
         c = self.cfg
-        m = margins(obs, self.geometry, c.stopped_speed_mps, c.target_motion == "accel")
+        return margins(obs, self.geometry, c.stopped_speed_mps, c.target_motion == "accel")
+
+    def _margin_bins(self, obs, m: Margins | None = None) -> tuple[int, int]:
+        c = self.cfg
+        m = self.margins(obs) if m is None else m
         n_go = len(c.go_edges_s) + 1
         if m.go_s == math.inf:  # nothing in the way (for now): the yield side does not matter
             stopped = obs[O.OTHER_PRESENT] >= 0.5 and obs[O.OTHER_SPEED] < c.stopped_speed_mps
@@ -239,10 +245,11 @@ class Discretiser:
         m = self._mult
         return (ego_t * m[0] + tgt_t * m[1] + v * m[2] + a * m[3] + b * m[4]).astype(np.int64)
 
-    def index(self, obs: np.ndarray, belief: float = 0.0) -> int:
-        """Flat state index of one ego observation (layout :mod:`envs.observation`)."""
+    def index(self, obs: np.ndarray, belief: float = 0.0, m: Margins | None = None) -> int:
+        """Flat state index of one ego observation (layout :mod:`envs.observation`); ``m``:
+        its :meth:`margins` when the caller has them already (``scheme='margins'``)."""
         c = self.cfg
-        ego_t, tgt_t = self._margin_bins(obs) if c.scheme == "margins" else self._kinematic_bins(obs)
+        ego_t, tgt_t = self._margin_bins(obs, m) if c.scheme == "margins" else self._kinematic_bins(obs)
         v = bisect.bisect_right(c.speed_edges_mps, float(obs[O.OWN_SPEED]))
         a = bisect.bisect_right(c.accel_edges_mps2, float(obs[O.OWN_ACCEL]))
         b = bisect.bisect_right(c.belief_edges, belief) if self.use_belief else 0

@@ -85,6 +85,10 @@ class _Slot:
     obs_target: np.ndarray
     p: float
     s: int
+    row: list = field(default_factory=list)
+    """``obs_ego`` as Python floats (what the margins read, without numpy scalars)"""
+    m: object = None
+    """the margins of ``obs_ego`` once computed, when the shield and the state share them"""
     a: int = 0
     held: int = 0
     s_dec: int = 0
@@ -116,6 +120,10 @@ class BatchedLearner:
         self._beliefs = [learner.belief] + [_clone_belief(learner.belief) for _ in range(self.B - 1)]
         self._policies: list[dict] = [learner._targets] + [{} for _ in range(self.B - 1)]
         self._acc_ego = learner.env.accelerations("ego")
+        w, reward = learner.reward.cfg, learner.reward
+        # R with no opponent left (no conflict: the game term at its maximum), per ego action
+        self._alone = [w.w1 * tom_reward(float(a), 0.0, reward.epsilon) + w.w2 for a in self._acc_ego]
+        self._shared = _share_margins(learner.shield, learner.disc)
 
     def _policy(self, b: int, sc):
         cache = self._policies[b]
@@ -137,8 +145,24 @@ class BatchedLearner:
         belief = self._beliefs[b]
         belief.reset()
         p = belief.update(obs[0, 0])
-        return _Slot(episode, epsilon, sc, self._policy(b, sc), belief, obs[0, 0], obs[1, 0], p,
-                     self.learner.disc.index(obs[0, 0], p))
+        sl = _Slot(episode, epsilon, sc, self._policy(b, sc), belief, obs[0, 0], obs[1, 0], p, 0, obs[0, 0].tolist())
+        sl.s = self._index(sl)
+        return sl
+
+    def _margins(self, sl: _Slot, owner):
+        """The margins of the slot's ego observation as ``owner`` (the shield or the
+        discretiser) reads them: computed once per observation when both read the same."""
+        if not self._shared:
+            return owner.margins(sl.row)
+        if sl.m is None:
+            sl.m = owner.margins(sl.row)
+        return sl.m
+
+    def _index(self, sl: _Slot) -> int:
+        """The state of the slot's ego observation and belief (:meth:`agents.aseq.Discretiser.index`)."""
+        disc = self.learner.disc
+        m = self._margins(sl, disc) if disc.cfg.scheme == "margins" else None
+        return disc.index(sl.obs_ego, sl.p, m)
 
     def train(self, start: int, stop: int) -> Iterator[tuple[int, dict]]:
         """Training episodes ``start .. stop-1`` (ε of each from the table's schedule, scenarios
@@ -179,13 +203,8 @@ class BatchedLearner:
         if learn and not rewards:
             raise ValueError("BatchedLearner: learning needs the rewards")
         L, kern, B = self.learner, self.kernel, self.B
-        table, disc, reward = L.table, L.disc, L.reward
-        w = reward.cfg
-        k_hold, gamma = L.cfg.qlearning.decision_steps, L.cfg.qlearning.gamma
-        interrupt = L.cfg.qlearning.interrupt
+        table, reward, shield = L.table, L.reward, L.shield
         limited = L.feasible is not None  # a jerk-limited ego: choices among the reachable actions
-        lam = L.cfg.qlearning.trace_lambda
-        shield = L.shield
         slots: list[_Slot | None] = [None] * B
         schedule = iter(schedule)
 
@@ -200,13 +219,13 @@ class BatchedLearner:
         actions = np.zeros((2, B), dtype=np.int64)
         while any(sl is not None for sl in slots):
             run = [b for b in range(B) if slots[b] is not None]
-            target_live = kern.alive[1].copy()
+            target_live = kern.alive[1].tolist()
             deciding = [slots[b] for b in run if slots[b].held == 0]
             if B == 1:  # exactly Learner.episode's draws
                 for sl in deciding:
                     sl.a = table.act(sl.s, sl.epsilon, L.feasible(float(sl.obs_ego[O.OWN_ACCEL])) if limited else None)
             elif deciding:  # ε-greedy for all deciding slots with one vector of draws
-                a_prev = [float(sl.obs_ego[O.OWN_ACCEL]) for sl in deciding] if limited else None
+                a_prev = [sl.row[O.OWN_ACCEL] for sl in deciding] if limited else None
                 for sl, a in zip(deciding, self._act([sl.s for sl in deciding], [sl.epsilon for sl in deciding],
                                                      a_prev)):
                     sl.a = a
@@ -214,54 +233,76 @@ class BatchedLearner:
                 sl.s_dec, sl.macro_r, sl.discount = sl.s, 0.0, 1.0
             for b in run:  # the table's decision, or the shield's brake where it fires (sl.a is credited)
                 sl = slots[b]
-                actions[0, b] = sl.a if shield is None else shield.action(sl.obs_ego, sl.a)
+                actions[0, b] = sl.a if shield is None else shield.action(sl.row, sl.a, self._margins(sl, shield))
                 if target_live[b]:
                     actions[1, b] = int(sl.policy.act(sl.obs_target))
             pre = (kern.s.copy(), kern.v.copy(), kern.a.copy())
-            out = kern.step(actions)
+            out = kern.step(actions, payoffs=False)
+            rows = out.obs[0].tolist()
             for b in run:
                 sl = slots[b]
-                sl.obs_ego, sl.obs_target = out.obs[0, b], out.obs[1, b]
+                sl.obs_ego, sl.obs_target, sl.row, sl.m = out.obs[0, b], out.obs[1, b], rows[b], None
                 if target_live[b]:
                     sl.p = sl.belief.update(sl.obs_ego)
-            R = np.zeros(B)
+            R = [0.0] * B
             if rewards:
-                idx = np.array([b for b in run if target_live[b]], dtype=np.int64)
-                if idx.size:
+                live = [b for b in run if target_live[b]]
+                if live:
+                    idx = np.array(live, dtype=np.int64)
                     step = reward.step_batch(tuple(x[0, idx] for x in pre), tuple(x[1, idx] for x in pre),
-                                             actions[0, idx], actions[1, idx], [slots[b].p for b in idx])
-                    R[idx] = step.R
+                                             actions[0, idx], actions[1, idx], [slots[b].p for b in live])
+                    for b, r in zip(live, step.R.tolist()):
+                        R[b] = r
+                a_ego = actions[0].tolist()
                 for b in run:
-                    if not target_live[b]:  # no opponent left: no conflict, the game term is at its maximum
-                        R[b] = w.w1 * tom_reward(float(self._acc_ego[actions[0, b]]), 0.0, reward.epsilon) + w.w2
-            for b in run:
-                sl = slots[b]
-                cleared, timed_out = bool(out.cleared[0, b]), bool(out.truncated[0, b])
-                r = reward.shaped(float(R[b]), bool(kern.collided[b]), cleared, timed_out,
-                                  float(out.accel[0, b] - pre[2][0, b]))
-                done = bool(out.terminated[0, b] or out.truncated[0, b])
-                sl.macro_r += sl.discount * r
-                sl.discount *= gamma
-                sl.held += 1
-                s_now = (disc.index(sl.obs_ego, sl.p) if interrupt and not done and sl.held < k_hold else None)
-                if done or sl.held == k_hold or (s_now is not None and disc.interrupts(sl.s_dec, s_now)):
-                    s2 = (disc.index(sl.obs_ego, sl.p) if s_now is None else s_now) if not done else sl.s
-                    if learn and lam > 0.0:
-                        sl.transitions.append((sl.s_dec, sl.a, sl.macro_r, s2, done, sl.discount))
-                    elif learn:
-                        table.update(sl.s_dec, sl.a, sl.macro_r, s2, terminal=done, discount=sl.discount)
-                    sl.s, sl.held = s2, 0
-                sl.ret_raw += float(R[b])
-                sl.ret += r
-                sl.steps += 1
-                sl.cleared = cleared
-                if done:
-                    if sl.transitions:
-                        table.update_episode(sl.transitions, lam)
-                    # hooks such as train's on_episode read the learner's env.scenario as the episode's
-                    # (the env is only reset for its draws here, which set it again)
-                    L.env.scenario = sl.scenario
-                    yield sl.episode, {"return": sl.ret, "return_raw": sl.ret_raw, "steps": sl.steps,
-                                       "collided": bool(kern.collided[b]), "cleared": sl.cleared,
-                                       "scenario": sl.scenario.name}
-                    fill(b)
+                    if not target_live[b]:  # no opponent left: no conflict, the game term at its maximum
+                        R[b] = self._alone[a_ego[b]]
+            yield from self._close(slots, run, out, pre, R, learn, fill)
+
+    def _close(self, slots, run, out, pre, R, learn, fill) -> Iterator[tuple[int, dict]]:
+        """The bookkeeping of one lockstep step for the running slots ``run``: shaped rewards,
+        closed decisions (transitions or updates), and each finished episode's update, outcome
+        (yielded) and the next episode in its slot (``fill``)."""
+        L, kern, table, reward = self.learner, self.kernel, self.learner.table, self.learner.reward
+        k_hold, gamma = L.cfg.qlearning.decision_steps, L.cfg.qlearning.gamma
+        interrupt, lam, disc = L.cfg.qlearning.interrupt, L.cfg.qlearning.trace_lambda, L.disc
+        cleared_, truncated, terminated = out.cleared[0].tolist(), out.truncated[0].tolist(), out.terminated[0].tolist()
+        collided, jerk = kern.collided.tolist(), (out.accel[0] - pre[2][0]).tolist()
+        for b in run:
+            sl = slots[b]
+            cleared, timed_out = cleared_[b], truncated[b]
+            r = reward.shaped(R[b], collided[b], cleared, timed_out, jerk[b])
+            done = terminated[b] or timed_out
+            sl.macro_r += sl.discount * r
+            sl.discount *= gamma
+            sl.held += 1
+            s_now = self._index(sl) if interrupt and not done and sl.held < k_hold else None
+            if done or sl.held == k_hold or (s_now is not None and disc.interrupts(sl.s_dec, s_now)):
+                s2 = (self._index(sl) if s_now is None else s_now) if not done else sl.s
+                if learn and lam > 0.0:
+                    sl.transitions.append((sl.s_dec, sl.a, sl.macro_r, s2, done, sl.discount))
+                elif learn:
+                    table.update(sl.s_dec, sl.a, sl.macro_r, s2, terminal=done, discount=sl.discount)
+                sl.s, sl.held = s2, 0
+            sl.ret_raw += R[b]
+            sl.ret += r
+            sl.steps += 1
+            sl.cleared = cleared
+            if done:
+                if sl.transitions:
+                    table.update_episode(sl.transitions, lam)
+                # hooks such as train's on_episode read the learner's env.scenario as the episode's
+                # (the env is only reset for its draws here, which set it again)
+                L.env.scenario = sl.scenario
+                yield sl.episode, {"return": sl.ret, "return_raw": sl.ret_raw, "steps": sl.steps,
+                                   "collided": collided[b], "cleared": sl.cleared,
+                                   "scenario": sl.scenario.name}
+                fill(b)
+
+
+def _share_margins(shield, disc) -> bool:
+    """Whether the shield and the margin state read the same margins of an observation (the
+    same geometry, stopped speed and target motion), so one computation serves both."""
+    return (shield is not None and disc.cfg.scheme == "margins" and shield.geometry == disc.geometry
+            and shield.stopped == disc.cfg.stopped_speed_mps
+            and shield.target_accel == (disc.cfg.target_motion == "accel"))

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agents.margins import MarginGeometry, margins
+from agents.margins import MarginGeometry, Margins, margins
 from aseq_marl.model.config import Config, param
 from envs import observation as O
 
@@ -73,11 +73,17 @@ class Shield:
         self.fired = 0
         """on how many steps it changed the table's action (since construction)"""
 
-    def verdict(self, obs) -> int:
-        """What the shield does on this ego observation: 0 nothing, -1 full braking, +1 full throttle."""
+    def margins(self, obs) -> Margins:
+        """The margins the shield reads on this ego observation (any sequence of its 20 entries)."""
+        return margins(obs, self.geometry, self.stopped, self.target_accel)
+
+    def verdict(self, obs, m: Margins | None = None) -> int:
+        """What the shield does on this ego observation: 0 nothing, -1 full braking, +1 full throttle.
+        ``m``: :meth:`margins` of ``obs`` when the caller has them already (a batch shares them
+        with the state's)."""
         if not self.cfg.enabled:
             return 0
-        m = margins(obs, self.geometry, self.stopped, self.target_accel)
+        m = self.margins(obs) if m is None else m
         c = self.cfg
         if m.can_stop:
             return -1 if m.slack_s < c.slack_s and m.go_s < c.go_margin_s and m.flow_s < c.flow_margin_s else 0
@@ -97,11 +103,11 @@ class Shield:
         """The action of the strongest acceleration the actuator reaches from ``a_prev`` (m/s^2)."""
         return self.world.applied_index("ego", a_prev, self._full)
 
-    def action(self, obs, a: int) -> int:
+    def action(self, obs, a: int, m: Margins | None = None) -> int:
         """The table's action ``a``, or the shield's when it fires on the ego observation ``obs``
         (which holds the applied acceleration it ramps from; actions are in ascending order of
-        acceleration)."""
-        v = self.verdict(obs)
+        acceleration); ``m`` as in :meth:`verdict`."""
+        v = self.verdict(obs, m)
         if v == 0:
             return a
         a_prev = float(obs[O.OWN_ACCEL])

@@ -56,8 +56,8 @@ class BatchStep:
 
     obs: np.ndarray
     """(2, B, 20) float32 observations (layout :mod:`envs.observation`)"""
-    reward: np.ndarray
-    """each agent's payoff U plus the collision reward"""
+    reward: np.ndarray | None
+    """each agent's payoff U plus the collision reward (None: stepped with ``payoffs=False``)"""
     terminated: np.ndarray
     truncated: np.ndarray
     cleared: np.ndarray
@@ -68,8 +68,8 @@ class BatchStep:
     """the agents that acted in this step (the env's ``agents`` before it)"""
     accel: np.ndarray
     """the acceleration each agent applied (m/s^2)"""
-    parts: tuple[PayoffParts, PayoffParts]
-    """each agent's payoff terms (arrays (B,)), as in the env's ``info``"""
+    parts: tuple[PayoffParts, PayoffParts] | None
+    """each agent's payoff terms (arrays (B,)), as in the env's ``info`` (None: ``payoffs=False``)"""
     time_s: np.ndarray
     """(B,) episode time after the step (s)"""
 
@@ -106,6 +106,7 @@ class BatchedIntersection:
         init = [env.initial_states(sc) for sc in self.scenarios]
         self._init = np.array([[[st[a].s, st[a].v, st[a].a] for a in AGENTS] for st in init])  # (n_sc, 2, 3)
         self._duration = np.array([sc.duration_s for sc in self.scenarios])
+        self._start0: dict[int, tuple] = {}  # scenario index -> its first observations (2, 20) and frames (4, 2)
         self._times = [0.0]  # the env's clock: time_s = round(time_s + dt, 9) each step
         self._times_arr = np.array(self._times)
         self.s = np.zeros((2, B))
@@ -115,6 +116,7 @@ class BatchedIntersection:
         self.steps = np.zeros(B, dtype=np.int64)
         self.scenario = np.zeros(B, dtype=np.int64)
         self.collided = np.zeros(B, dtype=bool)
+        self._posed = (self.s.copy(), np.stack(self._frames()))  # arc lengths (2, B) and their frames (4, 2, B)
 
     # -- episodes -------------------------------------------------------------
 
@@ -137,9 +139,26 @@ class BatchedIntersection:
         self.steps[slots] = 0
         self.scenario[slots] = sc
         self.collided[slots] = False
-        s = self.s[:, slots]
-        return self._observe(*self._frames(s), s, self.v[:, slots], self.a[:, slots],
-                             np.ones((2, len(slots)), dtype=bool))
+        obs, frames = self._start(sc)
+        self._posed[0][:, slots] = self.s[:, slots]
+        self._posed[1][:, :, slots] = frames
+        return obs
+
+    def _start(self, sc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The observations ``(2, k, 20)`` (a fresh array) and frames ``(4, 2, k)`` (:meth:`_frames`)
+        at the start of the k scenarios of indices ``sc``: computed once per scenario (they
+        depend on its initial states alone)."""
+        new = list(dict.fromkeys(i for i in sc.tolist() if i not in self._start0))
+        if new:
+            init = self._init[new]  # (k, 2, 3)
+            s = init[:, :, 0].T
+            frames = self._frames(s)
+            obs = self._observe(*frames, s, init[:, :, 1].T, init[:, :, 2].T, np.ones((2, len(new)), dtype=bool))
+            frames = np.stack(frames)
+            for k, i in enumerate(new):
+                self._start0[i] = obs[:, k], frames[:, :, k]
+        start = [self._start0[i] for i in sc.tolist()]
+        return np.stack([o for o, _ in start], axis=1), np.stack([f for _, f in start], axis=2)
 
     def vehicle_state(self, agent: int, slot: int) -> VehicleState:
         """Slot ``slot``'s state of agent ``agent`` (0 ego, 1 target) as the env holds it."""
@@ -162,6 +181,16 @@ class BatchedIntersection:
             out[:, i] = self.world.paths[a].poses_cs(s[i])
         return out[0], out[1], out[2], out[3]
 
+    def _frames_now(self, idx: np.ndarray, s: np.ndarray):
+        """:meth:`_frames` of the slots ``idx`` at their current arc lengths ``s`` (2, k): the frames
+        the last step or reset computed for them while those arc lengths still hold (the same
+        numbers: poses are a function of the arc length alone)."""
+        s_posed, frames = self._posed
+        if np.array_equal(s_posed[:, idx], s):
+            x, y, c, sn = frames[:, :, idx]
+            return x, y, c, sn
+        return self._frames(s)
+
     def _gap(self, x, y, c, sn):
         return rectangle_gap(x[0], y[0], c[0], sn[0], x[1], y[1], c[1], sn[1], *self.world._halves, ops=ARRAY)
 
@@ -176,7 +205,7 @@ class BatchedIntersection:
         if not idx.size:
             return hit
         s0, v0, a = self.s[:, idx], self.v[:, idx], acc[:, idx]
-        x, y, c, sn = self._frames(s0)
+        x, y, c, sn = self._frames_now(idx, s0)
         reach = (v0 * dt + 0.5 * np.maximum(a, 0.0) * dt * dt).sum(axis=0)
         near = np.hypot(x[0] - x[1], y[0] - y[1]) - reach <= w._reach
         idx, s0, v0, a = idx[near], s0[:, near], v0[:, near], a[:, near]
@@ -216,9 +245,11 @@ class BatchedIntersection:
 
     # -- stepping -------------------------------------------------------------
 
-    def step(self, actions) -> BatchStep:
+    def step(self, actions, payoffs: bool = True) -> BatchStep:
         """Step every slot with a live agent by the action indices ``actions`` (2, B)
-        (entries of agents that are not live are ignored), as ``env.step`` does."""
+        (entries of agents that are not live are ignored), as ``env.step`` does.
+        ``payoffs=False`` skips the agents' payoffs (``reward`` and ``parts`` are None) for
+        a caller that scores the step itself (the ASEQ learner): the motion is the same."""
         actions = np.asarray(actions)
         live = self.alive.copy()
         B = self.B
@@ -247,7 +278,21 @@ class BatchedIntersection:
         self._time(int(self.steps.max()))
         time_s = self._times_arr[self.steps]
         x, y, c, sn = self._frames()
-        v = self.v
+        self._posed = (self.s.copy(), np.stack((x, y, c, sn)))
+        reward, parts = self._payoffs(x, y, c, sn, live, prev, collided) if payoffs else (None, None)
+        cleared = live & (self.s >= self.s_clear)
+        timeout = time_s >= self._duration[self.scenario] - 1e-9
+        term = live & (collided | cleared)
+        trunc = live & timeout & ~term
+        # observed before removing anyone: a vehicle done in this step is still present in it
+        obs = self._observe(x, y, c, sn, self.s, self.v, self.a, np.stack([live[1], live[0]]))
+        self.alive = live & ~(term | trunc)
+        return BatchStep(obs, reward, term, trunc, cleared, collided, live, acc, parts, time_s)
+
+    def _payoffs(self, x, y, c, sn, live, prev, collided):
+        """``(reward, parts)`` of a step: each agent's payoff terms (arrays (B,)) at the new
+        poses ``x, y, c, sn`` (2, B) and the reward U plus the collision reward, 0 where not ``live``."""
+        B, v = self.B, self.v
         # a vehicle that is not live reads as absent (envs.intersection._ABSENT)
         kin = [Kin(np.where(live[i], x[i], _ABSENT_XY), np.where(live[i], y[i], _ABSENT_XY),
                    np.where(live[i], v[i] * c[i], 0.0), np.where(live[i], v[i] * sn[i], 0.0),
@@ -259,15 +304,7 @@ class BatchedIntersection:
                  self.payoffs[1].evaluate(kin[1], kin[0], ARRAY, ttc))
         parts = tuple(PayoffParts(*(np.broadcast_to(np.asarray(f, dtype=float), (B,)) for f in p)) for p in parts)
         bonus = np.where(collided, self.collision_reward, 0.0)
-        reward = np.where(live, np.stack([parts[0].U, parts[1].U]) + bonus, 0.0)
-        cleared = live & (self.s >= self.s_clear)
-        timeout = time_s >= self._duration[self.scenario] - 1e-9
-        term = live & (collided | cleared)
-        trunc = live & timeout & ~term
-        # observed before removing anyone: a vehicle done in this step is still present in it
-        obs = self._observe(x, y, c, sn, self.s, self.v, self.a, np.stack([live[1], live[0]]))
-        self.alive = live & ~(term | trunc)
-        return BatchStep(obs, reward, term, trunc, cleared, collided, live, acc, parts, time_s)
+        return np.where(live, np.stack([parts[0].U, parts[1].U]) + bonus, 0.0), parts
 
     # -- observations ---------------------------------------------------------
 
@@ -285,17 +322,14 @@ class BatchedIntersection:
         dist = np.hypot(x[1] - x[0], y[1] - y[0])
         # time to the conflict point: -1 once past it, capped, the cap when stopped
         t_conf = np.where(d < 0, -1.0, np.where(v > 1e-9, np.minimum(d / np.maximum(v, 1e-9), cap), cap))
-        for i, j in ((0, 1), (1, 0)):
-            o = obs[i]
-            o[:, O.OWN_X], o[:, O.OWN_Y], o[:, O.OWN_VX], o[:, O.OWN_VY] = x[i], y[i], vx[i], vy[i]
-            o[:, O.OWN_SPEED], o[:, O.OWN_ACCEL], o[:, O.OWN_TO_CONFLICT] = v[i], a[i], d[i]
-            o[:, O.OWN_TO_CLEAR] = self.s_clear[i] - s[i]
-            o[:, O.OTHER_X], o[:, O.OTHER_Y], o[:, O.OTHER_VX], o[:, O.OTHER_VY] = x[j], y[j], vx[j], vy[j]
-            o[:, O.OTHER_SPEED], o[:, O.OTHER_ACCEL], o[:, O.OTHER_TO_CONFLICT] = v[j], a[j], d[j]
-            o[:, O.OTHER_PRESENT] = present[i]
-            o[:, O.DISTANCE] = np.where(present[i], dist, O.FAR)
-            o[:, O.TTC] = np.where(present[i], ttc, cap)
-            o[:, O.OWN_TIME_TO_CONFLICT], o[:, O.OTHER_TIME_TO_CONFLICT] = t_conf[i], t_conf[j]
+        # both agents at once: the other's entries are the own ones of the other row (agent axis reversed)
+        own = np.stack((x, y, vx, vy, v, a, d, self.s_clear - s), axis=-1)  # OWN_X .. OWN_TO_CLEAR
+        obs[:, :, :O.OWN_SIZE] = own
+        obs[:, :, O.OTHER_X:O.OTHER_PRESENT] = own[::-1, :, :O.OTHER_PRESENT - O.OTHER_X]
+        obs[:, :, O.OTHER_PRESENT] = present
+        obs[:, :, O.DISTANCE] = np.where(present, dist, O.FAR)
+        obs[:, :, O.TTC] = np.where(present, ttc, cap)
+        obs[:, :, O.OWN_TIME_TO_CONFLICT], obs[:, :, O.OTHER_TIME_TO_CONFLICT] = t_conf, t_conf[::-1]
         obs = obs.astype(np.float32)
         np.maximum(obs, self.obs_low, out=obs)
         return np.minimum(obs, self.obs_high, out=obs)
@@ -313,9 +347,10 @@ def lookahead(world, agent: str, s, v, a_prev, axis: int) -> Kin:
     lo, hi = world._a_range[agent]
     s, v = np.asarray(s, dtype=float)[:, None], np.asarray(v, dtype=float)[:, None]
     plain = (v + lo * dt >= 0.0) & (v + hi * dt <= cap)
-    ds_adv, v_adv = advance(v, acc[None, :], dt, cap, ARRAY)
-    ds = np.where(plain, v * dt + world._half_a_dt2[agent], ds_adv)
-    v1 = np.where(plain, v + world._a_dt[agent], v_adv)
+    ds, v1 = v * dt + world._half_a_dt2[agent], v + world._a_dt[agent]
+    if not plain.all():
+        ds_adv, v_adv = advance(v, acc[None, :], dt, cap, ARRAY)
+        ds, v1 = np.where(plain, ds, ds_adv), np.where(plain, v1, v_adv)
     s1 = s + ds
     x, y, h = world.paths[agent].poses(s1)
     block = (x, y, v1 * np.cos(h), v1 * np.sin(h), v1, world.s_clear[agent] - s1)

@@ -174,9 +174,9 @@ def test_a_jerk_limited_learner_only_commands_what_its_actuator_applies(batch_si
         kern_step = bl.kernel.step
         log = []
 
-        def kchecked(actions):
+        def kchecked(actions, **kw):
             prev = bl.kernel.a[0].copy()
-            out = kern_step(actions)
+            out = kern_step(actions, **kw)
             cmd = np.asarray(bl.learner.env.accelerations("ego"))[np.asarray(actions)[0]]
             live = out.live[0]
             log.append((cmd[live], out.accel[0][live], prev[live]))

@@ -122,3 +122,22 @@ def test_validation_one_at_a_time_plays_the_live_table():
     learner.table.q[:, -1] = 1.0  # always the strongest acceleration: it crosses sooner (or collides)
     after = one.evaluate()
     assert after != before and after == many.evaluate()
+
+
+@pytest.mark.parametrize("shield", [True, False])
+def test_margins_shared_by_the_shield_and_the_state_change_nothing(shield):
+    """The batch computes each ego observation's margins once for the shield and the margin
+    state when both read the same ones; computed apart for each, every episode and the table
+    are the same, bit for bit (and without the shield the state computes its own)."""
+    cfg = _cfg("C", 48)
+    cfg = cfg.replace(shield=cfg.shield.replace(enabled=shield))
+    runs = []
+    for shared in (True, False):
+        learner = _learner(cfg, 5)
+        bat = BatchedLearner(learner, 8)
+        assert bat._shared == shield
+        bat._shared = shared and shield
+        runs.append(([out for _, out in bat.train(0, 48)], learner.table.q.copy(), learner.table.visits.copy()))
+    assert runs[0][0] == runs[1][0]
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    np.testing.assert_array_equal(runs[0][2], runs[1][2])

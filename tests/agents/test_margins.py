@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -189,3 +190,68 @@ def test_discretiser_target_motion_reads_the_targets_acceleration(geom):
     assert by["accel"].index(o, 0.9) == by["speed"].index(o, 0.9)
     with pytest.raises(Exception, match="target_motion"):
         DiscretisationConfig(target_motion="jerk")
+
+
+def _random_ego_obs(rng, n):
+    """``n`` random ego observations over every branch of :func:`margins`: the ego far, near,
+    inside or past its window (stopped, slow or fast, any acceleration of the grid), the target
+    absent, gone, stopped, braking or accelerating, before, inside or past its own."""
+    obs = np.zeros((n, O.SIZE), dtype=np.float32)
+    obs[:, O.OWN_TO_CONFLICT] = rng.choice([rng.uniform(-20, 60), -5.0, 0.0, 3.0, 12.0], n)
+    obs[:, O.OWN_TO_CONFLICT] += rng.uniform(-2, 2, n)
+    obs[:, O.OWN_SPEED] = rng.choice([0.0, 0.5, 1e-4], n) * (rng.random(n) < 0.2) + rng.uniform(0, 15, n) * (rng.random(n) >= 0.2)
+    obs[:, O.OWN_ACCEL] = rng.choice(np.arange(-6.0, 3.5, 0.5), n)
+    obs[:, O.OTHER_TO_CONFLICT] = rng.uniform(-25, 60, n)
+    obs[:, O.OTHER_SPEED] = np.where(rng.random(n) < 0.2, rng.uniform(0, 1.5, n), rng.uniform(0, 16, n))
+    obs[:, O.OTHER_ACCEL] = rng.choice([-6.0, -3.0, -0.5, 0.0, 1.0, 3.0], n)
+    obs[:, O.OTHER_PRESENT] = rng.choice([0.0, 1.0], n, p=[0.1, 0.9])
+    return obs
+
+
+def _same(m1, m2) -> bool:
+    """Two :class:`Margins` hold the same numbers (NaN equal to NaN: a flow margin of
+    inf - inf, an ego stopped before a target predicted to stop inside its window)."""
+    a, b = dataclasses.astuple(m1), dataclasses.astuple(m2)
+    return all(x == y or (x != x and y != y) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("jerk", [None, 10.0])
+@pytest.mark.parametrize("target_accel", [False, True])
+def test_margins_of_a_row_of_python_floats_equal_those_of_the_float32_observation(jerk, target_accel):
+    """The batched learner hands the margins each observation as Python floats (``tolist``);
+    they are the very numbers of the float32 row, in every branch (ego past, target absent,
+    stopped or gone, can stop or committed), with and without the jerk-limited ramp."""
+    from aseq_marl.model.config import WorldConfig
+    w = WorldConfig()
+    g = MarginGeometry.from_world(IntersectionWorld(w.replace(ego=w.ego.replace(jerk_limit_mps3=jerk))))
+    obs = _random_ego_obs(np.random.default_rng(11), 4000)
+    branches = set()
+    for o in obs:
+        m = margins(o, g, 1.0, target_accel)
+        assert _same(margins(o.tolist(), g, 1.0, target_accel), m)
+        branches.add((m.go_s == math.inf, m.can_stop, m.yield_s == -math.inf, m.flow_s == math.inf))
+    assert len(branches) >= 6  # nothing in the way / in the way x can stop / committed / inside
+
+
+def test_the_discretiser_and_the_shield_take_margins_computed_before():
+    """``Discretiser.index(obs, p, m)`` and ``Shield.verdict(obs, m)`` with the observation's
+    margins given equal the calls that compute them."""
+    from agents.aseq import DiscretisationConfig, Discretiser
+    from agents.shield import Shield, ShieldConfig
+    from aseq_marl.model.config import WorldConfig
+    world = IntersectionWorld(WorldConfig())
+    g = MarginGeometry.from_world(world)
+    disc = Discretiser(DiscretisationConfig(), 1, len(world.accelerations["ego"]), g)
+    shield = Shield(ShieldConfig(), g, world, stopped_speed_mps=1.0, target_accel=True)
+    rng = np.random.default_rng(5)
+    verdicts = set()
+    for o in _random_ego_obs(rng, 3000):
+        p = float(rng.random())
+        m = disc.margins(o.tolist())
+        assert _same(m, shield.margins(o.tolist()))
+        assert disc.index(o, p, m) == disc.index(o, p)
+        assert shield.verdict(o.tolist(), m) == shield.verdict(o)
+        verdicts.add(shield.verdict(o))
+        for a in (0, 9, 18):
+            assert shield.action(o.tolist(), a, m) == shield.action(o, a)
+    assert verdicts == {-1, 0, 1}

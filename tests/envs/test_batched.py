@@ -149,3 +149,61 @@ def test_finished_slots_are_inert():
     assert not out.live[:, 1].any() and (out.reward[:, 1] == 0).all()
     np.testing.assert_array_equal(kern.s[:, 1], before[0])
     np.testing.assert_array_equal(kern.v[:, 1], before[1])
+
+
+def _lockstep(B=6, steps=60, seed=2):
+    """Two kernels on the same suite and actions, one stepped with payoffs and one without;
+    slots restart as they end. Yields both steps' results."""
+    env = IntersectionEnv(scenarios=_suite())
+    kerns = [BatchedIntersection(env, B) for _ in range(2)]
+    rng = np.random.default_rng(seed)
+    n_sc = len(env.scenarios)
+    for kern in kerns:
+        kern.reset(np.arange(B), np.arange(B) % n_sc)
+    for _ in range(steps):
+        actions = np.stack([rng.integers(19, size=B), rng.integers(10, size=B)])
+        outs = kerns[0].step(actions), kerns[1].step(actions, payoffs=False)
+        yield outs
+        done = ~kerns[0].alive.any(axis=0)
+        if done.any():
+            sc = rng.integers(n_sc, size=int(done.sum()))
+            for kern in kerns:
+                kern.reset(np.nonzero(done)[0], sc)
+
+
+def test_a_step_without_payoffs_moves_and_observes_the_same():
+    """``step(payoffs=False)`` (the ASEQ learner scores steps itself) leaves out the payoffs
+    only: the same motion, observations, flags and collisions, bit for bit."""
+    n_done = 0
+    for full, bare in _lockstep():
+        assert bare.reward is None and bare.parts is None
+        for f in ("obs", "terminated", "truncated", "cleared", "collided", "live", "accel", "time_s"):
+            np.testing.assert_array_equal(getattr(bare, f), getattr(full, f), err_msg=f)
+        n_done += int(full.terminated.sum())
+    assert n_done > 0
+
+
+def test_a_restarted_scenario_starts_from_the_same_fresh_observation():
+    """The first observations are computed once per scenario: a later start on it returns the
+    same numbers in an array of its own (a caller that writes to one does not change the next)."""
+    env = IntersectionEnv(scenarios=_suite())
+    kern, fresh = BatchedIntersection(env, 3), BatchedIntersection(env, 3)
+    first = kern.reset([0, 1, 2], [4, 5, 4])
+    np.testing.assert_array_equal(first[:, 0], first[:, 2])
+    first[:] = 0.0
+    again = kern.reset([1], [4])
+    np.testing.assert_array_equal(again, fresh.reset([1], [4]))
+    assert again.any()
+
+
+def test_swept_collision_reads_the_arc_lengths_a_caller_set():
+    """The swept test reuses the frames the last step or reset computed only while the arc
+    lengths still hold: set by hand, they are posed again (here: the vehicles on top of each
+    other collide, which the frames of their starting places would not say)."""
+    env = IntersectionEnv(scenarios=_suite())
+    kern = BatchedIntersection(env, 2)
+    kern.reset([0, 1], [0, 1])
+    w = env.world
+    kern.s[0, 0], kern.s[1, 0] = w.s_conflict["ego"], w.s_conflict["target"]
+    hit = kern.swept_collision(np.zeros((2, 2)), np.ones(2, dtype=bool))
+    assert hit[0] and not hit[1]
