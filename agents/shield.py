@@ -35,9 +35,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agents.margins import MarginGeometry, Margins, margins
+from agents.margins import MarginGeometry, Margins, margins, ramped_stop
 from aseq_marl.model.config import Config, param
 from envs import observation as O
+from envs.kinematics import advance
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,9 @@ class ShieldConfig(Config):
                                   "throttle or full braking when the yield margin is below this...", low=-10.0, high=10.0)
     commit_go_s: float = param(0.5, "s", "...and the go margin below this (a wide-open go is left to the table)",
                                low=-10.0, high=10.0)
+    lookahead: bool = param(False, "-", "also brake in full when one more step at the table's command would leave "
+                            "the ego unable to stop short while going first and flowing in are not open (an "
+                            "accelerating ego can lose more than one step of slack in a step)")
 
 
 class Shield:
@@ -95,6 +99,18 @@ class Shield:
         """Whether the shield overrides the table on this ego observation."""
         return self.verdict(obs) != 0
 
+    def _loses_stop(self, obs, a: int, a_prev: float, m: Margins) -> bool:
+        """:attr:`ShieldConfig.lookahead`: whether the ego can stop short now but, after one more
+        step of the table's command ``a`` (as the actuator applies it from ``a_prev``), no longer
+        could, while neither going first nor flowing in behind the target is open."""
+        c, g = self.cfg, self.geometry
+        if not (m.can_stop and m.go_s < c.go_margin_s and m.flow_s < c.flow_margin_s):
+            return False
+        a1 = float(self.world.accelerations["ego"][self.world.applied_index("ego", a_prev, a)])
+        v0 = float(obs[O.OWN_SPEED])
+        ds, v1 = advance(v0, a1, g.dt_s, g.ego_v_cap)
+        return ramped_stop(v1, a1, g) >= float(obs[O.OWN_TO_CONFLICT]) - ds - g.ego_before_m
+
     def brake(self, a_prev: float) -> int:
         """The action of the strongest braking the actuator reaches from ``a_prev`` (m/s^2)."""
         return self.world.applied_index("ego", a_prev, 0)
@@ -107,10 +123,13 @@ class Shield:
         """The table's action ``a``, or the shield's when it fires on the ego observation ``obs``
         (which holds the applied acceleration it ramps from; actions are in ascending order of
         acceleration); ``m`` as in :meth:`verdict`."""
+        m = self.margins(obs) if m is None and self.cfg.enabled else m
         v = self.verdict(obs, m)
+        a_prev = float(obs[O.OWN_ACCEL])
+        if v == 0 and self.cfg.lookahead and self.cfg.enabled and self._loses_stop(obs, a, a_prev, m):
+            v = -1
         if v == 0:
             return a
-        a_prev = float(obs[O.OWN_ACCEL])
         # a command at least as strong as the shield's stands (the actuator clips it alike)
         out = min(a, self.brake(a_prev)) if v < 0 else max(a, self.throttle(a_prev))
         self.fired += out != a

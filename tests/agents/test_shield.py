@@ -143,3 +143,32 @@ def test_a_committed_ego_takes_the_larger_margin_while_going_first_is_tight():
             assert m.go_s < m.yield_s and v == -1
     # a command stronger than the shield's stands
     assert sh.action(_obs(x, 10.0, 21.0, 12.0), 18) == 18
+
+
+def test_the_lookahead_brakes_before_an_accelerating_ego_loses_its_last_chance_to_stop():
+    """An ego at +1 m/s^2 with 0.21 s of slack (above slack_s) whose table asks for +2: one more
+    step would leave it unable to stop short (more speed, and a longer ramp down from +2), so with
+    ``lookahead`` the shield brakes now; the default shield lets the step happen (the case of
+    ``rand_0816`` in docs/model.md, "The shield's blind step")."""
+    env = IntersectionEnv(scenarios=SUITE)
+    g = MarginGeometry.from_world(env.world)
+    acc = env.accelerations("ego")
+    plus2 = acc.index(2.0)
+    v = 11.0
+    x = g.ego_before_m + ramped_stop(v, 1.0, g) + 0.21 * v
+    obs = _obs(x, v, 22.0, 12.0, a_e=1.0)  # the target arriving with the ego: no way open
+    m = margins(obs, g, 1.0, True)
+    assert m.can_stop and m.slack_s > ShieldConfig().slack_s and m.go_s < 0.1 and m.flow_s < 0.2
+    plain = Shield(ShieldConfig(), g, env.world, stopped_speed_mps=1.0, target_accel=True)
+    ahead = Shield(ShieldConfig(lookahead=True), g, env.world, stopped_speed_mps=1.0, target_accel=True)
+    assert plain.action(obs, plus2) == plus2
+    assert ahead.action(obs, plus2) == ahead.brake(1.0)
+    # after one step of +2 the ego can no longer stop short (what the lookahead foresaw)
+    a1 = acc[env.world.applied_index("ego", 1.0, plus2)]
+    assert a1 == 2.0
+    ds, v1 = v * 0.1 + 0.5 * a1 * 0.01, v + a1 * 0.1
+    assert not margins(_obs(x - ds, v1, 22.0 - 1.2, 12.0, a_e=a1), g, 1.0, True).can_stop
+    # a command that keeps the stop within reach is left alone; so is an open crossing
+    hold = acc.index(1.0)
+    assert ahead.action(obs, hold) == hold
+    assert ahead.action(_obs(x, v, 60.0, 12.0, a_e=1.0), plus2) == plus2
