@@ -278,7 +278,7 @@ def _claim(table) -> str:
     if not at_rb:
         return ""
     learned = [(lab, a) for lab, a in at_rb if not lab.startswith("oracle")]
-    listing = "; ".join(f"{lab}: {float(np.mean(a)):+.2f} (seeds: {', '.join(f'{x:+.0f}' for x in a)})"
+    listing = "; ".join(f"{lab}: {float(np.mean(a)):+.2f} (seeds: {', '.join(f'{x:+g}' for x in a)})"
                         for lab, a in at_rb)
     text = (f"**The paper's claim** (\"ASEQ decelerates fastest at 0.5 s\"): at the roundabout in case C the "
             f"ego's acceleration at 0.5 s (m/s², mean and per seed) is {listing}.")

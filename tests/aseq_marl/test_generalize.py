@@ -90,3 +90,14 @@ def test_eval_plays_in_the_chosen_world(tmp_path, capsys):
     # the same scenario, a longer way through the ring (32.8 m from the conflict point to clear, 7.2 m)
     assert times["roundabout"]["case_c"] > times["intersection"]["case_c"] + 1.0
     capsys.readouterr()
+
+
+def test_the_claim_lists_each_seeds_half_step_acceleration_as_it_is():
+    """The paper's "decelerates fastest at 0.5 s" line: per-seed accelerations on the 0.5 m/s^2
+    grid are printed as they are (-1.5 is not rounded to -2), and the hardest braker is named."""
+    from aseq_marl.generalize import EVAL_WORLD, _claim
+    table = [("ASEQ-C (roundabout → roundabout)", None, EVAL_WORLD, {"probe": [{"accel_mps2": a} for a in (-1.5, -1.0, -2.0)]}),
+             ("PG (roundabout → roundabout)", None, EVAL_WORLD, {"probe": [{"accel_mps2": 0.5}]})]
+    text = _claim(table)
+    assert "-1.50 (seeds: -1.5, -1, -2)" in text and "+0.50 (seeds: +0.5)" in text
+    assert "hardest mean braking at 0.5 s is ASEQ-C (roundabout → roundabout)'s" in text
