@@ -90,7 +90,7 @@ class Shield:
         m = self.margins(obs) if m is None else m
         c = self.cfg
         if m.can_stop:
-            return -1 if m.slack_s < c.slack_s and m.go_s < c.go_margin_s and m.flow_s < c.flow_margin_s else 0
+            return -1 if m.slack_s < c.slack_s and self._no_way_open(m) else 0
         if m.yield_s < c.commit_yield_s and m.go_s < c.commit_go_s:
             return 1 if m.go_s >= m.yield_s else -1
         return 0
@@ -99,16 +99,20 @@ class Shield:
         """Whether the shield overrides the table on this ego observation."""
         return self.verdict(obs) != 0
 
+    def _no_way_open(self, m: Margins) -> bool:
+        """Neither going first nor flowing in behind the target is open (by the braking rule's
+        margins ``go_margin_s`` and ``flow_margin_s``)."""
+        return m.go_s < self.cfg.go_margin_s and m.flow_s < self.cfg.flow_margin_s
+
     def _loses_stop(self, obs, a: int, a_prev: float, m: Margins) -> bool:
         """:attr:`ShieldConfig.lookahead`: whether the ego can stop short now but, after one more
-        step of the table's command ``a`` (as the actuator applies it from ``a_prev``), no longer
-        could, while neither going first nor flowing in behind the target is open."""
-        c, g = self.cfg, self.geometry
-        if not (m.can_stop and m.go_s < c.go_margin_s and m.flow_s < c.flow_margin_s):
+        step of the table's command ``a`` (as the actuator applies it from ``a_prev``:
+        :meth:`envs.world.World.applied`), no longer could, while no way is open."""
+        if not (m.can_stop and self._no_way_open(m)):
             return False
-        a1 = float(self.world.accelerations["ego"][self.world.applied_index("ego", a_prev, a)])
-        v0 = float(obs[O.OWN_SPEED])
-        ds, v1 = advance(v0, a1, g.dt_s, g.ego_v_cap)
+        g = self.geometry
+        a1 = float(self.world.applied("ego", a_prev, float(self.world.accelerations["ego"][a])))
+        ds, v1 = advance(float(obs[O.OWN_SPEED]), a1, g.dt_s, g.ego_v_cap)
         return ramped_stop(v1, a1, g) >= float(obs[O.OWN_TO_CONFLICT]) - ds - g.ego_before_m
 
     def brake(self, a_prev: float) -> int:
@@ -123,10 +127,12 @@ class Shield:
         """The table's action ``a``, or the shield's when it fires on the ego observation ``obs``
         (which holds the applied acceleration it ramps from; actions are in ascending order of
         acceleration); ``m`` as in :meth:`verdict`."""
-        m = self.margins(obs) if m is None and self.cfg.enabled else m
+        if not self.cfg.enabled:
+            return a
+        m = self.margins(obs) if m is None else m
         v = self.verdict(obs, m)
         a_prev = float(obs[O.OWN_ACCEL])
-        if v == 0 and self.cfg.lookahead and self.cfg.enabled and self._loses_stop(obs, a, a_prev, m):
+        if v == 0 and self.cfg.lookahead and self._loses_stop(obs, a, a_prev, m):
             v = -1
         if v == 0:
             return a
