@@ -400,6 +400,19 @@ def _per_call_log(log, path: Path, series: int = 10) -> None:
         rec.disconnect()
 
 
+def _timed_recording(env, ego, seed: int, scenario: str, path: Path, **record_kw):
+    """One episode of ``ego`` on ``scenario``, then its recording at ``path``:
+    ``(log, file, (episode CPU s, episode wall s, recording CPU s, recording wall s))``."""
+    from aseq_marl.episode import run_episode
+    from aseq_marl.recording import record_episode
+    c0, t0 = time.process_time(), time.perf_counter()
+    log = run_episode(env, {"ego": ego}, seed=seed, scenario=scenario)
+    c1, t1 = time.process_time(), time.perf_counter()
+    out = record_episode(log, env.world, path, **record_kw)
+    c2, t2 = time.process_time(), time.perf_counter()
+    return log, out, (c1 - c0, t1 - t0, c2 - c1, t2 - t1)
+
+
 def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
                     directory: str | os.PathLike | None = None) -> Figures:
     """Cost of recording: logging time per step, its share of the episode's compute, and file size.
@@ -446,15 +459,12 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
         warm = run_episode(env, {"ego": ego}, seed=seed, scenario=scenario)
         record_episode(warm, env.world, tmp / "warm_up.rrd")
         while total < steps:
-            c0, t0 = time.process_time(), time.perf_counter()
-            log = run_episode(env, {"ego": ego}, seed=seed + episodes, scenario=scenario)
-            c1, t1 = time.process_time(), time.perf_counter()
-            out = record_episode(log, env.world, tmp / f"ep{episodes}.rrd")
-            c2, t2 = time.process_time(), time.perf_counter()
-            t_episode += t1 - t0
-            t_record += t2 - t1
-            c_episode += c1 - c0
-            c_record += c2 - c1
+            log, out, (c_ep, t_ep, c_rec, t_rec) = _timed_recording(env, ego, seed + episodes, scenario,
+                                                                     tmp / f"ep{episodes}.rrd")
+            t_episode += t_ep
+            t_record += t_rec
+            c_episode += c_ep
+            c_record += c_rec
             size += out.stat().st_size
             total += log.steps
             episodes += 1
@@ -510,8 +520,6 @@ def bench_recording_aseq(episodes: int = 20, train_episodes: int = 300, seed: in
     torch.set_num_threads(1)
     from agents.aseq_agent import ASEQPolicy
     from aseq_marl import tom_fit as tom
-    from aseq_marl.episode import run_episode
-    from aseq_marl.recording import record_episode
     from aseq_marl.training import train
     from envs.intersection import IntersectionEnv
     from envs.scenarios import random_suite
@@ -524,21 +532,14 @@ def bench_recording_aseq(episodes: int = 20, train_episodes: int = 300, seed: in
     env = IntersectionEnv(scenarios=suite, config=cfg.env)
     pol = ASEQPolicy(cfg, res.q, env, tom_model=tom.default_model(cfg=cfg.tom))
     acc = {a: env.accelerations(a) for a in ("ego", "target")}
-    total = 0
-    c_ep = c_rec = t_ep = t_rec = 0.0
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         tmp = Path(tmp)
-        warm = run_episode(env, {"ego": pol}, seed=seed, scenario=suite[0].name)  # rerun's imports
-        record_episode(warm, env.world, tmp / "warm_up.rrd", accelerations=acc)
-        for k, sc in enumerate(suite[1:]):
-            c0, t0 = time.process_time(), time.perf_counter()
-            log = run_episode(env, {"ego": pol}, seed=seed + k, scenario=sc.name)
-            c1, t1 = time.process_time(), time.perf_counter()
-            record_episode(log, env.world, tmp / f"ep{k}.rrd", accelerations=acc)
-            c2, t2 = time.process_time(), time.perf_counter()
-            c_ep, c_rec, t_ep, t_rec = c_ep + c1 - c0, c_rec + c2 - c1, t_ep + t1 - t0, t_rec + t2 - t1
-            total += log.steps
+        _timed_recording(env, pol, seed, suite[0].name, tmp / "warm_up.rrd", accelerations=acc)  # rerun's imports
+        runs = [_timed_recording(env, pol, seed + k, sc.name, tmp / f"ep{k}.rrd", accelerations=acc)
+                for k, sc in enumerate(suite[1:])]
     env.close()
+    total = sum(log.steps for log, _, _ in runs)
+    c_ep, t_ep, c_rec, t_rec = (sum(t[i] for _, _, t in runs) for i in range(4))
     return {"episodes": episodes, "steps": total, "steps_per_episode": total / episodes,
             "episode_us_per_step": 1e6 * t_ep / total, "logging_us_per_step": 1e6 * t_rec / total,
             "logging_fraction": t_rec / max(t_ep, 1e-12), "logging_cpu_fraction": c_rec / max(c_ep, 1e-12)}
