@@ -78,6 +78,10 @@ class SuiteConfig(Config):
                                       "not malicious, aggressive or deceptive are lawful", low=0.0, high=1.0)
     target_speed_min_mps: float = param(S.TARGET_SPEED_RANGE_MPS[0], "m/s", "lowest target speed", low=0.0, high=100.0)
     target_speed_max_mps: float = param(S.TARGET_SPEED_RANGE_MPS[1], "m/s", "highest target speed", low=0.0, high=100.0)
+    ego_time_min_s: float = param(S.EGO_TIME_TO_CONFLICT_RANGE_S[0], "s", "shortest time of the ego to the conflict "
+                                  "point at its initial speed", low=0.5, high=60.0)
+    ego_time_max_s: float = param(S.EGO_TIME_TO_CONFLICT_RANGE_S[1], "s", "longest time of the ego to the conflict "
+                                  "point at its initial speed", low=0.5, high=60.0)
     gap_min_s: float = param(S.ARRIVAL_GAP_RANGE_S[0], "s", "earliest target arrival relative to the ego's", low=-60.0, high=0.0)
     gap_max_s: float = param(S.ARRIVAL_GAP_RANGE_S[1], "s", "latest target arrival relative to the ego's", low=0.0, high=60.0)
     file: str | None = param(None, "-", "a scenario TOML file (or built-in suite name) to train on instead of the "
@@ -85,6 +89,7 @@ class SuiteConfig(Config):
 
     def check(self) -> None:
         self._check_order("target_speed_min_mps", "target_speed_max_mps", "m/s")
+        self._check_order("ego_time_min_s", "ego_time_max_s", "s")
         shares = self.malicious_fraction + self.aggressive_fraction + self.deceptive_fraction
         if shares > 1.0 + 1e-9:
             raise ConfigError(f"suite.malicious_fraction + suite.aggressive_fraction + suite.deceptive_fraction "
@@ -104,6 +109,7 @@ class SuiteConfig(Config):
             check_scenarios(suite)
             return suite
         return S.random_suite(self.n, self.seed, target_speed_mps=(self.target_speed_min_mps, self.target_speed_max_mps),
+                              ego_time_to_conflict_s=(self.ego_time_min_s, self.ego_time_max_s),
                               arrival_gap_s=(self.gap_min_s, self.gap_max_s), behaviors=self.mix(), prefix="train")
 
 

@@ -173,3 +173,19 @@ def test_suite_behaviour_shares_are_checked_and_mix_the_suite():
     default = SuiteConfig()
     assert default.mix() == pytest.approx({"malicious": 0.7, "lawful": 0.3})
     assert default.scenarios() == random_suite(400, 1, behaviors={"malicious": 0.7, "lawful": 0.3}, prefix="train")
+
+
+def test_suite_ego_time_range_draws_the_suite_and_is_checked():
+    """``suite.ego_time_min_s``/``ego_time_max_s`` bound the ego's time to the conflict point
+    (distance / initial speed) of every training scenario; an inverted range names both fields; the
+    defaults give the suite drawn before the fields existed (checked just above)."""
+    with pytest.raises(ConfigError, match=r"SuiteConfig\.ego_time_min_s \(6.0 s\) must not exceed "
+                                          r"SuiteConfig\.ego_time_max_s \(3.0 s\)"):
+        SuiteConfig(ego_time_min_s=6.0, ego_time_max_s=3.0)
+    with pytest.raises(ConfigError, match=r"SuiteConfig\.ego_time_min_s must be >= 0.5"):
+        SuiteConfig(ego_time_min_s=0.0)
+    wide = SuiteConfig(n=300, ego_time_min_s=2.3, ego_time_max_s=6.3).scenarios()
+    times = [sc.ego.distance_to_conflict_m / sc.ego.speed_mps for sc in wide]
+    assert 2.3 - 1e-3 <= min(times) < 2.6 and 6.0 < max(times) <= 6.3 + 1e-3
+    default = [sc.ego.distance_to_conflict_m / sc.ego.speed_mps for sc in SuiteConfig().scenarios()]
+    assert 3.0 - 1e-3 <= min(default) and max(default) <= 5.0 + 1e-3
