@@ -391,10 +391,17 @@ def first_furthest(key: np.ndarray, cs: np.ndarray, ibits: int | None) -> tuple[
     the first among equals) and the index where the key first appeared (the reference's dict
     order). ``ibits``: bits of a candidate index, when ``key << ibits`` fits in 63 bits — a
     value sort of packed (key, index) is several times faster than an argsort; None: a stable
-    argsort, the same order."""
+    argsort, the same order.
+
+    Within a key the candidates are sorted by index, and a search's candidates come parent by
+    parent, the furthest parents first, so a key's first candidate is nearly always its
+    furthest: only the keys whose arc lengths rise somewhere along their run are searched for
+    their maximum (:func:`_run_furthest`), the others' winner is their first candidate."""
     m = cs.size
     if ibits is not None:
-        packed = np.sort((key << ibits) | np.arange(m, dtype=np.int64))
+        packed = key << ibits
+        packed |= np.arange(m, dtype=np.int64)
+        packed.sort()
         idx = packed & ((1 << ibits) - 1)
         ks = packed >> ibits
     else:
@@ -405,11 +412,30 @@ def first_furthest(key: np.ndarray, cs: np.ndarray, ibits: int | None) -> tuple[
     np.not_equal(ks[1:], ks[:-1], out=new_key[1:])
     starts = np.flatnonzero(new_key)
     s_sorted = cs[idx]
-    best = np.maximum.reduceat(s_sorted, starts)
-    # the positions at their key's best; a key's first of them has its smallest index (a key's
-    # candidates are sorted by index), and it lies in the key's own run (each run holds one)
-    top = np.flatnonzero(s_sorted == np.repeat(best, np.diff(np.append(starts, m))))
-    return idx[top[np.searchsorted(top, starts)]], idx[starts]
+    first = idx[starts]
+    rise = s_sorted[1:] > s_sorted[:-1]
+    rise &= ~new_key[1:]
+    up = np.flatnonzero(rise)
+    if not up.size:
+        return first, first
+    runs = np.unique(np.searchsorted(starts, up, side="right") - 1)  # the keys whose run rises (each rise's run)
+    win = first.copy()
+    win[runs] = idx[_run_furthest(s_sorted, starts, runs, m)]
+    return win, first
+
+
+def _run_furthest(s: np.ndarray, starts: np.ndarray, runs: np.ndarray, m: int) -> np.ndarray:
+    """For the runs ``runs`` of ``s`` (run ``r`` is ``s[starts[r]:starts[r + 1]]``, the last
+    ends at ``m``): the position of each one's largest element, the first among equals."""
+    ends = np.append(starts[1:], m)[runs]
+    lo = starts[runs]
+    n = ends - lo
+    sub_starts = np.cumsum(n) - n
+    pos = np.arange(int(n.sum())) + np.repeat(lo - sub_starts, n)  # the runs' positions, run by run
+    sub = s[pos]
+    best = np.maximum.reduceat(sub, sub_starts)
+    top = np.flatnonzero(sub == np.repeat(best, n))
+    return pos[top[np.searchsorted(top, sub_starts)]]
 
 
 def _backtrack_layers(parents) -> list[int]:

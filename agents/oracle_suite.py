@@ -288,24 +288,28 @@ def survivors(cs, cv, c_sid, k_par, ts2, tv2, sid, beam: int, extra=None, one_ta
     """
     m = cs.size
     if one_target:  # every scenario has one target state for all its nodes: one group per scenario
-        gid = c_sid.astype(np.int64)
+        key = c_sid.astype(np.int64, copy=True)
     else:  # the parents' target groups: (scenario, target arc length, target speed), numbered densely
-        tq = np.rint(ts2 * 1e3).astype(np.int64)
-        tvq = np.rint(tv2 * 1e6).astype(np.int64)
+        tq = _quantised(ts2, 1e3)
+        tvq = _quantised(tv2, 1e6)
         tbits = max(int(tvq.max()).bit_length(), 1)
         qbits = max(int(tq.max()).bit_length(), 1)
         sbits = max(int(sid.max()).bit_length(), 1)
         if tq.min() < 0 or tvq.min() < 0 or sbits + qbits + tbits > 62:  # pragma: no cover
             raise OverflowError("oracle search keys do not fit in 63 bits")
-        _, gid = np.unique((((sid << qbits) | tq) << tbits) | tvq, return_inverse=True)
-        gid = gid.reshape(-1)[k_par].astype(np.int64)
-    vq = np.rint(cv * 1e6).astype(np.int64)
+        tq <<= tbits
+        tq |= tvq
+        key = dense_ids(tq | (sid << (qbits + tbits)))[k_par]
+    kbits = max(int(key.max()).bit_length(), 1)
+    vq = _quantised(cv, 1e6)
     vbits = max(int(vq.max()).bit_length(), 1)
-    key = (gid << vbits) | vq
-    kbits = max(int(gid.max()).bit_length(), 1) + vbits
+    key <<= vbits
+    key |= vq
+    kbits += vbits
     if extra is not None:  # a further small non-negative integer joins the key (the action under a jerk bound)
         ebits = max(int(extra.max()).bit_length(), 1)
-        key = (key << ebits) | extra.astype(np.int64)
+        key <<= ebits
+        key |= extra
         kbits += ebits
     ibits = max(int(m).bit_length(), 1)
     win, first = first_furthest(key, cs, ibits if kbits + ibits <= 62 else None)
@@ -317,6 +321,28 @@ def survivors(cs, cv, c_sid, k_par, ts2, tv2, sid, beam: int, extra=None, one_ta
         rank = np.arange(order.size) - (np.cumsum(counts) - counts)[w_sid]
         order = order[rank < beam]
     return win[order]
+
+
+def _quantised(x: np.ndarray, scale: float) -> np.ndarray:
+    """``np.rint(x * scale).astype(np.int64)``, with one temporary less."""
+    q = x * scale
+    np.rint(q, out=q)
+    return q.astype(np.int64)
+
+
+def dense_ids(v: np.ndarray) -> np.ndarray:
+    """``np.unique(v, return_inverse=True)[1]``: each element's rank among the distinct values of
+    ``v`` (int64), from the runs of equal neighbours: a layer's nodes come scenario by scenario and
+    children next to each other share their parent's target state, so there are several times
+    fewer runs than nodes, and only the runs' values are sorted."""
+    if not v.size:
+        return np.zeros(0, dtype=np.int64)
+    new = np.empty(v.size, dtype=bool)
+    new[0] = True
+    np.not_equal(v[1:], v[:-1], out=new[1:])
+    starts = np.flatnonzero(new)
+    _, inv = np.unique(v[starts], return_inverse=True)
+    return np.repeat(inv.reshape(-1).astype(np.int64, copy=False), np.diff(np.append(starts, v.size)))
 
 
 def _ranked(s: np.ndarray, sid: np.ndarray, first: np.ndarray, fbits: int) -> np.ndarray:

@@ -88,9 +88,11 @@ class ScriptedPolicy:
 
     def nearest_batch(self, a: np.ndarray) -> np.ndarray:
         """:meth:`nearest` for each element of ``a``."""
-        acc = self.accelerations
-        a = np.asarray(a)[..., None]
-        return np.argmin(np.abs(acc - a) - 1e-9 * (acc < a), axis=-1)
+        d = self.accelerations - np.asarray(a)[..., None]  # acc - a: negative exactly where acc < a
+        below = d < 0.0
+        np.abs(d, out=d)
+        np.subtract(d, 1e-9, out=d, where=below)  # |acc - a| - 1e-9 * (acc < a), in place
+        return np.argmin(d, axis=-1)
 
     def at_most_batch(self, a: np.ndarray) -> np.ndarray:
         """:meth:`at_most` for each element of ``a``."""

@@ -38,7 +38,8 @@ def observe(env, agent: str, s: dict, v: dict, a: dict) -> np.ndarray:
     ``s``, ``v``, ``a`` map each agent (``"ego"``, ``"target"``) to arrays
     (broadcastable to one shape ``(N,)``) of arc length (m), speed (m/s) and
     last acceleration (m/s^2). The rows equal ``env.observe(agent, states)``
-    (layout :mod:`envs.observation`).
+    (layout :mod:`envs.observation`). The array is column-major (a view of the
+    ``(20, N)`` columns): its columns, which batched policies read, are contiguous.
     """
     world = env.world
     other = "target" if agent == "ego" else "ego"
@@ -65,12 +66,14 @@ def observe(env, agent: str, s: dict, v: dict, a: dict) -> np.ndarray:
         t_oth = np.where(d_oth < 0, -1.0, np.where(vt > 1e-9, np.minimum(d_oth / np.where(vt > 1e-9, vt, 1.0), cap), cap))
     cols = (xo, yo, vx, vy, vo, ao, d_own, world.s_clear[agent] - so,
             xt, yt, ux, uy, vt, at, d_oth, np.ones(n), dist, ttc, t_own, t_oth)
-    obs = np.empty(n + (O.SIZE,), dtype=np.float32)
+    obs = np.empty((O.SIZE,) + n, dtype=np.float32)  # column by column, each contiguous
     for k, col in enumerate(cols):
-        obs[..., k] = col
+        obs[k] = col
     space = env.observation_space(agent)
-    np.maximum(obs, space.low, out=obs)
-    return np.minimum(obs, space.high, out=obs)
+    bounds = (O.SIZE,) + (1,) * len(n)
+    np.maximum(obs, space.low.reshape(bounds), out=obs)
+    np.minimum(obs, space.high.reshape(bounds), out=obs)
+    return np.moveaxis(obs, 0, -1)
 
 
 def _gap(world, se, st):

@@ -188,3 +188,31 @@ def test_first_furthest_is_each_keys_furthest_first_among_equals():
         at = np.flatnonzero(key == k)
         assert w == at[np.flatnonzero(cs[at] == cs[at].max())[0]] and f == at[0]
     np.testing.assert_array_equal(first_furthest(key, cs, None)[0], win)
+
+
+def test_first_furthest_finds_the_furthest_where_a_keys_arc_lengths_rise():
+    """Candidates nearly in descending arc length (a search's order), with rises inside keys:
+    each key's winner and first appearance equal a brute-force search's."""
+    from agents.oracle import first_furthest
+    rng = np.random.default_rng(7)
+    for trial in range(20):
+        m = int(rng.integers(1, 4000))
+        key = rng.integers(0, int(rng.integers(1, 600)), m)
+        cs = -np.arange(m) * 0.01 + np.where(rng.random(m) < 0.05, rng.uniform(0, 5, m), 0.0)
+        if trial % 2:
+            cs = np.round(cs, 1)  # ties
+        for ibits in (13, None):
+            win, first = first_furthest(key, cs, ibits)
+            for k, w, f in zip(np.unique(key), win, first):
+                at = np.flatnonzero(key == k)
+                assert w == at[np.flatnonzero(cs[at] == cs[at].max())[0]] and f == at[0]
+
+
+def test_dense_ids_is_unique_inverse():
+    from agents.oracle_suite import dense_ids
+    rng = np.random.default_rng(8)
+    for n in (0, 1, 2, 50, 5000):
+        v = np.repeat(rng.integers(0, 40, n), rng.integers(1, 6, n))  # runs of equal values, repeated values apart
+        got = dense_ids(v)
+        assert got.dtype == np.int64
+        np.testing.assert_array_equal(got, np.unique(v, return_inverse=True)[1].reshape(-1))

@@ -88,3 +88,17 @@ def test_ignores_other_is_true_exactly_when_the_other_vehicle_does_not_matter(na
                    [pol.act(o) for o in obs[:300]] == [pol.act(o) for o in _scramble_other(obs, seed)[:300]]
                    for seed in (1, 2, 3))
         assert pol.ignores_other == same, (name, pol.ignores_other)
+
+
+def test_nearest_batch_is_the_argmin_of_the_scalar_formula():
+    """The in-place nearest_batch picks what ``argmin(|acc - a| - 1e-9 * (acc < a))`` picks, also
+    on the grid, just beside it, halfway between (ties) and at infinities."""
+    pol = make_target_policy("lawful", ACC)
+    acc = np.asarray(pol.accelerations)
+    rng = np.random.default_rng(3)
+    a = np.concatenate([rng.normal(0.0, 3.0, 5000), acc, acc + 1e-10, acc - 1e-10, (acc[1:] + acc[:-1]) / 2,
+                        [np.inf, -np.inf, 0.0, -0.0]])
+    for x in (a, a.astype(np.float32)):
+        ref = np.argmin(np.abs(acc - x[:, None]) - 1e-9 * (acc < x[:, None]), axis=-1)
+        np.testing.assert_array_equal(pol.nearest_batch(x), ref)
+    assert [int(i) for i in pol.nearest_batch(a[:300])] == [pol.nearest(float(v)) for v in a[:300]]
