@@ -131,7 +131,7 @@ def _cmd_eval(args) -> int:
         env_config = env_config.replace(world=world.replace(layout=args.world))
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
                               seed=args.seed, oracle_ratio=not args.no_oracle, faults=faults,
-                              progress=not args.quiet, env_config=env_config)
+                              progress=not args.quiet, env_config=env_config, compensate=args.compensate)
     print(json.dumps(summary["summary"], indent=2))
     return 0
 
@@ -415,6 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the world to play in (config world.layout; default: %(default)s)")
     p.add_argument("--faults", help="ego sensing/actuation faults, e.g. 'noise=0.5,latency=1,drop=0.1,delay=1' "
                                     "(noise: std in m and m/s; latency, delay: steps; drop: probability)")
+    p.add_argument("--compensate", action="store_true",
+                   help="the ego knows its --faults latency and delay and acts on the state predicted for when its "
+                        "command takes effect (agents.predictor)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_eval)
 

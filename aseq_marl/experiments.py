@@ -83,20 +83,25 @@ def _record(log: EpisodeLog, env, directory: Path | None) -> str | None:
 
 
 def run_suite(policy_spec: str, scenarios, seed: int = 0, record_dir: Path | None = None, faults=None,
-              on_episode=None, progress: str | None = None, env_config=None):
+              on_episode=None, progress: str | None = None, env_config=None, compensate: bool = False):
     """Logs and metrics of ``policy_spec`` on every scenario.
 
     ``env_config`` (an :class:`aseq_marl.model.config.EnvConfig`; default the
     default one) is the env it plays in, e.g. ``world.layout = "roundabout"``.
     ``faults`` (an :class:`envs.faults.FaultConfig`) wraps the env in the
-    ego's sensing/actuation faults; ``on_episode(metrics)`` is called as each
-    episode finishes; ``progress`` is a progress-bar label (None: no bar).
+    ego's sensing/actuation faults; ``compensate`` lets the ego predict its
+    latency and action delay away (:class:`agents.predictor.DelayCompensated`;
+    not the oracle, which reads the true state); ``on_episode(metrics)`` is
+    called as each episode finishes; ``progress`` is a progress-bar label (None: no bar).
     """
     from agents.registry import check_scenarios
     from envs.faults import apply_faults
     env = apply_faults(IntersectionEnv(scenarios=scenarios, config=env_config), faults)
     check_scenarios(getattr(env, "unwrapped", env).scenarios)
     policy = make_policy(policy_spec, env)
+    if compensate and faults is not None and policy_spec != "oracle":
+        from agents.predictor import DelayCompensated
+        policy = DelayCompensated(policy, env, faults.latency_steps, faults.action_delay_steps)
     logs, metrics = [], []
     bar = None
     if progress is not None:
@@ -124,7 +129,7 @@ def episode_lines_path(out: str | Path) -> Path:
 
 def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = None, record_dir=None,
                     seed: int = 0, oracle_ratio: bool = True, faults=None, progress: bool = False,
-                    env_config=None) -> dict:
+                    env_config=None, compensate: bool = False) -> dict:
     """Evaluate and (optionally) write ``out`` JSON: ``{"scenarios": [...], "summary": {...}}``.
 
     With ``out``, each episode's metrics are appended to
@@ -132,7 +137,8 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
     the evaluated policy, then ``"oracle"`` for the reference runs); ``out``
     itself is written at the end. ``faults`` (an :class:`envs.faults.FaultConfig`)
     applies to the evaluated policy; the oracle reference of the crossing-time
-    ratio always runs fault-free (it is the ideal). ``progress`` shows a bar.
+    ratio always runs fault-free (it is the ideal); ``compensate``: see
+    :func:`run_suite`. ``progress`` shows a bar.
     ``env_config`` is the env of every run (e.g. the roundabout world), see :func:`run_suite`.
     """
     suite = load_scenarios(scenarios) if isinstance(scenarios, (str, Path)) else list(scenarios)
@@ -154,7 +160,7 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
     try:
         _, metrics = run_suite(policy, suite, seed, Path(record_dir) if record_dir else None, faults=faults,
                                on_episode=writer(policy), progress=policy if progress else None,
-                               env_config=env_config)
+                               env_config=env_config, compensate=compensate)
         rows = [m.to_dict() for m in metrics]
         summary = summarize(metrics)
         if oracle_ratio and policy != "oracle":
@@ -174,6 +180,7 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
         result["world"] = env_config.world.layout
     if faults is not None and faults.active:
         result["faults"] = faults.to_dict()
+        result["compensated"] = bool(compensate)
     if out is not None:
         atomic_write_text(Path(out), json.dumps(result, indent=2))
     return result

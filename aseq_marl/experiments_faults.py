@@ -37,8 +37,9 @@ DEFAULT_SUITE = {"seed": 4242, "target_speed_mps": (10.0, 18.0), "arrival_gap_s"
 """The random malicious suite of the table (:func:`envs.scenarios.random_suite` arguments besides ``n``)."""
 
 
-def _policy_rows(name: str, spec: str, suite, levels: Sequence[str], seed: int) -> list[dict]:
-    """Every fault level for one policy (one worker job)."""
+def _policy_rows(name: str, spec: str, suite, levels: Sequence[str], seed: int, compensate: bool = False) -> list[dict]:
+    """Every fault level for one policy (one worker job); ``compensate``: the policy predicts its
+    latency and action delay away (:class:`agents.predictor.DelayCompensated`)."""
     from agents.oracle import OraclePolicy
     from aseq_marl.episode import run_episode
     from aseq_marl.experiments import make_policy
@@ -66,6 +67,9 @@ def _policy_rows(name: str, spec: str, suite, levels: Sequence[str], seed: int) 
         faults = parse_faults(label)
         env = apply_faults(IntersectionEnv(scenarios=suite), faults)
         policy = SharedPlanOracle(env) if spec == "oracle" else make_policy(spec, env)
+        if compensate and spec != "oracle":
+            from agents.predictor import DelayCompensated
+            policy = DelayCompensated(policy, env, faults.latency_steps, faults.action_delay_steps)
         t0 = time.process_time()
         ms = [episode_metrics(run_episode(env, {"ego": policy}, seed=seed, scenario=sc)) for sc in suite]
         cpu = time.process_time() - t0
@@ -81,7 +85,8 @@ def _policy_rows(name: str, spec: str, suite, levels: Sequence[str], seed: int) 
 
 
 def fault_table(policies: Mapping[str, str], levels: Sequence[str | FaultConfig] = DEFAULT_LEVELS, n: int = 1000,
-                suite_seed: int = DEFAULT_SUITE["seed"], seed: int = 0, workers: int = 1) -> list[dict]:
+                suite_seed: int = DEFAULT_SUITE["seed"], seed: int = 0, workers: int = 1,
+                compensated: Sequence[str] = ()) -> list[dict]:
     """Rows ``{policy, faults, episodes, collisions, collision_rate, timeouts, crossing_time_mean_s,
     crossing_time_median_s, cpu_s, crossing_times_s}`` for each policy and fault level.
 
@@ -93,6 +98,8 @@ def fault_table(policies: Mapping[str, str], levels: Sequence[str | FaultConfig]
     n : scenarios in the random malicious suite
     suite_seed : seed of the suite; ``seed``: the episodes' seed
     workers : processes (one job per policy)
+    compensated : names of ``policies`` that predict their latency and action delay away
+        (:class:`agents.predictor.DelayCompensated`)
 
     Crossing times are over the episodes that crossed without a collision.
     """
@@ -103,7 +110,10 @@ def fault_table(policies: Mapping[str, str], levels: Sequence[str | FaultConfig]
     labels = [lv.label() if isinstance(lv, FaultConfig) else parse_faults(lv).label() for lv in levels]
     kw = {k: v for k, v in DEFAULT_SUITE.items() if k != "seed"}
     suite = random_suite(n, suite_seed, **kw)
-    jobs = [(name, spec, suite, labels, seed) for name, spec in policies.items()]
+    unknown = sorted(set(compensated) - set(policies))
+    if unknown:
+        raise ValueError(f"compensated: no policy named {', '.join(map(repr, unknown))}")
+    jobs = [(name, spec, suite, labels, seed, name in compensated) for name, spec in policies.items()]
     out = _pool_map(_policy_rows, jobs, workers, "fault table")
     return [row for rows in out for row in rows]
 
@@ -137,6 +147,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m aseq_marl.experiments_faults", description=__doc__.split("\n")[0])
     ap.add_argument("--policy", action="append", default=[],
                     help="NAME=SPEC (repeatable); default: oracle, yielding, constant")
+    ap.add_argument("--compensate", action="append", default=[],
+                    help="NAME=SPEC (repeatable): a policy that predicts its latency and action delay away "
+                         "(agents.predictor)")
     ap.add_argument("--n", type=int, default=1000, help="random malicious scenarios (default: %(default)s)")
     ap.add_argument("--levels", default=";".join(DEFAULT_LEVELS), help="fault levels separated by ';'")
     ap.add_argument("--seed", type=int, default=0, help="episode seed (default: %(default)s)")
@@ -144,7 +157,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-baselines", action="store_true", help="only the --policy ones (no oracle, yielding, constant)")
     ap.add_argument("--out", help="markdown file to write (a .json with the rows goes beside it)")
     args = ap.parse_args(argv)
-    policies = {}
+    policies, compensated = {}, []
+    for item in args.compensate:
+        name, sep, spec = item.partition("=")
+        if not sep:
+            print(f"--compensate: expected NAME=SPEC, got {item!r}", file=sys.stderr)
+            return 2
+        policies[name] = spec
+        compensated.append(name)
     for item in args.policy:
         name, sep, spec = item.partition("=")
         if not sep:
@@ -157,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         print("no policies to evaluate", file=sys.stderr)
         return 2
     t0 = time.time()
-    rows = fault_table(policies, args.levels.split(";"), n=args.n, seed=args.seed, workers=args.workers)
+    rows = fault_table(policies, args.levels.split(";"), n=args.n, seed=args.seed, workers=args.workers,
+                       compensated=compensated)
     wall = time.time() - t0
     table = format_fault_table(rows)
     print(table)

@@ -64,3 +64,28 @@ def test_episode_lines_never_overwrite_the_result(tmp_path):
     assert episode_lines_path(tmp_path / "r.json") == tmp_path / "r.jsonl"
     assert episode_lines_path(tmp_path / "r") == tmp_path / "r.jsonl"
     assert episode_lines_path(tmp_path / "r.jsonl") == tmp_path / "r.episodes.jsonl"
+
+
+def test_eval_compensate_gives_a_reactive_ego_back_its_fault_free_ride(tmp_path):
+    """``--compensate``: the yielding ego predicts its latency and delay away (agents.predictor);
+    against the paper's targets, which hold their speed, the prediction is exact and so are its
+    crossing times: the fault-free ones; the result says it was compensated."""
+    def times(name, *extra):
+        out = tmp_path / f"{name}.json"
+        assert main(["eval", "--policy", "yielding", "--out", str(out), "--no-oracle", "--quiet", *extra]) == 0
+        res = json.loads(out.read_text())
+        return res, [r["crossing_time_s"] for r in res["scenarios"]]
+    _, clean = times("clean")
+    late, t_late = times("late", "--faults", "latency=3,delay=2")
+    comp, t_comp = times("comp", "--faults", "latency=3,delay=2", "--compensate")
+    assert late["compensated"] is False and comp["compensated"] is True
+    assert t_late != clean and t_comp == clean
+
+
+def test_fault_table_compensated_rows_and_unknown_names():
+    rows = fault_table({"y": "yielding", "y+": "yielding"}, ["none", "latency=3"], n=6, compensated=["y+"])
+    by = {(r["policy"], r["faults"]): r for r in rows}
+    assert by["y", "none"]["crossing_times_s"] == by["y+", "none"]["crossing_times_s"]  # nothing to predict
+    assert by["y", "latency=3"]["crossing_times_s"] != by["y+", "latency=3"]["crossing_times_s"]
+    with pytest.raises(ValueError, match="compensated: no policy named 'z'"):
+        fault_table({"y": "yielding"}, ["none"], n=2, compensated=["z"])
