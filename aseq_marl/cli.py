@@ -123,6 +123,8 @@ def _cmd_eval(args) -> int:
         print(f"aseq eval: warning: {note}", file=sys.stderr)
     from envs.faults import parse_faults
     faults = parse_faults(args.faults)
+    if args.compensate and not (faults.latency_steps or faults.action_delay_steps):
+        print("aseq eval: warning: --compensate does nothing without a latency or delay in --faults", file=sys.stderr)
     from aseq_marl.generalize import env_config as world_config
     from aseq_marl.generalize import trained_world
     env_config = world_config(args.world)

@@ -89,3 +89,10 @@ def test_fault_table_compensated_rows_and_unknown_names():
     assert by["y", "latency=3"]["crossing_times_s"] != by["y+", "latency=3"]["crossing_times_s"]
     with pytest.raises(ValueError, match="compensated: no policy named 'z'"):
         fault_table({"y": "yielding"}, ["none"], n=2, compensated=["z"])
+
+
+def test_eval_compensate_without_dead_time_warns(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["eval", "--policy", "yielding", "--out", str(out), "--no-oracle", "--quiet", "--compensate",
+                 "--faults", "noise=0.5"]) == 0
+    assert "--compensate does nothing without a latency or delay" in capsys.readouterr().err
