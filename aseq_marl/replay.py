@@ -22,6 +22,7 @@ import os
 import shutil
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 from urllib.parse import quote
 
@@ -95,9 +96,13 @@ def replay_main(path: str, web: bool = False, print_summary: bool = False, port:
     Returns
     -------
     The process exit status: 0 on success, 1 when no viewer can run (no
-    display, rerun missing), 2 for a bad argument (missing file, bad port).
+    display, rerun missing), 2 for a bad argument (missing, damaged or foreign
+    file, bad port). Every failure is one line on stderr.
     """
     p = Path(path)
+    if p.is_dir():
+        print(f"aseq replay: {path} is a folder, expected an .rrd file", file=sys.stderr)
+        return 2
     if not p.is_file():
         print(f"aseq replay: no such recording: {path}", file=sys.stderr)
         return 2
@@ -115,10 +120,13 @@ def replay_main(path: str, web: bool = False, print_summary: bool = False, port:
         from aseq_marl.recording import format_summary, summarize_recording
 
         try:
-            summary = summarize_recording(p)
+            with warnings.catch_warnings():  # rerun warns (two lines on stderr) about truncated or legacy files
+                warnings.simplefilter("ignore")
+                summary = summarize_recording(p)
         except Exception as exc:  # noqa: BLE001 - a damaged or foreign file: say so, exit non-zero
-            print(f"aseq replay: cannot read {path}: {type(exc).__name__}: {exc}", file=sys.stderr)
-            return 1
+            text = " ".join(f"{type(exc).__name__}: {exc}".split())
+            print(f"aseq replay: cannot read {path}: {text}", file=sys.stderr)
+            return 2
         print(format_summary(summary))
         if not web:
             return 0
@@ -127,9 +135,9 @@ def replay_main(path: str, web: bool = False, print_summary: bool = False, port:
               f"(bound to {LOCALHOST} only; Ctrl-C to stop)", flush=True)
         return _run(viewer_command(p, web=True, port=port, grpc_port=grpc_port))
     if not has_display():
-        print("aseq replay: no display (DISPLAY / WAYLAND_DISPLAY unset), so the native viewer cannot open.\n"
-              f"  aseq replay {path} --web     serves the web viewer on {LOCALHOST}\n"
-              f"  aseq replay {path} --print   summarizes the recording in the terminal", file=sys.stderr)
+        print("aseq replay: no display (DISPLAY / WAYLAND_DISPLAY unset), so the native viewer cannot open; "
+              f"--web serves the web viewer on {LOCALHOST}, --print summarizes the recording in the terminal",
+              file=sys.stderr)
         return 1
     return _run(viewer_command(p))
 

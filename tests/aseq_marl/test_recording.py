@@ -541,7 +541,22 @@ def test_replay_without_display_says_what_to_do(crash, capsys, monkeypatch):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert replay.replay_main(str(crash[1])) == 1
     err = capsys.readouterr().err
-    assert "no display" in err and "--web" in err and "--print" in err
+    assert "no display" in err and "--web" in err and "--print" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("damage", ["empty", "text", "half", "header"])
+def test_replay_of_a_damaged_or_foreign_file_is_one_line_and_exit_2(tmp_path, crash, capsys, damage):
+    data = Path(crash[1]).read_bytes()
+    bad = tmp_path / "bad.rrd"
+    bad.write_bytes({"empty": b"", "text": b"hello\n", "half": data[: len(data) // 2], "header": data[:20]}[damage])
+    assert replay.replay_main(str(bad), print_summary=True) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"aseq replay: cannot read {bad}") and err.count("\n") == 1
+
+
+def test_replay_of_a_folder_says_so(tmp_path, capsys):
+    assert replay.replay_main(str(tmp_path), print_summary=True) == 2
+    assert "is a folder" in capsys.readouterr().err
 
 
 def test_web_command_binds_localhost_only(tmp_path):
