@@ -185,7 +185,10 @@ def _resolve_scenarios(scenarios) -> list[Scenario]:
         return [scenarios]
     if isinstance(scenarios, str) or hasattr(scenarios, "__fspath__"):
         return load_scenarios(scenarios)
-    out = list(scenarios)
+    try:
+        out = list(scenarios)
+    except TypeError:
+        out = []
     if not out or not all(isinstance(s, Scenario) for s in out):
         raise ValueError("scenarios must be a Scenario, a non-empty list of Scenario, or a TOML path")
     return out
@@ -238,6 +241,8 @@ class IntersectionEnv(ParallelEnv):
                  payoffs: Mapping[str, PayoffModel] | None = None):
         if isinstance(config, Mapping):
             config = EnvConfig.from_dict(config)
+        if config is not None and not isinstance(config, EnvConfig):
+            raise EnvError(f"config must be an EnvConfig, a mapping of its fields or None, got {type(config).__name__}")
         self.config = config or EnvConfig()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
@@ -285,10 +290,19 @@ class IntersectionEnv(ParallelEnv):
     # -- spaces ---------------------------------------------------------------
 
     def observation_space(self, agent: str) -> spaces.Box:
-        return self._observation_spaces[agent]
+        try:
+            return self._observation_spaces[agent]
+        except (KeyError, TypeError):
+            raise self._unknown_agent(agent) from None
 
     def action_space(self, agent: str) -> spaces.Discrete:
-        return self._action_spaces[agent]
+        try:
+            return self._action_spaces[agent]
+        except (KeyError, TypeError):
+            raise self._unknown_agent(agent) from None
+
+    def _unknown_agent(self, agent) -> EnvError:
+        return EnvError(f"unknown agent {agent!r}; agents are {list(self.possible_agents)}")
 
     @property
     def state_space(self) -> spaces.Box:

@@ -148,15 +148,20 @@ MAX_SCENARIOS = 1_000_000
 """Most scenarios one file or suite may hold."""
 
 
+BIDI_CONTROLS = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+"""Unicode bidirectional marks, embeddings, overrides and isolates: refused in names."""
+
+
 def check_name(name: Any, where: str = "field 'name'") -> str:
     """A scenario name that is safe as a file name: a non-empty string of at most
     :data:`MAX_NAME_LENGTH` characters, without ``/``, ``\\``, NUL or other control
-    characters, not ``.``/``..`` and not starting with ``.`` (no traversal, no hidden files)."""
+    characters or bidirectional overrides (:data:`BIDI_CONTROLS`: a file name that displays
+    reversed), not ``.``/``..`` and not starting with ``.`` (no traversal, no hidden files)."""
     if not isinstance(name, str) or not name.strip():
         raise ScenarioError(f"{where} must be a non-empty string, got {name!r}")
     if len(name) > MAX_NAME_LENGTH:
         raise ScenarioError(f"{where} must be at most {MAX_NAME_LENGTH} characters, got {len(name)}")
-    bad = next((c for c in name if c in "/\\:" or ord(c) < 0x20 or 0x7F <= ord(c) < 0xA0), None)
+    bad = next((c for c in name if c in "/\\:" or ord(c) < 0x20 or 0x7F <= ord(c) < 0xA0 or c in BIDI_CONTROLS), None)
     if bad is not None:
         raise ScenarioError(f"{where} must not contain path separators or control characters, got {name!r}")
     if name.startswith(".") or name != name.strip():
@@ -294,6 +299,8 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
     """Load and validate a scenario file. ``path`` may be a built-in name such as ``"paper"``,
     or a generated suite's spec (:func:`suite_from_spec`, e.g. ``"wide:300:7"``) when no file
     of that name exists."""
+    if isinstance(path, str) and not path.strip():
+        raise ScenarioError("scenario file name is empty (a TOML path, a built-in suite or KIND:N:SEED)")
     p = Path(path)
     if isinstance(path, str) and path.split(":", 1)[0] in SUITE_SPEC_KINDS and ":" in path and not p.exists():
         return suite_from_spec(path)
@@ -309,6 +316,8 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{p}: not valid TOML: nested too deeply") from None
     return parse_scenarios(data, str(p), p.resolve().parent)
 
 
@@ -345,6 +354,14 @@ def random_suite(n: int, seed: int, *, target_speed_mps: tuple[float, float] = T
                           ("ego_time_to_conflict_s", ego_time_to_conflict_s)):
         if lo < 0:
             raise ScenarioError(f"random_suite: {what} minimum must be >= 0, got {lo}")
+    for what, (_, hi) in (("target_speed_mps", target_speed_mps), ("ego_speed_mps", ego_speed_mps)):
+        if hi > MAX_SPEED_MPS:
+            raise ScenarioError(f"random_suite: {what} maximum must be <= {MAX_SPEED_MPS:g} m/s, got {hi}")
+    far = max(ego_speed_mps[1] * ego_time_to_conflict_s[1],
+              target_speed_mps[1] * max(ego_time_to_conflict_s[1] + arrival_gap_s[1], 0.5))
+    if far > MAX_DISTANCE_M:  # what load_scenarios refuses, so a written suite always loads back
+        raise ScenarioError(f"random_suite: the speed and time ranges (ego_time_to_conflict_s, arrival_gap_s) start "
+                            f"a vehicle up to {far:g} m from the conflict point, more than {MAX_DISTANCE_M:g} m")
     behaviors = dict(behaviors or {"malicious": 1.0})
     for b, w in behaviors.items():
         if not isinstance(b, str) or not b.isidentifier():

@@ -61,7 +61,8 @@ def one_line(exc: BaseException) -> bool:
 
 @pytest.mark.parametrize("name", ["../x/evil", "/abs/path/owned", "a/b", "a\\b", "..", ".", ".hidden",
                                   "nul\x00byte", "tab\tname", "new\nline", "esc\x1b[31m", "del\x7f",
-                                  "c:evil", " padded", "x" * (MAX_NAME_LENGTH + 1), "", "   "])
+                                  "c:evil", " padded", "x" * (MAX_NAME_LENGTH + 1), "", "   ",
+                                  "invoice\u202egpj.rrd", "a\u2066b\u2069", "rtl\u200fmark"])
 def test_unsafe_scenario_names_are_rejected(name):
     with pytest.raises(ScenarioError, match=r"field 'name'") as info:
         parse_scenarios({"scenario": [raw(name)]})
@@ -280,3 +281,50 @@ def test_fuzz_env_step(start, actions):
             assert np.isfinite(obs[a]).all(), obs[a]
             assert math.isfinite(rew[a]), rew
             assert env.observation_space(a).contains(obs[a])
+
+
+# -- the second probe: loader edge cases, random-suite ranges, env construction and spaces ---
+
+def test_an_empty_scenario_path_says_so():
+    from envs.scenarios import load_scenarios
+    with pytest.raises(ScenarioError, match="scenario file name is empty"):
+        load_scenarios("")
+
+
+def test_a_scenario_file_nested_too_deeply_is_a_scenario_error(tmp_path):
+    from envs.scenarios import load_scenarios
+    f = tmp_path / "deep.toml"
+    f.write_text("x = " + "[" * 5000 + "]" * 5000 + "\n")
+    with pytest.raises(ScenarioError, match="deep.toml: not valid TOML: nested too deeply"):
+        load_scenarios(f)
+
+
+@pytest.mark.parametrize("kw,match", [({"target_speed_mps": (10.0, 1e300)}, "target_speed_mps maximum must be <= 100"),
+                                      ({"ego_speed_mps": (8.0, 101.0)}, "ego_speed_mps maximum"),
+                                      ({"arrival_gap_s": (-1e9, 1e9)}, "more than 10000 m"),
+                                      ({"ego_time_to_conflict_s": (3.0, 5000.0)}, "more than 10000 m")])
+def test_random_suite_refuses_ranges_the_loader_would_refuse(kw, match):
+    with pytest.raises(ScenarioError, match=match):
+        random_suite(2, 0, **kw)
+
+
+def test_the_widest_accepted_random_suite_loads_back(tmp_path):
+    from envs.scenarios import dump_scenarios, load_scenarios
+    suite = random_suite(20, 0, target_speed_mps=(0.0, 100.0), ego_speed_mps=(0.0, 100.0),
+                         ego_time_to_conflict_s=(3.0, 50.0), arrival_gap_s=(-1.5, 50.0))
+    f = tmp_path / "s.toml"
+    f.write_text(dump_scenarios(suite))
+    assert load_scenarios(f) == suite
+
+
+@pytest.mark.parametrize("agent", ["ghost", 0, None, ("ego",)])
+def test_spaces_of_an_unknown_agent_raise_env_error(paper_env, agent):
+    for space in (paper_env.observation_space, paper_env.action_space):
+        with pytest.raises(EnvError, match="unknown agent .* agents are \\['ego', 'target'\\]"):
+            space(agent)
+
+
+@pytest.mark.parametrize("kw", [{"scenarios": 123}, {"scenarios": 1.5}, {"config": 5}, {"config": "world"}])
+def test_construction_with_wrong_types_is_a_value_error(kw):
+    with pytest.raises(ValueError, match="scenarios must be|config must be"):
+        IntersectionEnv(**kw)
