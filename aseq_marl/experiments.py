@@ -51,15 +51,22 @@ def make_policy(spec: str, env: IntersectionEnv):
 def check_policy_spec(spec: str) -> str | None:
     """Check a ``--policy`` before work starts; a note to show (or None).
 
-    A folder must hold a checkpoint (``checkpoint.npz``); one without
-    ``train_summary.json`` is an unfinished run (killed, or still training): it is
-    evaluated with the table selected so far, and the note says so."""
+    A folder must hold a checkpoint (``checkpoint.npz``) or be a baseline run of
+    ``aseq baselines train`` (``baseline.json``, checked by
+    :func:`agents.baselines.common.read_meta`); one without ``train_summary.json`` is an
+    unfinished run (killed, or still training): it is evaluated with the table selected so
+    far, and the note says so."""
     p = Path(spec)
     if not p.is_dir():
         return None
     from aseq_marl.runs import RunError, read_json
+    if (p / "baseline.json").is_file():
+        from agents.baselines.common import read_meta
+        read_meta(p)
+        return None
     if not (p / "checkpoint.npz").is_file():
-        raise RunError(f"--policy {spec!r} is a folder without checkpoint.npz: not a run folder of 'aseq train'")
+        raise RunError(f"--policy {spec!r} is a folder without checkpoint.npz or baseline.json: not a run folder "
+                       f"of 'aseq train' or 'aseq baselines train'")
     if not (p / "train_summary.json").is_file():
         from agents.aseq import load_checkpoint
         _, meta = load_checkpoint(p / "checkpoint.npz")
@@ -136,19 +143,18 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
     ``env_config`` is the env of every run (e.g. the roundabout world), see :func:`run_suite`.
     """
     suite = load_scenarios(scenarios) if isinstance(scenarios, (str, Path)) else list(scenarios)
-    lines = None
-    if out is not None:
-        from aseq_marl.runs import atomic_write_text
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        lines = open(episode_lines_path(out), "w")
+    lines = []  # the .jsonl file, opened at the first finished episode: a policy that fails to load leaves none
 
     def writer(name):
-        if lines is None:
+        if out is None:
             return None
 
         def emit(m):
-            lines.write(json.dumps({"policy": name, **m.to_dict()}) + "\n")
-            lines.flush()
+            if not lines:
+                Path(out).parent.mkdir(parents=True, exist_ok=True)
+                lines.append(open(episode_lines_path(out), "w"))
+            lines[0].write(json.dumps({"policy": name, **m.to_dict()}) + "\n")
+            lines[0].flush()
         return emit
 
     try:
@@ -167,14 +173,16 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
             mean, ci, n = mean_ci(ratios)
             summary["crossing_time_ratio_to_oracle"] = {"mean": mean, "ci95": ci, "n": n}
     finally:
-        if lines is not None:
-            lines.close()
+        for f in lines:
+            f.close()
     result = {"policy": policy, "scenarios": rows, "summary": summary}
     if env_config is not None:
         result["world"] = env_config.world.layout
     if faults is not None and faults.active:
         result["faults"] = faults.to_dict()
     if out is not None:
+        from aseq_marl.runs import atomic_write_text
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(Path(out), json.dumps(result, indent=2))
     return result
 

@@ -2,7 +2,19 @@
 
 import json
 
-from aseq_marl.experiments import BEHAVIOUR_SUITE_SEEDS, WIDE_SUITE_SEEDS, behaviour_suites, reproduce, wide_suites
+import pytest
+
+from agents.baselines.common import MARKER, SCHEMA, BaselineCheckpointError
+from aseq_marl.experiments import (
+    BEHAVIOUR_SUITE_SEEDS,
+    WIDE_SUITE_SEEDS,
+    behaviour_suites,
+    check_policy_spec,
+    evaluate_policy,
+    reproduce,
+    wide_suites,
+)
+from aseq_marl.runs import RunError
 from envs.scenarios import load_scenarios
 
 
@@ -42,3 +54,29 @@ def test_reproduce_writes_a_report_with_every_section(tmp_path):
         assert (report.parent / f"train_{ab}_seed0" / "checkpoint.npz").is_file()
     cfg = json.loads((report.parent / "config.json").read_text())
     assert cfg["wide_eval"] == 2 and cfg["environment"]["libraries"]["numpy"] and cfg["environment"]["platform"]
+
+
+def test_check_policy_spec_accepts_a_baseline_run_folder(tmp_path):
+    (tmp_path / MARKER).write_text(json.dumps({"schema": SCHEMA, "algo": "dqn"}))
+    assert check_policy_spec(str(tmp_path)) is None
+
+
+@pytest.mark.parametrize("text", ["{oops", "[]", '{"schema": 999, "algo": "dqn"}'])
+def test_check_policy_spec_names_a_bad_baseline_json(tmp_path, text):
+    (tmp_path / MARKER).write_text(text)
+    with pytest.raises(BaselineCheckpointError, match=MARKER):
+        check_policy_spec(str(tmp_path))
+
+
+def test_check_policy_spec_refuses_a_folder_that_is_no_run(tmp_path):
+    with pytest.raises(RunError, match="without checkpoint.npz or baseline.json"):
+        check_policy_spec(str(tmp_path))
+
+
+def test_evaluate_policy_writes_no_episode_lines_when_the_policy_fails_to_load(tmp_path):
+    out = tmp_path / "e.json"
+    with pytest.raises(ValueError, match="unknown policy"):
+        evaluate_policy(str(tmp_path / "nope"), "random:2:1", out=out, oracle_ratio=False)
+    assert not out.exists() and not out.with_suffix(".jsonl").exists()
+    evaluate_policy("constant", "random:2:1", out=out, oracle_ratio=False)
+    assert len(out.with_suffix(".jsonl").read_text().splitlines()) == 2
