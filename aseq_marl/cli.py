@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -69,15 +70,35 @@ def _int_arg(low: int):
     return parse
 
 
+def _json_file(path: str):
+    """The JSON document of a ``--config`` file; :class:`ConfigError` naming the file when it is
+    not JSON (binary, truncated, nested too deeply for the parser)."""
+    from aseq_marl.model.config import ConfigError
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"config file {path!r} is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"config file {path!r} is not valid JSON: nested too deeply") from None
+
+
+def _positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0 (``--seconds 0``, ``-1`` or ``nan`` are errors)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
 def _agent_config(args):
     from agents.aseq_agent import AgentConfig
     from aseq_marl.model.config import ConfigError
     cfg = AgentConfig()
     if getattr(args, "config", None) is not None:
-        try:
-            data = json.loads(Path(args.config).read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"config file {args.config!r} is not valid JSON: {exc}") from None
+        data = _json_file(args.config)
         if not isinstance(data, dict):
             raise ConfigError(f"config file {args.config!r} must hold a JSON object of AgentConfig fields "
                               f"(or a run's config.json), got {json.dumps(data)[:40]}")
@@ -145,10 +166,7 @@ def _adversary_config(args):
     from aseq_marl.model.config import ConfigError
     cfg = AdversaryConfig()
     if args.config:
-        try:
-            data = json.loads(Path(args.config).read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"config file {args.config!r} is not valid JSON: {exc}") from None
+        data = _json_file(args.config)
         if isinstance(data, dict) and set(data) <= {"adversary", "seed"} and isinstance(data.get("adversary"), dict):
             data = data["adversary"]  # a run's adversary_config.json, as it is written
         if not isinstance(data, dict):
@@ -175,6 +193,11 @@ def _cmd_adversary_train(args) -> int:
     from aseq_marl.adversary import iterated_best_response
     runs.check_out_path(args.out)
     cfg = _adversary_config(args)
+    if args.ego is not None:  # a bad --ego fails before anything is written
+        from aseq_marl.experiments import check_policy_spec, make_policy
+        from envs.intersection import IntersectionEnv
+        check_policy_spec(args.ego)
+        make_policy(args.ego, IntersectionEnv(scenarios="paper"))
     with contextlib.redirect_stdout(sys.stderr):  # progress, and torchrl's logger (PPO learner): keep stdout for the JSON
         report = iterated_best_response(args.out, cfg, seed=args.seed, ego=args.ego, progress=not args.quiet,
                                         force=args.force)
@@ -208,7 +231,11 @@ def _cmd_baselines(args) -> int:
             result = common.benchmark(seconds=args.seconds)
         print(json.dumps(result, indent=2))
         return 0
-    cfg = json.loads(Path(args.config).read_text()) if args.config else None
+    cfg = _json_file(args.config) if args.config else None
+    if args.config and not isinstance(cfg, dict):
+        from aseq_marl.model.config import ConfigError
+        raise ConfigError(f"config file {args.config!r} must hold a JSON object of the {args.algo} config's fields, "
+                          f"got {json.dumps(cfg)[:40]}")
     if isinstance(cfg, dict) and cfg.get("reward") == "aseq" and not cfg.get("tom_model_file"):
         from aseq_marl.tom_fit import default_model_file
         cfg = dict(cfg, tom_model_file=str(default_model_file()))
@@ -286,6 +313,8 @@ def _cmd_scenarios(args) -> int:
     mix = {}
     for item in args.behaviors.split(","):
         name, _, w = item.partition(":")
+        if name.strip() in mix:
+            raise ScenarioError(f"--behaviors: {name.strip()!r} appears more than once")
         try:
             mix[name.strip()] = float(w) if w else 1.0
         except ValueError:
@@ -379,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenarios(p)
     from agents.scripted import EGO_POLICIES
     p.add_argument("--ego-policy", default="constant", choices=sorted(EGO_POLICIES), help="scripted ego (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="env seed (default: %(default)s)")
+    p.add_argument("--seed", type=_int_arg(0), default=0, help="env seed (default: %(default)s)")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("train", help="train an ASEQ ego")
@@ -432,7 +461,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", required=True, help="run directory to write")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b = bsub.add_parser("bench", help="collection and training frames/s on one core, as JSON")
-    b.add_argument("--seconds", type=float, default=3.0, help="seconds per collection measurement")
+    b.add_argument("--seconds", type=_positive_float, default=3.0, help="seconds per collection measurement")
     p.set_defaults(func=_cmd_baselines)
 
     p = sub.add_parser("adversary", help="learned adversarial targets: iterated best response against the ASEQ ego")
@@ -537,7 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("scenarios", help="generate a seeded randomized scenario suite (TOML)")
     p.add_argument("--n", type=_int_arg(1), default=200, help="number of scenarios (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=EVAL_SUITE_SEED, help="suite seed (default: %(default)s)")
+    p.add_argument("--seed", type=_int_arg(0), default=EVAL_SUITE_SEED, help="suite seed (default: %(default)s)")
     p.add_argument("--behaviors", default="malicious", help="behaviour mix, e.g. 'malicious:0.7,lawful:0.3' (default: %(default)s)")
     p.add_argument("--target-speed-min", type=float, default=10.0, help="m/s (default: %(default)s)")
     p.add_argument("--target-speed-max", type=float, default=18.0, help="m/s (default: %(default)s)")
@@ -551,7 +580,7 @@ def build_parser() -> argparse.ArgumentParser:
     f = tsub.add_parser("fit", help="fit the Bayesian network from simulated, labelled history")
     f.add_argument("--out", required=True, help="JSON model file to write")
     f.add_argument("--episodes", type=_int_arg(1), default=400, help="history episodes (default: %(default)s)")
-    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--seed", type=_int_arg(0), default=0)
     f.set_defaults(func=_cmd_tom_fit)
 
     p = sub.add_parser("replay", help="open, serve or summarize a rerun recording")

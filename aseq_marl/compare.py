@@ -53,6 +53,12 @@ def compare(frameworks: dict[str, list[str]], out_dir: str | Path, *, n_maliciou
             seed: int = 0, progress: bool = True, env_config=None) -> Path:
     """Evaluate ``frameworks`` (name -> run directories, one per seed) and the oracle; write the report.
     ``env_config`` is the env every episode plays in (default: the intersection), e.g. the roundabout's."""
+    from aseq_marl.experiments import check_policy_spec, make_policy
+    from envs.intersection import IntersectionEnv
+    for dirs in frameworks.values():  # every run loads before the oracle plays or a file is written
+        for d in dirs:
+            check_policy_spec(str(d))
+            make_policy(str(d), IntersectionEnv(scenarios="paper", config=env_config))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sts = suites(n_malicious, n_other)

@@ -54,12 +54,23 @@ def env_config(layout: str) -> EnvConfig:
     return base.replace(world=base.world.replace(layout=layout))
 
 
+def _baseline_base(run_dir: Path) -> dict:
+    """The ``config.base`` table of a baseline run's ``baseline.json``, verified
+    (:func:`agents.baselines.common.read_meta`: an error naming the file, not a crash)."""
+    from agents.baselines.common import BaselineCheckpointError, read_meta
+    base = read_meta(run_dir).get("config", {})
+    base = base.get("base", {}) if isinstance(base, dict) else None
+    if not isinstance(base, dict) or not isinstance(base.get("env", {}), dict) \
+            or not isinstance(base.get("env", {}).get("world", {}), dict):
+        raise BaselineCheckpointError(f"{str(run_dir / 'baseline.json')!r}: its config.base.env.world is not a table")
+    return base
+
+
 def trained_layout(run_dir: str | Path) -> str:
     """The world a run directory was trained in (its config's ``env.world.layout``)."""
     p = Path(run_dir)
     if (p / "baseline.json").is_file():
-        meta = json.loads((p / "baseline.json").read_text())
-        base = meta.get("config", {}).get("base", {})
+        base = _baseline_base(p)
     else:
         from agents.aseq_agent import load_table
         _, cfg, _ = load_table(p)
@@ -74,8 +85,7 @@ def trained_world(spec: str | Path):
     from aseq_marl.model.config import WorldConfig
     p = Path(spec)
     if (p / "baseline.json").is_file():
-        base = json.loads((p / "baseline.json").read_text()).get("config", {}).get("base", {})
-        return WorldConfig.from_dict(base.get("env", {}).get("world", {}))
+        return WorldConfig.from_dict(_baseline_base(p).get("env", {}).get("world", {}))
     if (p / "checkpoint.npz").is_file() or (p.suffix == ".npz" and p.is_file()):
         from agents.aseq_agent import load_table
         return load_table(p)[1].env.world
@@ -147,6 +157,8 @@ def generalize(out_dir: str | Path, *, episodes: int | None = None, seeds=(0, 1)
     from aseq_marl import tom_fit
     from aseq_marl.compare import suites
     from aseq_marl.sweep import apply_args, run_jobs
+    # the baselines' worlds first: a bad run folder fails before anything is written or trained
+    layouts = {name: [(str(d), trained_layout(d)) for d in dirs] for name, dirs in (baselines or {}).items()}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     base = AgentConfig()
@@ -167,10 +179,10 @@ def generalize(out_dir: str | Path, *, episodes: int | None = None, seeds=(0, 1)
                 row["runs"].append(rdir)
                 jobs.append((_job, ("train", ab, layout, seed, rdir, cfg.to_dict(), worlds, sts, eval_seed)))
             rows.append(row)
-    for name, dirs in (baselines or {}).items():
+    for name, dirs in layouts.items():
         by_world: dict[str, list[str]] = {}
-        for d in dirs:
-            by_world.setdefault(trained_layout(d), []).append(str(d))
+        for d, layout in dirs:
+            by_world.setdefault(layout, []).append(d)
         for layout, ds in by_world.items():
             worlds = WORLDS if layout == "intersection" else (EVAL_WORLD,)
             rows.append({"framework": name, "trained": layout, "runs": ds})

@@ -86,6 +86,16 @@ def check_out_path(out: str | os.PathLike, *, what: str = "--out", directory: bo
     return p
 
 
+def check_run_folder(out: str | os.PathLike, *, resume: bool = False, force: bool = False) -> Path:
+    """The checks of :func:`prepare_out_dir` without creating anything: :func:`check_out_path`,
+    and an existing folder with files is an error unless ``resume`` or ``force``."""
+    p = check_out_path(out)
+    if p.is_dir() and any(p.iterdir()) and not (resume or force):
+        raise RunError(f"--out {str(p)!r} already holds files; pass --resume DIR/checkpoint_last.npz to continue "
+                       f"that run, --force to replace it, or choose a new folder")
+    return p
+
+
 def prepare_out_dir(out: str | os.PathLike, *, resume: bool = False, force: bool = False) -> Path:
     """Check and create a run folder before any work starts.
 
@@ -93,10 +103,7 @@ def prepare_out_dir(out: str | os.PathLike, *, resume: bool = False, force: bool
     ``force`` (its previous run files, :data:`RUN_FILES` and ``recordings/``, are
     removed, so old and new files never mix). Temporaries a killed run left are removed.
     """
-    p = check_out_path(out)
-    if p.is_dir() and any(p.iterdir()) and not (resume or force):
-        raise RunError(f"--out {str(p)!r} already holds files; pass --resume DIR/checkpoint_last.npz to continue "
-                       f"that run, --force to replace it, or choose a new folder")
+    p = check_run_folder(out, resume=resume, force=force)
     try:
         p.mkdir(parents=True, exist_ok=True)
         if force and not resume:

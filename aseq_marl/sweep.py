@@ -155,6 +155,9 @@ def parse_sweep(data: Mapping[str, Any], source: str = "sweep") -> dict:
         for k, vals in grid.items():
             if not isinstance(vals, list) or not vals:
                 raise SweepError(f"train.grid key '{k}' must be a non-empty list of values, got {vals!r}")
+        n = math.prod(len(v) for v in grid.values()) * len(seeds)
+        if n > MAX_JOBS:  # before the product is built: a huge grid must not take the memory first
+            raise SweepError(f"{source}: the train grid expands to {n} jobs, more than {MAX_JOBS}")
         points = grid_points(grid)
         AgentConfig = _agent_config_class()
         configs = []
@@ -174,22 +177,39 @@ def parse_sweep(data: Mapping[str, Any], source: str = "sweep") -> dict:
         if not isinstance(ev, Mapping) or set(ev) - {"policies"}:
             raise SweepError(f"{source}: 'eval' takes the key 'policies', got {ev!r}")
         out["eval"] = {"policies": _str_list(ev.get("policies"), "eval.policies")}
+        for policy in out["eval"]["policies"]:
+            _check_policy(policy)  # fails early on a bad policy, before the output folder is written
     n = (len(out.get("train", {}).get("points", [])) + len(out.get("eval", {}).get("policies", []))) * len(seeds)
     if n > MAX_JOBS:
         raise SweepError(f"{source}: the sweep expands to {n} jobs, more than {MAX_JOBS}")
     return out
 
 
+def _check_policy(spec: str) -> None:
+    """Raise :class:`SweepError` unless ``spec`` is a policy ``aseq eval --policy`` can play."""
+    from aseq_marl.experiments import check_policy_spec, make_policy
+    from envs.intersection import IntersectionEnv
+    try:
+        check_policy_spec(spec)
+        make_policy(spec, IntersectionEnv(scenarios="paper"))
+    except ValueError as exc:
+        raise SweepError(f"sweep key 'eval.policies': {exc}") from None
+
+
 def load_sweep(path: str | os.PathLike) -> dict:
     """Read a sweep file (``.toml`` or ``.json``) and resolve it (:func:`parse_sweep`)."""
     p = Path(path)
+    if p.is_dir():
+        raise SweepError(f"sweep file {str(p)!r} is a folder, expected a .toml or .json file")
     if not p.is_file():
         raise FileNotFoundError(f"sweep file {str(p)!r} does not exist")
-    text = p.read_text()
     try:
+        text = p.read_text(encoding="utf-8")
         data = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+    except (UnicodeDecodeError, json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
         raise SweepError(f"{p}: cannot parse: {exc}") from None
+    except RecursionError:
+        raise SweepError(f"{p}: cannot parse: nested too deeply") from None
     return parse_sweep(data, str(p))
 
 
@@ -483,6 +503,8 @@ def table_markdown(table: list[dict], digits: int = 3) -> str:
 
 def _check_out(out: Path) -> None:
     """The output folder must be new or empty, and writable: checked before any job runs."""
+    from aseq_marl.runs import check_out_path
+    check_out_path(out)  # a file among its parents, a read-only place: one line naming --out
     if out.exists() and not out.is_dir():
         raise SweepError(f"output {str(out)!r} exists and is not a folder")
     if out.is_dir() and any(out.iterdir()):

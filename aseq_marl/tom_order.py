@@ -273,9 +273,13 @@ def run(orders: list[int], targets: list[str], out: str | Path, *, seeds: int = 
         raise ConfigError(f"--orders must be distinct integers in 0..{MAX_ORDER}, got {orders}")
     if not targets or len(set(targets)) != len(targets):
         raise ConfigError(f"--targets must be distinct and non-empty, got {targets}")
+    if collect and not any((Path(out) / "runs" / f"order{k}_seed{s}" / RESULT_FILE).is_file()
+                           for k in orders for s in range(seeds)):
+        raise R.RunError(f"--collect: {str(out)!r} holds no finished tom-order job (runs/order<K>_seed<S>/"
+                         f"{RESULT_FILE}) of these orders and seeds")
     t0 = time.time()
+    train, evals, held = _target_suites(list(targets), n_train, n_eval)  # bad targets fail before --out is made
     out = R.prepare_out_dir(out, resume=resume)
-    train, evals, held = _target_suites(list(targets), n_train, n_eval)
     train_file = out / "train_suite.toml"
     R.atomic_write_text(train_file, dump_scenarios(train))
     cfgs = {k: order_config(k, episodes, str(train_file.resolve())) for k in orders}

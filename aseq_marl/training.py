@@ -108,13 +108,16 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
     if resume is not None:
         state, meta = runs.RunState.load(resume, n)
         check_compatible(meta, cfg)
+    if out_dir is not None:
+        runs.check_run_folder(out_dir, resume=resume is not None, force=force)
+    env = IntersectionEnv(scenarios=scenarios or cfg.suite.scenarios(), config=cfg.env)
+    start = state.episodes_done
+    learner = make_learner(cfg, env, seed, state.q)
+    # created after the suite and the ToM model load: a bad one leaves nothing behind
     out = runs.prepare_out_dir(out_dir, resume=resume is not None, force=force) if out_dir is not None else None
     if out is not None:
         runs.atomic_write_text(out / "config.json", json.dumps(
             {"agent": cfg.to_dict(), "seed": seed, "environment": runs.environment_info()}, indent=2))
-    env = IntersectionEnv(scenarios=scenarios or cfg.suite.scenarios(), config=cfg.env)
-    start = state.episodes_done
-    learner = make_learner(cfg, env, seed, state.q)
     env.reset(seed=seed + start)
     state.restore(learner, env)
     validator = Validator(cfg, learner) if cfg.qlearning.validate_every else None

@@ -141,3 +141,96 @@ def test_train_on_a_scenario_file_with_a_fitted_tom_model(tmp_path, capsys):
     assert main(["train", "--out", str(tmp_path / "bad"), "--episodes", "2", "--quiet", "--ablation", "A",
                  "--tom-order", "1"]) == 2
     assert "conflicts with ablation 'A'" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- hostile input (the second probe)
+
+def _cli(capsys, *argv):
+    try:
+        rc = main(list(argv))
+    except SystemExit as exc:  # argparse
+        rc = exc.code
+    return rc, capsys.readouterr().err
+
+
+DEEP = "[" * 100_000 + "]" * 100_000
+
+
+@pytest.mark.parametrize("argv", [["train", "--episodes", "2", "--quiet"],
+                                  ["adversary", "train", "--quiet"],
+                                  ["baselines", "train", "--algo", "dqn", "--frames", "8", "--quiet"]])
+def test_a_config_nested_too_deeply_is_a_one_line_error_naming_the_file(tmp_path, capsys, argv):
+    cfg = tmp_path / "deep.json"
+    cfg.write_text(DEEP)
+    rc, err = _cli(capsys, *argv, "--out", str(tmp_path / "out"), "--config", str(cfg))
+    assert rc == 2 and err.count("\n") == 1 and "deep.json" in err and "nested too deeply" in err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("text,needle", [("null", "must hold a JSON object"), ("[1]", "must hold a JSON object"),
+                                         ("{oops", "is not valid JSON"), ("\x80\x81", "is not valid JSON")])
+def test_baselines_config_files_are_checked_like_trains(tmp_path, capsys, text, needle):
+    cfg = tmp_path / "c.json"
+    cfg.write_bytes(text.encode("latin-1"))
+    rc, err = _cli(capsys, "baselines", "train", "--algo", "dqn", "--frames", "8", "--out", str(tmp_path / "o"),
+                   "--config", str(cfg), "--quiet")
+    assert rc == 2 and err.count("\n") == 1 and needle in err and "c.json" in err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("seconds", ["0", "-1", "nan", "inf", "soon"])
+def test_baselines_bench_needs_a_positive_duration(capsys, seconds):
+    rc, err = _cli(capsys, "baselines", "bench", "--seconds", seconds)
+    assert rc == 2 and err.count("\n") == 1 and "--seconds" in err
+
+
+@pytest.mark.parametrize("argv", [["simulate"], ["scenarios", "--n", "2"], ["tom", "fit", "--out", "{tmp}/m.json"]])
+def test_a_negative_seed_names_the_flag(tmp_path, capsys, argv):
+    rc, err = _cli(capsys, *[a.replace("{tmp}", str(tmp_path)) for a in argv], "--seed", "-1")
+    assert rc == 2 and err.count("\n") == 1 and "--seed" in err and "must be >= 0" in err
+
+
+def test_scenarios_behaviour_mix_names_each_behaviour_once(capsys):
+    rc, err = _cli(capsys, "scenarios", "--n", "2", "--behaviors", "malicious:1,lawful:1,malicious:2")
+    assert rc == 2 and err.count("\n") == 1 and "'malicious' appears more than once" in err
+
+
+def test_scenarios_refuses_ranges_whose_file_would_not_load(tmp_path, capsys):
+    out = tmp_path / "s.toml"
+    for flags in (["--target-speed-max", "1e300"], ["--gap", "1e9"]):
+        rc, err = _cli(capsys, "scenarios", "--n", "2", "--out", str(out), *flags)
+        assert rc == 2 and err.count("\n") == 1 and "random_suite" in err
+    assert not out.exists()
+
+
+def test_a_failed_train_leaves_no_file_that_blocks_a_retry(tmp_path, capsys):
+    out = tmp_path / "run"
+    for bad in (["--tom-model", str(tmp_path / "missing.json")], ["--scenarios", "random:0:1"]):
+        rc, err = _cli(capsys, "train", "--out", str(out), "--episodes", "2", "--quiet", *bad)
+        assert rc == 2 and err.count("\n") == 1
+        assert not out.exists()
+    assert main(["train", "--out", str(out), "--episodes", "2", "--quiet"]) == 0
+
+
+def test_adversary_train_checks_ego_before_writing(tmp_path, capsys):
+    rc, err = _cli(capsys, "adversary", "train", "--out", str(tmp_path / "o"), "--ego", str(tmp_path / "nope"), "--quiet")
+    assert rc == 2 and err.count("\n") == 1 and "unknown policy" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_eval_of_an_unloadable_policy_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "e.json"
+    rc, err = _cli(capsys, "eval", "--policy", str(tmp_path / "nope"), "--out", str(out), "--no-oracle", "--quiet")
+    assert rc == 2 and err.count("\n") == 1
+    assert not out.exists() and not out.with_suffix(".jsonl").exists()
+
+
+def test_eval_plays_a_baseline_run_folder(tmp_path, capsys):
+    """`aseq eval --policy DIR` of an 'aseq baselines train' run (baseline.json, no checkpoint.npz)."""
+    run = tmp_path / "dqn"
+    assert main(["baselines", "train", "--algo", "dqn", "--frames", "64", "--out", str(run), "--quiet"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "e.json"
+    assert main(["eval", "--policy", str(run), "--scenarios", "random:2:1", "--out", str(out), "--no-oracle",
+                 "--quiet"]) == 0
+    assert json.loads(out.read_text())["summary"]["episodes"] == 2

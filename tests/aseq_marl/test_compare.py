@@ -26,3 +26,14 @@ def test_compare_writes_the_table_and_the_figure(tmp_path, capsys):
     capsys.readouterr()
     assert main(["compare", "--run", "nonsense", "--out", str(tmp_path / "x")]) == 2
     assert "NAME=RUN_DIR" in capsys.readouterr().err
+
+
+def test_a_run_that_does_not_load_fails_before_the_oracle_plays_or_a_file_is_written(tmp_path, capsys):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "checkpoint.npz").write_bytes(b"not a zip")
+    out = tmp_path / "cmp"
+    assert main(["compare", "--run", f"ASEQ={bad}", "--out", str(out), "--n-malicious", "1", "--n-other", "1",
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "checkpoint.npz" in err and not out.exists()

@@ -101,3 +101,15 @@ def test_the_claim_lists_each_seeds_half_step_acceleration_as_it_is():
     text = _claim(table)
     assert "-1.50 (seeds: -1.5, -1, -2)" in text and "+0.50 (seeds: +0.5)" in text
     assert "hardest mean braking at 0.5 s is ASEQ-C (roundabout → roundabout)'s" in text
+
+
+@pytest.mark.parametrize("text", ["{oops", "[]", '{"schema": 1, "algo": "dqn", "config": {"base": []}}'])
+def test_a_bad_baseline_json_is_named_before_anything_is_written(tmp_path, capsys, text):
+    run = tmp_path / "ppo"
+    run.mkdir()
+    (run / "baseline.json").write_text(text)
+    out = tmp_path / "g"
+    assert main(["generalize", "--out", str(out), "--baseline", f"PPO={run}", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "baseline.json" in err and "internal error" not in err
+    assert not out.exists()

@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import pytest
 
 from aseq_marl import sweep as S
 from aseq_marl.model.config import ConfigError
+
+GARBAGE = bytes(range(256)) * 4
 
 TINY = {
     "name": "tiny",
@@ -61,6 +64,8 @@ def test_parse_resolves_every_config_and_makes_seeded_jobs(tmp_path):
     ({"train": {"grid": {"qlearning.nope": [1]}}}, "nope"),
     ({"train": {"grid": {"ablation": []}}}, "non-empty list"),
     ({"train": None, "eval": None}, "needs a 'train' table"),
+    ({"eval": {"policies": ["no_such_policy"]}}, "eval.policies': unknown policy 'no_such_policy'"),
+    ({"eval": {"policies": ["/"]}}, "eval.policies': --policy '/' is a folder without checkpoint.npz"),
 ])
 def test_bad_sweeps_fail_early_naming_the_key(bad, match):
     data = {**TINY, **bad}
@@ -166,3 +171,38 @@ def test_cli_help_lists_sweep_and_bench(capsys):
         assert e.value.code == 0
     out = capsys.readouterr().out
     assert "sweep" in out and "--backend" in out and "--address" in out and "--json" in out
+
+
+def test_an_enormous_grid_fails_before_it_is_expanded():
+    grid = {f"qlearning.{k}": [0.1 * (i + 1) for i in range(9)]
+            for k in ("alpha", "gamma", "epsilon_start", "epsilon_end", "trace_lambda", "alpha_min", "alpha_power")}
+    t0 = time.perf_counter()
+    with pytest.raises(S.SweepError, match="expands to 9565938 jobs"):  # 9^7 points x 2 seeds, never built
+        S.parse_sweep({**TINY, "train": {"grid": grid}})
+    assert time.perf_counter() - t0 < 5
+
+
+@pytest.mark.parametrize("name,data,match", [("s.toml", GARBAGE, "cannot parse"),
+                                             ("s.json", "[" * 100_000 + "]" * 100_000, "nested too deeply"),
+                                             ("d", None, "is a folder")])
+def test_load_sweep_names_the_file_it_cannot_read(tmp_path, name, data, match):
+    p = tmp_path / name
+    if data is None:
+        p.mkdir()
+    else:
+        p.write_bytes(data if isinstance(data, bytes) else data.encode())
+    with pytest.raises(S.SweepError, match=match) as exc:
+        S.load_sweep(p)
+    assert str(p) in str(exc.value)
+
+
+def test_a_bad_policy_writes_no_sweep_folder(tmp_path, capsys):
+    from aseq_marl.cli import main
+    f = tmp_path / "s.json"
+    f.write_text(json.dumps({"seeds": [0], "suites": ["random:1:1"], "eval": {"policies": ["no_such_policy"]}}))
+    assert main(["sweep", str(f), "--out", str(tmp_path / "out"), "--workers", "1", "--quiet"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1 and not (tmp_path / "out").exists()
+    (tmp_path / "file").write_text("x")
+    f.write_text(json.dumps({"seeds": [0], "suites": ["random:1:1"], "eval": {"policies": ["constant"]}}))
+    assert main(["sweep", str(f), "--out", str(tmp_path / "file" / "out"), "--workers", "1", "--quiet"]) == 2
+    assert "its parent" in capsys.readouterr().err

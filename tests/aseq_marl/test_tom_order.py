@@ -83,6 +83,18 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys, extra, needle):
     assert main(["tom-order", "--out", str(tmp_path / "x"), "--quiet", *extra]) == 2
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()  # refused before the folder is made
+
+
+@pytest.mark.parametrize("make", [False, True])
+def test_collect_without_finished_jobs_is_an_error_not_an_oracle_run(tmp_path, capsys, make):
+    out = tmp_path / "x"
+    if make:
+        (out / "runs" / "order1_seed0").mkdir(parents=True)  # a job that never finished
+    assert main(["tom-order", "--out", str(out), "--collect", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--collect" in err and "no finished tom-order job" in err and err.count("\n") == 1
+    assert out.exists() == make
 
 
 def test_clean_makes_strict_json():

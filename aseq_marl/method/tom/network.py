@@ -184,13 +184,17 @@ class ToMModel:
         """Read and validate a model file; any problem raises :class:`ValueError` naming it."""
         path = Path(path)
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ValueError(f"ToM model file {str(path)!r} cannot be read: {exc}") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"ToM model file {str(path)!r} is not valid JSON: {exc}") from None
         try:
             doc = json.loads(text)
         except json.JSONDecodeError as exc:
             raise ValueError(f"ToM model file {str(path)!r} is not valid JSON: {exc}") from None
+        except RecursionError:
+            raise ValueError(f"ToM model file {str(path)!r} is not valid JSON: nested too deeply") from None
         try:
             return cls.from_dict(doc)
         except ValueError as exc:
