@@ -173,11 +173,15 @@ def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None)
             a_here = acc_t[j]
             ds_t, v_t = advance(tv[rows], a_here, dt, cap_t, ARRAY)
             ts2[rows], tv2[rows], ta2[rows], a_sw[rows] = ts[rows] + ds_t, v_t, a_here, a_here
-        c_par, c_col = _children(col0, n_reach, ec)
+        near = here.copy()  # the nodes whose children need the swept test (the others cannot touch)
+        near[here] = ~batch.apart(world, es[here], ev[here], ts[here], tv[here], a_top, a_sw[here])
+        groups = target_groups(ts2, tv2, sid, all_shared)
+        drop = _dominated(groups, es, ev, ~near, ec, col0, n_reach, a_dt, a_order, cap_e)
+        c_par, c_col = _children(col0, n_reach, ec, drop)
         a_c, ev_c = a_order[c_col], ev[c_par]
         ds_e, v_e = advance_free(ev_c, a_c, dt, cap_e, ev_c + a_dt[c_col], (ev * dt)[c_par] + half_a_dt2[c_col])
         s_e = es[c_par] + ds_e
-        ok = _collision_free(world, es, ev, ts, tv, a_sw, here, c_par, a_c, a_top)
+        ok = _collision_free(world, es, ev, ts, tv, a_sw, near, c_par, a_c)
         c_sid = sid[c_par]
         done = ok & (s_e >= s_clear_e)
         ended = np.zeros(m, dtype=bool)
@@ -196,8 +200,8 @@ def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None)
         cs, cv, k_par, k_col, a_k = s_e[flat], v_e[flat], c_par[flat], c_col[flat], a_c[flat]
         ca = world.settled("ego", cv, a_k)  # the acceleration each child goes on from: its own or 0
         k_cls = np.where(ca == a_k, k_col, n_e)
-        sel = survivors(cs, cv, sid[k_par], k_par, ts2, tv2, sid, beam,
-                        None if max_jerk_mps3 is None else cls_key[k_cls], all_shared)
+        sel = survivors(cs, cv, sid[k_par], k_par, groups, beam,
+                        None if max_jerk_mps3 is None else cls_key[k_cls])
         p = k_par[sel]
         parents.append((p.astype(np.int32), order_e[k_col[sel]].astype(np.int8)))
         es, ev, ea, ec = cs[sel], cv[sel], ca[sel], k_cls[sel]
@@ -227,31 +231,148 @@ def _reach_table(acc_e: np.ndarray, a_order: np.ndarray, da_max: float | None, r
     return lo, count, np.searchsorted(acc_e, cls_a - 1e-9)
 
 
-def _children(lo: np.ndarray, count: np.ndarray, ec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _children(lo: np.ndarray, count: np.ndarray, ec: np.ndarray, drop=None) -> tuple[np.ndarray, np.ndarray]:
     """The children of the nodes of acceleration classes ``ec`` (see :func:`_reach_table`):
     ``(parent node, action column)``, node by node, each node's actions from the strongest
-    acceleration down (the per-scenario search's order)."""
+    acceleration down (the per-scenario search's order). ``drop``: None, or per node a bit mask
+    of action columns (bit ``c``: column ``c``) whose children are left out (:func:`_dominated`)."""
     k = count[ec]
-    c_par = np.repeat(np.arange(ec.size), k)
-    return c_par, np.arange(c_par.size) + (lo[ec] - (np.cumsum(k) - k))[c_par]
+    if drop is None:
+        c_par = np.repeat(np.arange(ec.size), k)
+        return c_par, np.arange(c_par.size) + (lo[ec] - (np.cumsum(k) - k))[c_par]
+    a = lo[ec]
+    width = int(count.max(initial=0))
+    if width > 8:  # wide reaches (no jerk bound): all children, then those not dropped
+        c_par, c_col = _children(lo, count, ec)
+        kept = np.flatnonzero(((drop[c_par] >> c_col) & 1) == 0)
+        return c_par[kept], c_col[kept]
+    # a node's reach is at most 8 columns from its lo: the columns it keeps, as offsets from lo, by table
+    local = (~(drop >> a)) & ((np.int64(1) << k) - 1)
+    offsets, n_set = _bit_table(width)
+    kk = n_set[local]
+    c_par = np.repeat(np.arange(ec.size), kk)
+    j = np.arange(c_par.size) - (np.cumsum(kk) - kk)[c_par]
+    return c_par, a[c_par] + offsets[local[c_par], j]
 
 
-def _collision_free(world, es, ev, ts, tv, a_sw, here, c_par, a_c, a_top: float) -> np.ndarray:
+def _bit_table(width: int) -> tuple[np.ndarray, np.ndarray]:
+    """For every mask of ``width`` bits: the positions of its set bits, ascending (row of a
+    ``(2 ** width, width)`` table), and how many there are."""
+    masks = np.arange(1 << width)
+    bits = (masks[:, None] >> np.arange(width)) & 1
+    n_set = bits.sum(axis=1)
+    offsets = np.zeros((1 << width, max(width, 1)), dtype=np.int64)
+    for m in range(1 << width):
+        pos = np.flatnonzero(bits[m])
+        offsets[m, :pos.size] = pos
+    return offsets, n_set
+
+
+def _dominated(groups, es, ev, far, ec, lo, count, a_dt, a_order, cap: float):
+    """Per node a bit mask of the action columns whose children dominance would discard
+    whatever they are (None: none); :func:`_children` leaves them out.
+
+    A child's motion, swept test and dominance key depend on its parent's arc length, speed,
+    target state and on its action, never on the parent's acceleration (that only sets which
+    actions are in reach). Take the nodes of one block: one target group (``groups``, the
+    parents' next target state) and one quantised speed, in node order, i.e. furthest first.
+    For an action, the block's first node that has it in reach and cannot touch its target this
+    step (``far``) makes a collision-free child; a later node's child by that action has the same
+    key, is no further and comes after it, so it can neither win its key, nor be where the key
+    first appeared, nor be the first furthest crossing. That holds at once when the block's
+    nodes have one exact speed. When their speeds differ (in the last bits) only where every
+    action takes the block's slowest and fastest speed to children of one quantised speed and one
+    settled class (:func:`_same_child_keys`; all speeds between then do too) and the node trails
+    the block's last far node before it by more than the arc lengths' spread (:func:`_spread_bound`)."""
+    n = ev.size
+    if n < 2 or not far.any():
+        return None
+    vq = _quantised(ev, 1e6)
+    vbits = max(int(vq.max()).bit_length(), 1)
+    gbits = max(int(groups.max()).bit_length(), 1)
+    nbits = max(int(n).bit_length(), 1)
+    if vq.min() < 0 or gbits + vbits + nbits > 62:  # pragma: no cover
+        return None
+    packed = groups << vbits
+    packed |= vq
+    packed <<= nbits
+    packed |= np.arange(n, dtype=np.int64)
+    packed.sort()  # by block, then node
+    order = packed & ((1 << nbits) - 1)
+    packed >>= nbits
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.not_equal(packed[1:], packed[:-1], out=new[1:])
+    starts = np.flatnonzero(new)
+    size = np.diff(np.append(starts, n))
+    ec_s, far_s = ec[order], far[order]
+    es_s = es[order]
+    reach = ((np.int64(1) << count) - 1) << lo  # per class: its columns as a bit mask
+    w = np.where(far_s, reach[ec_s], 0)
+    ev_s = ev[order]
+    u_lo, u_hi = np.minimum.reduceat(ev_s, starts), np.maximum.reduceat(ev_s, starts)
+    mixed = np.flatnonzero(u_lo != u_hi)
+    cov = np.zeros(n, dtype=np.int64)  # the columns covered by the block's earlier far nodes
+    last_es = np.full(n, -np.inf) if mixed.size else None  # the arc length of the block's last far node before
+    for r in range(1, int(size.max())):
+        at = starts[size > r] + r
+        cov[at] = cov[at - 1] | w[at - 1]
+        if last_es is not None:
+            last_es[at] = np.where(far_s[at - 1], es_s[at - 1], last_es[at - 1])
+    if mixed.size:  # blocks whose exact speeds differ: the conditions above
+        blk = np.repeat(np.arange(starts.size), size)
+        safe = np.ones(starts.size, dtype=bool)
+        safe[mixed] = _same_child_keys(u_lo[mixed], u_hi[mixed], a_dt, a_order, cap)
+        margin = np.zeros(starts.size)
+        margin[mixed] = _spread_bound(u_lo[mixed], u_hi[mixed], a_order, cap)
+        m_b = margin[blk]
+        cov[~(safe[blk] & ((m_b == 0.0) | (last_es - es_s > m_b)))] = 0
+    if not cov.any():
+        return None
+    drop = np.empty(n, dtype=np.int64)
+    drop[order] = cov
+    return drop
+
+
+def _same_child_keys(u_lo, u_hi, a_dt, a_order, cap: float) -> np.ndarray:
+    """Per pair of speeds ``u_lo <= u_hi`` (m/s): True where every action (``a_order``, its
+    ``a_dt = a * dt``) takes both to children of the same quantised speed (1e-6 m/s) and the
+    same settled acceleration (:meth:`envs.world.World.settled`): the children's speeds are
+    :func:`envs.kinematics.advance_free`'s (clipped free motion), monotone in the parent's
+    speed, so every speed between gives that key too."""
+    same = np.ones(u_lo.size, dtype=bool)
+    keys = []
+    for u in (u_lo, u_hi):
+        v = np.minimum(np.maximum(u[:, None] + a_dt[None, :], 0.0), cap)
+        keys.append((_quantised(v, 1e6), ((v <= 0.0) & (a_order < 0.0)) | ((v >= cap) & (a_order > 0.0))))
+    for k0, k1 in zip(*keys):
+        same &= (k0 == k1).all(axis=1)
+    return same
+
+
+def _spread_bound(u_lo, u_hi, a_order, cap: float) -> np.ndarray:
+    """An upper bound (m) of how much one action's step length differs between two speeds in
+    ``[u_lo, u_hi]``, plus the rounding of the arc lengths: the step's length grows with the
+    speed at most by ``dt`` per m/s in free motion or at the cap and by ``v / |a|`` when braking
+    to a stop, so ``(1 + cap / min |a|)`` per m/s bounds it (generously, times 4), and 1e-9 m
+    covers the floating-point rounding of arc lengths of a few hundred metres."""
+    a_min = float(np.abs(a_order[a_order != 0.0]).min(initial=1.0))
+    return (u_hi - u_lo) * 4.0 * (1.0 + cap / a_min) + 1e-9
+
+
+def _collision_free(world, es, ev, ts, tv, a_sw, near, c_par, a_c) -> np.ndarray:
     """Per child (parent ``c_par``, acceleration ``a_c``): True unless the swept test finds a
-    contact over the step (``a_sw``: each node's target acceleration; only a node whose
-    target is still in play, ``here``, can collide).
+    contact over the step (``a_sw``: each node's target acceleration).
 
-    A node that :func:`envs.batch.apart` clears under ``a_top``, the strongest acceleration,
-    is cleared for all its children at once (the test's own quick rejection would clear each
-    of them); only the children of the others are tested, each node's poses once."""
+    ``near``: the nodes whose target is still in play and that :func:`envs.batch.apart` does not
+    clear under the strongest acceleration (a node it clears is cleared for all its children:
+    the test's own quick rejection would clear each of them); only their children are tested,
+    each node's poses once."""
     from envs import batch
     ok = np.ones(c_par.size, dtype=bool)
-    rows = np.flatnonzero(here)
-    rows = rows[~batch.apart(world, es[rows], ev[rows], ts[rows], tv[rows], a_top, a_sw[rows])]
+    rows = np.flatnonzero(near)
     if not rows.size:
         return ok
-    near = np.zeros(es.size, dtype=bool)
-    near[rows] = True
     at = np.flatnonzero(near[c_par])
     node = np.cumsum(near) - 1  # a node's row among the near ones
     ok[at] = ~batch.swept_collision(world, es[rows], ev[rows], ts[rows], tv[rows], a_c[at], a_sw[c_par[at]],
@@ -273,33 +394,38 @@ def _target_actions(group_pol: list, grp: np.ndarray, obs: np.ndarray) -> np.nda
     return j
 
 
-def survivors(cs, cv, c_sid, k_par, ts2, tv2, sid, beam: int, extra=None, one_target: bool = False) -> np.ndarray:
+def target_groups(ts2, tv2, sid, one_target: bool = False) -> np.ndarray:
+    """Per node its target group (int64): the dense id of (scenario ``sid``, the node's next target
+    state ``ts2, tv2``: arc length to 1 mm, speed to 1e-6 m/s), the target part of the dominance
+    key. ``one_target``: every scenario's nodes share one target state (targets that ignore the
+    ego), so the group is the scenario alone."""
+    if one_target:
+        return sid.astype(np.int64, copy=True)
+    tq = _quantised(ts2, 1e3)
+    tvq = _quantised(tv2, 1e6)
+    tbits = max(int(tvq.max()).bit_length(), 1)
+    qbits = max(int(tq.max()).bit_length(), 1)
+    sbits = max(int(sid.max()).bit_length(), 1)
+    if tq.min() < 0 or tvq.min() < 0 or sbits + qbits + tbits > 62:  # pragma: no cover
+        raise OverflowError("oracle search keys do not fit in 63 bits")
+    tq <<= tbits
+    tq |= tvq
+    return dense_ids(tq | (sid << (qbits + tbits)))
+
+
+def survivors(cs, cv, c_sid, k_par, groups, beam: int, extra=None) -> np.ndarray:
     """Indices into the candidates ``cs, cv`` (ego arc length and speed; ``c_sid`` their
     scenario, ``k_par`` their parent node) that survive into the next layer: per scenario
     exactly :func:`agents.oracle._survivors`.
 
-    The dominance key is (scenario, the parent's next target state ``ts2, tv2``: arc length
-    to 1 mm, speed to 1e-6 m/s, ego speed to 1e-6 m/s, ``extra``); per key the furthest
+    The dominance key is (the parent's target group ``groups[k_par]``, :func:`target_groups`:
+    scenario and next target state; ego speed to 1e-6 m/s, ``extra``); per key the furthest
     candidate survives, the first among equals; each scenario's survivors are ranked by
     arc length (descending), ties by where their key first appeared, and its first ``beam``
-    are kept. The result is ordered by scenario, then by that rank. ``one_target``: every
-    scenario's nodes share one target state (targets that ignore the ego), so the target
-    part of the key is the scenario alone.
+    are kept. The result is ordered by scenario, then by that rank.
     """
     m = cs.size
-    if one_target:  # every scenario has one target state for all its nodes: one group per scenario
-        key = c_sid.astype(np.int64, copy=True)
-    else:  # the parents' target groups: (scenario, target arc length, target speed), numbered densely
-        tq = _quantised(ts2, 1e3)
-        tvq = _quantised(tv2, 1e6)
-        tbits = max(int(tvq.max()).bit_length(), 1)
-        qbits = max(int(tq.max()).bit_length(), 1)
-        sbits = max(int(sid.max()).bit_length(), 1)
-        if tq.min() < 0 or tvq.min() < 0 or sbits + qbits + tbits > 62:  # pragma: no cover
-            raise OverflowError("oracle search keys do not fit in 63 bits")
-        tq <<= tbits
-        tq |= tvq
-        key = dense_ids(tq | (sid << (qbits + tbits)))[k_par]
+    key = groups[k_par]
     kbits = max(int(key.max()).bit_length(), 1)
     vq = _quantised(cv, 1e6)
     vbits = max(int(vq.max()).bit_length(), 1)

@@ -216,3 +216,54 @@ def test_dense_ids_is_unique_inverse():
         got = dense_ids(v)
         assert got.dtype == np.int64
         np.testing.assert_array_equal(got, np.unique(v, return_inverse=True)[1].reshape(-1))
+
+
+def test_children_leave_out_the_dropped_columns():
+    """_children with a drop mask: the children without it, less those whose column's bit is set,
+    in the same order (the table path for narrow reaches, the filter path for wide ones)."""
+    from agents.oracle_suite import _children, _reach_table
+    rng = np.random.default_rng(3)
+    acc = np.arange(-6.0, 3.01, 0.5)
+    a_order = acc[::-1]
+    for da_max in (1.0 + 1e-9, 0.5 + 1e-9, None):
+        lo, count, _ = _reach_table(acc, a_order, da_max, np.array([0.0, -2.5]))
+        for n in (1, 7, 300):
+            ec = rng.integers(0, lo.size, n)
+            drop = rng.integers(0, 1 << acc.size, n) * (rng.random(n) < 0.7)
+            c_par, c_col = _children(lo, count, ec)
+            kept = ((drop[c_par] >> c_col) & 1) == 0
+            got = _children(lo, count, ec, drop)
+            np.testing.assert_array_equal(got[0], c_par[kept])
+            np.testing.assert_array_equal(got[1], c_col[kept])
+
+
+def test_bit_table_lists_set_bits():
+    from agents.oracle_suite import _bit_table
+    offsets, n_set = _bit_table(5)
+    for m in range(32):
+        pos = [b for b in range(5) if m >> b & 1]
+        assert n_set[m] == len(pos) and list(offsets[m, :len(pos)]) == pos
+
+
+def test_mixed_speed_blocks_bounds():
+    """_same_child_keys is True only where every action gives both speeds' children one key, and
+    _spread_bound bounds the step lengths' difference between the two speeds."""
+    from agents.oracle_suite import _same_child_keys, _spread_bound
+    from envs.kinematics import advance
+    rng = np.random.default_rng(5)
+    a_order = np.arange(3.0, -6.01, -0.5)
+    dt, cap = 0.1, 15.0
+    a_dt = a_order * dt
+    u_lo = np.concatenate([rng.uniform(0, cap, 500), [0.0, cap, 0.3, 0.05]])
+    u_hi = np.nextafter(u_lo, np.inf) + np.where(np.arange(u_lo.size) % 3 == 0, 4e-7, 0.0)
+    u_hi = np.minimum(u_hi, cap)
+    same = _same_child_keys(u_lo, u_hi, a_dt, a_order, cap)
+    bound = _spread_bound(u_lo, u_hi, a_order, cap)
+    for i in range(u_lo.size):
+        for a in a_order:
+            d0, v0 = advance(float(u_lo[i]), float(a), dt, cap)
+            d1, v1 = advance(float(u_hi[i]), float(a), dt, cap)
+            assert abs(d1 - d0) <= bound[i]
+            key = [(round(v * 1e6), (v <= 0 and a < 0) or (v >= cap and a > 0)) for v in (v0, v1)]
+            if same[i]:
+                assert key[0] == key[1]
