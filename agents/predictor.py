@@ -31,7 +31,11 @@ known, as a vehicle's designer knows its sensor latency and its actuator's delay
 
 from __future__ import annotations
 
+import numpy as np
+
 from envs import observation as O
+from envs.faults import idle_action
+from envs.kinematics import VehicleState
 
 
 class DelayCompensated:
@@ -48,9 +52,15 @@ class DelayCompensated:
         self.k, self.d = latency_steps, action_delay_steps
         acc = self.base.world.accelerations["ego"]
         self._acc = [float(x) for x in acc]
-        self._idle = min(range(len(self._acc)), key=lambda i: abs(self._acc[i]))
+        self._idle = idle_action(acc)  # what ActionDelay applies at first (its default_action)
         self._sent: list[int] = []
         self._steps = 0
+
+    @classmethod
+    def for_faults(cls, policy, env, faults) -> "DelayCompensated":
+        """``policy`` compensating the latency and action delay of ``faults``
+        (an :class:`envs.faults.FaultConfig`)."""
+        return cls(policy, env, faults.latency_steps, faults.action_delay_steps)
 
     def __getattr__(self, name):  # diagnostics, name, ... of the wrapped policy
         return getattr(self.policy, name)
@@ -89,9 +99,6 @@ class DelayCompensated:
     def advance(self, obs, commands):
         """``obs`` after the ego applies ``commands`` (action indices, one per step) and the target
         holds its observed acceleration for as many steps."""
-        import numpy as np
-
-        from envs.kinematics import VehicleState
         if not commands:
             return obs
         w = self.base.world

@@ -108,7 +108,7 @@ def run_suite(policy_spec: str, scenarios, seed: int = 0, record_dir: Path | Non
     policy = make_policy(policy_spec, env)
     if compensate and faults is not None and policy_spec != "oracle":
         from agents.predictor import DelayCompensated
-        policy = DelayCompensated(policy, env, faults.latency_steps, faults.action_delay_steps)
+        policy = DelayCompensated.for_faults(policy, env, faults)
     logs, metrics = [], []
     bar = None
     if progress is not None:

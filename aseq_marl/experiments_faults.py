@@ -69,7 +69,7 @@ def _policy_rows(name: str, spec: str, suite, levels: Sequence[str], seed: int, 
         policy = SharedPlanOracle(env) if spec == "oracle" else make_policy(spec, env)
         if compensate and spec != "oracle":
             from agents.predictor import DelayCompensated
-            policy = DelayCompensated(policy, env, faults.latency_steps, faults.action_delay_steps)
+            policy = DelayCompensated.for_faults(policy, env, faults)
         t0 = time.process_time()
         ms = [episode_metrics(run_episode(env, {"ego": policy}, seed=seed, scenario=sc)) for sc in suite]
         cpu = time.process_time() - t0
@@ -143,6 +143,19 @@ def format_fault_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _name_specs(items: Sequence[str], flag: str) -> dict[str, str] | None:
+    """``NAME=SPEC`` arguments of ``flag`` -> {name: spec}; None (after one line on stderr) for a
+    malformed one."""
+    out = {}
+    for item in items:
+        name, sep, spec = item.partition("=")
+        if not sep:
+            print(f"{flag}: expected NAME=SPEC, got {item!r}", file=sys.stderr)
+            return None
+        out[name] = spec
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m aseq_marl.experiments_faults", description=__doc__.split("\n")[0])
     ap.add_argument("--policy", action="append", default=[],
@@ -157,20 +170,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-baselines", action="store_true", help="only the --policy ones (no oracle, yielding, constant)")
     ap.add_argument("--out", help="markdown file to write (a .json with the rows goes beside it)")
     args = ap.parse_args(argv)
-    policies, compensated = {}, []
-    for item in args.compensate:
-        name, sep, spec = item.partition("=")
-        if not sep:
-            print(f"--compensate: expected NAME=SPEC, got {item!r}", file=sys.stderr)
-            return 2
-        policies[name] = spec
-        compensated.append(name)
-    for item in args.policy:
-        name, sep, spec = item.partition("=")
-        if not sep:
-            print(f"--policy: expected NAME=SPEC, got {item!r}", file=sys.stderr)
-            return 2
-        policies[name] = spec
+    compensated = _name_specs(args.compensate, "--compensate")
+    plain = _name_specs(args.policy, "--policy")
+    if compensated is None or plain is None:
+        return 2
+    policies = {**compensated, **plain}
     if not args.no_baselines:
         policies.update({p: p for p in ("oracle", "yielding", "constant") if p not in policies.values()})
     if not policies:
@@ -178,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     t0 = time.time()
     rows = fault_table(policies, args.levels.split(";"), n=args.n, seed=args.seed, workers=args.workers,
-                       compensated=compensated)
+                       compensated=list(compensated))
     wall = time.time() - t0
     table = format_fault_table(rows)
     print(table)

@@ -297,6 +297,12 @@ class DroppedObservations(_FaultWrapper):
         return out, rew, term, trunc, infos
 
 
+def idle_action(accelerations) -> int:
+    """The action whose acceleration is nearest 0 m/s^2 (the first of equals): what
+    :class:`ActionDelay` applies before the first delayed action arrives."""
+    return int(np.argmin(np.abs(np.asarray(accelerations, dtype=float))))
+
+
 class ActionDelay(_FaultWrapper):
     """The env applies, for each faulted agent, the action it chose ``steps``
     decision steps earlier. Until then ``default_action`` is applied: by default
@@ -315,10 +321,7 @@ class ActionDelay(_FaultWrapper):
         if self.default_action is not None:
             return int(self.default_action)
         acc = getattr(self.env, "accelerations", None)
-        if acc is None:
-            return 0
-        a = np.asarray(acc(agent), dtype=float)
-        return int(np.argmin(np.abs(a)))
+        return 0 if acc is None else idle_action(acc(agent))
 
     def reset(self, seed=None, options=None):
         self._seed(seed)
