@@ -288,7 +288,13 @@ class QTable:
         return c.epsilon_start + frac * (c.epsilon_end - c.epsilon_start)
 
     def greedy(self, s: int, mask: np.ndarray | None = None) -> int:
-        """The first action of highest value (among ``mask``'s True actions when given)."""
+        """The first action of highest value (among ``mask``'s True actions when given).
+
+        With ``init_q = 0`` and shaped rewards that are all negative, an action never tried in
+        ``s`` is its maximum, and ties go to the lowest index: the hardest brake among the
+        reachable actions. That is kept on purpose — choosing among tried actions instead raised
+        deceptive-target collisions from 1 to 11 of 300 (docs/model.md, "Six seeds, a softer
+        actuator, and what the table does where it knows nothing")."""
         if mask is None:
             return int(np.argmax(self.q[s]))
         return int(np.argmax(np.where(mask, self.q[s], -np.inf)))

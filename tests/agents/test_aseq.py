@@ -326,3 +326,17 @@ def test_checkpoint_of_an_older_config_schema_keeps_its_meaning(tmp_path):
     meta["config_schema"] = 99
     with pytest.raises(CheckpointError, match="schema 99"):
         check_compatible(meta)
+
+
+def test_greedy_takes_an_untried_action_and_breaks_ties_towards_the_hardest_brake():
+    """Q starts at 0 and every shaped reward is negative, so an action never tried in a state is
+    its greedy maximum; ties go to the lowest index, the hardest brake among the reachable ones
+    (docs/model.md, "what the table does where it knows nothing": this protects against feints)."""
+    t = QTable(2, 5, QLearningConfig(), np.random.default_rng(0))
+    t.q[0] = [-3.0, 0.0, -1.0, 0.0, -2.0]  # actions 1 and 3 untried
+    assert t.greedy(0) == 1
+    reachable = np.array([False, False, True, True, True])
+    assert t.greedy(0, reachable) == 3  # the only untried reachable action
+    t.q[1] = 0.0  # a state never visited: the hardest reachable brake
+    assert t.greedy(1, reachable) == 2
+    assert t.act(1, epsilon=0.0, mask=reachable) == 2

@@ -141,3 +141,19 @@ def test_margins_shared_by_the_shield_and_the_state_change_nothing(shield):
     assert runs[0][0] == runs[1][0]
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
     np.testing.assert_array_equal(runs[0][2], runs[1][2])
+
+
+def test_batched_greedy_breaks_ties_like_the_table():
+    """The batched learner's vectorised ε-greedy picks what QTable.greedy picks at ε = 0,
+    untried actions and ties included (the lowest reachable index)."""
+    learner = _learner(_cfg("C", 10), 0)
+    bl = BatchedLearner(learner, 4)
+    table = learner.table
+    states = [0, 1, 2, 3]
+    table.q[states] = 0.0
+    table.q[1, :5] = -1.0
+    table.q[2, 6] = -0.5
+    a_prev = [0.0, -6.0, 0.5, 3.0]
+    acts = bl._act(states, [0.0] * 4, a_prev)
+    want = [table.greedy(s, learner.env.world.feasible("ego", np.array([a]))[0]) for s, a in zip(states, a_prev)]
+    assert acts == want
