@@ -120,6 +120,7 @@ class QLearningConfig(Config):
     trace_lambda: float = param(0.95, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
     batch_size: int = param(64, "episodes", "episodes run in lockstep on the shared table (agents.batched; 1 = Algorithm 1 one episode at a time, exactly); each episode's update lands when it ends. Training uses at most 1 % of the budget (training_batch_size)", low=1, high=4096)
     interrupt: bool = param(False, "-", "a held decision closes early when going first got worse (the go-margin bin fell, or a vehicle came into the way) or the belief bin changed (scheme='margins'): an interruptible SMDP option, so a decision held for decision_steps still reacts within a step")
+    command_jerk_mps3: float | None = param(5.0, "m/s^3", "a jerk-limited planner between the table and the actuator: the commanded acceleration moves towards the table's decision by at most command_jerk_mps3 * dt per step (the decision is still what is held, learned and credited); the shield's brake bypasses it; null: the decision is commanded at once (the behaviour before this field). at least one action step per step whatever command_jerk_mps3 * dt is (docs/model.md, 'A jerk-limited planner')", low=0.0, low_open=True, high=1000.0)
     decision_steps: int = param(3, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition (default 3: 0.3 s, docs/model.md 'Comfort')", low=1, high=50)
 
     @property

@@ -184,6 +184,17 @@ class AgentConfig(Config):
 # the one player of a table
 # ----------------------------------------------------------------------------
 
+def command_reach(command_jerk_mps3: float | None, accelerations, dt_s: float) -> float:
+    """The planner's largest change of the commanded acceleration per step (m/s^2):
+    ``command_jerk_mps3 * dt``, but at least the widest gap between neighbouring actions (so a
+    decision is always reached); inf when ``command_jerk_mps3`` is None."""
+    if command_jerk_mps3 is None:
+        return float("inf")
+    acc = np.sort(np.asarray(accelerations, dtype=float))
+    gap = float(np.max(np.diff(acc))) if len(acc) > 1 else 0.0
+    return max(float(command_jerk_mps3) * dt_s, gap)
+
+
 class TablePlayer:
     """Plays a Q-table from the ego's observations: belief, state index, held decisions.
 
@@ -194,8 +205,13 @@ class TablePlayer:
     """
 
     def __init__(self, table: QTable, disc: Discretiser, belief, decision_steps: int = 1, feasible=None,
-                 interrupt: bool = False, shield: Shield | None = None):
+                 interrupt: bool = False, shield: Shield | None = None, accelerations=None,
+                 command_reach_mps2: float = float("inf")):
         self.table, self.disc, self.belief = table, disc, belief
+        self.acc = None if accelerations is None else np.asarray(accelerations, dtype=float)
+        self.command_reach = float(command_reach_mps2)
+        """the planner's largest change of the commanded acceleration per step (m/s^2;
+        ``qlearning.command_jerk_mps3 * dt``; inf: the decision is commanded at once)"""
         self.shield = shield
         """:class:`agents.shield.Shield` checked every step (None: the table alone)"""
         self.obs = None
@@ -223,14 +239,30 @@ class TablePlayer:
         return None if self.feasible is None else self.feasible(float(obs[O.OWN_ACCEL]))
 
     def decide(self, epsilon: float = 0.0) -> int:
-        """The action for this step: a new ε-greedy choice at a decision point, else the held one;
-        the shield's brake instead when it fires (:attr:`a` stays the table's decision)."""
+        """The action for this step: a new ε-greedy choice at a decision point, else the held one,
+        commanded through the planner's ramp (:meth:`command`); the shield's brake instead when
+        it fires (:attr:`a` stays the table's decision)."""
         if self.held == 0:
             self.a = self.table.act(self.s, epsilon, self.mask)
             self.s_decision = self.s
+        a = self.command(self.a, float(self.obs[O.OWN_ACCEL]))
         if self.shield is None:
-            return self.a
-        return self.shield.action(self.obs, self.a)
+            return a
+        return self.shield.action(self.obs, a)
+
+    def command(self, decision: int, a_now: float) -> int:
+        """The action commanded this step for the table's ``decision`` with the ego's applied
+        acceleration at ``a_now`` (m/s^2): the action nearest the decision's acceleration
+        clipped to ``a_now ± command_reach`` — a jerk-limited planner, so a decision 1 m/s^2
+        away is reached in two steps of 0.5 m/s^2 instead of one (qlearning.command_jerk_mps3;
+        docs/model.md, 'A jerk-limited planner'). The decision itself without a ramp."""
+        if self.command_reach == float("inf") or self.acc is None:
+            return decision
+        u = self.acc[decision]
+        if abs(u - a_now) <= self.command_reach + 1e-9:
+            return decision
+        goal = a_now + self.command_reach if u > a_now else a_now - self.command_reach
+        return int(np.abs(self.acc - goal).argmin())
 
     def observe(self, obs: np.ndarray, *, target_seen: bool, done: bool) -> bool:
         """Take the observation after a step; ``target_seen``: the target was on the map before
@@ -285,7 +317,9 @@ class Learner:
                               target_accel=cfg.discretisation.target_motion == "accel")
                        if cfg.shield.enabled else None)
         self.player = TablePlayer(self.table, self.disc, self.belief, cfg.qlearning.decision_steps, self.feasible,
-                                  cfg.qlearning.interrupt, self.shield)
+                                  cfg.qlearning.interrupt, self.shield, accelerations=env.accelerations("ego"),
+                                  command_reach_mps2=command_reach(cfg.qlearning.command_jerk_mps3,
+                                                                  env.accelerations("ego"), env.world.cfg.dt_s))
         self._targets: dict[str, object] = {}
 
     def target_policy(self, sc):
@@ -407,7 +441,7 @@ class ASEQPolicy:
 # checkpoints of the agent: the config schema travels with the table
 # ----------------------------------------------------------------------------
 
-CONFIG_SCHEMA = 5
+CONFIG_SCHEMA = 6
 """Version of the config layout in checkpoints. A field added later reads, in an older
 checkpoint, as what the older code did — not as today's default (:data:`_SCHEMA_PAST`)."""
 
@@ -420,6 +454,8 @@ _SCHEMA_PAST = {
     3: {("discretisation", "target_motion"): "speed"},
     # schema 4 -> 5: the braking shield (agents.shield) came in, on by default
     4: {("shield", "enabled"): False},
+    # schema 5 -> 6: the jerk-limited planner between the table and the actuator (qlearning.command_jerk_mps3)
+    5: {("qlearning", "command_jerk_mps3"): None},
 }
 _SCHEMA_DROP = {
     # schema 2 -> 3: tom.order and env.standard.adaptive_weights were overridden by the ablation

@@ -203,7 +203,7 @@ class BatchedLearner:
         if learn and not rewards:
             raise ValueError("BatchedLearner: learning needs the rewards")
         L, kern, B = self.learner, self.kernel, self.B
-        table, reward, shield = L.table, L.reward, L.shield
+        table, reward, shield, player = L.table, L.reward, L.shield, L.player
         limited = L.feasible is not None  # a jerk-limited ego: choices among the reachable actions
         slots: list[_Slot | None] = [None] * B
         schedule = iter(schedule)
@@ -233,7 +233,8 @@ class BatchedLearner:
                 sl.s_dec, sl.macro_r, sl.discount = sl.s, 0.0, 1.0
             for b in run:  # the table's decision, or the shield's brake where it fires (sl.a is credited)
                 sl = slots[b]
-                actions[0, b] = sl.a if shield is None else shield.action(sl.row, sl.a, self._margins(sl, shield))
+                a_cmd = player.command(sl.a, float(sl.row[O.OWN_ACCEL]))  # the planner's ramp
+                actions[0, b] = a_cmd if shield is None else shield.action(sl.row, a_cmd, self._margins(sl, shield))
                 if target_live[b]:
                     actions[1, b] = int(sl.policy.act(sl.obs_target))
             pre = (kern.s.copy(), kern.v.copy(), kern.a.copy())

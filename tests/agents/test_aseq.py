@@ -192,7 +192,7 @@ def test_small_budget_learning_on_the_roundabout():
     The ego's way through the ring is longer (53 m from the start to clear, 27 m at the
     intersection) and this budget is enough for some seeds only: seed 1 learns it (training is
     deterministic), seed 0 still waits at 300 episodes. On the paper's instant actuator and
-    action grid, one decision per step, the paper's raw shaping and no shield: with the default jerk-limited actuator,
+    action grid, one decision per step commanded at once, the paper's raw shaping and no shield: with the default jerk-limited actuator,
     3-step decisions and the jerk cost, 800 episodes of this one scenario were not enough
     (seeds 0, 1: it still collides) — the default budget is 12,000 on the random suite."""
     from agents.scripted import make_ego_policy
@@ -200,7 +200,8 @@ def test_small_budget_learning_on_the_roundabout():
     sc = [Scenario("conflict", EgoInit(20.0, 10.0), TargetInit(26.4, 13.2, behavior="malicious"), duration_s=12.0)]
     cfg = AgentConfig(ablation="C")
     w = cfg.env.world
-    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=150, alpha=0.3, validate_every=0, decision_steps=1),
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(episodes=150, alpha=0.3, validate_every=0, decision_steps=1,
+                                                      command_jerk_mps3=None),
                       reward=cfg.reward.replace(jerk_cost=0.0, step_cost=0.0),
                       discretisation=cfg.discretisation.replace(accel_edges_mps2=(-2.5, -0.5, 0.5)),
                       shield=cfg.shield.replace(enabled=False),
@@ -340,3 +341,14 @@ def test_greedy_takes_an_untried_action_and_breaks_ties_towards_the_hardest_brak
     t.q[1] = 0.0  # a state never visited: the hardest reachable brake
     assert t.greedy(1, reachable) == 2
     assert t.act(1, epsilon=0.0, mask=reachable) == 2
+
+
+def test_a_checkpoint_from_before_the_planner_commands_its_decisions_at_once():
+    """Schema 5 predates qlearning.command_jerk_mps3: such a checkpoint plays as it was trained."""
+    from agents.aseq_agent import check_compatible, checkpoint_meta
+    meta = checkpoint_meta(_tiny_cfg("C", episodes=1), seed=0, episodes_done=1)
+    assert check_compatible(meta).qlearning.command_jerk_mps3 == 5.0
+    old = json.loads(json.dumps(meta))
+    old["config_schema"] = 5
+    del old["config"]["qlearning"]["command_jerk_mps3"]
+    assert check_compatible(old).qlearning.command_jerk_mps3 is None

@@ -264,3 +264,83 @@ def test_the_decision_label_names_the_half_step_acceleration_played():
     assert any(acc[a] % 1.0 for a in played), "the random table should play a half step somewhere"
     for a, text in zip(played, labels):
         assert float(text.split()[1]) == acc[a], text
+
+
+# -- the jerk-limited planner between the table and the actuator (qlearning.command_jerk_mps3) --
+
+def test_command_reach_is_jerk_times_dt_but_at_least_one_action_step():
+    from agents.aseq_agent import command_reach
+    grid = np.arange(-6.0, 3.01, 0.5)
+    assert command_reach(5.0, grid, 0.1) == pytest.approx(0.5)
+    assert command_reach(20.0, grid, 0.1) == pytest.approx(2.0)
+    assert command_reach(5.0, np.arange(-6.0, 3.01, 1.0), 0.1) == pytest.approx(1.0)  # never below the spacing
+    assert command_reach(None, grid, 0.1) == float("inf")
+
+
+def test_the_planner_commands_one_step_towards_a_distant_decision():
+    """With 0.5 m/s^2 per step a decision of +3 from 0 is commanded as +0.5, one of -6 as -0.5;
+    a decision within reach is commanded as it is; without a ramp the decision is commanded."""
+    cfg = AgentConfig(ablation="B")
+    env = IntersectionEnv(config=cfg.env)
+    acc = np.asarray(env.accelerations("ego"))
+    player = make_learner(cfg, env, 0).player
+    idx = {float(a): i for i, a in enumerate(acc)}
+    assert acc[player.command(idx[3.0], 0.0)] == 0.5
+    assert acc[player.command(idx[-6.0], 0.0)] == -0.5
+    assert acc[player.command(idx[-6.0], -5.5)] == -6.0
+    assert player.command(idx[0.5], 0.0) == idx[0.5]
+    off = make_learner(cfg.replace(qlearning=cfg.qlearning.replace(command_jerk_mps3=None)), env, 0).player
+    assert off.command(idx[3.0], 0.0) == idx[3.0]
+
+
+def _full_throttle(command_jerk, shield: bool):
+    """Ablation B with a table whose greedy action is always the strongest acceleration the
+    actuator reaches, on a scenario with nothing in the way for 4 s."""
+    cfg = AgentConfig(ablation="B")
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(command_jerk_mps3=command_jerk, decision_steps=1),
+                      shield=cfg.shield.replace(enabled=shield))
+    sc = [Scenario("free", EgoInit(60.0, 4.0), TargetInit(150.0, 8.0, behavior="lawful"), duration_s=4.0)]
+    env = IntersectionEnv(scenarios=sc, config=cfg.env)
+    n = len(env.accelerations("ego"))
+    probe = make_learner(cfg, env, 0)
+    return make_learner(cfg, env, 0, q=np.broadcast_to(np.arange(n, dtype=float), probe.table.q.shape).copy()), env
+
+
+def test_the_applied_acceleration_ramps_at_the_planner_s_rate_in_training_and_eval():
+    """Closed form, deciding every step: from a = 0 a table that always wants the most throttle
+    the actuator can reach (a + 1 m/s^2) gets a_k = min(0.5 k, 3) through the planner and
+    min(k, 3) without it; the training loop's greedy episode and greedy evaluation command the
+    same accelerations."""
+    from agents.aseq_agent import ASEQPolicy
+    from aseq_marl.episode import run_episode
+    for jerk, rate in ((5.0, 0.5), (None, 1.0)):
+        learner, env = _full_throttle(jerk, shield=False)
+        log = run_episode(env, {"ego": ASEQPolicy(learner.cfg, learner.table.q, env)}, seed=0, scenario="free")
+        a = log.vehicles["ego"]["accel"][1:9]
+        np.testing.assert_allclose(a, np.minimum(rate * np.arange(1, 9), 3.0))
+        seen: list = []
+        _recording(learner.env, seen)
+        learner.episode(0.0, learn=False, scenario="free", rewards=False)
+        np.testing.assert_allclose(np.asarray(env.accelerations("ego"))[seen[:8]], np.minimum(rate * np.arange(1, 9), 3.0))
+
+
+def test_the_shield_s_brake_bypasses_the_planner():
+    """A full-throttle table heading into a target that takes the conflict point: the shield's
+    brake is applied at the actuator's own rate (1 m/s^2 per step), not the planner's 0.5."""
+    from agents.aseq_agent import ASEQPolicy
+    from aseq_marl.episode import run_episode
+    cfg = AgentConfig(ablation="B").replace(qlearning=AgentConfig().qlearning.replace(command_jerk_mps3=5.0))
+    sc = [Scenario("together", EgoInit(40.0, 10.0), TargetInit(40.0, 10.0, behavior="malicious"), duration_s=10.0)]
+    env = IntersectionEnv(scenarios=sc, config=cfg.env)
+    n = len(env.accelerations("ego"))
+    probe = make_learner(cfg, env, 0)
+    q = np.broadcast_to(np.arange(n, dtype=float), probe.table.q.shape).copy()
+    pol = ASEQPolicy(cfg, q, env)
+    log = run_episode(env, {"ego": pol}, seed=0, scenario="together")
+    assert not log.collided and pol.learner.shield.fired > 0
+    v, a = log.vehicles["ego"]["speed"], log.vehicles["ego"]["accel"]
+    cap = env.world.vehicles["ego"].max_speed_mps
+    inside = (v[:-1] > 0.05) & (v[1:] > 0.05) & (v[:-1] < cap - 0.05) & (v[1:] < cap - 0.05)  # no speed saturation
+    da = np.diff(a)[inside]
+    assert da.min() == pytest.approx(-1.0)  # the shield brakes at the actuator's full 1 m/s^2 per step
+    assert da.max() <= 0.5 + 1e-9  # the table's throttle only ever ramps at the planner's rate

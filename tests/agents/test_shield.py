@@ -33,7 +33,8 @@ def _speeding_learner(on: bool) -> Learner:
     """Ablation B (no ToM model needed) with a table whose greedy action is always the strongest
     acceleration the actuator reaches: a driver that never brakes."""
     cfg = AgentConfig(ablation="B")
-    cfg = cfg.replace(shield=cfg.shield.replace(enabled=on))
+    # its decisions commanded at once (no planner ramp): full throttle from the first step
+    cfg = cfg.replace(shield=cfg.shield.replace(enabled=on), qlearning=cfg.qlearning.replace(command_jerk_mps3=None))
     env = IntersectionEnv(scenarios=SUITE, config=cfg.env)
     n = len(env.accelerations("ego"))
     probe = Learner(cfg, env, 0)
