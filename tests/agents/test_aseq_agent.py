@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from agents.aseq_agent import ABLATIONS, AgentConfig, check_compatible, checkpoint_meta, upgrade_config
+from agents.aseq_agent import ABLATIONS, AgentConfig, ASEQPolicy, check_compatible, checkpoint_meta, upgrade_config
+from aseq_marl.episode import run_episode
 from aseq_marl.experiments import run_suite
 from aseq_marl.model.config import ConfigError
 from aseq_marl.training import make_learner, train
@@ -251,8 +252,6 @@ def test_an_interruptible_decision_closes_when_going_first_gets_worse():
 def test_the_decision_label_names_the_half_step_acceleration_played():
     """The recordings' decision text reads the played acceleration from the 0.5 m/s^2 grid
     as it is (−1.5 is not rounded to −2)."""
-    from agents.aseq_agent import ASEQPolicy
-    from aseq_marl.episode import run_episode
     cfg = AgentConfig(ablation="A")
     env = IntersectionEnv(scenarios=load_scenarios("paper"), config=cfg.env)
     learner = make_learner(cfg, env, seed=0)
@@ -293,14 +292,19 @@ def test_the_planner_commands_one_step_towards_a_distant_decision():
     assert off.command(idx[3.0], 0.0) == idx[3.0]
 
 
-def _full_throttle(command_jerk, shield: bool):
+FREE = Scenario("free", EgoInit(60.0, 4.0), TargetInit(150.0, 8.0, behavior="lawful"), duration_s=4.0)
+"""nothing in the way for 4 s"""
+TOGETHER = Scenario("together", EgoInit(40.0, 10.0), TargetInit(40.0, 10.0, behavior="malicious"), duration_s=10.0)
+"""both at the conflict point together"""
+
+
+def _full_throttle(command_jerk, scenario: Scenario, *, shield: bool, decision_steps: int):
     """Ablation B with a table whose greedy action is always the strongest acceleration the
-    actuator reaches, on a scenario with nothing in the way for 4 s."""
+    actuator reaches, on ``scenario``: ``(learner, env)``."""
     cfg = AgentConfig(ablation="B")
-    cfg = cfg.replace(qlearning=cfg.qlearning.replace(command_jerk_mps3=command_jerk, decision_steps=1),
+    cfg = cfg.replace(qlearning=cfg.qlearning.replace(command_jerk_mps3=command_jerk, decision_steps=decision_steps),
                       shield=cfg.shield.replace(enabled=shield))
-    sc = [Scenario("free", EgoInit(60.0, 4.0), TargetInit(150.0, 8.0, behavior="lawful"), duration_s=4.0)]
-    env = IntersectionEnv(scenarios=sc, config=cfg.env)
+    env = IntersectionEnv(scenarios=[scenario], config=cfg.env)
     n = len(env.accelerations("ego"))
     probe = make_learner(cfg, env, 0)
     return make_learner(cfg, env, 0, q=np.broadcast_to(np.arange(n, dtype=float), probe.table.q.shape).copy()), env
@@ -311,10 +315,8 @@ def test_the_applied_acceleration_ramps_at_the_planner_s_rate_in_training_and_ev
     the actuator can reach (a + 1 m/s^2) gets a_k = min(0.5 k, 3) through the planner and
     min(k, 3) without it; the training loop's greedy episode and greedy evaluation command the
     same accelerations."""
-    from agents.aseq_agent import ASEQPolicy
-    from aseq_marl.episode import run_episode
     for jerk, rate in ((5.0, 0.5), (None, 1.0)):
-        learner, env = _full_throttle(jerk, shield=False)
+        learner, env = _full_throttle(jerk, FREE, shield=False, decision_steps=1)
         log = run_episode(env, {"ego": ASEQPolicy(learner.cfg, learner.table.q, env)}, seed=0, scenario="free")
         a = log.vehicles["ego"]["accel"][1:9]
         np.testing.assert_allclose(a, np.minimum(rate * np.arange(1, 9), 3.0))
@@ -327,15 +329,8 @@ def test_the_applied_acceleration_ramps_at_the_planner_s_rate_in_training_and_ev
 def test_the_shield_s_brake_bypasses_the_planner():
     """A full-throttle table heading into a target that takes the conflict point: the shield's
     brake is applied at the actuator's own rate (1 m/s^2 per step), not the planner's 0.5."""
-    from agents.aseq_agent import ASEQPolicy
-    from aseq_marl.episode import run_episode
-    cfg = AgentConfig(ablation="B").replace(qlearning=AgentConfig().qlearning.replace(command_jerk_mps3=5.0))
-    sc = [Scenario("together", EgoInit(40.0, 10.0), TargetInit(40.0, 10.0, behavior="malicious"), duration_s=10.0)]
-    env = IntersectionEnv(scenarios=sc, config=cfg.env)
-    n = len(env.accelerations("ego"))
-    probe = make_learner(cfg, env, 0)
-    q = np.broadcast_to(np.arange(n, dtype=float), probe.table.q.shape).copy()
-    pol = ASEQPolicy(cfg, q, env)
+    learner, env = _full_throttle(5.0, TOGETHER, shield=True, decision_steps=3)
+    pol = ASEQPolicy(learner.cfg, learner.table.q, env)
     log = run_episode(env, {"ego": pol}, seed=0, scenario="together")
     assert not log.collided and pol.learner.shield.fired > 0
     v, a = log.vehicles["ego"]["speed"], log.vehicles["ego"]["accel"]
