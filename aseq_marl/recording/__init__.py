@@ -50,24 +50,25 @@ entity                             archetype    content
 =================================  ===========  ================================================
 ``meta``                           AnyValues,   (static) scenario, dt, steps, outcome, recorded
                                    TextDocument and skipped extras
-``world/road``                     LineStrips2D (static) road edges of the four arms
-``world/lane_markings``            LineStrips2D (static) centre lines between the two directions
-``world/box``                      LineStrips2D (static) the intersection box ``|x|,|y| <= w``
-``world/paths/<a>``                LineStrips2D (static) the vehicle's planned path
-``world/conflict_point``           Points2D     (static) where the two paths cross
-``world/conflict_zone``            LineStrips2D (static) closed outline where both bodies sweep
-``world/<a>/outline``              LineStrips2D closed oriented 4.5 m x 1.8 m rectangle per state
-``world/<a>/heading``              Arrows2D     from the centre along the heading, length
-                                                ``L/2 + v * HEADING_LOOKAHEAD_S``
-``world/<a>/trail``                LineStrips2D the last ``trail_steps`` centre positions
+``world/map``                      LineStrips2D (static) one batch of strips, in drawing order: the
+                                   + Points2D   road edges of the four arms, the centre lines between
+                                                the two directions, the intersection box ``|x|,|y| <= w``,
+                                                each vehicle's planned path, the closed outline where
+                                                both bodies sweep (conflict zone); and the conflict
+                                                point (where the two paths cross), labelled
+``world/<a>``                      LineStrips2D per state two strips: the closed oriented 4.5 m x
+                                   + Arrows2D   1.8 m outline, then the trail (the last ``trail_steps``
+                                                centre positions); the heading arrow from the centre,
+                                                length ``L/2 + v * HEADING_LOOKAHEAD_S``, labelled ``<a>``
 ``world/collision``                Points2D     the collision, at its step
 ``plots/speed``                    Scalars x2   speed (m/s) of each vehicle (series ``ego``,
                                                 ``target``), state rows
 ``plots/accel``                    Scalars x2   acceleration (m/s^2) of each vehicle, state rows
 ``plots/distance``                 Scalars      centre-to-centre distance (m)
 ``plots/ttc``                      Scalars x2   each vehicle's TTC (s), eq8, shown capped at ``ttc_cap_s``
-``plots/weights/<a>``              Scalars x3   payoff weights W_s, W_e, W_c (eq13, eq14)
-``plots/parts/<a>``                Scalars x3   payoff parts f_s, f_e, f_c (eq9-eq12)
+``plots/weights``                  Scalars x6   payoff weights W_s, W_e, W_c (eq13, eq14) of each
+                                                vehicle (series ``W_s (ego)``, ...; the target's paler)
+``plots/parts``                    Scalars x6   payoff parts f_s, f_e, f_c (eq9-eq12), the same way
 ``plots/payoff``                   Scalars x2   each agent's payoff U (eq5)
 ``plots/reward``                   Scalars x2   each agent's env reward (U + collision reward)
 ``plots/belief/<a>``               Scalars xk   the belief panel: P(malicious) (eq18), then the belief
@@ -76,27 +77,33 @@ entity                             archetype    content
 ``plots/aseq/<a>``                 Scalars x3   R_ToM, R_Game, R: the ASEQ reward (eq19)
 ``plots/game_distance/<a>``        Scalars      distance to the nearest equilibrium (m/s^2)
 ``plots/extras/<a>/<key>``         Scalars      any other scalar diagnostic
-``q_values/<a>``                   BarChart     Q-value per action; abscissa (static) = the
-                                                action's acceleration (m/s^2)
+``q_values/<a>``                   BarChart     Q-value per action; abscissa = the action's
+                                                acceleration (m/s^2)
 ``game/<a>/payoff_ego|_target``    Tensor       the payoff bimatrix (ego actions x target actions)
 ``game/<a>/actions``               Points2D     (static) all joint actions in acceleration space
-``game/<a>/equilibria``            Points2D     equilibria (a_ego, a_target), any number per step
-``game/<a>/nearest``               Points2D     the nearest equilibrium
-``game/<a>/played``                Points2D     the joint action played
+``game/<a>/points``                Points2D     per step, labelled and coloured by kind: the nearest
+                                                equilibrium (the larger disc), the equilibria
+                                                (a_ego, a_target), any number, and the joint action
+                                                played
 ``game/<a>/summary``               TextDocument markdown: decision, equilibria (and the bimatrix
                                                 table with ``bimatrix_table=True``)
 ``events``                         TextLog      collision, conflict point passed, yielding,
                                                 stops, clearing, P(malicious) crossing 0.5,
-                                                time-out, exceptions, recording problems
-``events/<a>/decision``            TextLog      the decision taken, every step (level DEBUG)
+                                                time-out, exceptions, recording problems; and
+                                                ``<a>: <decision>`` every step (level DEBUG)
 =================================  ===========  ================================================
 
-The ``world/<a>/...`` entities have a row for every state; once the vehicle
-has left the map the rows are empty (the viewer clears it). Their style
-(colour, radius, label, draw order), and that of ``world/collision`` and the
-game points, is in every row of the entity's one chunk rather than in a
-static chunk of its own (a 2D view reads each component at the time cursor,
-so it draws the same). The ``game/...``
+Every entity is one chunk (rerun's cost is per chunk): ``world/<a>`` has a
+row for every state, empty once the vehicle has left the map (the viewer
+clears it); its style (colours, radii, label, draw order), and that of
+``world/collision``, the plots (series names, colours, widths) and the
+Q-value bars (abscissa), is in every row of the entity's one chunk rather
+than in a static chunk of its own (the 2D and bar views read each component
+at the time cursor; the time series view reads the names of the first row
+and a colour per point, so they draw the same). :func:`style_of` reads a
+style back either way. The only static entities are ``world/map``,
+``game/<a>/actions``, ``meta`` and the recording's properties (name, start
+time) in one ``/__properties`` chunk. The ``game/...``
 entities get one empty row after the last step with a game (the target has
 left), so the views do not keep showing a finished game.
 
@@ -112,14 +119,17 @@ speed, acceleration, TTC and P(malicious) over tabs of the ASEQ rewards,
 payoff weights, payoffs and distances; the Q-value bar chart over tabs of the
 game (equilibria in acceleration space, both payoff matrices, the step's
 summary) and the episode facts. ``plots/reward`` and ``plots/parts`` are
-recorded without a view of their own (add one in the viewer).
+recorded without a view of their own (add one in the viewer). Recordings
+written before this layout (``world/<a>/outline``, ``plots/weights/<a>``,
+``events/<a>/decision``, ...) still open and read back; their views follow
+that older blueprint.
 
 Cost
 ----
 A file's cost is mostly per file, not per step (docs/benchmarks.md,
 "Recording cost"): rerun's native side charges per chunk (converting,
-encoding, the footer's manifest), so the layout keeps chunks few: one plot
-entity per quantity, styles in the rows of the 2D entities, static data in
+encoding, the footer's manifest), so the layout keeps chunks few: one chunk
+per entity, one plot entity per quantity, styles in the rows, static data in
 one record batch. The static chunks of the map and of the styles are cut
 once per process and re-sent to every file (:class:`columns.ChunkBatches`);
 the blueprint's chunks are built once per layout (:func:`writer.blueprint_chunks`,
@@ -137,7 +147,14 @@ one 1-D (or 2-D) tensor per row directly, and the tests read it back.
 from __future__ import annotations
 
 from aseq_marl.recording.columns import tensor_array
-from aseq_marl.recording.reader import EntityData, format_summary, read_recording, series, summarize_recording
+from aseq_marl.recording.reader import (
+    EntityData,
+    format_summary,
+    read_recording,
+    series,
+    style_of,
+    summarize_recording,
+)
 from aseq_marl.recording.recorder import EpisodeRecorder, record_episode
 from aseq_marl.recording.scene import (
     BELIEF_THRESHOLD,
@@ -179,6 +196,7 @@ __all__ = [
     "road_lines",
     "screen",
     "series",
+    "style_of",
     "summarize_recording",
     "tensor_array",
 ]

@@ -87,12 +87,21 @@ def read_recording(path: str | os.PathLike) -> dict[str, EntityData]:
     return out
 
 
+def style_of(ent: EntityData, component: str) -> list | None:
+    """A style component of an entity (``"SeriesLines:names"``, ``"LineStrips2D:colors"``, ...):
+    its static value, else its value in the first row that has it (the writer sends styles in
+    every row of an entity's one chunk); ``None`` if the entity has none."""
+    if component in ent.static:
+        return ent.static[component]
+    return next((v for v in ent.columns.get(component, ()) if v is not None), None)
+
+
 def series(data: Mapping[str, EntityData], path: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The time series of a plot entity as read back (:func:`read_recording`):
     ``{series name: (steps, values)}``, each with only the rows that hold it.
 
-    A plot entity holds one Scalars instance per series, named by its static
-    ``SeriesLines:names``; a row without the last instances has no value for
+    A plot entity holds one Scalars instance per series, named by its
+    ``SeriesLines:names`` (:func:`style_of`: in every row, or static in older files); a row without the last instances has no value for
     them (e.g. ``plots/speed`` after a vehicle left). Where the writer had to
     give each series an entity of its own (``path/<name>``), those are read
     instead.
@@ -100,7 +109,7 @@ def series(data: Mapping[str, EntityData], path: str) -> dict[str, tuple[np.ndar
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     ent = data.get(path)
     if ent is not None and "Scalars:scalars" in ent.columns:
-        names = list(ent.static.get("SeriesLines:names") or [])
+        names = list(style_of(ent, "SeriesLines:names") or [])
         rows = ent.columns["Scalars:scalars"]
         width = max((len(r or ()) for r in rows), default=0)
         names += [f"{path.rsplit('/', 1)[-1]}[{i}]" for i in range(len(names), width)]

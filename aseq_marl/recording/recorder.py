@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 import uuid
 import warnings
 from pathlib import Path
@@ -63,13 +64,15 @@ def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, applicati
     for a in AGENTS:
         accelerations.setdefault(a, tuple(world.accelerations[a]))
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+    # the recording's properties (name, start time) go out with the writer's static chunk: one
+    # chunk where ``send_properties`` and ``send_recording_name`` would make two
+    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4(), send_properties=False)
     try:
         try:
             rec.save(tmp)
-            rec.send_recording_name(recording_name or f"{log.scenario} {path.stem}")
             writer = EpisodeWriter(rec, log, world, accelerations, trail_steps=trail_steps, ttc_cap_s=ttc_cap_s,
                              events=events, bimatrix_table=bimatrix_table)
+            writer.properties(recording_name or f"{log.scenario} {path.stem}", time.time_ns())
             writer.write()
             send_blueprint(rec, application_id, writer.layout())
         finally:

@@ -56,6 +56,13 @@ SERIES_COLORS = {
     "p_malicious": (255, 150, 30),  # saturated orange: visible on the dark and the light theme
 }
 
+
+
+def faded(color: tuple) -> tuple:
+    """A paler ``color`` (halfway to light grey): the target's series where both vehicles share a plot."""
+    return tuple((int(c) + 200) // 2 for c in color)
+
+
 # diagnostics with a dedicated entity; any other scalar goes to plots/extras
 KNOWN_EXTRAS = {"q_values", "p_malicious", "beliefs", "R_ToM", "R_Game", "R", "game_distance",
                  "payoff_ego", "payoff_target", "equilibria", "nearest", "played", "decision"}

@@ -31,6 +31,7 @@ from aseq_marl.recording.columns import (
     as_scalar,
     list_column,
     numbers,
+    offsets,
     on_map,
     present_rows,
     repeated,
@@ -56,12 +57,18 @@ from aseq_marl.recording.scene import (
     STOP_SPEED_MPS,
     TABLE_MAX_CELLS,
     conflict_zone,
+    faded,
     map_view_range,
     outlines,
     road_lines,
     screen,
 )
 from envs.world import AGENTS
+
+
+def _color_code(color) -> int:
+    """An RGB(A) colour as rerun's packed ``0xRRGGBBAA``."""
+    return int(rgba(color)[0].as_py())
 
 
 def _fmt(a: float) -> str:
@@ -81,8 +88,18 @@ def _series_style(names: tuple, colors: tuple, widths: tuple | None = None) -> S
 
 _SCALARS = rr.Scalars.descriptor_scalars()
 _POSITIONS = rr.Points2D.descriptor_positions()
+_POINT_COLORS, _POINT_RADII = rr.Points2D.descriptor_colors(), rr.Points2D.descriptor_radii()
+_POINT_LABELS = rr.Points2D.descriptor_labels()
+_STRIPS, _BAR_VALUES, _TENSOR = (rr.LineStrips2D.descriptor_strips(), rr.BarChart.descriptor_values(),
+                                 rr.Tensor.descriptor_data())
 _ORIGINS, _VECTORS = rr.Arrows2D.descriptor_origins(), rr.Arrows2D.descriptor_vectors()
 _LOG_TEXT, _LOG_LEVEL = rr.TextLog.descriptor_text(), rr.TextLog.descriptor_level()
+PROPERTIES_PATH = "__properties"
+"""where rerun keeps a recording's properties (``rerun_bindings.new_property_entity_path([])``)"""
+_INFO_NAME = rr.ComponentDescriptor("RecordingInfo:name", archetype="rerun.archetypes.RecordingInfo",
+                                    component_type="rerun.components.Name")
+_INFO_START = rr.ComponentDescriptor("RecordingInfo:start_time", archetype="rerun.archetypes.RecordingInfo",
+                                     component_type="rerun.components.Timestamp")
 _DOC_TEXT, _DOC_MEDIA = rr.TextDocument.descriptor_text(), rr.TextDocument.descriptor_media_type()
 
 _GEOMETRY_CACHE: dict[int, tuple] = {}
@@ -91,26 +108,30 @@ draws the same map, so its archetypes are built once (a weakref guards against i
 
 
 def _geometry_archetypes(world) -> list[tuple[str, Any]]:
-    """The static map entities of ``world`` (road, lane markings, box, paths, conflict zone and point)."""
+    """The static map of ``world``: one entity ``world/map`` holding the road edges, lane
+    markings, box, both paths and the conflict zone as one batch of line strips (a colour and
+    radius per strip, drawn in that order) and the conflict point (one chunk for the whole map:
+    rerun's cost is per chunk)."""
     hit = _GEOMETRY_CACHE.get(id(world))
     if hit is not None and hit[0]() is world:
         return hit[1]
 
-    def lines(strips, color, radius, order):
-        return rr.LineStrips2D([screen(p) for p in strips], radii=radius, colors=rgba(color), draw_order=order)
-
     edges, centre, box = road_lines(world)
-    out = [("world/road", lines(edges, COLORS["road"], 0.08, 1.0)),
-           ("world/lane_markings", lines(centre, COLORS["marking"], 0.05, 1.0)),
-           ("world/box", lines([box], COLORS["box"], 0.05, 1.0))]
+    groups = [(edges, COLORS["road"], 0.08), (centre, COLORS["marking"], 0.05), ([box], COLORS["box"], 0.05)]
     for a in AGENTS:
-        faint = [c // 2 + 60 for c in COLORS[a]]
-        out.append((f"world/paths/{a}", lines([world.paths[a].points(400)], faint, 0.04, 2.0)))
-    out.append(("world/conflict_zone", lines([conflict_zone(world)], COLORS["conflict"], 0.06, 3.0)))
-    out.append(("world/conflict_point", rr.Points2D(screen(np.array([world.conflict_xy])), radii=0.3,
-                                                    colors=rgba(COLORS["conflict"]), labels=["conflict point"],
-                                                    draw_order=3.0)))
-    out = [(path, StaticColumns(arch, shared=True)) for path, arch in out]
+        groups.append(([world.paths[a].points(400)], [c // 2 + 60 for c in COLORS[a]], 0.04))
+    groups.append(([conflict_zone(world)], COLORS["conflict"], 0.06))
+    strips_, colors, radii = [], [], []
+    for polylines, color, radius in groups:
+        for line in polylines:
+            strips_.append(screen(line))
+            colors.append(color)
+            radii.append(radius)
+    lines = rr.LineStrips2D(strips_, radii=radii, colors=rgba(*colors), draw_order=1.0)
+    point = rr.Points2D(screen(np.array([world.conflict_xy])), radii=0.3, colors=rgba(COLORS["conflict"]),
+                        labels=["conflict point"], draw_order=3.0)
+    out = [("world/map", StaticColumns(list(lines.as_component_batches()) + list(point.as_component_batches()),
+                                       shared=True))]
     try:
         ref = weakref.ref(world)
     except TypeError:  # not weak-referenceable: build every time
@@ -140,7 +161,7 @@ def build_blueprint(layout: tuple) -> rrb.Blueprint:
         # a margin around [0, 1]: a belief pinned at its floor or ceiling is not drawn on the frame's edge
         main.append(plot("P(malicious) and beliefs (ego)", "plots/belief/ego", [-0.05, 1.05]))
     # plots/reward and plots/parts are in the recording but not in a view (add one in the viewer)
-    more = [plot("payoff weights W_s, W_e, W_c (ego)", "plots/weights/ego"), plot("payoff U", "plots/payoff"),
+    more = [plot("payoff weights W_s, W_e, W_c (target paler)", "plots/weights"), plot("payoff U", "plots/payoff"),
             plot("distance (m)", "plots/distance")]
     if aseq:
         more.insert(0, plot("R_ToM, R_Game, R (ego)", "plots/aseq/ego"))
@@ -155,7 +176,7 @@ def build_blueprint(layout: tuple) -> rrb.Blueprint:
         base = f"game/{a}"
         tabs.append(rrb.Spatial2DView(
             name=f"equilibria ({a}): x = a_ego, up = a_target", origin=base,
-            contents=[f"{base}/actions", f"{base}/equilibria", f"{base}/nearest", f"{base}/played"],
+            contents=[f"{base}/actions", f"{base}/points"],
             visual_bounds=rrb.VisualBounds2D(x_range=[-span, span], y_range=[-span, span])))
         for name in ("payoff_ego", "payoff_target"):
             if name in present:
@@ -250,6 +271,7 @@ class EpisodeWriter:
         self.entities: dict[str, int] = {}
         self.events: list[tuple[int, str, str]] = [(int(s), str(lv), str(t)) for s, lv, t in events]
         self.problems: list[str] = []
+        self.decisions: list[tuple[int, str, str]] = []
         self.recorded_extras: list[str] = []
         self.skipped_extras: list[str] = []
         self.shown = {a: on_map(log, a) for a in AGENTS}
@@ -317,7 +339,9 @@ class EpisodeWriter:
             for n in names:
                 self.scalar_group(f"{path}/{n}", rows, {n: series[n]}, colors, widths)
             return
-        self.static(path, _series_style(tuple(names), tuple(tuple(colors[n]) for n in names),
+        # the names and colours in every row of the entity's one chunk (the viewer reads the names
+        # of the first row and a colour per point): no static chunk of its own
+        self.styled(path, _series_style(tuple(names), tuple(tuple(colors[n]) for n in names),
                                         None if widths is None else tuple(float(widths[n]) for n in names)))
         self.send(path, rows[keep], [list_column(_SCALARS, pa.array(mat[finite]), counts[keep])])
 
@@ -349,6 +373,9 @@ class EpisodeWriter:
             self.static(path, archetype)
 
     def vehicles(self) -> None:
+        """``world/<a>``: per state, the outline and the trail as two line strips and the
+        heading as an arrow (labelled with the agent), all in one chunk; empty rows once
+        the vehicle has left the map."""
         for a in AGENTS:
             v = self.log.vehicles[a]
             shown = self.shown[a]
@@ -356,26 +383,28 @@ class EpisodeWriter:
             veh = self.world.vehicles[a]
             x, y, h, speed = v["x"][rows], v["y"][rows], v["heading"][rows], v["speed"][rows]
             lengths = shown.astype(np.int64)
-            all_rows = self.steps
-            box = screen(outlines(x, y, h, veh.length_m, veh.width_m))
-            self.styled(f"world/{a}/outline", style(("outline", a, tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
-                colors=rgba(COLORS[a]), radii=[0.1], labels=[a], show_labels=True, draw_order=10.0)))
-            self.send(f"world/{a}/outline", all_rows,
-                      [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(),
-                                          strips(box.reshape(-1, 2), np.full(len(rows), 5)), lengths=lengths)])
+            box = screen(outlines(x, y, h, veh.length_m, veh.width_m))  # (n, 5, 2)
+            centres = screen(np.stack([x, y], axis=1))
+            idx, tl = trail_index(len(rows), self.trail_steps)
+            # per shown state: its outline's 5 points, then its trail's tl points
+            starts = offsets(5 + tl)[:-1]
+            is_outline = np.zeros(int(np.sum(5 + tl)), dtype=bool)
+            is_outline[(starts[:, None] + np.arange(5)[None, :]).reshape(-1)] = True
+            pts = np.empty((len(is_outline), 2))
+            pts[is_outline] = box.reshape(-1, 2)
+            pts[~is_outline] = centres[idx]
+            strip_lengths = np.column_stack([np.full(len(rows), 5), tl]).reshape(-1)
             reach = veh.length_m / 2 + speed * HEADING_LOOKAHEAD_S
             vec = np.stack([np.cos(h) * reach, np.sin(h) * reach], axis=1)
-            self.styled(f"world/{a}/heading", style(("heading", tuple(COLORS[a])), lambda: rr.Arrows2D.from_fields(
-                colors=rgba(COLORS[a]), radii=[0.08], draw_order=11.0)))
-            self.send(f"world/{a}/heading", all_rows,
-                      [vec2_column(_ORIGINS, screen(np.stack([x, y], axis=1)), lengths),
-                       vec2_column(_VECTORS, screen(vec), lengths)])
-            idx, tl = trail_index(len(rows), self.trail_steps)
-            pts = screen(np.stack([x, y], axis=1))[idx]
-            self.styled(f"world/{a}/trail", style(("trail", tuple(COLORS[a])), lambda: rr.LineStrips2D.from_fields(
-                colors=rgba(COLORS[a]), radii=[0.05], draw_order=9.0)))
-            self.send(f"world/{a}/trail", all_rows,
-                      [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(), strips(pts, tl), lengths=lengths)])
+            color = tuple(COLORS[a])
+            self.styled(f"world/{a}", style(("vehicle", a, color), lambda: (
+                list(rr.LineStrips2D.from_fields(colors=rgba(color, color), radii=[0.1, 0.05],
+                                                 draw_order=10.0).as_component_batches())
+                + list(rr.Arrows2D.from_fields(colors=rgba(color), radii=[0.08], labels=[a], show_labels=True,
+                                               draw_order=11.0).as_component_batches()))))
+            self.send(f"world/{a}", self.steps,
+                      [list_column(_STRIPS, strips(pts, strip_lengths).as_arrow_array(), 2 * lengths),
+                       vec2_column(_ORIGINS, centres, lengths), vec2_column(_VECTORS, screen(vec), lengths)])
         k = self.collision_step()
         if k is not None:
             e, t = self.log.vehicles["ego"], self.log.vehicles["target"]
@@ -399,9 +428,11 @@ class EpisodeWriter:
         }
         for quantity, series in per_vehicle.items():
             self.scalar_group(f"plots/{quantity}", rows, series, COLORS)
-        for a in AGENTS:
-            for group, parts in (("weights", ("W_s", "W_e", "W_c")), ("parts", ("f_s", "f_e", "f_c"))):
-                self.scalar_group(f"plots/{group}/{a}", rows, {p: veh[a][p] for p in parts}, SERIES_COLORS)
+        for group, parts in (("weights", ("W_s", "W_e", "W_c")), ("parts", ("f_s", "f_e", "f_c"))):
+            series = {f"{p} ({a})": veh[a][p] for a in AGENTS for p in parts}
+            colors = {f"{p} ({a})": SERIES_COLORS[p] if a == "ego" else faded(SERIES_COLORS[p])
+                      for a in AGENTS for p in parts}
+            self.scalar_group(f"plots/{group}", rows, series, colors)
         self.scalars("plots/distance", rows, log.distance(), "distance", COLORS["conflict"])
 
     def layout(self) -> tuple:
@@ -477,12 +508,19 @@ class EpisodeWriter:
         last = self.log.steps
         events = [(min(max(s, 0), last), lv, t) for s, lv, t in self.events]
         events += [(last, "ERROR", p) for p in self.problems]
-        events.sort(key=lambda e: e[0])  # stable: same-step events keep their order
+        events += self.decisions
+        events.sort(key=lambda e: e[0])  # stable: same-step events keep their order, decisions last
         if not events:
             return
         levels = [lv if lv in LEVELS else "INFO" for _, lv, _ in events]
         self.send("events", np.array([e[0] for e in events]),
                   [text_column(_LOG_TEXT, [e[2] for e in events]), text_column(_LOG_LEVEL, levels)])
+
+    def properties(self, name: str, start_time_ns: int) -> None:
+        """The recording's name and start time (rerun's ``RecordingInfo`` at ``/__properties``,
+        what ``send_recording_name`` and the stream's own properties would send)."""
+        self.static(PROPERTIES_PATH, StaticColumns.of([(_INFO_NAME, utf8([name])),
+                                                       (_INFO_START, pa.array([int(start_time_ns)], pa.int64()))]))
 
     def meta(self) -> None:
         log = self.log
@@ -524,11 +562,9 @@ class EpisodeWriter:
             with self.guarded(f"{agent}/game"):
                 self.game(agent, extras)
         if "decision" in extras:
-            with self.guarded(f"{agent}/decision"):
+            with self.guarded(f"{agent}/decision"):  # in the event log, level DEBUG
                 r = present_rows(extras["decision"])
-                self.send(f"events/{agent}/decision", r.steps,
-                          [text_column(_LOG_TEXT, [f"{agent}: {d}" for d in r.values]),
-                           text_column(_LOG_LEVEL, ["DEBUG"] * len(r.values))])
+                self.decisions += [(int(k), "DEBUG", f"{agent}: {d}") for k, d in zip(r.steps, r.values)]
         for name, col in extras.items():
             key = f"{agent}/{name}"
             if name in KNOWN_EXTRAS:
@@ -550,12 +586,12 @@ class EpisodeWriter:
         abscissa = self.acc[agent]
         if all(len(q) == len(abscissa) for q in rows):
             widths = np.full(len(abscissa), 0.8 * (np.min(np.diff(abscissa)) if len(abscissa) > 1 else 1.0))
-            self.static(f"q_values/{agent}", style(("q_values", tuple(abscissa), tuple(COLORS[agent])), lambda: [
+            self.styled(f"q_values/{agent}", style(("q_values", tuple(abscissa), tuple(COLORS[agent])), lambda: [
                 TensorDataBatch(abscissa).described(rr.BarChart.descriptor_abscissa()),
                 rr.components.LengthBatch(widths).described(rr.BarChart.descriptor_widths()),
                 rr.components.ColorBatch(rgba(COLORS[agent])).described(rr.BarChart.descriptor_color())]))
         self.send(f"q_values/{agent}", r.steps,
-                  [rr.ComponentColumn(rr.BarChart.descriptor_values(), TensorDataBatch(tensor_array(rows)))])
+                  [list_column(_BAR_VALUES, tensor_array(rows), np.ones(len(rows), dtype=np.int64))])
 
     def beliefs(self, agent: str, extras: Mapping[str, list]) -> None:
         """The belief panel: one entity ``plots/belief/<agent>`` with a list of series,
@@ -636,25 +672,48 @@ class EpisodeWriter:
                     mats = [np.atleast_2d(np.asarray(m, dtype=float)) for m in r.values]
                     rows, lengths = self.with_clears(r.steps)
                     self.send(f"{base}/{name}", rows,
-                              [rr.ComponentColumn(rr.Tensor.descriptor_data(),
-                                                  TensorDataBatch(tensor_array(mats, ("ego action", "target action"))),
-                                                  lengths=lengths)])
-        for name, radius in (("equilibria", 0.22), ("nearest", 0.32), ("played", 0.16)):
+                              [list_column(_TENSOR, tensor_array(mats, ("ego action", "target action")), lengths)])
+        self.game_points(agent, extras)
+        self.summary_documents(agent, extras)
+
+    GAME_POINTS = (("nearest", "nearest", 0.32), ("equilibria", "equilibrium", 0.22), ("played", "played", 0.16))
+    """``(diagnostic, label and colour, radius)`` of the points in ``game/<a>/points``, in drawing
+    order (the nearest equilibrium's larger disc under the equilibrium it marks)"""
+
+    def game_points(self, agent: str, extras: Mapping[str, list]) -> None:
+        """``game/<a>/points``: per step, the equilibria (any number), the nearest one and the
+        joint action played, as one batch of points with a colour, radius and label each
+        (one chunk); an empty row after the last step with a game."""
+        n = self.log.steps
+        per_step: list[list[tuple[np.ndarray, str, float]]] = [[] for _ in range(n)]
+        for name, kind, radius in self.GAME_POINTS:
             if name not in extras:
                 continue
-            r = present_rows(extras[name])
-            if not r.values:
+            for i, p in enumerate(extras[name][:n]):
+                if p is not None:
+                    per_step[i].append((np.asarray(p, dtype=float).reshape(-1, 2), kind, radius))
+        steps = np.array([i + 1 for i, parts in enumerate(per_step) if parts], dtype=np.int64)
+        if steps.size == 0:
+            return
+        rows, present = self.with_clears(steps)
+        pts, colors, radii, labels = [], [], [], []
+        lengths = np.zeros(len(rows), dtype=np.int64)
+        for j, k in enumerate(rows):
+            if not present[j]:
                 continue
-            pts = [np.asarray(p, dtype=float).reshape(-1, 2) for p in r.values]
-            color = COLORS["equilibrium" if name == "equilibria" else name]
-            self.styled(f"{base}/{name}", style(("game points", name, tuple(color), radius), lambda: rr.Points2D.from_fields(
-                colors=rgba(color), radii=[radius], labels=[name.rstrip("a")])))
-            rows, present = self.with_clears(r.steps)
-            lengths = np.zeros(len(rows), dtype=np.int64)
-            lengths[present.astype(bool)] = [len(p) for p in pts]
-            self.send(f"{base}/{name}", rows,
-                      [vec2_column(_POSITIONS, screen(np.vstack(pts)), lengths)])
-        self.summary_documents(agent, extras)
+            for xy, kind, radius in per_step[k - 1]:
+                pts.append(xy)
+                colors += [kind] * len(xy)
+                radii += [radius] * len(xy)
+                labels += [kind] * len(xy)
+                lengths[j] += len(xy)
+        palette = {kind: _color_code(COLORS[kind]) for _, kind, _ in self.GAME_POINTS}
+        codes = pa.array([palette[c] for c in colors], pa.uint32())
+        self.send(f"game/{agent}/points", rows,
+                  [vec2_column(_POSITIONS, screen(np.vstack(pts)), lengths),
+                   list_column(_POINT_COLORS, codes, lengths),
+                   list_column(_POINT_RADII, pa.array(radii, pa.float32()), lengths),
+                   list_column(_POINT_LABELS, utf8(labels), lengths)])
 
     def summary_documents(self, agent: str, extras: Mapping[str, list]) -> None:
         """``game/<agent>/summary``: per step, a markdown text of the decision, the nearest and

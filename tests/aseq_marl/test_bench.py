@@ -109,8 +109,8 @@ def test_bench_recording_small():
     assert out["logging_fraction"] == pytest.approx(out["logging_us_per_step"] / out["episode_us_per_step"])
     assert out["bytes_per_100_steps"] > 0 and out["fixed_bytes_per_file"] > 0
     assert out["logging_cpu_fraction"] > 0
-    # the file's chunks: the data's (one or two per entity) and the full blueprint's
-    assert 30 <= out["chunks_per_file"] <= 80 and out["blueprint_chunks_per_file"] >= 30
+    # the file's chunks: the data's (one per entity) and the full blueprint's
+    assert 15 <= out["chunks_per_file"] <= 25 and out["blueprint_chunks_per_file"] >= 30
 
 
 def test_highway_env_absent_is_reported_not_raised(monkeypatch):

@@ -140,22 +140,40 @@ def _events(data) -> list[tuple[int, str, str]]:
 # -----------------------------------------------------------------------------
 
 EXPECTED = {
-    "meta", "world/road", "world/lane_markings", "world/box", "world/paths/ego", "world/paths/target",
-    "world/conflict_point", "world/conflict_zone", "events", "events/ego/decision", "plots/distance",
+    "meta", "world/map", "world/ego", "world/target", "events", "plots/distance",
     "q_values/ego", "plots/belief/ego", "plots/aseq/ego",
     "plots/game_distance/ego", "plots/extras/ego/epsilon", "game/ego/payoff_ego", "game/ego/payoff_target",
-    "game/ego/actions", "game/ego/equilibria", "game/ego/nearest", "game/ego/played", "game/ego/summary",
-} | {f"world/{a}/{p}" for a in ("ego", "target") for p in ("outline", "heading", "trail")} \
-  | {f"plots/{q}/{a}" for a in ("ego", "target") for q in ("weights", "parts")} \
-  | {f"plots/{q}" for q in ("speed", "accel", "ttc", "payoff", "reward")}  # one series per vehicle
+    "game/ego/actions", "game/ego/points", "game/ego/summary",
+} | {f"plots/{q}" for q in ("speed", "accel", "ttc", "payoff", "reward", "weights", "parts")}  # both vehicles
 
 
 def test_entity_paths_exist(yielding, crash):
     for _, _, data in (yielding, crash):
-        missing = EXPECTED - set(data)
-        assert not missing, f"missing entities: {sorted(missing)}"
-    assert "world/collision" in crash[2] and "world/collision" not in yielding[2]
+        assert set(data) - {"__properties"} == EXPECTED | ({"world/collision"} if data is crash[2] else set())
     assert not any("hidden_state" in k for k in yielding[2])
+
+
+def test_one_chunk_per_entity(yielding, crash):
+    """rerun's cost is per chunk: every entity's data is one chunk (styles ride in its rows), the
+    recording's properties one; only ``meta`` and ``game/<a>/actions`` are static beside them."""
+    for _, path, data in (yielding, crash):
+        chunks = list(rr.chunk.RrdReader(str(path)).stream())
+        per_entity: dict[str, int] = {}
+        for c in chunks:
+            per_entity[c.entity_path.lstrip("/")] = per_entity.get(c.entity_path.lstrip("/"), 0) + 1
+        assert per_entity == {k: 1 for k in data}
+        statics = {c.entity_path.lstrip("/") for c in chunks if c.is_static}
+        assert statics == {"__properties", "meta", "world/map", "game/ego/actions"}
+        assert len(chunks) == len(data) <= 25
+
+
+def test_recording_properties(yielding):
+    """The name and start time in one ``/__properties`` chunk, as rerun's own properties hold them."""
+    log, path, data = yielding
+    props = data["__properties"].static
+    assert props["RecordingInfo:name"] == [f"{log.scenario} yield"]
+    assert props["RecordingInfo:start_time"][0] > 1.7e18  # ns since the epoch: after 2023
+    assert R.summarize_recording(path)["recording_name"] == f"{log.scenario} yield"
 
 
 def test_store_opens_with_rerun_reader(yielding):
@@ -163,7 +181,7 @@ def test_store_opens_with_rerun_reader(yielding):
     store = rr.chunk.RrdReader(path).store()
     summary = store.summary()
     assert f"/q_values/ego rows={log.steps} static=False" in summary
-    assert f"/world/ego/outline rows={log.steps + 1} static=False" in summary
+    assert f"/world/ego rows={log.steps + 1} static=False" in summary
     reader = rr.chunk.RrdReader(path)
     assert [r.application_id for r in reader.recordings()] == ["aseq_marl"]
     assert len(reader.blueprints()) == 1
@@ -171,7 +189,7 @@ def test_store_opens_with_rerun_reader(yielding):
 
 def test_timelines(yielding):
     log, _, data = yielding
-    ent = data["world/ego/outline"]
+    ent = data["world/ego"]
     assert ent.steps.tolist() == list(range(log.steps + 1))
     np.testing.assert_allclose(ent.sim_time_s, log.time_s, atol=1e-9)
     q = data["q_values/ego"]
@@ -186,7 +204,7 @@ def test_vehicle_series_equal_episode(which, request):
     log, _, data = request.getfixturevalue(which)
     for q in ("speed", "accel", "ttc", "payoff", "reward"):
         assert f"plots/{q}" in data and not any(f"plots/{q}/{a}" in data for a in ("ego", "target"))
-        assert sorted(data[f"plots/{q}"].static["SeriesLines:names"]) == ["ego", "target"]
+        assert sorted(R.style_of(data[f"plots/{q}"], "SeriesLines:names")) == ["ego", "target"]
         assert all(np.isfinite(v).all() for row in data[f"plots/{q}"].columns["Scalars:scalars"] for v in row)
     for a in ("ego", "target"):
         v = log.vehicles[a]
@@ -204,22 +222,43 @@ def test_vehicle_series_equal_episode(which, request):
         ttc_rows = np.nonzero(~np.isnan(v["TTC"]))[0]  # an infinite TTC is drawn at the cap
         assert steps.tolist() == ttc_rows.tolist()
         np.testing.assert_array_equal(vals, np.minimum(v["TTC"][ttc_rows], R.TTC_PLOT_CAP_S))
-        names = data["plots/speed"].static["SeriesLines:names"]
-        assert data["plots/speed"].static["SeriesLines:colors"][names.index(a)] == rgba(R.COLORS[a]).to_pylist()[0]
-        weights = data[f"plots/weights/{a}"]
-        assert weights.steps.tolist() == rows.tolist()
-        np.testing.assert_array_equal(_scalars(weights), np.column_stack([v[p][rows] for p in ("W_s", "W_e", "W_c")]))
-        assert weights.static["SeriesLines:names"] == ["W_s", "W_e", "W_c"]
-        parts = data[f"plots/parts/{a}"]
-        np.testing.assert_array_equal(_scalars(parts), np.column_stack([v[p][rows] for p in ("f_s", "f_e", "f_c")]))
+        names = R.style_of(data["plots/speed"], "SeriesLines:names")
+        assert R.style_of(data["plots/speed"], "SeriesLines:colors")[names.index(a)] == rgba(R.COLORS[a]).to_pylist()[0]
+        for group, parts in (("weights", ("W_s", "W_e", "W_c")), ("parts", ("f_s", "f_e", "f_c"))):
+            got = R.series(data, f"plots/{group}")  # one entity, three series per vehicle
+            for p in parts:
+                steps, vals = got[f"{p} ({a})"]
+                assert steps.tolist() == rows.tolist()
+                np.testing.assert_array_equal(vals, v[p][rows])
+    longer = max(("ego", "target"), key=lambda a: np.isfinite(log.vehicles[a]["U"]).sum())
+    shorter = "target" if longer == "ego" else "ego"
+    for group, parts in (("weights", ("W_s", "W_e", "W_c")), ("parts", ("f_s", "f_e", "f_c"))):
+        ent = data[f"plots/{group}"]  # the vehicle with more rows first, the other's series paler
+        assert R.style_of(ent, "SeriesLines:names") == [f"{p} ({a})" for a in (longer, shorter) for p in parts]
+        colors = R.style_of(ent, "SeriesLines:colors")
+        assert colors[0] != colors[3]
+        assert all(row == ent.columns["SeriesLines:names"][0] for row in ent.columns["SeriesLines:names"])
     # the vehicle on the map longer is the first series: the other's rows end (a trailing instance left out)
     speed = data["plots/speed"]
-    first = speed.static["SeriesLines:names"][0]
+    first = R.style_of(speed, "SeriesLines:names")[0]
     assert _drawn(log, first).sum() >= _drawn(log, "target" if first == "ego" else "ego").sum()
     assert [len(r) for r in speed.columns["Scalars:scalars"]][0] == 2
     d = log.distance()
     keep = np.isfinite(d)
     np.testing.assert_array_equal(_scalars(data["plots/distance"])[:, 0], d[keep])
+
+
+def test_style_of_reads_static_styles_of_older_files_too():
+    """Files written before the styles rode in the rows hold them in a static chunk."""
+    old = R.EntityData(static={"SeriesLines:names": ["ego", "target"]}, steps=np.array([0, 1]),
+                       columns={"Scalars:scalars": [[1.0, 2.0], [3.0]]})
+    new = R.EntityData(steps=np.array([0, 1]), columns={"Scalars:scalars": [[1.0, 2.0], [3.0]],
+                                                        "SeriesLines:names": [["ego", "target"]] * 2})
+    for ent in (old, new):
+        assert R.style_of(ent, "SeriesLines:names") == ["ego", "target"]
+        got = R.series({"plots/speed": ent}, "plots/speed")
+        assert got["ego"][1].tolist() == [1.0, 3.0] and got["target"][0].tolist() == [0]
+    assert R.style_of(new, "SeriesLines:colors") is None
 
 
 def test_a_series_with_gaps_is_a_trailing_instance_or_an_entity_of_its_own(env, tmp_path):
@@ -233,7 +272,7 @@ def test_a_series_with_gaps_is_a_trailing_instance_or_an_entity_of_its_own(env, 
     one = dataclasses.replace(log, extras={"ego/R_ToM": [0.5] * n, "ego/R_Game": gappy, "ego/R": [1.0] * n})
     data = R.read_recording(R.record_episode(one, env.world, tmp_path / "one_gap.rrd"))
     aseq = data["plots/aseq/ego"]
-    assert aseq.static["SeriesLines:names"] == ["R_ToM", "R", "R_Game"]
+    assert R.style_of(aseq, "SeriesLines:names") == ["R_ToM", "R", "R_Game"]
     assert [len(r) for r in aseq.columns["Scalars:scalars"]] == [2 if g is None else 3 for g in gappy]
     two = dataclasses.replace(log, extras={"ego/R_ToM": other, "ego/R_Game": gappy, "ego/R": [1.0] * n})
     data2 = R.read_recording(R.record_episode(two, env.world, tmp_path / "two_gaps.rrd"))
@@ -255,20 +294,20 @@ def test_diagnostic_series_equal_episode(yielding):
     belief = data["plots/belief/ego"]  # one entity, a list of series: P(malicious), then the orders
     assert belief.steps.tolist() == steps
     # order 1 equals P(malicious) here: one line, named after it (not a second line hiding the first)
-    assert belief.static["SeriesLines:names"] == ["P(malicious) = order 1", "order 2", "order 3"]
+    assert R.style_of(belief, "SeriesLines:names") == ["P(malicious) = order 1", "order 2", "order 3"]
     np.testing.assert_array_equal(_scalars(belief)[:, 0], ex["p_malicious"])
     np.testing.assert_array_equal(_scalars(belief), np.array(ex["beliefs"]))
-    assert belief.static["SeriesLines:widths"][0] > belief.static["SeriesLines:widths"][1]
-    assert belief.static["SeriesLines:colors"][0] == rgba(SERIES_COLORS["p_malicious"]).to_pylist()[0]
+    widths = R.style_of(belief, "SeriesLines:widths")
+    assert widths[0] > widths[1]
+    assert R.style_of(belief, "SeriesLines:colors")[0] == rgba(SERIES_COLORS["p_malicious"]).to_pylist()[0]
     aseq = data["plots/aseq/ego"]
     assert aseq.steps.tolist() == steps
     np.testing.assert_array_equal(_scalars(aseq), np.column_stack([ex["R_ToM"], ex["R_Game"], ex["R"]]))
     gd = [g for g in ex["game_distance"] if g is not None]
     np.testing.assert_array_equal(_scalars(data["plots/game_distance/ego"])[:, 0], gd)
     np.testing.assert_array_equal(_scalars(data["plots/extras/ego/epsilon"])[:, 0], ex["epsilon"])
-    decisions = data["events/ego/decision"]
-    assert decisions.steps.tolist() == steps
-    assert [t[0] for t in decisions.columns["TextLog:text"]] == [f"ego: {d}" for d in ex["decision"]]
+    decisions = [(k, t) for k, lv, t in _events(data) if lv == "DEBUG"]  # in the event log, level DEBUG
+    assert decisions == [(k, f"ego: {d}") for k, d in zip(steps, ex["decision"])]
 
 
 def test_q_values_bar_chart_keeps_every_row(yielding, env):
@@ -280,7 +319,8 @@ def test_q_values_bar_chart_keeps_every_row(yielding, env):
     for row, expected in zip(rows, log.extras["ego/q_values"]):
         assert len(row) == 1 and row[0].shape == expected.shape
         np.testing.assert_array_equal(row[0], expected)
-    np.testing.assert_array_equal(q.static["BarChart:abscissa"][0], env.accelerations("ego"))
+    np.testing.assert_array_equal(R.style_of(q, "BarChart:abscissa")[0], env.accelerations("ego"))
+    assert all(len(a) == 1 for a in q.columns["BarChart:abscissa"])  # in every row, one chunk
 
 
 def test_a_2d_barchart_column_is_refused():
@@ -302,23 +342,21 @@ def test_bimatrix_and_equilibria(yielding):
         for row, k in zip(rows, played):
             np.testing.assert_array_equal(row[0], ex[name][k - 1])
         assert rows[-1] == []
-    eq = data["game/ego/equilibria"]
-    assert eq.steps.tolist() == played + [ends]
-    rows = eq.columns["Points2D:positions"]
-    counts = [len(r) for r in rows[:-1]]
-    assert counts == [len(ex["equilibria"][k - 1]) for k in played] and len(set(counts)) > 1  # ragged rows
-    assert rows[-1] == []
-    for row, k in zip(rows, played):
-        np.testing.assert_allclose(np.array(row), R.screen(ex["equilibria"][k - 1]), rtol=1e-6)
-    for name in ("nearest", "played"):
-        got = np.array([r[0] for r in data[f"game/ego/{name}"].columns["Points2D:positions"][:-1]])
-        np.testing.assert_allclose(got, R.screen(np.array([ex[name][k - 1] for k in played])), rtol=1e-6)
-    for name, color, label in (("equilibria", "equilibrium", "equilibri"), ("nearest", "nearest", "nearest"),
-                               ("played", "played", "played")):
-        ent = data[f"game/ego/{name}"]  # one colour, radius and label per row, for all its points
-        assert not ent.static and len(ent.columns["Points2D:colors"]) == len(ent.steps)
-        assert all(c == rgba(R.COLORS[color]).to_pylist() for c in ent.columns["Points2D:colors"])
-        assert all(lb == [label] for lb in ent.columns["Points2D:labels"])
+    pts = data["game/ego/points"]  # per step: the nearest, the equilibria, the joint action played
+    assert pts.steps.tolist() == played + [ends]
+    positions, labels = pts.columns["Points2D:positions"], pts.columns["Points2D:labels"]
+    assert positions[-1] == [] and labels[-1] == []
+    counts = [len(r) for r in positions[:-1]]
+    assert counts == [len(ex["equilibria"][k - 1]) + 2 for k in played] and len(set(counts)) > 1  # ragged rows
+    for row, lab, col, rad, k in zip(positions, labels, pts.columns["Points2D:colors"], pts.columns["Points2D:radii"],
+                                     played):
+        n_eq = len(ex["equilibria"][k - 1])
+        assert lab == ["nearest"] + ["equilibrium"] * n_eq + ["played"]
+        want = np.vstack([ex["nearest"][k - 1], ex["equilibria"][k - 1], ex["played"][k - 1]])
+        np.testing.assert_allclose(np.array(row), R.screen(want), rtol=1e-6)
+        assert col == [rgba(R.COLORS[kind]).to_pylist()[0] for kind in lab]
+        assert rad[0] > rad[1] > rad[-1]  # the nearest's disc under its equilibrium; the played point on top
+    assert not pts.static
     gd = data["plots/game_distance/ego"]
     assert gd.steps.tolist() == played
     doc = data["game/ego/summary"].columns["TextDocument:text"][0][0]
@@ -326,52 +364,64 @@ def test_bimatrix_and_equilibria(yielding):
 
 
 def test_vehicle_outlines_headings_trails(yielding, env):
+    """``world/<a>``: per state two line strips, the outline then the trail, and the heading arrow."""
     log, _, data = yielding
     for a in ("ego", "target"):
         v, veh = log.vehicles[a], env.world.vehicles[a]
-        outline = data[f"world/{a}/outline"].columns["LineStrips2D:strips"]
-        assert len(outline) == log.steps + 1
+        ent = data[f"world/{a}"]
+        strips = ent.columns["LineStrips2D:strips"]
+        assert len(strips) == log.steps + 1
         shown = _drawn(log, a)
-        for k, strips in enumerate(outline):
+        for k, row in enumerate(strips):
             if not shown[k]:
-                assert strips == []  # gone: the outline is cleared
+                assert row == [] and ent.columns["Arrows2D:vectors"][k] == []  # gone: cleared
                 continue
+            assert len(row) == 2
             corners = rectangle_corners(v["x"][k], v["y"][k], v["heading"][k], veh.length_m, veh.width_m)
-            np.testing.assert_allclose(np.array(strips[0]), R.screen(np.vstack([corners, corners[:1]])),
-                                       atol=1e-4)
-        heading = data[f"world/{a}/heading"]
+            np.testing.assert_allclose(np.array(row[0]), R.screen(np.vstack([corners, corners[:1]])), atol=1e-4)
+            np.testing.assert_allclose(np.array(row[1][-1]), R.screen(np.array([v["x"][k], v["y"][k]])), atol=1e-4)
         k = 5
-        vec = np.array(heading.columns["Arrows2D:vectors"][k][0])
+        vec = np.array(ent.columns["Arrows2D:vectors"][k][0])
         reach = veh.length_m / 2 + v["speed"][k] * R.HEADING_LOOKAHEAD_S
         np.testing.assert_allclose(vec, R.screen(reach * np.array([np.cos(v["heading"][k]), np.sin(v["heading"][k])])),
                                    atol=1e-4)
-        trails = data[f"world/{a}/trail"].columns["LineStrips2D:strips"]
-        lengths = [len(t[0]) if t else 0 for t in trails]
+        np.testing.assert_allclose(np.array(ent.columns["Arrows2D:origins"][k][0]),
+                                   R.screen(np.array([v["x"][k], v["y"][k]])), atol=1e-4)
+        lengths = [len(row[1]) if row else 0 for row in strips]
         assert lengths[:3] == [1, 2, 3] and max(lengths) == R.TRAIL_STEPS
         # the style rides in every row of the entity's one chunk (no static chunk of its own)
+        assert not ent.static
         color = rgba(R.COLORS[a]).to_pylist()
-        for ent, radius in (("outline", 0.1), ("heading", 0.08), ("trail", 0.05)):
-            e = data[f"world/{a}/{ent}"]
-            assert not e.static
-            kind = "Arrows2D" if ent == "heading" else "LineStrips2D"
-            assert all(c == color for c in e.columns[f"{kind}:colors"])
-            np.testing.assert_allclose(np.array(e.columns[f"{kind}:radii"]).ravel(), radius, rtol=1e-6)
-        assert all(lb == [a] for lb in data[f"world/{a}/outline"].columns["LineStrips2D:labels"])
+        assert all(c == color * 2 for c in ent.columns["LineStrips2D:colors"])
+        assert all(c == color for c in ent.columns["Arrows2D:colors"])
+        np.testing.assert_allclose(np.array(ent.columns["LineStrips2D:radii"]), [[0.1, 0.05]] * len(strips), rtol=1e-6)
+        np.testing.assert_allclose(np.array(ent.columns["Arrows2D:radii"]).ravel(), 0.08, rtol=1e-6)
+        assert all(lb == [a] for lb in ent.columns["Arrows2D:labels"])
     target_gone = ~log.vehicles["target"]["alive"].astype(bool)
     assert target_gone.any(), "the target should leave the map in this episode"
 
 
 def test_static_geometry(yielding, env):
+    """``world/map``: the road edges, lane markings, box, both paths and the conflict zone as
+    one batch of strips (in that order), and the conflict point."""
     _, _, data = yielding
-    cp = np.array(data["world/conflict_point"].static["Points2D:positions"][0])
+    m = data["world/map"].static
+    cp = np.array(m["Points2D:positions"][0])
     np.testing.assert_allclose(cp, R.screen(np.array(env.world.conflict_xy)), atol=1e-5)
-    zone = np.array(data["world/conflict_zone"].static["LineStrips2D:strips"][0])
+    assert m["Points2D:labels"] == ["conflict point"]
+    edges, centre, box = R.road_lines(env.world)
+    strips = [np.array(x) for x in m["LineStrips2D:strips"]]
+    assert len(edges) == 8 and len(strips) == 8 + len(centre) + 1 + 2 + 1
+    assert len(m["LineStrips2D:colors"]) == len(m["LineStrips2D:radii"]) == len(strips)
+    zone = strips[-1]
     assert zone.shape == (5, 2) and np.allclose(zone[0], zone[-1])
     lo, hi = zone.min(axis=0), zone.max(axis=0)
     assert np.all(lo < cp) and np.all(cp < hi)
-    box = np.array(data["world/box"].static["LineStrips2D:strips"][0])
-    assert np.allclose(np.abs(box), env.world.half_box)
-    assert len(data["world/road"].static["LineStrips2D:strips"]) == 8
+    np.testing.assert_allclose(strips[8 + len(centre)], R.screen(box), atol=1e-5)
+    assert np.allclose(np.abs(strips[8 + len(centre)]), env.world.half_box)
+    for j, a in enumerate(("ego", "target")):
+        np.testing.assert_allclose(strips[9 + len(centre) + j], R.screen(env.world.paths[a].points(400)), atol=1e-4)
+    assert m["LineStrips2D:colors"][-1] == rgba(R.COLORS["conflict"]).to_pylist()[0]
 
 
 def test_outlines_match_rectangle_corners():
@@ -442,7 +492,7 @@ def test_exception_mid_episode_writes_complete_recording(env, tmp_path):
     assert any(e["level"] == "ERROR" and e["text"].startswith("exception: RuntimeError: policy failed")
                for e in s["events"])
     data = R.read_recording(path)
-    assert len(data["q_values/ego"].steps) == 10 and len(data["world/ego/outline"].steps) == 11
+    assert len(data["q_values/ego"].steps) == 10 and len(data["world/ego"].steps) == 11
 
 
 def test_recorder_collects_what_run_episode_logs(env, tmp_path):
@@ -459,7 +509,7 @@ def test_recorder_collects_what_run_episode_logs(env, tmp_path):
             np.testing.assert_allclose(mine.vehicles[a][c], col, err_msg=f"{a}/{c}", equal_nan=True)
     assert sorted(mine.extras) == sorted(log.extras)
     a, b = R.read_recording(rec.written), R.read_recording(R.record_episode(log, env.world, tmp_path / "full.rrd"))
-    for ent in ("plots/speed", "plots/weights/ego", "plots/aseq/ego"):
+    for ent in ("plots/speed", "plots/weights", "plots/aseq/ego"):
         assert a[ent].columns["Scalars:scalars"] == b[ent].columns["Scalars:scalars"]
 
 
@@ -492,7 +542,7 @@ def test_malformed_diagnostic_is_reported_not_fatal(env, tmp_path, crash):
     texts = [t for _, _, t in _events(data)]
     assert any(t.startswith("could not record ego/q_values") for t in texts)
     assert any(t.startswith("could not record ego/p_malicious") for t in texts)
-    assert "q_values/ego" not in data and "plots/speed" in data and "game/ego/equilibria" in data
+    assert "q_values/ego" not in data and "plots/speed" in data and "game/ego/points" in data
 
 
 def test_episode_without_diagnostics(env, tmp_path):
@@ -590,7 +640,7 @@ def test_belief_panel_is_a_list_of_series(env, tmp_path, case):
     data = R.read_recording(R.record_episode(log, env.world, tmp_path / "b.rrd"))
     belief = data["plots/belief/ego"]
     names = ["P(malicious)"] + (["order 1", "order 2"] if case == "orders_differ" else [])
-    assert belief.static["SeriesLines:names"] == names
+    assert R.style_of(belief, "SeriesLines:names") == names
     np.testing.assert_allclose(_scalars(belief)[:, 0], log.extras["ego/p_malicious"])
     assert not any(k.startswith("plots/belief/ego/") for k in data)
 
@@ -661,18 +711,23 @@ def test_cached_blueprint_equals_rerun_send_blueprint(env, tmp_path, crash):
 
 
 def test_shared_static_chunks_in_every_file(env, tmp_path, crash):
-    """The map and the styles are cut into chunks once per process and re-sent to every file:
-    a second file holds the same static data as the first, and a file of another layout too."""
+    """The map is cut into a chunk once per process and re-sent to every file (the styles, in
+    every row, are memoised columns): a second file holds the same static data and styles as the
+    first, and a file of another layout too."""
     log = crash[0]
     a, b = (R.read_recording(R.record_episode(log, env.world, tmp_path / f"s{i}.rrd")) for i in range(2))
     plain = run_episode(env, {"ego": make_ego_policy("yielding", env.accelerations("ego"))}, scenario=SCENARIO)
     c = R.read_recording(R.record_episode(plain, env.world, tmp_path / "plain.rrd"))
     statics = {k for k, v in a.items() if v.static and not k.startswith("__")}
-    assert {"world/road", "world/box", "world/paths/ego", "plots/speed", "plots/weights/ego", "q_values/ego"} <= statics
-    for k in statics:
+    assert statics == {"world/map", "game/ego/actions", "meta"}
+    for k in statics - {"meta"}:
         assert repr(b[k].static) == repr(a[k].static), k
-    for k in ("world/road", "world/conflict_zone", "plots/speed", "plots/weights/target"):
-        assert repr(c[k].static) == repr(a[k].static), k
+    assert repr(c["world/map"].static) == repr(a["world/map"].static)
+    for k, comp in (("plots/speed", "SeriesLines:names"), ("plots/weights", "SeriesLines:colors"),
+                    ("world/ego", "LineStrips2D:colors"), ("q_values/ego", "BarChart:abscissa")):
+        assert repr(R.style_of(b[k], comp)) == repr(R.style_of(a[k], comp)), k
+        if k in c:
+            assert repr(R.style_of(c[k], comp)) == repr(R.style_of(a[k], comp)), k
     assert a["meta"].static["steps"] == [log.steps] and c["meta"].static["steps"] == [plain.steps]
 
 

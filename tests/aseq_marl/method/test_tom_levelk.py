@@ -273,5 +273,5 @@ def test_a_recording_of_an_order_two_ego_draws_every_orders_belief(model, tmp_pa
     np.testing.assert_array_equal(beliefs[:, 0], [log.extras["ego/p_malicious"][k] for k in acted])
     data = R.read_recording(R.record_episode(log, env.world, tmp_path / "order2.rrd"))
     panel = data["plots/belief/ego"]  # P(malicious) is order 1 here, so it names that line; then order 2
-    assert panel.static["SeriesLines:names"] == ["P(malicious) = order 1", "order 2"]
+    assert R.style_of(panel, "SeriesLines:names") == ["P(malicious) = order 1", "order 2"]
     np.testing.assert_array_equal(np.array(list(panel.columns["Scalars:scalars"]), dtype=float), beliefs)
