@@ -57,6 +57,9 @@ class ShieldConfig(Config):
                                   "throttle or full braking when the yield margin is below this...", low=-10.0, high=10.0)
     commit_go_s: float = param(0.5, "s", "...and the go margin below this (a wide-open go is left to the table)",
                                low=-10.0, high=10.0)
+    finish_brake: bool = param(False, "-", "also brake in full when the slack is below slack_s, only going first "
+                               "is open and the table's command brakes anyway (it has given up going first: make it "
+                               "a stop, not a half-brake that closes both ways)")
     lookahead: bool = param(False, "-", "also brake in full when one more step at the table's command would leave "
                             "the ego unable to stop short while going first and flowing in are not open (an "
                             "accelerating ego can lose more than one step of slack in a step)")
@@ -115,6 +118,13 @@ class Shield:
         ds, v1 = advance(float(obs[O.OWN_SPEED]), a1, g.dt_s, g.ego_v_cap)
         return ramped_stop(v1, a1, g) >= float(obs[O.OWN_TO_CONFLICT]) - ds - g.ego_before_m
 
+    def _half_brake(self, a: int, m: Margins) -> bool:
+        """:attr:`ShieldConfig.finish_brake`: the slack is nearly spent, going first is open but
+        flowing in is not, and the command ``a`` brakes."""
+        c = self.cfg
+        return (m.can_stop and m.slack_s < c.slack_s and m.go_s >= c.go_margin_s and m.flow_s < c.flow_margin_s
+                and float(self.world.accelerations["ego"][a]) < 0.0)
+
     def brake(self, a_prev: float) -> int:
         """The action of the strongest braking the actuator reaches from ``a_prev`` (m/s^2)."""
         return self.world.applied_index("ego", a_prev, 0)
@@ -133,6 +143,8 @@ class Shield:
         v = self.verdict(obs, m)
         a_prev = float(obs[O.OWN_ACCEL])
         if v == 0 and self.cfg.lookahead and self._loses_stop(obs, a, a_prev, m):
+            v = -1
+        if v == 0 and self.cfg.finish_brake and self._half_brake(a, m):
             v = -1
         if v == 0:
             return a

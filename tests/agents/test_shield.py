@@ -173,3 +173,31 @@ def test_the_lookahead_brakes_before_an_accelerating_ego_loses_its_last_chance_t
     hold = acc.index(1.0)
     assert ahead.action(obs, hold) == hold
     assert ahead.action(_obs(x, v, 60.0, 12.0, a_e=1.0), plus2) == plus2
+
+
+def test_finish_brake_turns_a_half_brake_with_the_slack_spent_into_a_stop():
+    """The traced collision of the ToM-order run (order 3, seed 2, ``eval_malicious_0016``): the
+    slack under slack_s, going first still open by the go margin, flowing in not, and the table
+    braking at −3 m/s². The default shield leaves it (going first is open) and the half-brake
+    closes both ways; with ``finish_brake`` the shield brakes in full. A table that holds or
+    accelerates (it is going first) is left alone either way."""
+    env = IntersectionEnv(scenarios=SUITE)
+    g = MarginGeometry.from_world(env.world)
+    acc = env.accelerations("ego")
+    v, a_now = 10.15, -3.0
+    x = g.ego_before_m + ramped_stop(v, a_now, g) + 0.15 * v
+    obs = _obs(x, v, 33.0, 15.4, a_e=a_now)  # the target ~2.1 s out at 15.4 m/s, the ego ~1.4 s
+    m = margins(obs, g, 1.0, True)
+    assert m.can_stop and m.slack_s < ShieldConfig().slack_s
+    assert m.go_s >= ShieldConfig().go_margin_s and m.flow_s < ShieldConfig().flow_margin_s
+    plain = Shield(ShieldConfig(), g, env.world, stopped_speed_mps=1.0, target_accel=True)
+    finish = Shield(ShieldConfig(finish_brake=True), g, env.world, stopped_speed_mps=1.0, target_accel=True)
+    brake3 = acc.index(-3.0)
+    assert plain.action(obs, brake3) == brake3
+    assert finish.action(obs, brake3) == finish.brake(a_now) and acc[finish.brake(a_now)] == -4.0
+    for keep in (acc.index(0.0), acc.index(1.0)):
+        assert finish.action(obs, keep) == keep
+    # slack to spare: the table's brake stands
+    roomy = _obs(x + 5.0, v, 37.0, 15.4, a_e=a_now)
+    assert margins(roomy, g, 1.0, True).slack_s > ShieldConfig().slack_s
+    assert finish.action(roomy, brake3) == brake3
