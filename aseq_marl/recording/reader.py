@@ -101,8 +101,9 @@ def series(data: Mapping[str, EntityData], path: str) -> dict[str, tuple[np.ndar
     ``{series name: (steps, values)}``, each with only the rows that hold it.
 
     A plot entity holds one Scalars instance per series, named by its
-    ``SeriesLines:names`` (:func:`style_of`: in every row, or static in older files); a row without the last instances has no value for
-    them (e.g. ``plots/speed`` after a vehicle left). Where the writer had to
+    ``SeriesLines:names`` (:func:`style_of`: in every row, or static in older
+    files); a row without the last instances has no value for them (e.g.
+    ``plots/speed`` after a vehicle left). Where the writer had to
     give each series an entity of its own (``path/<name>``), those are read
     instead.
     """

@@ -57,7 +57,6 @@ SERIES_COLORS = {
 }
 
 
-
 def faded(color: tuple) -> tuple:
     """A paler ``color`` (halfway to light grey): the target's series where both vehicles share a plot."""
     return tuple((int(c) + 200) // 2 for c in color)

@@ -696,24 +696,23 @@ class EpisodeWriter:
         if steps.size == 0:
             return
         rows, present = self.with_clears(steps)
-        pts, colors, radii, labels = [], [], [], []
+        pts, kinds, radii = [], [], []  # per point; a point's kind is its label and names its colour
         lengths = np.zeros(len(rows), dtype=np.int64)
         for j, k in enumerate(rows):
             if not present[j]:
                 continue
             for xy, kind, radius in per_step[k - 1]:
                 pts.append(xy)
-                colors += [kind] * len(xy)
+                kinds += [kind] * len(xy)
                 radii += [radius] * len(xy)
-                labels += [kind] * len(xy)
                 lengths[j] += len(xy)
         palette = {kind: _color_code(COLORS[kind]) for _, kind, _ in self.GAME_POINTS}
-        codes = pa.array([palette[c] for c in colors], pa.uint32())
+        codes = pa.array([palette[c] for c in kinds], pa.uint32())
         self.send(f"game/{agent}/points", rows,
                   [vec2_column(_POSITIONS, screen(np.vstack(pts)), lengths),
                    list_column(_POINT_COLORS, codes, lengths),
                    list_column(_POINT_RADII, pa.array(radii, pa.float32()), lengths),
-                   list_column(_POINT_LABELS, utf8(labels), lengths)])
+                   list_column(_POINT_LABELS, utf8(kinds), lengths)])
 
     def summary_documents(self, agent: str, extras: Mapping[str, list]) -> None:
         """``game/<agent>/summary``: per step, a markdown text of the decision, the nearest and

@@ -10,6 +10,7 @@ import dataclasses
 import re
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -155,13 +156,11 @@ def test_entity_paths_exist(yielding, crash):
 
 def test_one_chunk_per_entity(yielding, crash):
     """rerun's cost is per chunk: every entity's data is one chunk (styles ride in its rows), the
-    recording's properties one; only ``meta`` and ``game/<a>/actions`` are static beside them."""
+    recording's properties one; only ``world/map``, ``meta`` and ``game/<a>/actions`` are static
+    beside them."""
     for _, path, data in (yielding, crash):
         chunks = list(rr.chunk.RrdReader(str(path)).stream())
-        per_entity: dict[str, int] = {}
-        for c in chunks:
-            per_entity[c.entity_path.lstrip("/")] = per_entity.get(c.entity_path.lstrip("/"), 0) + 1
-        assert per_entity == {k: 1 for k in data}
+        assert Counter(c.entity_path.lstrip("/") for c in chunks) == {k: 1 for k in data}
         statics = {c.entity_path.lstrip("/") for c in chunks if c.is_static}
         assert statics == {"__properties", "meta", "world/map", "game/ego/actions"}
         assert len(chunks) == len(data) <= 25
