@@ -18,7 +18,8 @@ name              what one repetition measures
 ``tom``           ToM queries: pgmpy VE, the numpy table, evidence, filter
 ``decision``      greedy decision latency (belief update + argmax)
 ``oracle``        the oracle's planning time per scenario (paper suite)
-``recording``     cost of a rerun recording per step, against the episode's
+``recording``     cost of a rerun recording per step, against the episode's compute
+                  (as ``aseq eval --record`` writes it, and with an embedded blueprint)
 ``highway_env``   highway-env's ``intersection-v0`` beside ours: the ratio of
                   simulated seconds per CPU-second (extra ``bench``)
 ``env_batched``   the batched world kernel's episode-steps/s for several B
@@ -421,7 +422,11 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
     synthetic ASEQ-shaped diagnostics, so every entity is written) until
     ``steps`` env steps are done; times :func:`aseq_marl.episode.run_episode`
     (the compute) and :func:`aseq_marl.recording.record_episode` (the
-    logging) separately.
+    logging) separately. Each episode is recorded twice: as ``aseq eval --record``
+    writes a folder of episodes (``blueprint="shared"``: one ``.rbl`` per layout beside the
+    files, written by the first timed file, so its cost is in the figures), and as a
+    single file that opens with its own layout (``blueprint="embedded"``, the default
+    of :func:`~aseq_marl.recording.record_episode`).
 
     Returns
     -------
@@ -430,14 +435,16 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
     ``record_episode`` does, per-file work included), ``logging_fraction``
     (logging / compute; the goal of issue #12 is at most 1), ``logging_cpu_fraction``
     (the same in CPU time of the process, rerun's writer threads included: steadier
-    than wall time on a loaded machine),
+    than wall time on a loaded machine); the same three for the embedded blueprint
+    (``embedded_logging_us_per_step``, ``embedded_logging_fraction``,
+    ``embedded_logging_cpu_fraction``);
     ``logging_marginal_us_per_step`` and ``marginal_bytes_per_100_steps``
     (what one more step costs: an episode against its first step alone),
     ``fixed_ms_per_file`` and ``fixed_bytes_per_file`` (a one-step episode:
-    geometry, blueprint, chunk headers, footer), ``bytes_per_100_steps``
+    geometry, chunk headers, footer), ``bytes_per_100_steps``
     (file size over steps), and ``per_call_us_per_step``: 10 ``rr.log``
-    calls a step, for comparison; ``chunks_per_file`` and ``blueprint_chunks_per_file`` (of the
-    warm-up episode's file: rerun's cost is mostly per chunk).
+    calls a step, for comparison; ``chunks_per_file`` (of the warm-up episode's file: rerun's
+    cost is mostly per chunk) and ``blueprint_chunks_per_file`` (of its embedded blueprint).
     """
     import tempfile
 
@@ -451,16 +458,24 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
     acc_e, acc_t = env.accelerations("ego"), env.accelerations("target")
     ego = _SyntheticDiagnostics(make_ego_policy("yielding", acc_e), acc_e, acc_t, seed=seed)
     total = episodes = 0
-    t_episode = t_record = c_episode = c_record = 0.0
+    t_episode = t_record = c_episode = c_record = t_embedded = c_embedded = 0.0
     size = 0
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         tmp = Path(tmp)
+        (tmp / "warm").mkdir()
+        (tmp / "shared").mkdir()
+        (tmp / "embedded").mkdir()
         # the first recording of a process imports rerun's blueprint machinery (~0.5 s): not a per-step cost
         warm = run_episode(env, {"ego": ego}, seed=seed, scenario=scenario)
-        record_episode(warm, env.world, tmp / "warm_up.rrd")
+        record_episode(warm, env.world, tmp / "warm" / "warm_up.rrd", blueprint="shared")
+        embedded_warm = record_episode(warm, env.world, tmp / "warm" / "warm_up_embedded.rrd")
         while total < steps:
-            log, out, (c_ep, t_ep, c_rec, t_rec) = _timed_recording(env, ego, seed + episodes, scenario,
-                                                                     tmp / f"ep{episodes}.rrd")
+            log, out, (c_ep, t_ep, c_rec, t_rec) = _timed_recording(
+                env, ego, seed + episodes, scenario, tmp / "shared" / f"ep{episodes}.rrd", blueprint="shared")
+            c0, t0 = time.process_time(), time.perf_counter()
+            record_episode(log, env.world, tmp / "embedded" / f"ep{episodes}.rrd")
+            c_embedded += time.process_time() - c0
+            t_embedded += time.perf_counter() - t0
             t_episode += t_ep
             t_record += t_rec
             c_episode += c_ep
@@ -474,9 +489,9 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
         t_full = t_one = 0.0
         for _ in range(reps):
             t0 = time.perf_counter()
-            full_file = record_episode(warm, env.world, tmp / "full.rrd")
+            full_file = record_episode(warm, env.world, tmp / "warm" / "full.rrd", blueprint="shared")
             t1 = time.perf_counter()
-            one_file = record_episode(one, env.world, tmp / "one_step.rrd")
+            one_file = record_episode(one, env.world, tmp / "warm" / "one_step.rrd", blueprint="shared")
             t2 = time.perf_counter()
             t_full += (t1 - t0) / reps
             t_one += (t2 - t1) / reps
@@ -485,13 +500,17 @@ def bench_recording(steps: int = 2000, seed: int = 0, scenario: str = "case_a",
         t3 = time.perf_counter()
         _per_call_log(warm, tmp / "per_call.rrd")
         t_per_call = time.perf_counter() - t3
-        chunks, blueprint_chunks = _chunk_counts(full_file)
+        chunks, _ = _chunk_counts(full_file)
+        _, blueprint_chunks = _chunk_counts(embedded_warm)
     env.close()
     return {"steps": total, "episodes": episodes, "steps_per_episode": total / episodes,
             "episode_us_per_step": 1e6 * t_episode / total,
             "logging_us_per_step": 1e6 * t_record / total,
             "logging_fraction": t_record / t_episode,
             "logging_cpu_fraction": c_record / max(c_episode, 1e-12),
+            "embedded_logging_us_per_step": 1e6 * t_embedded / total,
+            "embedded_logging_fraction": t_embedded / t_episode,
+            "embedded_logging_cpu_fraction": c_embedded / max(c_episode, 1e-12),
             "logging_marginal_us_per_step": 1e6 * (t_full - t_one) / max(warm.steps - 1, 1),
             "fixed_ms_per_file": 1e3 * t_one,
             "bytes_per_100_steps": 100.0 * size / total,
@@ -511,7 +530,8 @@ def bench_recording_aseq(episodes: int = 20, train_episodes: int = 300, seed: in
     :class:`agents.aseq_agent.ASEQPolicy` computes for every step: belief, Q-values, the
     step's bimatrix game and its equilibria) on ``episodes`` seeded random malicious
     scenarios, each recorded as ``aseq eval --record`` does
-    (:func:`aseq_marl.recording.record_episode` with the action grids). Returns
+    (:func:`aseq_marl.recording.record_episode` with the action grids and the shared
+    blueprint, the first timed file writing it). Returns
     ``episode_us_per_step``, ``logging_us_per_step``, ``logging_cpu_fraction`` (CPU time of
     the process, logging / episode) and ``logging_fraction`` (wall)."""
     import tempfile
@@ -534,8 +554,12 @@ def bench_recording_aseq(episodes: int = 20, train_episodes: int = 300, seed: in
     acc = {a: env.accelerations(a) for a in ("ego", "target")}
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         tmp = Path(tmp)
-        _timed_recording(env, pol, seed, suite[0].name, tmp / "warm_up.rrd", accelerations=acc)  # rerun's imports
-        runs = [_timed_recording(env, pol, seed + k, sc.name, tmp / f"ep{k}.rrd", accelerations=acc)
+        (tmp / "warm").mkdir()
+        (tmp / "eval").mkdir()
+        _timed_recording(env, pol, seed, suite[0].name, tmp / "warm" / "warm_up.rrd", accelerations=acc,
+                         blueprint="shared")  # rerun's imports
+        runs = [_timed_recording(env, pol, seed + k, sc.name, tmp / "eval" / f"ep{k}.rrd", accelerations=acc,
+                                 blueprint="shared")
                 for k, sc in enumerate(suite[1:])]
     env.close()
     total = sum(log.steps for log, _, _ in runs)

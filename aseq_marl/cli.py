@@ -439,7 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run directory from 'aseq train' or 'aseq baselines train', a checkpoint .npz, 'oracle', or a scripted ego name")
     p.add_argument("--out", required=True,
                    help="JSON file to write at the end; each episode is appended to the same name with .jsonl as it finishes")
-    p.add_argument("--record", help="directory for one rerun .rrd per scenario")
+    p.add_argument("--record", help="directory for one rerun .rrd per scenario and their shared layout (.rbl)")
     p.add_argument("--seed", type=_int_arg(0), default=0)
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle crossing-time ratio")
     p.add_argument("--world", default="intersection", choices=["intersection", "roundabout"],

@@ -85,7 +85,8 @@ def _record(log: EpisodeLog, env, directory: Path | None) -> str | None:
     from aseq_marl.recording.recorder import recording_path
     path = recording_path(directory, log.scenario)  # refuses names that leave the folder
     directory.mkdir(parents=True, exist_ok=True)
-    return str(record_episode(log, env.world, path,
+    # a folder of episodes shares one blueprint file per layout (a quarter of a short episode's cost)
+    return str(record_episode(log, env.world, path, blueprint="shared",
                               accelerations={a: env.accelerations(a) for a in ("ego", "target")}))
 
 

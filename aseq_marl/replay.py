@@ -11,6 +11,10 @@ Three ways, for three kinds of machine:
 * ``--print``: a text summary (entities, rows, steps, duration, events), no
   display needed.
 
+A file written with a shared blueprint (``aseq eval --record``: the layout in a ``.rbl``
+beside the episodes, named in the file's ``meta``) is opened together with it
+(:func:`shared_blueprint`).
+
 The recordings are written by :mod:`aseq_marl.recording`. The CLI wiring
 (argparse) lives in :mod:`aseq_marl.cli`; this module only provides
 :func:`replay_main` and its helpers.
@@ -65,9 +69,30 @@ def web_address(port: int = WEB_PORT, grpc_port: int = GRPC_PORT) -> str:
     return f"http://{LOCALHOST}:{port}/?url={quote(proxy, safe='')}"
 
 
+def shared_blueprint(path: str | os.PathLike) -> Path | None:
+    """The shared blueprint (``.rbl``) that a recording written with ``blueprint="shared"``
+    names in its ``meta``, if it lies beside the file; else (an embedded blueprint, an
+    unreadable file, a missing or oddly named ``.rbl``) ``None``."""
+    from aseq_marl.recording import read_recording
+
+    p = Path(path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            value = read_recording(p).get("meta").static.get("blueprint")
+    except Exception:  # noqa: BLE001 - no blueprint to add; the viewer reports a damaged file itself
+        return None
+    name = value[0] if isinstance(value, list) and len(value) == 1 else value
+    if not isinstance(name, str) or not name.endswith(".rbl") or Path(name).name != name:
+        return None  # "embedded", "none", or a name that would leave the folder
+    side = p.parent / name
+    return side if side.is_file() else None
+
+
 def viewer_command(path: str | os.PathLike, *, web: bool = False, port: int = WEB_PORT,
-                   grpc_port: int = GRPC_PORT) -> list[str]:
-    """The rerun command line that shows ``path``.
+                   grpc_port: int = GRPC_PORT, blueprint: str | os.PathLike | None = None) -> list[str]:
+    """The rerun command line that shows ``path`` (with the ``blueprint`` file, when given:
+    rerun applies it to every recording of its application id).
 
     ``web=False``: the native viewer. ``web=True``: the web viewer on
     ``http://127.0.0.1:<port>`` and its gRPC server on ``127.0.0.1:<grpc_port>``,
@@ -77,7 +102,7 @@ def viewer_command(path: str | os.PathLike, *, web: bool = False, port: int = WE
     if web:
         cmd += ["--serve-web", "--bind", LOCALHOST, "--web-viewer-port", str(_check_port("port", port)),
                 "--port", str(_check_port("grpc_port", grpc_port))]
-    return cmd + [str(path)]
+    return cmd + [str(path)] + ([str(blueprint)] if blueprint is not None else [])
 
 
 def replay_main(path: str, web: bool = False, print_summary: bool = False, port: int = WEB_PORT, *,
@@ -133,13 +158,13 @@ def replay_main(path: str, web: bool = False, print_summary: bool = False, port:
     if web:
         print(f"Serving {p} to the web viewer at {web_address(port, grpc_port)}\n"
               f"(bound to {LOCALHOST} only; Ctrl-C to stop)", flush=True)
-        return _run(viewer_command(p, web=True, port=port, grpc_port=grpc_port))
+        return _run(viewer_command(p, web=True, port=port, grpc_port=grpc_port, blueprint=shared_blueprint(p)))
     if not has_display():
         print("aseq replay: no display (DISPLAY / WAYLAND_DISPLAY unset), so the native viewer cannot open; "
               f"--web serves the web viewer on {LOCALHOST}, --print summarizes the recording in the terminal",
               file=sys.stderr)
         return 1
-    return _run(viewer_command(p))
+    return _run(viewer_command(p, blueprint=shared_blueprint(p)))
 
 
 def _run(cmd: list[str]) -> int:

@@ -5,15 +5,15 @@ complete rerun recording: the road map with both vehicles moving on it, time
 series of everything the episode logged, the ego's Q-values as a bar chart,
 the payoff bimatrix and its equilibria, and text events. It is batched: every
 entity's per-step data is built as Arrow columns (never ``rr.log`` per step),
-entities with the same rows share one Arrow record batch, all static data
-shares one, ``rerun.chunk.Chunk.from_record_batch`` cuts them into one chunk
-per entity and kind, and one ``rr.send_chunks`` sends them (see "Cost" below)::
+each entity becomes one chunk, and one ``rr.send_chunks`` sends them (see "Cost"
+below)::
 
     from aseq_marl.episode import run_episode
     from aseq_marl.recording import record_episode
 
     log = run_episode(env, {"ego": policy})
-    record_episode(log, env.world, "logs/run/episode_0000.rrd")
+    record_episode(log, env.world, "logs/run/episode_0000.rrd")                      # opens alone
+    record_episode(log, env.world, "logs/run/rrd/episode_0000.rrd", blueprint="shared")  # a folder's
 
 :class:`EpisodeRecorder` records *while* an episode runs and still writes a
 complete file (with an ``exception`` event) when the episode raises;
@@ -49,7 +49,9 @@ entity ``<path>/<name>`` instead. :func:`series` reads any of these back as
 entity                             archetype    content
 =================================  ===========  ================================================
 ``meta``                           AnyValues,   (static) scenario, dt, steps, outcome, recorded
-                                   TextDocument and skipped extras
+                                   TextDocument and skipped extras, where the blueprint is
+                                                (``blueprint``: ``embedded``, ``none`` or the
+                                                shared ``.rbl``'s name)
 ``world/map``                      LineStrips2D (static) one batch of strips, in drawing order: the
                                    + Points2D   road edges of the four arms, the centre lines between
                                                 the two directions, the intersection box ``|x|,|y| <= w``,
@@ -113,7 +115,12 @@ Coordinates: rerun's 2D views draw y downward (rerun-io/rerun#1387), so the
 north up; in the game view a target acceleration ``a_t`` is logged as
 ``-a_t``. Time series are logged unchanged.
 
-Blueprint: the viewer opens on three columns, the map (framed ``MAP_VIEW_MAX_M`` = 30 m
+Blueprint (``record_episode(..., blueprint=)``): embedded in the file by default, so one
+file opens with its layout alone; ``"shared"`` (what ``aseq eval --record`` and ``aseq train
+--record-every`` write) puts it in a ``.rbl`` beside the files instead, one per layout and
+folder, content-addressed (:func:`writer.shared_blueprint_name`), and names it in ``meta``;
+``aseq replay FILE`` opens the file with it, and ``rerun DIR/*.rrd DIR/*.rbl`` opens a folder
+(rerun pairs a blueprint with every recording of its application id). The layout: the viewer opens on three columns, the map (framed ``MAP_VIEW_MAX_M`` = 30 m
 either side of the conflict point, :func:`map_view_range`) over the event log;
 speed, acceleration, TTC and P(malicious) over tabs of the ASEQ rewards,
 payoff weights, payoffs and distances; the Q-value bar chart over tabs of the
@@ -126,17 +133,17 @@ that older blueprint.
 
 Cost
 ----
-A file's cost is mostly per file, not per step (docs/benchmarks.md,
-"Recording cost"): rerun's native side charges per chunk (converting,
-encoding, the footer's manifest), so the layout keeps chunks few: one chunk
-per entity, one plot entity per quantity, styles in the rows, static data in
-one record batch. The static chunks of the map and of the styles are cut
-once per process and re-sent to every file (:class:`columns.ChunkBatches`);
-the blueprint's chunks are built once per layout (:func:`writer.blueprint_chunks`,
-from rerun's own ``Blueprint.save``) and fed to one blueprint stream per
-layout (:func:`writer.send_blueprint`), so every file still carries the
-full blueprint and opens with it alone, and files of one layout carry the
-same blueprint (same content and id).
+A short episode's file costs mostly per file, not per step (docs/benchmarks.md, "Recording
+cost"): rerun's native side charges per chunk (converting, encoding, the footer's manifest) and
+our side per entity, so the layout keeps chunks few (one per entity, one plot entity per
+quantity, styles in the rows) and every part that is the same across files is built once per
+process: the map's and the styles' chunks (:class:`columns.ChunkBatches`), the Arrow fields,
+list offsets, trail layouts and tensor headers of a given episode length, and the blueprint's
+chunks (:func:`writer.blueprint_chunks`, from rerun's own ``Blueprint.save``, fed to one
+blueprint stream per layout by :func:`writer.send_blueprint`, so files of one layout carry the
+same blueprint, same content and id). Each entity becomes one chunk through rerun's
+``Chunk.from_columns``, and one ``rr.send_chunks`` sends them. An embedded blueprint (48 chunks)
+is about a fifth of a short episode's file cost, which is why a folder of episodes shares one.
 
 BarChart and Tensor columns: one ``TensorData`` per row cannot go through
 ``BarChart.columns(values=<2-D array>)`` (rerun reads a 2-D array as one 2-D

@@ -1,6 +1,6 @@
 """Columns: an :class:`aseq_marl.episode.EpisodeLog` turned into the Arrow columns rerun sends
 (timelines, colours, strips, points, texts, tensors; rows where a value is present), and
-:class:`ChunkBatches`, which gathers a file's columns and sends them as a few record batches."""
+:class:`ChunkBatches`, which gathers a file's columns and sends them as one chunk per entity."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from typing import Iterable
 import numpy as np
 import pyarrow as pa
 from rerun.components import LineStrip2DBatch, TensorDataBatch
-from rerun.encodings import Vec2DBatch
 
 from aseq_marl.episode import EpisodeLog
 from aseq_marl.recording.scene import SIM_TIME, STEP
@@ -35,20 +34,30 @@ class Timelines:
     """Both timelines of one episode, built once; :meth:`at` selects rows."""
 
     def __init__(self, steps: np.ndarray, times_s: np.ndarray):
-        self.steps = pa.array(np.asarray(steps, dtype=np.int64), pa.int64())
+        self._steps = np.asarray(steps, dtype=np.int64)
         # exact nanoseconds: float seconds * 1e9 truncated would turn 0.3 s into 299999999 ns
-        ns = np.round(np.asarray(times_s, dtype=float) * 1e9).astype(np.int64)
-        self.times = pa.array(ns, pa.int64()).cast(pa.duration("ns"))
+        self._ns = np.round(np.asarray(times_s, dtype=float) * 1e9).astype(np.int64)
+        self.steps = pa.array(self._steps, pa.int64())
+        self.times = pa.array(self._ns, pa.duration("ns"))
+        self._at: dict[bytes, list[IndexColumn]] = {}
 
     def at(self, rows: np.ndarray) -> list[IndexColumn]:
+        """Both index columns at ``rows`` (memoised per set of rows: most entities share theirs)."""
         rows = np.asarray(rows, dtype=np.int64)
+        key = rows.tobytes()
+        hit = self._at.get(key)
+        if hit is None:
+            hit = self._at[key] = self._select(rows)
+        return hit
+
+    def _select(self, rows: np.ndarray) -> list[IndexColumn]:
         n = len(rows)
         if n and rows[-1] - rows[0] == n - 1 and (n < 3 or (np.diff(rows) == 1).all()):
             # a contiguous range (most entities: every step, or steps 1..n): zero-copy slices
             return [IndexColumn(STEP, self.steps.slice(int(rows[0]), n)),
                     IndexColumn(SIM_TIME, self.times.slice(int(rows[0]), n))]
-        idx = pa.array(rows)
-        return [IndexColumn(STEP, self.steps.take(idx)), IndexColumn(SIM_TIME, self.times.take(idx))]
+        return [IndexColumn(STEP, pa.array(self._steps[rows], pa.int64())),
+                IndexColumn(SIM_TIME, pa.array(self._ns[rows], pa.duration("ns")))]
 
 
 def rgba(*colors) -> pa.Array:
@@ -65,7 +74,8 @@ def rgba_cached(colors: tuple) -> pa.Array:
 
 
 def tensor_array(rows: Iterable[np.ndarray], dim_names: tuple[str, ...] | None = None) -> pa.Array:
-    """One rerun ``TensorData`` per row, as a single Arrow array (float64 buffers).
+    """One rerun ``TensorData`` per row, as a single Arrow array (float64 buffers). ``rows`` may
+    be an array of two or more dimensions: one tensor of ``rows.shape[1:]`` per entry.
 
     ``rr.components.TensorDataBatch`` converts only one tensor ("Tensors do
     not support batches"), and a 2-D array given to ``BarChart.columns`` is
@@ -74,42 +84,68 @@ def tensor_array(rows: Iterable[np.ndarray], dim_names: tuple[str, ...] | None =
     ``TensorDataBatch`` Arrow type row by row, so ``k`` rows give ``k``
     tensors of their own shapes (ragged lengths are fine).
     """
-    dtype = TensorDataBatch._ARROW_DATATYPE
-    rows = [np.asarray(r, dtype=np.float64) for r in rows]
-    n = len(rows)
-    same = n > 0 and all(r.shape == rows[0].shape for r in rows)
-    if same:  # the usual case (one game size per episode): whole-array operations
-        ndims = np.full(n, rows[0].ndim, dtype=np.int64)
-        shape_values = np.tile(np.asarray(rows[0].shape, dtype=np.uint64), n)
-        sizes = np.full(n, rows[0].size, dtype=np.int64)
-        flat = np.stack(rows).reshape(-1)
+    if isinstance(rows, np.ndarray) and rows.ndim >= 2:  # already stacked: one tensor of rows.shape[1:] per row
+        stacked = np.asarray(rows, dtype=np.float64)
     else:
+        rows = [np.asarray(r, dtype=np.float64) for r in rows]
+        stacked = np.stack(rows) if rows and all(r.shape == rows[0].shape for r in rows) else None
+    if stacked is not None and len(stacked):  # the usual case (one game size per episode)
+        shape, names, value_offsets, type_ids, positions, children = _uniform_tensor_parts(
+            len(stacked), stacked.shape[1:], dim_names)
+        flat = stacked.reshape(-1)
+    else:
+        n = len(rows)
         ndims = np.array([r.ndim for r in rows], dtype=np.int64)
         shape_values = np.concatenate([np.asarray(r.shape, dtype=np.uint64) for r in rows]) if n else \
             np.zeros(0, np.uint64)
-        sizes = np.array([r.size for r in rows], dtype=np.int64)
+        shape = pa.ListArray.from_arrays(pa.array(offsets(ndims)), pa.array(shape_values, pa.uint64()),
+                                         type=_TENSOR_TYPE.field("shape").type)
+        names_type = _TENSOR_TYPE.field("names").type
+        if dim_names is None:
+            names = pa.nulls(n, type=names_type)
+        else:
+            names = pa.array([list(dim_names) if r.ndim == len(dim_names) else None for r in rows], type=names_type)
+        value_offsets = pa.array(offsets(np.array([r.size for r in rows], dtype=np.int64)))
+        type_ids, positions, children = _union_parts(n)
         flat = np.concatenate([r.ravel() for r in rows]) if n else np.zeros(0)
-    shape = pa.ListArray.from_arrays(pa.array(offsets(ndims)), pa.array(shape_values, pa.uint64()),
-                                     type=dtype.field("shape").type)
-    names_type = dtype.field("names").type
-    if dim_names is None:
-        names = pa.nulls(n, type=names_type)
-    elif same:
-        names = pa.array([list(dim_names) if rows[0].ndim == len(dim_names) else None] * n, type=names_type)
-    else:
-        per_row = [list(dim_names) if r.ndim == len(dim_names) else None for r in rows]
-        names = pa.array(per_row, type=names_type)
-    union = dtype.field("buffer").type
-    f64 = [f.name for f in union].index("F64")
-    children = [pa.nulls(0, type=f.type) for f in union]
-    children[f64] = pa.ListArray.from_arrays(pa.array(offsets(sizes)), pa.array(flat, pa.float64()),
-                                             type=union[f64].type)
-    type_ids = pa.array(np.full(n, union.type_codes[f64], dtype=np.int8))
-    value_offsets = pa.array(np.arange(n, dtype=np.int32))
+    union = _TENSOR_TYPE.field("buffer").type
+    children = list(children)
+    children[_F64] = pa.ListArray.from_arrays(value_offsets, pa.array(flat, pa.float64()), type=union[_F64].type)
     # the same construction rerun uses for a single tensor (rerun._unions.build_dense_union)
-    buffer = pa.Array.from_buffers(type=union, length=n, buffers=[None, type_ids.buffers()[1],
-                                                                  value_offsets.buffers()[1]], children=children)
-    return pa.StructArray.from_arrays([shape, names, buffer], fields=list(dtype))
+    buffer = pa.Array.from_buffers(type=union, length=len(shape), buffers=[None, type_ids, positions],
+                                   children=children)
+    return pa.StructArray.from_arrays([shape, names, buffer], fields=list(_TENSOR_TYPE))
+
+
+_TENSOR_TYPE = TensorDataBatch._ARROW_DATATYPE
+_F64 = [f.name for f in _TENSOR_TYPE.field("buffer").type].index("F64")
+
+
+def _union_parts(n: int) -> tuple:
+    """The dense union's type ids and positions (buffers) of ``n`` F64 tensors, and its empty children."""
+    union = _TENSOR_TYPE.field("buffer").type
+    type_ids = pa.array(np.full(n, union.type_codes[_F64], dtype=np.int8)).buffers()[1]
+    positions = pa.array(np.arange(n, dtype=np.int32)).buffers()[1]
+    return type_ids, positions, tuple(pa.nulls(0, type=f.type) for f in union)
+
+
+@functools.lru_cache(maxsize=256)
+def _uniform_tensor_parts(n: int, shape: tuple, dim_names: tuple | None) -> tuple:
+    """Everything but the values of ``n`` tensors of one ``shape``: the shape and names
+    columns, the values' offsets, the union's buffers and children (immutable Arrow data,
+    the same for every file with that many steps)."""
+    ndim = len(shape)
+    shape_col = pa.ListArray.from_arrays(pa.array(np.arange(0, n * ndim + 1, max(ndim, 1), dtype=np.int32)
+                                                  if ndim else np.zeros(n + 1, np.int32)),
+                                         pa.array(np.tile(np.asarray(shape, dtype=np.uint64), n), pa.uint64()),
+                                         type=_TENSOR_TYPE.field("shape").type)
+    names_type = _TENSOR_TYPE.field("names").type
+    names = pa.nulls(n, type=names_type) if dim_names is None else \
+        pa.array([list(dim_names) if ndim == len(dim_names) else None] * n, type=names_type)
+    size = int(np.prod(shape))
+    value_offsets = pa.array(np.arange(0, n * size + 1, max(size, 1), dtype=np.int32) if size else
+                             np.zeros(n + 1, np.int32))
+    return (shape_col, names, value_offsets) + _union_parts(n)
 
 
 def utf8(texts: list[str]) -> pa.Array:
@@ -118,14 +154,21 @@ def utf8(texts: list[str]) -> pa.Array:
 
 
 def offsets(lengths: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+    """Arrow list offsets (int32) of rows of ``lengths`` instances."""
+    lengths = np.asarray(lengths)
+    out = np.zeros(len(lengths) + 1, dtype=np.int32)
+    np.cumsum(lengths, out=out[1:])
+    return out
 
 
-def strips(points: np.ndarray, lengths: np.ndarray) -> LineStrip2DBatch:
-    """A batch of line strips: ``lengths[i]`` consecutive rows of ``points (M, 2)`` each."""
-    inner = Vec2DBatch(np.asarray(points, dtype=np.float32).reshape(-1, 2)).as_arrow_array()
-    arr = pa.ListArray.from_arrays(pa.array(offsets(lengths)), inner, type=LineStrip2DBatch._ARROW_DATATYPE)
-    return LineStrip2DBatch(arr)
+def strips(points: np.ndarray, lengths: np.ndarray | None = None, *,
+           strip_offsets: pa.Array | None = None) -> pa.Array:
+    """Line strips as rerun's ``LineStrip2D`` Arrow array: ``lengths[i]`` consecutive rows of
+    ``points (M, 2)`` each (or ``strip_offsets``, the offsets of those lengths, built by the caller)."""
+    flat = pa.array(np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1)))
+    inner = pa.FixedSizeListArray.from_arrays(flat, type=_VEC2)
+    offs = strip_offsets if strip_offsets is not None else pa.array(offsets(lengths))
+    return pa.ListArray.from_arrays(offs, inner, type=LineStrip2DBatch._ARROW_DATATYPE)
 
 
 def trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -141,6 +184,19 @@ def trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
 _SERIALS = itertools.count()
 
 
+_ONE_ROW: dict[int, pa.Array] = {}
+
+
+def one_row(flat: pa.Array) -> pa.ListArray:
+    """``flat`` as the one row of a list column (a static component)."""
+    offs = _ONE_ROW.get(len(flat))
+    if offs is None:
+        if len(_ONE_ROW) > 4096:
+            _ONE_ROW.clear()
+        offs = _ONE_ROW[len(flat)] = pa.array(np.array([0, len(flat)], dtype=np.int32))
+    return pa.ListArray.from_arrays(offs, flat)
+
+
 class StaticColumns:
     """Static components ready to send: ``(descriptor, one-row Arrow list)`` per component,
     converted once from an archetype or component batches (rerun's per-call conversion
@@ -149,11 +205,7 @@ class StaticColumns:
     def __init__(self, batches, *, shared: bool = False):
         if hasattr(batches, "as_component_batches"):
             batches = batches.as_component_batches()
-        self.columns = []
-        for b in batches:
-            flat = b.as_arrow_array()
-            self.columns.append((b.component_descriptor(), pa.ListArray.from_arrays(
-                pa.array(np.array([0, len(flat)], dtype=np.int32)), flat)))
+        self.columns = [(b.component_descriptor(), one_row(b.as_arrow_array())) for b in batches]
         self.shared = shared
         """the same object in every file (a cached style or map): its chunk is cached too"""
         self.serial = next(_SERIALS)
@@ -163,8 +215,7 @@ class StaticColumns:
     def of(cls, columns: list[tuple[object, pa.Array]]) -> StaticColumns:
         """From ``(descriptor, flat Arrow array)`` pairs built by the caller."""
         out = cls(())
-        out.columns = [(d, pa.ListArray.from_arrays(pa.array(np.array([0, len(a)], dtype=np.int32)), a))
-                       for d, a in columns]
+        out.columns = [(d, one_row(a)) for d, a in columns]
         return out
 
 
@@ -236,18 +287,24 @@ def on_map(log: EpisodeLog, agent: str) -> np.ndarray:
 
 
 def present_rows(col: list) -> Rows:
+    if not any(v is None for v in col):
+        return Rows(np.arange(1, len(col) + 1, dtype=np.int64), list(col))
     idx = [i for i, v in enumerate(col) if v is not None]
     return Rows(np.asarray(idx, dtype=np.int64) + 1, [col[i] for i in idx])
 
 
 def with_clears(steps: np.ndarray, last: int) -> tuple[np.ndarray, np.ndarray]:
-    """``steps`` plus each step right after a run of them (up to ``last``), and
-    1 / 0 per row: present / a clearing row."""
+    """``steps`` (sorted, unique) plus each step right after a run of them (up to ``last``),
+    and 1 / 0 per row: present / a clearing row."""
     steps = np.asarray(steps, dtype=np.int64)
-    after = np.setdiff1d(steps + 1, steps)
-    after = after[after <= last]
-    rows = np.union1d(steps, after)
-    return rows, np.isin(rows, steps).astype(np.int64)
+    if steps.size == 0:
+        return steps, np.zeros(0, dtype=np.int64)
+    present = np.zeros(max(int(last), int(steps.max())) + 2, dtype=bool)
+    present[steps] = True
+    clear = np.zeros_like(present)
+    clear[1:last + 1] = present[:last] & ~present[1:last + 1]
+    rows = np.nonzero(present | clear)[0]
+    return rows, present[rows].astype(np.int64)
 
 
 def as_scalar(v) -> float | None:
@@ -287,46 +344,57 @@ class Column:
         return self.array
 
 
-def list_column(descriptor, values: pa.Array, lengths: np.ndarray) -> Column:
-    """``values`` (flat Arrow array) cut into rows of ``lengths`` instances."""
-    return Column(descriptor, pa.ListArray.from_arrays(pa.array(offsets(np.asarray(lengths))), values))
+_ONE_PER_ROW: dict[tuple[int, int], pa.Array] = {}
 
 
-def _field(name: str, array: pa.Array, meta: dict[bytes, bytes]) -> tuple[pa.Field, pa.Array]:
-    return pa.field(name, array.type, metadata=meta), array
-
-
-def _component_meta(path: str, descriptor) -> dict[bytes, bytes]:
-    meta = {b"rerun:kind": b"data", b"rerun:entity_path": path.encode(),
-            b"rerun:component": descriptor.component.encode()}
-    if descriptor.archetype:
-        meta[b"rerun:archetype"] = descriptor.archetype.encode()
-    if descriptor.component_type:
-        meta[b"rerun:component_type"] = descriptor.component_type.encode()
-    return meta
+def list_column(descriptor, values: pa.Array, lengths: np.ndarray | pa.Array | None = None, *,
+                per_row: int = 1) -> Column:
+    """``values`` (flat Arrow array) cut into rows of ``lengths`` instances (without ``lengths``,
+    ``per_row`` instances in every row: those offsets are built once per row count). ``lengths``
+    may be an Arrow array of ready offsets (:func:`offsets`), for columns that share them."""
+    if isinstance(lengths, pa.Array):
+        return Column(descriptor, pa.ListArray.from_arrays(lengths, values))
+    if lengths is None:
+        key = (len(values), per_row)
+        offs = _ONE_PER_ROW.get(key)
+        if offs is None:
+            if len(_ONE_PER_ROW) > 4096:
+                _ONE_PER_ROW.clear()
+            offs = _ONE_PER_ROW[key] = pa.array(np.arange(0, len(values) + 1, per_row, dtype=np.int32))
+    else:
+        offs = pa.array(offsets(lengths))
+    return Column(descriptor, pa.ListArray.from_arrays(offs, values))
 
 
 _SHARED_CHUNKS: dict[tuple, list] = {}
 """``(entity, serials) per entity -> chunks`` of shared static columns (see :meth:`ChunkBatches.shared_chunks`)"""
 
 
+def _chunk(path: str, index: list, columns: dict):
+    """One rerun chunk of ``path``: ``index`` (time columns; none for static data) and
+    ``columns`` (``component -> (descriptor, Arrow list array)``), through rerun's
+    ``Chunk.from_columns``."""
+    import rerun as rr
+
+    return rr.chunk.Chunk.from_columns(path, index, [Column(d, arr) for d, arr in columns.values()])
+
+
 class ChunkBatches:
-    """Every entity's columns of one file, sent as a few Arrow record batches.
+    """Every entity's columns of one file, sent as one chunk per entity and kind.
 
     Calling ``send_columns`` / ``log`` once per entity costs ~0.3 ms of CPU each
-    (rerun's Python conversion and one native call); here the columns are
-    gathered, entities with the same rows share one record batch (one column
-    per entity and component), all static data shares one, and
-    ``rerun.chunk.Chunk.from_record_batch`` cuts them into the same chunks
-    (one per entity and kind) that ``send_columns`` would make, sent with one
-    ``rr.send_chunks``.
+    (rerun's Python conversion and one native call); here every entity's columns
+    are gathered (Arrow arrays built by the caller), each becomes one chunk with
+    ``rerun.chunk.Chunk.from_columns`` (no conversion: about a third cheaper than
+    cutting record batches with ``Chunk.from_record_batch``), and one
+    ``rr.send_chunks`` sends them all.
     """
 
     def __init__(self, timelines: Timelines):
         self.timelines = timelines
-        self.static_columns: dict[tuple[str, str], tuple[str, object, pa.Array]] = {}
+        self.static_columns: dict[str, dict[str, tuple[object, pa.Array]]] = {}
         self.shared_static: dict[str, list[StaticColumns]] = {}
-        self.groups: dict[bytes, tuple[np.ndarray, dict[tuple[str, str], tuple[str, object, pa.Array]]]] = {}
+        self.groups: dict[tuple[str, bytes], tuple[np.ndarray, dict[str, tuple[object, pa.Array]]]] = {}
 
     def add_static(self, path: str, batches) -> None:
         """``batches``: :class:`StaticColumns`, an archetype or component batches."""
@@ -335,49 +403,38 @@ class ChunkBatches:
         if batches.shared:
             self.shared_static.setdefault(path, []).append(batches)
             return
+        cols = self.static_columns.setdefault(path, {})
         for d, arr in batches.columns:
-            self.static_columns[(path, d.component)] = (path, d, arr)
+            cols[d.component] = (d, arr)
 
     def add(self, path: str, rows: np.ndarray, columns) -> None:
         rows = np.asarray(rows, dtype=np.int64)
-        _, cols = self.groups.setdefault(rows.tobytes(), (rows, {}))
+        _, cols = self.groups.setdefault((path, rows.tobytes()), (rows, {}))
         for c in columns:
             d = c.component_descriptor()
             arr = c.as_arrow_array()
             if len(arr) != len(rows):
                 raise ValueError(f"{path}: {d.component} has {len(arr)} rows for {len(rows)} steps")
-            cols[(path, d.component)] = (path, d, arr)
+            cols[d.component] = (d, arr)
 
-    def record_batches(self) -> list[tuple[pa.RecordBatch, bool]]:
-        """``(record batch, temporal)`` of everything added."""
-        out = []
-        if self.static_columns:
-            fields = [_field(f"{p}:{d.component}", a, _component_meta(p, d)) for p, d, a in self.static_columns.values()]
-            out.append((pa.RecordBatch.from_arrays([a for _, a in fields], schema=pa.schema([f for f, _ in fields])),
-                        False))
-        for rows, cols in self.groups.values():
-            fields = [_field(ix.name, ix.array, {b"rerun:kind": b"index", b"rerun:index_name": ix.name.encode()})
-                      for ix in self.timelines.at(rows)]
-            fields += [_field(f"{p}:{d.component}", a, _component_meta(p, d)) for p, d, a in cols.values()]
-            out.append((pa.RecordBatch.from_arrays([a for _, a in fields], schema=pa.schema([f for f, _ in fields])),
-                        True))
+    def chunks(self) -> list:
+        """The chunks of everything added: the shared static ones (cached), then one per
+        static entity, then one per temporal entity and set of rows."""
+        out = list(self.shared_chunks())
+        out += [_chunk(path, [], cols) for path, cols in self.static_columns.items()]
+        out += [_chunk(path, self.timelines.at(rows), cols) for (path, _), (rows, cols) in self.groups.items()]
         return out
 
     def shared_chunks(self) -> list:
         """The chunks of the shared static columns (:attr:`StaticColumns.shared`: the map, the
-        styles), cut once per combination and process and re-sent to every file that has it."""
-        import rerun as rr
-
+        styles), built once per combination and process and re-sent to every file that has it."""
         if not self.shared_static:
             return []
         key = tuple((p, tuple(c.serial for c in cols)) for p, cols in sorted(self.shared_static.items()))
         hit = _SHARED_CHUNKS.get(key)
         if hit is None:
-            cols = {(p, d.component): (p, d, arr) for p, objs in sorted(self.shared_static.items())
-                    for o in objs for d, arr in o.columns}
-            fields = [_field(f"{p}:{d.component}", a, _component_meta(p, d)) for p, d, a in cols.values()]
-            rb = pa.RecordBatch.from_arrays([a for _, a in fields], schema=pa.schema([f for f, _ in fields]))
-            hit = rr.chunk.Chunk.from_record_batch(rb, index=None)
+            hit = [_chunk(p, [], {d.component: (d, arr) for o in objs for d, arr in o.columns})
+                   for p, objs in sorted(self.shared_static.items())]
             if len(_SHARED_CHUNKS) > 256:
                 _SHARED_CHUNKS.clear()
             _SHARED_CHUNKS[key] = hit
@@ -386,28 +443,20 @@ class ChunkBatches:
     def send(self, rec) -> None:
         import rerun as rr
 
-        chunks = list(self.shared_chunks())
-        for rb, temporal in self.record_batches():
-            if temporal:
-                chunks += rr.chunk.Chunk.from_record_batch(rb)
-            else:
-                chunks += rr.chunk.Chunk.from_record_batch(rb, index=None)
-        rr.send_chunks(chunks, recording=rec)
+        rr.send_chunks(self.chunks(), recording=rec)
 
 
 _VEC2 = pa.list_(pa.field("item", pa.float32(), nullable=False), 2)
 
 
-def vec2_column(descriptor, xy: np.ndarray, lengths: np.ndarray | None = None) -> Column:
+def vec2_column(descriptor, xy: np.ndarray, lengths: np.ndarray | pa.Array | None = None) -> Column:
     """2-D points ``(M, 2)`` (positions, origins, vectors) as a component column: ``lengths[i]``
-    points in row ``i`` (one point per row without ``lengths``)."""
+    points in row ``i`` (one point per row without ``lengths``; see :func:`list_column`)."""
     flat = pa.array(np.ascontiguousarray(np.asarray(xy, dtype=np.float32).reshape(-1)))
     points = pa.FixedSizeListArray.from_arrays(flat, type=_VEC2)
-    if lengths is None:
-        lengths = np.ones(len(points), dtype=np.int64)
     return list_column(descriptor, points, lengths)
 
 
 def text_column(descriptor, texts: list[str]) -> Column:
     """One string per row (a TextLog's text or level, a TextDocument's text)."""
-    return list_column(descriptor, utf8(texts), np.ones(len(texts), dtype=np.int64))
+    return list_column(descriptor, utf8(texts))

@@ -17,14 +17,15 @@ import rerun as rr
 
 from aseq_marl.episode import PART_COLUMNS, EpisodeLog
 from aseq_marl.recording.scene import TRAIL_STEPS, TTC_PLOT_CAP_S
-from aseq_marl.recording.writer import EpisodeWriter, send_blueprint
+from aseq_marl.recording.writer import EpisodeWriter, send_blueprint, write_shared_blueprint
 from envs.world import AGENTS
 
 
 def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, application_id: str = "aseq_marl",
                    recording_name: str | None = None, accelerations: Mapping[str, tuple] | None = None,
                    trail_steps: int = TRAIL_STEPS, ttc_cap_s: float = TTC_PLOT_CAP_S,
-                   events: Iterable[tuple[int, str, str]] = (), bimatrix_table: bool = False) -> Path:
+                   events: Iterable[tuple[int, str, str]] = (), bimatrix_table: bool = False,
+                   blueprint: bool | str = True) -> Path:
     """Write one episode as a complete rerun recording (``.rrd``).
 
     Parameters
@@ -48,6 +49,14 @@ def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, applicati
     bimatrix_table : also write each step's bimatrix as a markdown table in
         ``game/<a>/summary`` (about 0.3 ms a step for 10 x 10 actions, so off
         by default; the tensor views show the same matrices)
+    blueprint : the viewer's layout. ``True`` or ``"embedded"``: in the file, which opens
+        with it alone. ``"shared"``: in a ``.rbl`` beside the file, one per layout and
+        folder (:func:`aseq_marl.recording.writer.write_shared_blueprint`), named in the
+        file's ``meta`` (``blueprint``); ``aseq replay`` opens the two together, and so
+        does ``rerun FILE.rrd LAYOUT.rbl`` (rerun pairs a blueprint with every recording
+        of its application id). For folders of many episodes: the blueprint is about a
+        quarter of a short episode's file cost (docs/benchmarks.md, "Recording cost").
+        ``False`` or ``"none"``: no blueprint (the viewer's own layout).
 
     Policy diagnostics (``log.extras``) that cannot be recorded (wrong shape
     or type) are left out with an ``ERROR`` event "could not record ..." and
@@ -58,6 +67,7 @@ def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, applicati
     The path written.
     """
     world = getattr(world, "world", world)
+    mode = _blueprint_mode(blueprint)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     accelerations = dict(accelerations) if accelerations is not None else {}
@@ -71,10 +81,14 @@ def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, applicati
         try:
             rec.save(tmp)
             writer = EpisodeWriter(rec, log, world, accelerations, trail_steps=trail_steps, ttc_cap_s=ttc_cap_s,
-                             events=events, bimatrix_table=bimatrix_table)
+                                   events=events, bimatrix_table=bimatrix_table, blueprint=mode,
+                                   application_id=application_id)
             writer.properties(recording_name or f"{log.scenario} {path.stem}", time.time_ns())
             writer.write()
-            send_blueprint(rec, application_id, writer.layout())
+            if mode == "embedded":
+                send_blueprint(rec, application_id, writer.layout())
+            elif mode == "shared":
+                write_shared_blueprint(path.parent, application_id, writer.layout())
         finally:
             # closing the file sink writes the footer (and flushes everything sent)
             rec.disconnect()
@@ -83,6 +97,16 @@ def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, applicati
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def _blueprint_mode(blueprint) -> str:
+    if blueprint is True or blueprint == "embedded":
+        return "embedded"
+    if blueprint is False or blueprint == "none":
+        return "none"
+    if blueprint == "shared":
+        return "shared"
+    raise ValueError(f"blueprint must be True, False, 'embedded', 'shared' or 'none', got {blueprint!r}")
 
 
 class EpisodeRecorder:

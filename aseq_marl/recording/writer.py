@@ -5,10 +5,13 @@ events and the viewer's blueprint."""
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
 import os
+import re
 import tempfile
 import threading
+import uuid
 import warnings
 import weakref
 from contextlib import contextmanager
@@ -71,8 +74,103 @@ def _color_code(color) -> int:
     return int(rgba(color)[0].as_py())
 
 
+_FMT: dict[float, str] = {}
+
+
 def _fmt(a: float) -> str:
-    return f"{a:+.2f}" if math.isfinite(a) else str(a)
+    """``a`` signed with two decimals (``inf``, ``nan`` as such); memoised, as the values are
+    mostly the few accelerations of the action grids."""
+    hit = _FMT.get(a) if a != 0 else None  # 0.0 == -0.0, printed apart
+    if hit is None:
+        if len(_FMT) > 65536:
+            _FMT.clear()
+        hit = _FMT[a] = f"{a:+.2f}" if a - a == 0 else str(a)  # a - a is NaN for inf and NaN
+    return hit
+
+
+def _matrices(values: list):
+    """Each value as a 2-D float array: one 3-D array where they share a shape, else a list."""
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (ValueError, TypeError):  # ragged
+        arr = None
+    if arr is not None and arr.ndim in (2, 3) and len(arr) == len(values):
+        return arr[:, None, :] if arr.ndim == 2 else arr
+    return [np.atleast_2d(np.asarray(m, dtype=float)) for m in values]
+
+
+def _points_of(col: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A per-step points diagnostic (one ``(a_ego, a_target)`` or ``(k, 2)`` per step, ``None``
+    where absent) as ``(all points (P, 2), points per step, present per step)``: one conversion
+    where every step has one point."""
+    n = len(col)
+    if n and all(v is not None for v in col):
+        try:
+            arr = np.asarray(col, dtype=float)
+        except (ValueError, TypeError):  # ragged: step by step
+            arr = None
+        if arr is not None and arr.shape == (n, 2):
+            return arr, np.ones(n, dtype=np.int64), np.ones(n, dtype=bool)
+    per_step = [None if v is None else np.asarray(v, dtype=float).reshape(-1, 2) for v in col]
+    lens = np.array([0 if p is None else len(p) for p in per_step], dtype=np.int64)
+    present = np.array([p is not None for p in per_step], dtype=bool)
+    pts = [p for p in per_step if p is not None and len(p)]
+    return (np.concatenate(pts) if pts else np.zeros((0, 2))), lens, present
+
+
+class _TrailFrame:
+    """Where each point goes in a vehicle's strips for ``n`` shown states and trails of up to
+    ``k`` states (per state its outline's 5 points, then its trail): the same for every file
+    of that length, so built once (:func:`_trail_frame`)."""
+
+    def __init__(self, n: int, k: int):
+        self.trail_index, tl = trail_index(n, k)
+        per_state = 5 + tl
+        starts = offsets(per_state)[:-1].astype(np.int64)
+        self.points = int(per_state.sum())
+        self.outline_at = (starts[:, None] + np.arange(5)[None, :]).reshape(-1)
+        trail = np.ones(self.points, dtype=bool)
+        trail[self.outline_at] = False
+        self.trail_at = np.nonzero(trail)[0]
+        self.strip_offsets = pa.array(offsets(np.column_stack([np.full(n, 5), tl]).reshape(-1)))
+
+
+@functools.lru_cache(maxsize=256)
+def _trail_frame(n: int, k: int) -> _TrailFrame:
+    return _TrailFrame(n, k)
+
+
+def _equilibria_line(equilibria) -> str:
+    eq = np.asarray(equilibria, dtype=float).reshape(-1, 2).tolist()
+    return f"- equilibria ({len(eq)}): " + ", ".join(f"({_fmt(a)}, {_fmt(b)})" for a, b in eq)
+
+
+def _padded(col: list | None, n: int) -> list:
+    """A per-step diagnostic cut or padded with ``None`` to ``n`` steps (all ``None`` if absent)."""
+    if col is None:
+        return [None] * n
+    col = list(col[:n])
+    return col + [None] * (n - len(col))
+
+
+def _pair_texts(col: list) -> list[str | None]:
+    """``"(a, b)"`` of each step's first two values (signed, two decimals), ``None`` where absent;
+    converted in one array where every step has one of the same shape."""
+    if col and all(v is not None for v in col):
+        try:
+            arr = np.asarray(col, dtype=float).reshape(len(col), -1)[:, :2]
+        except (ValueError, TypeError):
+            arr = None
+        if arr is not None and arr.shape[1] == 2:
+            return [f"({_fmt(a)}, {_fmt(b)})" for a, b in arr.tolist()]
+    out: list[str | None] = []
+    for v in col:
+        if v is None:
+            out.append(None)
+            continue
+        a, b = np.asarray(v, dtype=float).reshape(-1)[:2].tolist()
+        out.append(f"({_fmt(a)}, {_fmt(b)})")
+    return out
 
 
 @functools.lru_cache(maxsize=512)
@@ -252,12 +350,51 @@ def send_blueprint(rec: rr.RecordingStream, application_id: str, layout: tuple) 
         send(storage, True, True, recording=rec.to_native())
 
 
+BLUEPRINT_REVISION = 1
+"""Bumped whenever :func:`build_blueprint` draws a layout differently: part of a shared
+blueprint's file name, so a folder never pairs a file with an older drawing of its layout."""
+
+BLUEPRINT_MODES = ("embedded", "shared", "none")
+"""Where a recording's blueprint goes (:func:`aseq_marl.recording.record_episode`)."""
+
+
+@functools.lru_cache(maxsize=256)
+def shared_blueprint_name(application_id: str, layout: tuple) -> str:
+    """The file name of the shared blueprint of ``layout``: ``<application id>-<digest>.rbl``,
+    content-addressed (the digest of the layout, the application id and
+    :data:`BLUEPRINT_REVISION`), so files of one layout in one folder share one ``.rbl``."""
+    digest = hashlib.sha256(repr((BLUEPRINT_REVISION, application_id, layout)).encode()).hexdigest()[:12]
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", application_id)[:40] or "recording"
+    return f"{stem}-{digest}.rbl"
+
+
+def write_shared_blueprint(directory: str | os.PathLike, application_id: str, layout: tuple) -> Path:
+    """The shared blueprint of ``layout`` in ``directory`` (:func:`shared_blueprint_name`),
+    written with rerun's ``Blueprint.save`` under a temporary name and moved into place
+    unless the folder already has it (its name is its content)."""
+    path = Path(directory) / shared_blueprint_name(application_id, layout)
+    if path.is_file():
+        return path
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        build_blueprint(layout).save(application_id, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
 class EpisodeWriter:
     """Builds every entity's columns from an :class:`EpisodeLog` and sends them."""
 
     def __init__(self, rec: rr.RecordingStream, log: EpisodeLog, world, accelerations, *, trail_steps: int,
-                 ttc_cap_s: float, events: Iterable[tuple[int, str, str]], bimatrix_table: bool):
+                 ttc_cap_s: float, events: Iterable[tuple[int, str, str]], bimatrix_table: bool,
+                 blueprint: str = "embedded", application_id: str = "aseq_marl"):
         self.rec, self.log, self.world = rec, log, world
+        if blueprint not in BLUEPRINT_MODES:
+            raise ValueError(f"blueprint must be one of {', '.join(BLUEPRINT_MODES)}, got {blueprint!r}")
+        self.blueprint_mode, self.application_id = blueprint, application_id
         self.bimatrix_table = bool(bimatrix_table)
         self.acc = {a: np.asarray(accelerations[a], dtype=float) for a in AGENTS}
         self.trail_steps = int(trail_steps)
@@ -275,6 +412,7 @@ class EpisodeWriter:
         self.recorded_extras: list[str] = []
         self.skipped_extras: list[str] = []
         self.shown = {a: on_map(log, a) for a in AGENTS}
+        self._layout: tuple | None = None
 
     # -- sending --------------------------------------------------------------
 
@@ -302,7 +440,7 @@ class EpisodeWriter:
         self.entities.setdefault(path, 0)
 
     def flush(self) -> None:
-        """Send everything added, as a few record batches (:class:`ChunkBatches`)."""
+        """Send everything added, one chunk per entity (:class:`ChunkBatches`)."""
         self.batches.send(self.rec)
         self.batches = ChunkBatches(self.timelines)
 
@@ -324,16 +462,25 @@ class EpisodeWriter:
         series on it), each series gets an entity of its own (``path/<name>``)
         so nothing is lost. Rows with no finite value are left out.
         """
-        names = list(series)
         rows = np.asarray(rows, dtype=np.int64)
-        mat = np.column_stack([np.asarray(series[n], dtype=float).reshape(-1) for n in names])
-        finite = np.isfinite(mat)
+        mat = np.column_stack([np.asarray(series[n], dtype=float).reshape(-1) for n in series])
+        self._send_scalars(path, rows, series, colors, widths, mat, np.isfinite(mat))
+
+    def _send_scalars(self, path: str, rows: np.ndarray, series: Mapping[str, Any], colors: Mapping[str, Any],
+                      widths: Mapping[str, float] | None, mat: np.ndarray, finite: np.ndarray) -> None:
+        """:meth:`scalar_group` of the matrix ``mat`` (a column per series) and its finiteness."""
+        names = list(series)
+        full = finite.all(axis=1)
+        if (full | ~finite.any(axis=1)).all():  # every row has all the series or none (the common case)
+            if full.any():
+                self.styled(path, self._series_style(names, colors, widths))
+                self.send(path, rows[full], [list_column(_SCALARS, pa.array(mat[full].reshape(-1)),
+                                                         per_row=len(names))])
+            return
         order = np.argsort(-finite.sum(axis=0), kind="stable")
         mat, finite, names = mat[:, order], finite[:, order], [names[i] for i in order]
         counts = finite.sum(axis=1)
         keep = counts > 0
-        if not keep.any():
-            return
         prefix = (finite == (np.arange(len(names))[None, :] < counts[:, None])).all()
         if len(names) > 1 and not (prefix and counts[keep][0] == len(names)):
             for n in names:
@@ -341,9 +488,13 @@ class EpisodeWriter:
             return
         # the names and colours in every row of the entity's one chunk (the viewer reads the names
         # of the first row and a colour per point): no static chunk of its own
-        self.styled(path, _series_style(tuple(names), tuple(tuple(colors[n]) for n in names),
-                                        None if widths is None else tuple(float(widths[n]) for n in names)))
+        self.styled(path, self._series_style(names, colors, widths))
         self.send(path, rows[keep], [list_column(_SCALARS, pa.array(mat[finite]), counts[keep])])
+
+    @staticmethod
+    def _series_style(names: list[str], colors: Mapping[str, Any], widths: Mapping[str, float] | None):
+        return _series_style(tuple(names), tuple(tuple(colors[n]) for n in names),
+                             None if widths is None else tuple(float(widths[n]) for n in names))
 
     @contextmanager
     def guarded(self, what: str) -> Iterator[None]:
@@ -382,18 +533,14 @@ class EpisodeWriter:
             rows = np.nonzero(shown)[0]
             veh = self.world.vehicles[a]
             x, y, h, speed = v["x"][rows], v["y"][rows], v["heading"][rows], v["speed"][rows]
-            lengths = shown.astype(np.int64)
+            lengths = pa.array(offsets(shown.astype(np.int64)))  # the offsets of the origins and vectors
             box = screen(outlines(x, y, h, veh.length_m, veh.width_m))  # (n, 5, 2)
             centres = screen(np.stack([x, y], axis=1))
-            idx, tl = trail_index(len(rows), self.trail_steps)
-            # per shown state: its outline's 5 points, then its trail's tl points
-            starts = offsets(5 + tl)[:-1]
-            is_outline = np.zeros(int(np.sum(5 + tl)), dtype=bool)
-            is_outline[(starts[:, None] + np.arange(5)[None, :]).reshape(-1)] = True
-            pts = np.empty((len(is_outline), 2))
-            pts[is_outline] = box.reshape(-1, 2)
-            pts[~is_outline] = centres[idx]
-            strip_lengths = np.column_stack([np.full(len(rows), 5), tl]).reshape(-1)
+            frame = _trail_frame(len(rows), self.trail_steps)
+            # per shown state: its outline's 5 points, then its trail's points
+            pts = np.empty((frame.points, 2))
+            pts[frame.outline_at] = box.reshape(-1, 2)
+            pts[frame.trail_at] = centres[frame.trail_index]
             reach = veh.length_m / 2 + speed * HEADING_LOOKAHEAD_S
             vec = np.stack([np.cos(h) * reach, np.sin(h) * reach], axis=1)
             color = tuple(COLORS[a])
@@ -403,7 +550,8 @@ class EpisodeWriter:
                 + list(rr.Arrows2D.from_fields(colors=rgba(color), radii=[0.08], labels=[a], show_labels=True,
                                                draw_order=11.0).as_component_batches()))))
             self.send(f"world/{a}", self.steps,
-                      [list_column(_STRIPS, strips(pts, strip_lengths).as_arrow_array(), 2 * lengths),
+                      [list_column(_STRIPS, strips(pts, strip_offsets=frame.strip_offsets),
+                                   pa.array(offsets(2 * shown.astype(np.int64)))),
                        vec2_column(_ORIGINS, centres, lengths), vec2_column(_VECTORS, screen(vec), lengths)])
         k = self.collision_step()
         if k is not None:
@@ -426,19 +574,43 @@ class EpisodeWriter:
             "payoff": {a: veh[a]["U"] for a in AGENTS},
             "reward": {a: veh[a]["reward"] for a in AGENTS},
         }
-        for quantity, series in per_vehicle.items():
-            self.scalar_group(f"plots/{quantity}", rows, series, COLORS)
+        groups = [(f"plots/{quantity}", series, COLORS) for quantity, series in per_vehicle.items()]
         for group, parts in (("weights", ("W_s", "W_e", "W_c")), ("parts", ("f_s", "f_e", "f_c"))):
             series = {f"{p} ({a})": veh[a][p] for a in AGENTS for p in parts}
             colors = {f"{p} ({a})": SERIES_COLORS[p] if a == "ego" else faded(SERIES_COLORS[p])
                       for a in AGENTS for p in parts}
-            self.scalar_group(f"plots/{group}", rows, series, colors)
-        self.scalars("plots/distance", rows, log.distance(), "distance", COLORS["conflict"])
+            groups.append((f"plots/{group}", series, colors))
+        groups.append(("plots/distance", {"distance": log.distance()}, {"distance": COLORS["conflict"]}))
+        self.scalar_groups(rows, groups)
+
+    def scalar_groups(self, rows: np.ndarray, groups: list[tuple[str, Mapping[str, Any], Mapping[str, Any]]]) -> None:
+        """Several :meth:`scalar_group` entities on the same rows: one matrix and one finiteness
+        check for all, then each group's columns (:meth:`_send_scalars`)."""
+        columns = [np.asarray(v, dtype=float).reshape(-1) for _, series, _ in groups for v in series.values()]
+        if not columns or any(len(c) != len(rows) for c in columns):
+            for path, series, colors in groups:
+                self.scalar_group(path, rows, series, colors)
+            return
+        rows = np.asarray(rows, dtype=np.int64)
+        mat = np.column_stack(columns)
+        finite = np.isfinite(mat)
+        j = 0
+        for path, series, colors in groups:
+            k = len(series)
+            self._send_scalars(path, rows, series, colors, None, mat[:, j:j + k], finite[:, j:j + k])
+            j += k
 
     def layout(self) -> tuple:
         """Everything the blueprint depends on (which views have data, the TTC cap, the map's
         and the game view's bounds), hashable: files with the same layout share one blueprint
-        (:func:`send_blueprint` builds its chunks once)."""
+        (:func:`send_blueprint` builds its chunks once). Memoised per set of entities."""
+        key = tuple(k for k in self.entities if k not in ("meta", PROPERTIES_PATH))  # what views show
+        if self._layout is not None and self._layout[0] == key:
+            return self._layout[1]
+        self._layout = (key, self._compute_layout())
+        return self._layout[1]
+
+    def _compute_layout(self) -> tuple:
         have = set(self.entities)
 
         def under(prefix: str) -> bool:
@@ -451,6 +623,13 @@ class EpisodeWriter:
         return (self.ttc_cap_s, tuple(x_range), tuple(y_range), span,
                 under("plots/belief/ego"), under("plots/aseq/ego"), under("plots/game_distance"), under("plots/extras"),
                 tuple(a for a in AGENTS if under(f"q_values/{a}")), games)
+
+    def blueprint_file(self) -> str:
+        """What ``meta``'s ``blueprint`` says: ``embedded``, ``none``, or the shared blueprint's
+        file name (:func:`shared_blueprint_name`) beside the recording."""
+        if self.blueprint_mode == "shared":
+            return shared_blueprint_name(self.application_id, self.layout())
+        return self.blueprint_mode
 
     def blueprint(self) -> rrb.Blueprint:
         """The viewer's layout for this file (see the package docstring)."""
@@ -531,6 +710,7 @@ class EpisodeWriter:
         for a in AGENTS:
             t = log.cleared_time_s.get(a)
             info[f"{a}_cleared_time_s"] = float("nan") if t is None else float(t)
+        info["blueprint"] = self.blueprint_file()
         doc = [f"# {log.scenario}", "",
                f"- steps: {log.steps} (dt = {log.dt_s} s, {self.times[-1]:.2f} s)",
                f"- collision: {'at t = %.2f s' % log.collision_time_s if log.collided else 'none'}",
@@ -541,6 +721,9 @@ class EpisodeWriter:
             doc.append(f"- diagnostics skipped (not scalar): {', '.join(sorted(self.skipped_extras))}")
         if self.problems:
             doc.append("- problems: " + "; ".join(self.problems))
+        if self.blueprint_mode == "shared":
+            doc.append(f"- layout: the shared blueprint `{info['blueprint']}` beside this file "
+                       f"(`rerun THIS.rrd {info['blueprint']}`, or `aseq replay THIS.rrd`)")
         self.static("meta", any_values(info))
         self.static("meta", StaticColumns.of([(_DOC_TEXT, utf8(["\n".join(doc)])), (_DOC_MEDIA, utf8(["text/markdown"]))]))
 
@@ -582,16 +765,20 @@ class EpisodeWriter:
     def q_values(self, agent: str, r: Rows) -> None:
         if not r.values:
             return
-        rows = [np.asarray(q, dtype=float).reshape(-1) for q in r.values]
+        try:
+            rows = np.asarray(r.values, dtype=float).reshape(len(r.values), -1)  # one vector per step
+        except (ValueError, TypeError):  # ragged
+            rows = [np.asarray(q, dtype=float).reshape(-1) for q in r.values]
         abscissa = self.acc[agent]
-        if all(len(q) == len(abscissa) for q in rows):
+        if (rows.shape[1] == len(abscissa)) if isinstance(rows, np.ndarray) else \
+                all(len(q) == len(abscissa) for q in rows):
             widths = np.full(len(abscissa), 0.8 * (np.min(np.diff(abscissa)) if len(abscissa) > 1 else 1.0))
             self.styled(f"q_values/{agent}", style(("q_values", tuple(abscissa), tuple(COLORS[agent])), lambda: [
                 TensorDataBatch(abscissa).described(rr.BarChart.descriptor_abscissa()),
                 rr.components.LengthBatch(widths).described(rr.BarChart.descriptor_widths()),
                 rr.components.ColorBatch(rgba(COLORS[agent])).described(rr.BarChart.descriptor_color())]))
         self.send(f"q_values/{agent}", r.steps,
-                  [list_column(_BAR_VALUES, tensor_array(rows), np.ones(len(rows), dtype=np.int64))])
+                  [list_column(_BAR_VALUES, tensor_array(rows))])
 
     def beliefs(self, agent: str, extras: Mapping[str, list]) -> None:
         """The belief panel: one entity ``plots/belief/<agent>`` with a list of series,
@@ -632,16 +819,14 @@ class EpisodeWriter:
         p = next((v for name, v in series.items() if name.startswith("P(malicious)")), None)
         if p is None:
             return
-        above = None
-        for step, x in zip(range(1, n + 1), p):
-            if not math.isfinite(x):
-                continue
-            now = x > BELIEF_THRESHOLD
-            if above is not None and now != above:
-                word = "rises above" if now else "falls below"
-                self.events.append((int(step), "WARN" if now else "INFO",
-                                    f"{agent}: P(malicious) {word} {BELIEF_THRESHOLD} ({x:.3f})"))
-            above = now
+        p = np.asarray(p[:n], dtype=float)
+        at = np.nonzero(np.isfinite(p))[0]  # steps - 1 with a belief
+        above = p[at] > BELIEF_THRESHOLD
+        for c in (np.nonzero(above[1:] != above[:-1])[0] + 1).tolist():  # a crossing from the last finite value
+            now, x = bool(above[c]), float(p[at[c]])
+            word = "rises above" if now else "falls below"
+            self.events.append((int(at[c]) + 1, "WARN" if now else "INFO",
+                                f"{agent}: P(malicious) {word} {BELIEF_THRESHOLD} ({x:.3f})"))
 
     def aseq_rewards(self, agent: str, extras: Mapping[str, list]) -> None:
         """R_ToM, R_Game and R (eq19) in one plot; the game distance in its own."""
@@ -669,10 +854,10 @@ class EpisodeWriter:
             if name in extras:
                 r = present_rows(extras[name])
                 if r.values:
-                    mats = [np.atleast_2d(np.asarray(m, dtype=float)) for m in r.values]
                     rows, lengths = self.with_clears(r.steps)
                     self.send(f"{base}/{name}", rows,
-                              [list_column(_TENSOR, tensor_array(mats, ("ego action", "target action")), lengths)])
+                              [list_column(_TENSOR, tensor_array(_matrices(r.values), ("ego action", "target action")),
+                                           lengths)])
         self.game_points(agent, extras)
         self.summary_documents(agent, extras)
 
@@ -685,68 +870,70 @@ class EpisodeWriter:
         joint action played, as one batch of points with a colour, radius and label each
         (one chunk); an empty row after the last step with a game."""
         n = self.log.steps
-        per_step: list[list[tuple[np.ndarray, str, float]]] = [[] for _ in range(n)]
-        for name, kind, radius in self.GAME_POINTS:
-            if name not in extras:
-                continue
-            for i, p in enumerate(extras[name][:n]):
-                if p is not None:
-                    per_step[i].append((np.asarray(p, dtype=float).reshape(-1, 2), kind, radius))
-        steps = np.array([i + 1 for i, parts in enumerate(per_step) if parts], dtype=np.int64)
+        kinds = [k for k in self.GAME_POINTS if k[0] in extras]
+        parts = [_points_of(_padded(extras[name], n)) for name, _, _ in kinds]  # (xy, points per step, present)
+        present = np.zeros(n, dtype=bool)
+        for _, _, has in parts:
+            present |= has
+        steps = np.nonzero(present)[0] + 1
         if steps.size == 0:
             return
-        rows, present = self.with_clears(steps)
-        pts, kinds, radii = [], [], []  # per point; a point's kind is its label and names its colour
+        rows, shown = self.with_clears(steps)
+        # every point, ordered by step, then by kind (the drawing order of GAME_POINTS)
+        step_of = np.concatenate([np.repeat(np.arange(n), lens) for _, lens, _ in parts])
+        kind_of = np.concatenate([np.full(int(lens.sum()), j) for j, (_, lens, _) in enumerate(parts)])
+        order = np.lexsort((kind_of, step_of))
+        xy, kind = np.concatenate([p[0] for p in parts])[order], kind_of[order]
         lengths = np.zeros(len(rows), dtype=np.int64)
-        for j, k in enumerate(rows):
-            if not present[j]:
-                continue
-            for xy, kind, radius in per_step[k - 1]:
-                pts.append(xy)
-                kinds += [kind] * len(xy)
-                radii += [radius] * len(xy)
-                lengths[j] += len(xy)
-        palette = {kind: _color_code(COLORS[kind]) for _, kind, _ in self.GAME_POINTS}
-        codes = pa.array([palette[c] for c in kinds], pa.uint32())
+        lengths[shown.astype(bool)] = sum(lens for _, lens, _ in parts)[rows[shown.astype(bool)] - 1]
+        lengths = pa.array(offsets(lengths))  # shared by the four columns
+        codes = np.array([_color_code(COLORS[k]) for _, k, _ in kinds], dtype=np.uint32)
+        radii = np.array([r for _, _, r in kinds], dtype=np.float32)
+        names = pa.array([k for _, k, _ in kinds], pa.utf8())
         self.send(f"game/{agent}/points", rows,
-                  [vec2_column(_POSITIONS, screen(np.vstack(pts)), lengths),
-                   list_column(_POINT_COLORS, codes, lengths),
-                   list_column(_POINT_RADII, pa.array(radii, pa.float32()), lengths),
-                   list_column(_POINT_LABELS, utf8(kinds), lengths)])
+                  [vec2_column(_POSITIONS, screen(xy), lengths),
+                   list_column(_POINT_COLORS, pa.array(codes[kind]), lengths),
+                   list_column(_POINT_RADII, pa.array(radii[kind]), lengths),
+                   list_column(_POINT_LABELS, names.take(pa.array(kind)), lengths)])
 
     def summary_documents(self, agent: str, extras: Mapping[str, list]) -> None:
         """``game/<agent>/summary``: per step, a markdown text of the decision, the nearest and
         played joint actions, the distance to the nearest equilibrium and the equilibria."""
         n = self.log.steps
         keys = ("decision", "equilibria", "nearest", "played", "game_distance", "payoff_ego", "payoff_target")
-        cols = [list(extras[k][:n]) + [None] * (n - len(extras[k][:n])) if k in extras else [None] * n for k in keys]
+        cols = {k: _padded(extras.get(k), n) for k in keys}
+        pairs = {k: _pair_texts(cols[k]) for k in ("nearest", "played")}
+        distances = [None if d is None else f"{float(d):.3f}" for d in cols["game_distance"]]
+        present = np.zeros(n, dtype=bool)
+        for k in keys:
+            if k in extras:
+                present |= np.fromiter((v is not None for v in cols[k]), dtype=bool, count=n)
         acc_e, acc_t = self.acc["ego"], self.acc["target"]
         times = self.times.tolist()
-        steps, docs = [], []
-        for i, (decision, equilibria, nearest, played, distance, pe, pt) in enumerate(zip(*cols)):
-            if decision is None and equilibria is None and nearest is None and played is None and distance is None \
-                    and pe is None and pt is None:
-                continue
-            lines = [f"**step {i + 1}**, t = {times[i + 1]:.2f} s"]
-            if decision is not None:
-                lines.append(f"- decision: {decision}")
-            for key, v in (("nearest", nearest), ("played", played)):
-                if v is not None:
-                    a, b = np.asarray(v, dtype=float).reshape(-1)[:2].tolist()
-                    lines.append(f"- {key} (a_ego, a_target): ({_fmt(a)}, {_fmt(b)}) m/s^2")
-            if distance is not None:
-                lines.append(f"- distance to the nearest equilibrium: {float(distance):.3f} m/s^2")
-            if equilibria is not None:
-                eq = np.asarray(equilibria, dtype=float).reshape(-1, 2).tolist()
-                lines.append(f"- equilibria ({len(eq)}): " + ", ".join(f"({_fmt(a)}, {_fmt(b)})" for a, b in eq))
-            if self.bimatrix_table and pe is not None and pt is not None:
-                lines.append("")
-                lines.extend(self._bimatrix_table(np.atleast_2d(np.asarray(pe, float)),
-                                                  np.atleast_2d(np.asarray(pt, float)), acc_e, acc_t, played))
-            steps.append(i + 1)
-            docs.append("\n".join(lines))
+        steps = (np.nonzero(present)[0] + 1).tolist()
+        # each part of the text, per step (None: left out), then one join per step
+        parts = [[f"**step {k}**, t = {times[k]:.2f} s" for k in steps],
+                 [None if (d := cols["decision"][k - 1]) is None else f"- decision: {d}" for k in steps]]
+        for key in ("nearest", "played"):
+            parts.append([None if (p := pairs[key][k - 1]) is None else f"- {key} (a_ego, a_target): {p} m/s^2"
+                          for k in steps])
+        parts.append([None if (d := distances[k - 1]) is None else
+                      f"- distance to the nearest equilibrium: {d} m/s^2" for k in steps])
+        parts.append([None if (e := cols["equilibria"][k - 1]) is None else _equilibria_line(e) for k in steps])
+        if self.bimatrix_table:
+            parts.append([self._bimatrix_lines(cols, k - 1, acc_e, acc_t) for k in steps])
+        docs = ["\n".join([p for p in doc if p is not None]) for doc in zip(*parts)]
         self.send(f"game/{agent}/summary", np.asarray(steps),
                   [text_column(_DOC_TEXT, docs), text_column(_DOC_MEDIA, ["text/markdown"] * len(docs))])
+
+    def _bimatrix_lines(self, cols: Mapping[str, list], i: int, acc_e, acc_t) -> str | None:
+        """The bimatrix table of step ``i + 1`` after a blank line, or ``None`` without both payoffs."""
+        pe, pt = cols["payoff_ego"][i], cols["payoff_target"][i]
+        if pe is None or pt is None:
+            return None
+        return "\n".join([""] + self._bimatrix_table(np.atleast_2d(np.asarray(pe, float)),
+                                                      np.atleast_2d(np.asarray(pt, float)), acc_e, acc_t,
+                                                      cols["played"][i]))
 
     @staticmethod
     def _bimatrix_table(pe, pt, acc_e, acc_t, played) -> list[str]:

@@ -104,12 +104,15 @@ def test_bench_recording_small():
     out = bench.bench_recording(steps=40)
     assert out["steps"] >= 40
     for key in ("logging_us_per_step", "episode_us_per_step", "logging_fraction", "logging_cpu_fraction",
+                "embedded_logging_us_per_step", "embedded_logging_fraction", "embedded_logging_cpu_fraction",
                 "logging_marginal_us_per_step", "per_call_us_per_step"):
         assert math.isfinite(out[key]), key
     assert out["logging_fraction"] == pytest.approx(out["logging_us_per_step"] / out["episode_us_per_step"])
+    assert out["embedded_logging_fraction"] == pytest.approx(out["embedded_logging_us_per_step"]
+                                                             / out["episode_us_per_step"])
     assert out["bytes_per_100_steps"] > 0 and out["fixed_bytes_per_file"] > 0
     assert out["logging_cpu_fraction"] > 0
-    # the file's chunks: the data's (one per entity) and the full blueprint's
+    # the file's chunks: the data's (one per entity; the blueprint lies beside it), and an embedded blueprint's
     assert 15 <= out["chunks_per_file"] <= 25 and out["blueprint_chunks_per_file"] >= 30
 
 

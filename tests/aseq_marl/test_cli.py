@@ -105,8 +105,10 @@ def test_train_record_every_writes_verified_recordings(tmp_path, capsys):
     assert main(["train", "--out", str(run), "--ablation", "B", "--episodes", "4", "--record-every", "2", "--quiet"]) == 0
     files = sorted((run / "recordings").glob("*.rrd"))
     assert [f.name.split("_")[1] for f in files] == ["000002", "000004"]
+    layouts = sorted((run / "recordings").glob("*.rbl"))  # the folder's one shared blueprint
+    assert len(layouts) == 1
     rerun = Path(sys.executable).with_name("rerun")
-    out = subprocess.run([str(rerun), "rrd", "verify", *map(str, files)], capture_output=True, text=True)
+    out = subprocess.run([str(rerun), "rrd", "verify", *map(str, files + layouts)], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
 
 

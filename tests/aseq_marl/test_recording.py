@@ -730,6 +730,57 @@ def test_shared_static_chunks_in_every_file(env, tmp_path, crash):
     assert a["meta"].static["steps"] == [log.steps] and c["meta"].static["steps"] == [plain.steps]
 
 
+def test_shared_blueprint_is_one_rbl_per_layout_named_in_meta(env, tmp_path, crash):
+    """``blueprint="shared"`` (what ``aseq eval --record`` writes): the files carry no blueprint,
+    the folder one ``.rbl`` per layout holding the very blueprint an embedded file carries, and
+    each file's ``meta`` names its own; ``aseq replay`` opens the two together."""
+    log = crash[0]
+    files = [R.record_episode(log, env.world, tmp_path / f"ep{i}.rrd", blueprint="shared") for i in range(3)]
+    (rbl,) = tmp_path.glob("*.rbl")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([rbl.name] + [f.name for f in files])
+    for f in files:
+        assert rr.chunk.RrdReader(str(f)).blueprints() == []
+        assert R.read_recording(f)["meta"].static["blueprint"] == [rbl.name]
+        assert R.summarize_recording(f)["footer"]
+    embedded = R.record_episode(log, env.world, tmp_path / "embedded" / "ep.rrd")
+    assert _blueprint_content(rbl) == _blueprint_content(embedded)
+    assert R.read_recording(embedded)["meta"].static["blueprint"] == ["embedded"]
+    assert rr.chunk.RrdReader(str(R.record_episode(log, env.world, tmp_path / "none" / "ep.rrd",
+                                                   blueprint=False))).blueprints() == []
+    # another layout (no ASEQ diagnostics) in the same folder: a second .rbl, named by its own file
+    plain = run_episode(env, {"ego": make_ego_policy("yielding", env.accelerations("ego"))}, scenario=SCENARIO)
+    other = R.record_episode(plain, env.world, tmp_path / "plain.rrd", blueprint="shared")
+    (name,) = R.read_recording(other)["meta"].static["blueprint"]
+    assert name != rbl.name and sorted(p.name for p in tmp_path.glob("*.rbl")) == sorted([rbl.name, name])
+    assert replay.shared_blueprint(files[0]) == rbl and replay.shared_blueprint(other) == tmp_path / name
+    assert replay.viewer_command(files[0], blueprint=rbl)[-2:] == [str(files[0]), str(rbl)]
+    assert replay.shared_blueprint(embedded) is None
+    rbl.unlink()
+    assert replay.shared_blueprint(files[0]) is None  # named but gone: the file opens alone
+
+
+def test_shared_blueprint_name_is_the_same_in_every_process(env, crash):
+    """The ``.rbl``'s name is a digest of the layout, not of Python's per-process hash: files of
+    one layout written by several processes (sweep workers) share one blueprint file."""
+    from aseq_marl.recording import writer as W
+    w = EpisodeWriter(None, crash[0], env.world, env.world.accelerations, trail_steps=R.TRAIL_STEPS,
+                      ttc_cap_s=R.TTC_PLOT_CAP_S, events=(), bimatrix_table=False)
+    w.entities = {k: 0 for k in crash[2]}
+    layout = w.layout()
+    code = ("import sys; from aseq_marl.recording.writer import shared_blueprint_name as n; "
+            f"print(n('aseq_marl', {layout!r}))")
+    names = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                            env={"PYTHONHASHSEED": seed}).stdout.strip() for seed in ("1", "2")}
+    assert names == {W.shared_blueprint_name("aseq_marl", layout)}
+    assert W.shared_blueprint_name("a/b", layout).startswith("a_b-")  # never a path
+
+
+def test_bad_blueprint_mode_is_refused(env, tmp_path, crash):
+    with pytest.raises(ValueError, match="blueprint must be"):
+        R.record_episode(crash[0], env.world, tmp_path / "x.rrd", blueprint="inline")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_blueprint_falls_back_to_rerun_send_blueprint(env, tmp_path, crash, monkeypatch):
     """Without a temporary folder for the cached blueprint (or with rerun bindings that differ),
     the file still gets the full blueprint, through rerun's own send_blueprint."""
