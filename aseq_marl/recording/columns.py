@@ -315,10 +315,13 @@ def as_scalar(v) -> float | None:
     return None
 
 
+_PLAIN = frozenset({float, int, np.float64, np.float32, np.int64, np.int32, type(None)})
+
+
 def numbers(col: list) -> np.ndarray:
     """A per-step scalar diagnostic as floats (NaN where missing); anything else is an error."""
-    if all(isinstance(v, (float, int)) and not isinstance(v, bool) for v in col):
-        return np.array(col, dtype=float)  # plain numbers: no per-value checks
+    if set(map(type, col)) <= _PLAIN:
+        return np.array(col, dtype=float)  # plain numbers and None (NaN): no per-value checks
     out = np.full(len(col), np.nan)
     for i, v in enumerate(col):
         if v is None:

@@ -140,9 +140,23 @@ def _trail_frame(n: int, k: int) -> _TrailFrame:
     return _TrailFrame(n, k)
 
 
-def _equilibria_line(equilibria) -> str:
-    eq = np.asarray(equilibria, dtype=float).reshape(-1, 2).tolist()
-    return f"- equilibria ({len(eq)}): " + ", ".join(f"({_fmt(a)}, {_fmt(b)})" for a, b in eq)
+def _belief_table(col: list) -> np.ndarray:
+    """Per step the belief of each ToM order as one ``(steps, orders)`` array, NaN where a step has
+    no belief or fewer orders (one conversion where every step has all of them)."""
+    if col and all(b is not None for b in col):
+        try:
+            arr = np.asarray(col, dtype=float)
+        except (ValueError, TypeError):  # ragged: step by step
+            arr = None
+        if arr is not None and arr.ndim == 2 and len(arr) == len(col):
+            return arr
+    rows = [None if b is None else np.asarray(b, dtype=float).reshape(-1) for b in col]
+    k = max((len(b) for b in rows if b is not None), default=0)
+    out = np.full((len(col), k), np.nan)
+    for i, b in enumerate(rows):
+        if b is not None:
+            out[i, :len(b)] = b
+    return out
 
 
 def _padded(col: list | None, n: int) -> list:
@@ -413,6 +427,7 @@ class EpisodeWriter:
         self.skipped_extras: list[str] = []
         self.shown = {a: on_map(log, a) for a in AGENTS}
         self._layout: tuple | None = None
+        self._points: dict[tuple[str, str], tuple] = {}
 
     # -- sending --------------------------------------------------------------
 
@@ -792,12 +807,11 @@ class EpisodeWriter:
         if "p_malicious" in extras:
             series["P(malicious)"] = numbers(extras["p_malicious"])
         if "beliefs" in extras:
-            col = extras["beliefs"]
-            rows = [None if b is None else np.asarray(b, dtype=float).reshape(-1) for b in col]
-            k = max((len(b) for b in rows if b is not None), default=0)
+            table = _belief_table(extras["beliefs"])  # (steps, orders), NaN where an order is missing
+            k = table.shape[1]
             if k >= 2:  # a single order is P(malicious) itself
                 for j in range(k):
-                    vals = np.array([b[j] if b is not None and j < len(b) else np.nan for b in rows])
+                    vals = table[:, j]
                     p = series.get("P(malicious)")
                     if p is not None and np.array_equal(p, vals, equal_nan=True):
                         series[f"P(malicious) = order {j + 1}"] = series.pop("P(malicious)")
@@ -871,7 +885,7 @@ class EpisodeWriter:
         (one chunk); an empty row after the last step with a game."""
         n = self.log.steps
         kinds = [k for k in self.GAME_POINTS if k[0] in extras]
-        parts = [_points_of(_padded(extras[name], n)) for name, _, _ in kinds]  # (xy, points per step, present)
+        parts = [self.points(agent, name, extras) for name, _, _ in kinds]  # (xy, points per step, present)
         present = np.zeros(n, dtype=bool)
         for _, _, has in parts:
             present |= has
@@ -919,12 +933,30 @@ class EpisodeWriter:
                           for k in steps])
         parts.append([None if (d := distances[k - 1]) is None else
                       f"- distance to the nearest equilibrium: {d} m/s^2" for k in steps])
-        parts.append([None if (e := cols["equilibria"][k - 1]) is None else _equilibria_line(e) for k in steps])
+        parts.append(self._equilibria_lines(agent, extras, steps))
         if self.bimatrix_table:
             parts.append([self._bimatrix_lines(cols, k - 1, acc_e, acc_t) for k in steps])
         docs = ["\n".join([p for p in doc if p is not None]) for doc in zip(*parts)]
         self.send(f"game/{agent}/summary", np.asarray(steps),
                   [text_column(_DOC_TEXT, docs), text_column(_DOC_MEDIA, ["text/markdown"] * len(docs))])
+
+    def points(self, agent: str, name: str, extras: Mapping[str, list]) -> tuple:
+        """:func:`_points_of` the diagnostic ``name`` of ``agent``, memoised (the game's points
+        and its summary both read the equilibria)."""
+        key = (agent, name)
+        if key not in self._points:
+            self._points[key] = _points_of(_padded(extras[name], self.log.steps))
+        return self._points[key]
+
+    def _equilibria_lines(self, agent: str, extras: Mapping[str, list], steps: list[int]) -> list[str | None]:
+        """``- equilibria (k): (a, b), ...`` of each of ``steps`` (1-based), ``None`` where absent."""
+        if "equilibria" not in extras:
+            return [None] * len(steps)
+        xy, lens, present = self.points(agent, "equilibria", extras)
+        texts = [f"({_fmt(a)}, {_fmt(b)})" for a, b in xy.tolist()]
+        ends, lens, present = np.cumsum(lens).tolist(), lens.tolist(), present.tolist()
+        return [f"- equilibria ({lens[k - 1]}): " + ", ".join(texts[ends[k - 1] - lens[k - 1]:ends[k - 1]])
+                if present[k - 1] else None for k in steps]
 
     def _bimatrix_lines(self, cols: Mapping[str, list], i: int, acc_e, acc_t) -> str | None:
         """The bimatrix table of step ``i + 1`` after a blank line, or ``None`` without both payoffs."""

@@ -432,6 +432,30 @@ def test_outlines_match_rectangle_corners():
         np.testing.assert_allclose(got[k], np.vstack([c, c[:1]]))
 
 
+def test_column_helpers_keep_their_meaning():
+    """The vectorised helpers give what the step-by-step definitions give: plain numbers and None
+    (NaN) in one conversion, anything else refused; ragged beliefs padded with NaN; a clearing row
+    after each run of steps, never past the last."""
+    from aseq_marl.recording.columns import numbers, with_clears
+    from aseq_marl.recording.writer import _belief_table
+    np.testing.assert_array_equal(numbers([None, 1, 2.5, np.float32(0.5), True]), [np.nan, 1, 2.5, 0.5, 1])
+    with pytest.raises(TypeError, match="step 1"):
+        numbers(["1.5"])
+    np.testing.assert_array_equal(_belief_table([[0.1, 0.2], None, [0.3]]),
+                                  [[0.1, 0.2], [np.nan, np.nan], [0.3, np.nan]])
+    mats = [np.arange(6.0).reshape(2, 3) + k for k in range(4)]  # stacked and one by one: the same tensors
+    assert R.tensor_array(np.stack(mats), ("a", "b")).equals(R.tensor_array(mats, ("a", "b")))
+    assert R.tensor_array(np.stack(mats)).equals(R.tensor_array([m + 0 for m in mats]))
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        last = int(rng.integers(0, 20))
+        steps = np.unique(rng.integers(0, last + 3, size=rng.integers(0, 12)))
+        rows, present = with_clears(steps, last)
+        clears = [k for k in range(1, last + 1) if k - 1 in steps and k not in steps]
+        assert rows.tolist() == sorted(set(steps.tolist()) | set(clears))
+        assert present.tolist() == [int(k in steps) for k in rows.tolist()]
+
+
 def test_tensor_array_roundtrip():
     rows = [np.arange(3.0), np.arange(5.0) - 2, np.ones((2, 3))]
     arr = R.tensor_array(rows)
