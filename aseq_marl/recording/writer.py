@@ -88,6 +88,22 @@ def _fmt(a: float) -> str:
     return hit
 
 
+_PAIRS: dict[tuple[float, float], str] = {}
+
+
+def _pair(a: float, b: float) -> str:
+    """``(a, b)`` as ``"(+a.aa, +b.bb)"`` (:func:`_fmt`); memoised per pair of the action grids."""
+    if (a == 0 and math.copysign(1.0, a) < 0) or (b == 0 and math.copysign(1.0, b) < 0):
+        return f"({_fmt(a)}, {_fmt(b)})"  # -0.0 == 0.0 as a key, but printed apart
+    key = (a, b)
+    hit = _PAIRS.get(key)
+    if hit is None:
+        if len(_PAIRS) > 65536:
+            _PAIRS.clear()
+        hit = _PAIRS[key] = f"({_fmt(a)}, {_fmt(b)})"
+    return hit
+
+
 def _matrices(values: list):
     """Each value as a 2-D float array: one 3-D array where they share a shape, else a list."""
     try:
@@ -176,14 +192,14 @@ def _pair_texts(col: list) -> list[str | None]:
         except (ValueError, TypeError):
             arr = None
         if arr is not None and arr.shape[1] == 2:
-            return [f"({_fmt(a)}, {_fmt(b)})" for a, b in arr.tolist()]
+            return [_pair(a, b) for a, b in arr.tolist()]
     out: list[str | None] = []
     for v in col:
         if v is None:
             out.append(None)
             continue
         a, b = np.asarray(v, dtype=float).reshape(-1)[:2].tolist()
-        out.append(f"({_fmt(a)}, {_fmt(b)})")
+        out.append(_pair(a, b))
     return out
 
 
@@ -921,7 +937,7 @@ class EpisodeWriter:
         present = np.zeros(n, dtype=bool)
         for k in keys:
             if k in extras:
-                present |= np.fromiter((v is not None for v in cols[k]), dtype=bool, count=n)
+                present |= np.array([v is not None for v in cols[k]], dtype=bool)
         acc_e, acc_t = self.acc["ego"], self.acc["target"]
         times = self.times.tolist()
         steps = (np.nonzero(present)[0] + 1).tolist()
@@ -953,7 +969,7 @@ class EpisodeWriter:
         if "equilibria" not in extras:
             return [None] * len(steps)
         xy, lens, present = self.points(agent, "equilibria", extras)
-        texts = [f"({_fmt(a)}, {_fmt(b)})" for a, b in xy.tolist()]
+        texts = [_pair(a, b) for a, b in xy.tolist()]
         ends, lens, present = np.cumsum(lens).tolist(), lens.tolist(), present.tolist()
         return [f"- equilibria ({lens[k - 1]}): " + ", ".join(texts[ends[k - 1] - lens[k - 1]:ends[k - 1]])
                 if present[k - 1] else None for k in steps]
