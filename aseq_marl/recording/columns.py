@@ -135,22 +135,29 @@ def _uniform_tensor_parts(n: int, shape: tuple, dim_names: tuple | None) -> tupl
     columns, the values' offsets, the union's buffers and children (immutable Arrow data,
     the same for every file with that many steps)."""
     ndim = len(shape)
-    shape_col = pa.ListArray.from_arrays(pa.array(np.arange(0, n * ndim + 1, max(ndim, 1), dtype=np.int32)
-                                                  if ndim else np.zeros(n + 1, np.int32)),
+    shape_col = pa.ListArray.from_arrays(uniform_offsets(n, ndim),
                                          pa.array(np.tile(np.asarray(shape, dtype=np.uint64), n), pa.uint64()),
                                          type=_TENSOR_TYPE.field("shape").type)
     names_type = _TENSOR_TYPE.field("names").type
     names = pa.nulls(n, type=names_type) if dim_names is None else \
         pa.array([list(dim_names) if ndim == len(dim_names) else None] * n, type=names_type)
     size = int(np.prod(shape))
-    value_offsets = pa.array(np.arange(0, n * size + 1, max(size, 1), dtype=np.int32) if size else
-                             np.zeros(n + 1, np.int32))
+    value_offsets = uniform_offsets(n, size)
     return (shape_col, names, value_offsets) + _union_parts(n)
 
 
 def utf8(texts: list[str]) -> pa.Array:
     """Strings as Arrow utf8 (rerun takes it as is; its own conversion is per element)."""
     return pa.array([str(t) for t in texts], pa.utf8())
+
+
+def stacked(values: list) -> np.ndarray | None:
+    """``values`` as one float array, or ``None`` where they are ragged (or not numbers): the
+    one-conversion fast path of the per-step diagnostics, with a step-by-step fallback."""
+    try:
+        return np.asarray(values, dtype=float)
+    except (ValueError, TypeError):
+        return None
 
 
 def offsets(lengths: np.ndarray) -> np.ndarray:
@@ -184,17 +191,24 @@ def trail_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
 _SERIALS = itertools.count()
 
 
-_ONE_ROW: dict[int, pa.Array] = {}
+_UNIFORM_OFFSETS: dict[tuple[int, int], pa.Array] = {}
+
+
+def uniform_offsets(rows: int, per_row: int) -> pa.Array:
+    """The Arrow list offsets of ``rows`` rows of ``per_row`` instances each (int32), built once
+    per shape and process (immutable; every file of an episode length has the same ones)."""
+    key = (rows, per_row)
+    hit = _UNIFORM_OFFSETS.get(key)
+    if hit is None:
+        if len(_UNIFORM_OFFSETS) > 4096:
+            _UNIFORM_OFFSETS.clear()
+        hit = _UNIFORM_OFFSETS[key] = pa.array(np.arange(rows + 1, dtype=np.int32) * np.int32(per_row))
+    return hit
 
 
 def one_row(flat: pa.Array) -> pa.ListArray:
     """``flat`` as the one row of a list column (a static component)."""
-    offs = _ONE_ROW.get(len(flat))
-    if offs is None:
-        if len(_ONE_ROW) > 4096:
-            _ONE_ROW.clear()
-        offs = _ONE_ROW[len(flat)] = pa.array(np.array([0, len(flat)], dtype=np.int32))
-    return pa.ListArray.from_arrays(offs, flat)
+    return pa.ListArray.from_arrays(uniform_offsets(1, len(flat)), flat)
 
 
 class StaticColumns:
@@ -234,9 +248,7 @@ def repeated(descriptor, one_row: pa.ListArray, n: int, key: tuple | None = None
         return Column(descriptor, hit)
     flat = one_row.values
     k = len(flat)
-    return Column(descriptor, pa.ListArray.from_arrays(pa.array(np.arange(0, n * k + 1, max(k, 1), dtype=np.int32)
-                                                                if k else np.zeros(n + 1, dtype=np.int32)),
-                                                       flat.take(pa.array(np.tile(np.arange(k), n)))))
+    return Column(descriptor, pa.ListArray.from_arrays(uniform_offsets(n, k), flat.take(pa.array(np.tile(np.arange(k), n)))))
 
 
 def any_values(values: dict) -> StaticColumns:
@@ -347,9 +359,6 @@ class Column:
         return self.array
 
 
-_ONE_PER_ROW: dict[tuple[int, int], pa.Array] = {}
-
-
 def list_column(descriptor, values: pa.Array, lengths: np.ndarray | pa.Array | None = None, *,
                 per_row: int = 1) -> Column:
     """``values`` (flat Arrow array) cut into rows of ``lengths`` instances (without ``lengths``,
@@ -358,12 +367,7 @@ def list_column(descriptor, values: pa.Array, lengths: np.ndarray | pa.Array | N
     if isinstance(lengths, pa.Array):
         return Column(descriptor, pa.ListArray.from_arrays(lengths, values))
     if lengths is None:
-        key = (len(values), per_row)
-        offs = _ONE_PER_ROW.get(key)
-        if offs is None:
-            if len(_ONE_PER_ROW) > 4096:
-                _ONE_PER_ROW.clear()
-            offs = _ONE_PER_ROW[key] = pa.array(np.arange(0, len(values) + 1, per_row, dtype=np.int32))
+        offs = uniform_offsets(len(values) // per_row, per_row)
     else:
         offs = pa.array(offsets(lengths))
     return Column(descriptor, pa.ListArray.from_arrays(offs, values))

@@ -17,7 +17,7 @@ import rerun as rr
 
 from aseq_marl.episode import PART_COLUMNS, EpisodeLog
 from aseq_marl.recording.scene import TRAIL_STEPS, TTC_PLOT_CAP_S
-from aseq_marl.recording.writer import EpisodeWriter, send_blueprint, write_shared_blueprint
+from aseq_marl.recording.writer import BLUEPRINT_MODES, EpisodeWriter, send_blueprint, write_shared_blueprint
 from envs.world import AGENTS
 
 
@@ -100,12 +100,10 @@ def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, applicati
 
 
 def _blueprint_mode(blueprint) -> str:
-    if blueprint is True or blueprint == "embedded":
-        return "embedded"
-    if blueprint is False or blueprint == "none":
-        return "none"
-    if blueprint == "shared":
-        return "shared"
+    if blueprint is True or blueprint is False:
+        return "embedded" if blueprint else "none"
+    if blueprint in BLUEPRINT_MODES:
+        return blueprint
     raise ValueError(f"blueprint must be True, False, 'embedded', 'shared' or 'none', got {blueprint!r}")
 
 

@@ -39,6 +39,7 @@ from aseq_marl.recording.columns import (
     present_rows,
     repeated,
     rgba,
+    stacked,
     strips,
     style,
     tensor_array,
@@ -106,10 +107,7 @@ def _pair(a: float, b: float) -> str:
 
 def _matrices(values: list):
     """Each value as a 2-D float array: one 3-D array where they share a shape, else a list."""
-    try:
-        arr = np.asarray(values, dtype=float)
-    except (ValueError, TypeError):  # ragged
-        arr = None
+    arr = stacked(values)
     if arr is not None and arr.ndim in (2, 3) and len(arr) == len(values):
         return arr[:, None, :] if arr.ndim == 2 else arr
     return [np.atleast_2d(np.asarray(m, dtype=float)) for m in values]
@@ -121,10 +119,7 @@ def _points_of(col: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     where every step has one point."""
     n = len(col)
     if n and all(v is not None for v in col):
-        try:
-            arr = np.asarray(col, dtype=float)
-        except (ValueError, TypeError):  # ragged: step by step
-            arr = None
+        arr = stacked(col)
         if arr is not None and arr.shape == (n, 2):
             return arr, np.ones(n, dtype=np.int64), np.ones(n, dtype=bool)
     per_step = [None if v is None else np.asarray(v, dtype=float).reshape(-1, 2) for v in col]
@@ -160,10 +155,7 @@ def _belief_table(col: list) -> np.ndarray:
     """Per step the belief of each ToM order as one ``(steps, orders)`` array, NaN where a step has
     no belief or fewer orders (one conversion where every step has all of them)."""
     if col and all(b is not None for b in col):
-        try:
-            arr = np.asarray(col, dtype=float)
-        except (ValueError, TypeError):  # ragged: step by step
-            arr = None
+        arr = stacked(col)
         if arr is not None and arr.ndim == 2 and len(arr) == len(col):
             return arr
     rows = [None if b is None else np.asarray(b, dtype=float).reshape(-1) for b in col]
@@ -187,12 +179,10 @@ def _pair_texts(col: list) -> list[str | None]:
     """``"(a, b)"`` of each step's first two values (signed, two decimals), ``None`` where absent;
     converted in one array where every step has one of the same shape."""
     if col and all(v is not None for v in col):
-        try:
-            arr = np.asarray(col, dtype=float).reshape(len(col), -1)[:, :2]
-        except (ValueError, TypeError):
-            arr = None
-        if arr is not None and arr.shape[1] == 2:
-            return [_pair(a, b) for a, b in arr.tolist()]
+        arr = stacked(col)
+        arr = arr.reshape(len(col), -1) if arr is not None and arr.size else None
+        if arr is not None and arr.shape[1] >= 2:
+            return [_pair(a, b) for a, b in arr[:, :2].tolist()]
     out: list[str | None] = []
     for v in col:
         if v is None:
@@ -796,9 +786,10 @@ class EpisodeWriter:
     def q_values(self, agent: str, r: Rows) -> None:
         if not r.values:
             return
-        try:
-            rows = np.asarray(r.values, dtype=float).reshape(len(r.values), -1)  # one vector per step
-        except (ValueError, TypeError):  # ragged
+        rows = stacked(r.values)
+        if rows is not None and rows.size:
+            rows = rows.reshape(len(r.values), -1)  # one vector per step
+        else:  # ragged
             rows = [np.asarray(q, dtype=float).reshape(-1) for q in r.values]
         abscissa = self.acc[agent]
         if (rows.shape[1] == len(abscissa)) if isinstance(rows, np.ndarray) else \
