@@ -178,7 +178,7 @@ _ABSENT = Kin(1e6, 1e6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _OTHER = {"ego": "target", "target": "ego"}
 
 
-def _resolve_scenarios(scenarios) -> list[Scenario]:
+def resolve_scenarios(scenarios) -> list[Scenario]:
     if scenarios is None:
         return load_scenarios("paper")
     if isinstance(scenarios, Scenario):
@@ -194,7 +194,7 @@ def _resolve_scenarios(scenarios) -> list[Scenario]:
     return out
 
 
-def _action_index(action: Any) -> int | None:
+def action_index(action: Any) -> int | None:
     """The integer index ``action`` stands for, or None.
 
     Integers, numpy integer scalars and one-element integer arrays or tensors are
@@ -217,10 +217,10 @@ def _action_index(action: Any) -> int | None:
         return None
     if flat.size != 1 or flat.dtype.kind not in "iuf":
         return None
-    return _action_index(flat[0].item())
+    return action_index(flat[0].item())
 
 
-def _checked_actions(step):
+def checked_actions(step):
     """``step`` refuses anything but a mapping of actions with one :class:`EnvError` line."""
     @functools.wraps(step)
     def checked(self, actions):
@@ -251,7 +251,7 @@ class IntersectionEnv(ParallelEnv):
         layout = self.config.world.layout
         if layout != "intersection":  # the world names the env: roundabout_v0
             self.metadata = {**self.metadata, "name": f"{layout}_v0"}
-        self.scenarios = _resolve_scenarios(scenarios)
+        self.scenarios = resolve_scenarios(scenarios)
         # a scenario is relative to the conflict point, so it runs in either world (its
         # `world` field records where it was written for); fail at construction, not mid-run
         for sc in self.scenarios:
@@ -433,7 +433,7 @@ class IntersectionEnv(ParallelEnv):
         acc = self._acc[agent]
         if type(action) is int and 0 <= action < len(acc):  # the common case, checked cheaply
             return acc[action]
-        idx = _action_index(action)
+        idx = action_index(action)
         if idx is None or not 0 <= idx < len(acc):
             text = repr(action)
             text = text if len(text) <= 40 else text[:40] + "..."
@@ -441,7 +441,7 @@ class IntersectionEnv(ParallelEnv):
                            f"[0, {len(acc) - 1}] (Discrete({len(acc)}))")
         return acc[idx]
 
-    @_checked_actions
+    @checked_actions
     def step(self, actions: Mapping[str, Any]):
         live = self.agents
         if not live:

@@ -395,6 +395,22 @@ class MaliciousPayoffConfig(Config):
 
 
 @dataclass(frozen=True)
+class TrafficConfig(Config):
+    """The junction with any number of vehicles (:mod:`envs.traffic`): what each agent observes,
+    and the lawful traffic the env drives (:mod:`envs.drivers`)."""
+
+    observed_vehicles: int = param(3, "-", "K: other vehicles in each agent's observation, the most relevant first (nearest conflict); missing ones are padding with a presence flag of 0", low=1, high=63)
+    vehicle: VehicleConfig = param(VehicleConfig(), "-", "footprint, speed cap and acceleration range of a traffic vehicle (its actions' range bounds the driver's continuous acceleration)")
+    desired_speed_mps: float = param(12.0, "m/s", "IDM desired speed v0 of lawful traffic", low=0.0, low_open=True, high=100.0)
+    time_headway_s: float = param(1.5, "s", "IDM desired time headway T", low=0.0, high=10.0)
+    min_gap_m: float = param(2.0, "m", "IDM jam distance s0 (bumper to bumper)", low=0.0, high=50.0)
+    max_accel_mps2: float = param(2.0, "m/s^2", "IDM maximum acceleration a", low=0.0, low_open=True, high=30.0)
+    comfort_decel_mps2: float = param(3.0, "m/s^2", "IDM comfortable deceleration b", low=0.0, low_open=True, high=30.0)
+    exponent: float = param(4.0, "-", "IDM free-road exponent delta", low=1.0, high=10.0)
+    critical_gap_s: float = param(2.0, "s", "gap acceptance: a driver goes before a vehicle of higher priority only if it clears the conflict at least this long before that vehicle arrives", low=0.0, high=20.0)
+
+
+@dataclass(frozen=True)
 class EnvConfig(Config):
     """Everything the intersection env needs besides the scenario."""
 
