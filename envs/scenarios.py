@@ -18,6 +18,37 @@ relative checkpoint path is resolved against the scenario file's folder; the
 resolved path is passed to the behaviour as its ``checkpoint`` parameter (it
 lands in ``target.params``; the file is read and verified by the agents layer).
 
+**Vehicle lists.** Instead of ``ego`` and ``target`` a scenario may list its vehicles, each on a
+route of the junction (:mod:`envs.routes`, ``APPROACH:MOVEMENT``) and placed by its distance to
+the junction's entry line::
+
+    [[scenario]]
+    name = "t1"
+    duration_s = 15.0
+    [[scenario.vehicle]]
+    role = "ego"                    # driven by the agent
+    route = "S:straight"
+    distance_to_entry_m = 30.0
+    speed_mps = 10.0
+    [[scenario.vehicle]]
+    role = "target"                 # behaviour default: "malicious"
+    route = "N:left"
+    distance_to_entry_m = 38.0
+    speed_mps = 13.0
+    [[scenario.vehicle]]
+    role = "traffic"                # behaviour default: "idm"; not an agent
+    route = "E:straight"
+    distance_to_entry_m = 25.0
+    speed_mps = 9.0
+
+Each vehicle table takes ``role`` (``ego``, ``target`` or ``traffic``), ``route``,
+``distance_to_entry_m``, ``speed_mps`` and optionally ``accel_mps2``, and a target or traffic
+vehicle ``behavior``, ``params`` and ``checkpoint`` as a duel's target does. A scenario lists
+at most :data:`MAX_VEHICLES` vehicles, at least one of them an ego or a target, and does not
+also give ``ego`` or ``target``. Its vehicles are :attr:`Scenario.vehicles` (:class:`VehicleInit`);
+``Scenario.ego`` and ``Scenario.target`` are None; :func:`agent_names` names its agents.
+:func:`traffic_suite` generates seeded suites of such scenarios.
+
 A target's ``behavior`` is an opaque name here: the worlds know no policies.
 The agents layer owns the names (:mod:`agents.registry`, where the scripted
 behaviours of :mod:`agents.scripted` are registered and users add their own)
@@ -33,14 +64,17 @@ and the field. :func:`random_suite` generates seeded randomized suites and
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
+
+from envs.routes import RouteError, parse_route
 
 WORLDS = ("intersection", "roundabout")
 """Worlds a scenario may name (``world.layout``, SPEC §1). A scenario is written relative to the
@@ -69,8 +103,21 @@ WIDE_ARRIVAL_GAP_RANGE_S = (-1.2, 1.2)
 WIDE_DURATION_S = 15.0
 """episode length of :func:`wide_suite` (s; training's is 12 s)"""
 
-SUITE_SPEC_KINDS = ("random", "wide")
-"""the generated suites a spec string ``KIND:N:SEED[:BEHAVIOUR]`` names (:func:`suite_from_spec`)"""
+SUITE_SPEC_KINDS = ("random", "wide", "traffic")
+"""the generated suites a spec string names (:func:`suite_from_spec`): ``random:N:SEED[:BEHAVIOUR]``,
+``wide:N:SEED[:BEHAVIOUR]`` and ``traffic:N:SEED:K``"""
+
+# the traffic suites (traffic_suite): the ego and the target drawn as random_suite draws them, at the entry line
+TRAFFIC_SPEED_RANGE_MPS = (6.0, 12.0)
+"""speeds of :func:`traffic_suite`'s traffic vehicles (m/s)"""
+TRAFFIC_TIME_TO_ENTRY_RANGE_S = (1.5, 7.0)
+"""a traffic vehicle's arrival time at its entry line at constant speed (s)"""
+VEHICLE_LENGTH_M = 4.5
+"""the vehicle length :func:`traffic_suite` spaces vehicles of one approach lane by (m)"""
+MIN_BUMPER_GAP_M = 3.0
+"""the least bumper-to-bumper gap between two vehicles of one approach lane at the start (m)"""
+EGO_ROUTE = "S:straight"
+"""the ego's route in :func:`traffic_suite`"""
 
 
 class ScenarioError(ValueError):
@@ -99,34 +146,129 @@ class TargetInit(EgoInit):
     """keyword parameters of the behaviour's policy class"""
 
 
+ROLES = ("ego", "target", "traffic")
+"""the roles of a listed vehicle (:class:`VehicleInit`): ``ego`` and ``target`` are agents, ``traffic`` is not"""
+
+DEFAULT_BEHAVIORS = {"ego": "", "target": "malicious", "traffic": "idm"}
+"""each role's behaviour when a vehicle table gives none (the ego is driven by the agent: no behaviour)"""
+
+
+@dataclass(frozen=True)
+class VehicleInit:
+    """Initial state, route and behaviour of one vehicle of a vehicle-list scenario."""
+
+    role: str
+    """``"ego"`` or ``"target"`` (agents of the env) or ``"traffic"`` (driven by its behaviour, not an agent)"""
+    route: str
+    """the route it drives, ``APPROACH:MOVEMENT`` (:mod:`envs.routes`, e.g. ``"S:straight"``)"""
+    distance_to_entry_m: float
+    """distance along its route from the vehicle's centre to the junction's entry line, the arc length
+    where the route first enters the junction region (:attr:`envs.routes.Junction.inside`) (m, >= 0)"""
+    speed_mps: float
+    """initial speed (m/s, >= 0)"""
+    accel_mps2: float = 0.0
+    """acceleration of the step before the episode (m/s^2)"""
+    behavior: str = ""
+    """behaviour name, resolved by the agents layer or the world (scenario files default it per role:
+    ``"malicious"`` for a target, ``"idm"`` for traffic, ``""`` for the ego, which the agent drives)"""
+    params: Mapping[str, Any] = field(default_factory=dict)
+    """keyword parameters of the behaviour (a ``checkpoint`` path lands here, resolved)"""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The vehicle's table as a scenario file writes it (:func:`scenario_from_dict` reads it back)."""
+        d: dict[str, Any] = {"role": self.role, "route": self.route, "distance_to_entry_m": self.distance_to_entry_m,
+                             "speed_mps": self.speed_mps, "accel_mps2": self.accel_mps2}
+        if self.behavior or self.role != "ego":
+            d["behavior"] = self.behavior
+        params = dict(self.params)
+        checkpoint = params.pop("checkpoint", None)
+        if params:
+            d["params"] = params
+        if checkpoint is not None:  # written as the vehicle's own field (resolved on load)
+            d["checkpoint"] = checkpoint
+        return d
+
+
 @dataclass(frozen=True)
 class Scenario:
-    """One initial condition of an episode."""
+    """One initial condition of an episode: a duel (``ego`` and ``target``, :attr:`is_duel`) or a
+    list of vehicles on routes (``vehicles``; then ``ego`` and ``target`` are None)."""
 
     name: str
-    ego: EgoInit
-    target: TargetInit
+    ego: EgoInit | None = None
+    """the duel's ego (None in a vehicle-list scenario)"""
+    target: TargetInit | None = None
+    """the duel's target (None in a vehicle-list scenario)"""
     world: str = "intersection"
     duration_s: float = 12.0
     """time limit (s); the episode is truncated after it"""
     seed: int | None = None
     """seed for stochastic behaviours (None: the env's generator)"""
     description: str = ""
+    vehicles: tuple[VehicleInit, ...] = ()
+    """the vehicles of a vehicle-list scenario, in file order (empty for a duel)"""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.vehicles, tuple):
+            object.__setattr__(self, "vehicles", tuple(self.vehicles))
+        if self.vehicles and (self.ego is not None or self.target is not None):
+            raise ScenarioError(f"scenario {self.name!r}: a scenario lists vehicles or has an ego and a target, not both")
+        if not self.vehicles and (self.ego is None or self.target is None):
+            raise ScenarioError(f"scenario {self.name!r}: a duel needs both an ego and a target (or list the vehicles)")
+
+    @property
+    def is_duel(self) -> bool:
+        """True for the two-vehicle form (``ego`` and ``target``), False for a vehicle list."""
+        return not self.vehicles
 
     def arrival_gap_s(self) -> float:
-        """Target's minus ego's arrival time at the conflict point at constant speed (s)."""
-        t_e = self.ego.distance_to_conflict_m / max(self.ego.speed_mps, 1e-9)
-        t_t = self.target.distance_to_conflict_m / max(self.target.speed_mps, 1e-9)
-        return t_t - t_e
+        """Target's minus ego's arrival time at constant speed (s): for a duel at the conflict point;
+        for a vehicle list at their entry lines, of the first ego and the first target listed (the
+        routes' conflict point lies a few metres inside the junction, at a different distance on
+        each). :class:`ScenarioError` for a vehicle list without an ego or without a target."""
+        if self.is_duel:
+            t_e = self.ego.distance_to_conflict_m / max(self.ego.speed_mps, 1e-9)
+            t_t = self.target.distance_to_conflict_m / max(self.target.speed_mps, 1e-9)
+            return t_t - t_e
+        first = {}
+        for v in self.vehicles:
+            first.setdefault(v.role, v)
+        if "ego" not in first or "target" not in first:
+            raise ScenarioError(f"scenario {self.name!r}: arrival_gap_s needs an ego and a target among its vehicles")
+        e, t = first["ego"], first["target"]
+        return t.distance_to_entry_m / max(t.speed_mps, 1e-9) - e.distance_to_entry_m / max(e.speed_mps, 1e-9)
 
     def to_dict(self) -> dict[str, Any]:
+        """The scenario's table as a scenario file writes it (:func:`scenario_from_dict` reads it back);
+        a vehicle list as ``vehicle``, a list of vehicle tables."""
+        if not self.is_duel:
+            d: dict[str, Any] = {"name": self.name, "world": self.world, "duration_s": self.duration_s}
+            if self.seed is not None:
+                d["seed"] = self.seed
+            d["description"] = self.description
+            d["vehicle"] = [v.to_dict() for v in self.vehicles]
+            return d
         d = dataclasses.asdict(self)
+        del d["vehicles"]
         d["target"]["params"] = dict(self.target.params)
         if "checkpoint" in d["target"]["params"]:  # written as the target's own field (resolved on load)
             d["target"]["checkpoint"] = d["target"]["params"].pop("checkpoint")
         if d["seed"] is None:
             del d["seed"]
         return d
+
+
+def agent_names(sc: Scenario) -> list[str]:
+    """The env's agent names for ``sc``: ``["ego", "target"]`` for a duel and for a vehicle list of
+    exactly one ego, one target and (perhaps) traffic; otherwise ``ego_0, ego_1, ...`` then
+    ``target_0, target_1, ...``, numbered per role in list order. Traffic vehicles are not agents."""
+    if sc.is_duel:
+        return ["ego", "target"]
+    roles = [v.role for v in sc.vehicles]
+    n_ego, n_target = roles.count("ego"), roles.count("target")
+    if n_ego == 1 and n_target == 1:
+        return ["ego", "target"]
+    return [f"ego_{i}" for i in range(n_ego)] + [f"target_{i}" for i in range(n_target)]
 
 
 MAX_NAME_LENGTH = 128
@@ -146,6 +288,9 @@ MAX_ACCEL_MPS2 = 30.0
 
 MAX_SCENARIOS = 1_000_000
 """Most scenarios one file or suite may hold."""
+
+MAX_VEHICLES = 64
+"""Most vehicles one vehicle-list scenario may list."""
 
 
 BIDI_CONTROLS = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
@@ -169,9 +314,10 @@ def check_name(name: Any, where: str = "field 'name'") -> str:
     return name
 
 
-_SCENARIO_FIELDS = {"name", "world", "duration_s", "ego", "target", "seed", "description"}
+_SCENARIO_FIELDS = {"name", "world", "duration_s", "ego", "target", "vehicle", "seed", "description"}
 _EGO_FIELDS = {"distance_to_conflict_m", "speed_mps", "accel_mps2"}
 _TARGET_FIELDS = _EGO_FIELDS | {"behavior", "params", "checkpoint"}
+_LISTED_FIELDS = {"role", "route", "distance_to_entry_m", "speed_mps", "accel_mps2", "behavior", "params", "checkpoint"}
 
 
 def _number(where: str, value: Any, *, low: float | None = 0.0, high: float | None = None, unit: str = "") -> float:
@@ -206,11 +352,84 @@ def _vehicle(name: str, raw: Any, allowed: set[str]) -> dict[str, Any]:
     }
 
 
+def _behaviour(where: str, raw: Mapping[str, Any], default: str,
+               base_dir: str | Path | None) -> tuple[str, dict[str, Any]]:
+    """Validate ``behavior``, ``params`` and ``checkpoint`` of the table ``where`` (``'target'``,
+    ``'vehicle[2]'``); a checkpoint is resolved against ``base_dir`` and lands in the params."""
+    behavior = raw.get("behavior", default)
+    if not isinstance(behavior, str) or not behavior.isidentifier():
+        raise ScenarioError(f"field '{where}.behavior' must be a behaviour name (letters, digits, '_'), got {behavior!r}")
+    params = raw.get("params", {})
+    if not isinstance(params, Mapping):
+        raise ScenarioError(f"field '{where}.params' must be a table, got {params!r}")
+    for key, value in params.items():
+        if not isinstance(value, (bool, int, float, str)):
+            raise ScenarioError(f"field '{where}.params.{key}' must be a number, a boolean or a string, got {value!r}")
+    if "checkpoint" in raw:
+        ck = raw["checkpoint"]
+        if not isinstance(ck, str) or not ck.strip() or "\x00" in ck:
+            raise ScenarioError(f"field '{where}.checkpoint' must be a non-empty path string, got {ck!r}")
+        if "checkpoint" in params:
+            raise ScenarioError(f"field '{where}.checkpoint' is given twice (also as '{where}.params.checkpoint')")
+        p = Path(ck).expanduser()
+        params = dict(params, checkpoint=str(p if p.is_absolute() else Path(base_dir or ".") / p))
+    return behavior, dict(params)
+
+
+def _listed_vehicle(i: int, raw: Any, base_dir: str | Path | None) -> VehicleInit:
+    """Validate the ``i``-th ``[[scenario.vehicle]]`` table; messages read ``field 'vehicle[2].route' ...``."""
+    where = f"vehicle[{i}]"
+    f = lambda key: f"field '{where}.{key}'"  # noqa: E731
+    if not isinstance(raw, Mapping):
+        raise ScenarioError(f"field '{where}' must be a table, got {raw!r}")
+    unknown = sorted(map(str, set(raw) - _LISTED_FIELDS))
+    if unknown:
+        raise ScenarioError(f"{f(unknown[0])} is not a known field (known: {', '.join(sorted(_LISTED_FIELDS))})")
+    for req in ("role", "route", "distance_to_entry_m", "speed_mps"):
+        if req not in raw:
+            raise ScenarioError(f"{f(req)} is missing")
+    role = raw["role"]
+    if not isinstance(role, str) or role not in ROLES:
+        raise ScenarioError(f"{f('role')} is {role!r}, which is not a known role (known: {', '.join(ROLES)})")
+    route = raw["route"]
+    try:
+        parse_route(route)
+    except RouteError as exc:
+        raise ScenarioError(f"{f('route')} is not a route: {exc}") from None
+    numbers = {
+        "distance_to_entry_m": _number(f("distance_to_entry_m"), raw["distance_to_entry_m"], high=MAX_DISTANCE_M,
+                                       unit=" m"),
+        "speed_mps": _number(f("speed_mps"), raw["speed_mps"], high=MAX_SPEED_MPS, unit=" m/s"),
+        "accel_mps2": _number(f("accel_mps2"), raw.get("accel_mps2", 0.0), low=-MAX_ACCEL_MPS2, high=MAX_ACCEL_MPS2,
+                              unit=" m/s^2"),
+    }
+    if role == "ego":
+        given = next((k for k in ("behavior", "params", "checkpoint") if k in raw), None)
+        if given is not None and not (given == "behavior" and raw["behavior"] == ""):
+            raise ScenarioError(f"{f(given)} cannot be given for an ego (the agent drives it), got {raw[given]!r}")
+        behavior, params = "", {}
+    else:
+        behavior, params = _behaviour(where, raw, DEFAULT_BEHAVIORS[role], base_dir)
+    return VehicleInit(role=role, route=route, behavior=behavior, params=params, **numbers)
+
+
+def _vehicle_list(raw: Any, base_dir: str | Path | None) -> tuple[VehicleInit, ...]:
+    """Validate a scenario's ``[[scenario.vehicle]]`` tables."""
+    if not isinstance(raw, list):
+        raise ScenarioError(f"field 'vehicle' must be an array of tables ([[scenario.vehicle]]), got {raw!r}")
+    if len(raw) > MAX_VEHICLES:
+        raise ScenarioError(f"field 'vehicle' lists {len(raw)} vehicles, more than the {MAX_VEHICLES} allowed")
+    vehicles = tuple(_listed_vehicle(i, v, base_dir) for i, v in enumerate(raw))
+    if not any(v.role in ("ego", "target") for v in vehicles):
+        raise ScenarioError("field 'vehicle' must list at least one vehicle with role 'ego' or 'target' (an agent)")
+    return vehicles
+
+
 def scenario_from_dict(raw: Any, index: int = 0, base_dir: str | Path | None = None) -> Scenario:
     """Validate one scenario table; raise :class:`ScenarioError` naming the field.
 
-    ``base_dir``: the folder a relative ``target.checkpoint`` is resolved against
-    (the scenario file's; None: the current folder)."""
+    ``base_dir``: the folder a relative ``target.checkpoint`` (or a listed vehicle's
+    ``checkpoint``) is resolved against (the scenario file's; None: the current folder)."""
     label = f"scenario #{index + 1}"
     if not isinstance(raw, Mapping):
         raise ScenarioError(f"{label} must be a table, got {raw!r}")
@@ -219,39 +438,34 @@ def scenario_from_dict(raw: Any, index: int = 0, base_dir: str | Path | None = N
     except ScenarioError as exc:
         raise ScenarioError(f"{label}: {exc}") from None
     label = f"scenario {name!r}"
-    unknown = sorted(set(raw) - _SCENARIO_FIELDS)
+    unknown = sorted(map(str, set(raw) - _SCENARIO_FIELDS))
     if unknown:
         raise ScenarioError(f"{label}: field {unknown[0]!r} is not a known field (known: {', '.join(sorted(_SCENARIO_FIELDS))})")
     world = raw.get("world", "intersection")
     if world not in WORLDS:
         raise ScenarioError(f"{label}: field 'world' is {world!r}, which is not a known world (known: {', '.join(WORLDS)})")
-    for req in ("ego", "target"):
-        if req not in raw:
-            raise ScenarioError(f"{label}: field {req!r} is missing")
+    listed = "vehicle" in raw
+    if listed:
+        both = next((k for k in ("ego", "target") if k in raw), None)
+        if both is not None:
+            raise ScenarioError(f"{label}: field {both!r} cannot be given with [[scenario.vehicle]] tables "
+                                f"(list the {both} as a vehicle with role = {both!r})")
+    else:
+        for req in ("ego", "target"):
+            if req not in raw:
+                hint = " (give ego and target, or list [[scenario.vehicle]] tables)" if "ego" not in raw else ""
+                raise ScenarioError(f"{label}: field {req!r} is missing{hint}")
     try:
         duration = _number("field 'duration_s'", raw.get("duration_s", 12.0), unit=" s")
         if not 0 < duration <= MAX_DURATION_S:
             raise ScenarioError(f"field 'duration_s' must be > 0 s and <= {MAX_DURATION_S:g} s, got {duration}")
-        ego = EgoInit(**_vehicle("ego", raw["ego"], _EGO_FIELDS))
-        traw = raw["target"]
-        tgt = _vehicle("target", traw, _TARGET_FIELDS)
-        behavior = traw.get("behavior", "malicious")
-        if not isinstance(behavior, str) or not behavior.isidentifier():
-            raise ScenarioError(f"field 'target.behavior' must be a behaviour name (letters, digits, '_'), got {behavior!r}")
-        params = traw.get("params", {})
-        if not isinstance(params, Mapping):
-            raise ScenarioError(f"field 'target.params' must be a table, got {params!r}")
-        for key, value in params.items():
-            if not isinstance(value, (bool, int, float, str)):
-                raise ScenarioError(f"field 'target.params.{key}' must be a number, a boolean or a string, got {value!r}")
-        if "checkpoint" in traw:
-            ck = traw["checkpoint"]
-            if not isinstance(ck, str) or not ck.strip() or "\x00" in ck:
-                raise ScenarioError(f"field 'target.checkpoint' must be a non-empty path string, got {ck!r}")
-            if "checkpoint" in params:
-                raise ScenarioError("field 'target.checkpoint' is given twice (also as 'target.params.checkpoint')")
-            p = Path(ck).expanduser()
-            params = dict(params, checkpoint=str(p if p.is_absolute() else Path(base_dir or ".") / p))
+        if listed:
+            vehicles = _vehicle_list(raw["vehicle"], base_dir)
+        else:
+            ego = EgoInit(**_vehicle("ego", raw["ego"], _EGO_FIELDS))
+            traw = raw["target"]
+            tgt = _vehicle("target", traw, _TARGET_FIELDS)
+            behavior, params = _behaviour("target", traw, "malicious", base_dir)
         seed = raw.get("seed")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
             raise ScenarioError(f"field 'seed' must be a non-negative integer, got {seed!r}")
@@ -260,7 +474,9 @@ def scenario_from_dict(raw: Any, index: int = 0, base_dir: str | Path | None = N
             raise ScenarioError(f"field 'description' must be a string, got {desc!r}")
     except ScenarioError as exc:
         raise ScenarioError(f"{label}: {exc}") from None
-    return Scenario(name=name, ego=ego, target=TargetInit(behavior=behavior, params=dict(params), **tgt),
+    if listed:
+        return Scenario(name=name, world=world, duration_s=duration, seed=seed, description=desc, vehicles=vehicles)
+    return Scenario(name=name, ego=ego, target=TargetInit(behavior=behavior, params=params, **tgt),
                     world=world, duration_s=duration, seed=seed, description=desc)
 
 
@@ -297,8 +513,8 @@ def check_unique(scenarios: list[Scenario]) -> None:
 
 def load_scenarios(path: str | Path) -> list[Scenario]:
     """Load and validate a scenario file. ``path`` may be a built-in name such as ``"paper"``,
-    or a generated suite's spec (:func:`suite_from_spec`, e.g. ``"wide:300:7"``) when no file
-    of that name exists."""
+    or a generated suite's spec (:func:`suite_from_spec`, e.g. ``"wide:300:7"`` or
+    ``"traffic:50:1:4"``) when no file of that name exists."""
     if isinstance(path, str) and not path.strip():
         raise ScenarioError("scenario file name is empty (a TOML path, a built-in suite or KIND:N:SEED)")
     p = Path(path)
@@ -402,25 +618,177 @@ def wide_suite(n: int, seed: int, *, behaviors: Mapping[str, float] | None = Non
                         duration_s=WIDE_DURATION_S, prefix=prefix)
 
 
+_PLACEMENT_TRIES = 20
+"""draws of a vehicle's start in :func:`traffic_suite` before it is placed behind its lane's rearmost vehicle"""
+
+
+@functools.lru_cache(maxsize=None)
+def _conflicting(layout: str, route: str) -> tuple[str, ...]:
+    """:func:`envs.routes.conflicting_routes` of the default world of ``layout`` (computed once)."""
+    from aseq_marl.model.config import WorldConfig
+    from envs.routes import conflicting_routes
+
+    return tuple(conflicting_routes(WorldConfig(layout=layout), route))
+
+
+def _draw(rng: np.random.Generator, speed: tuple[float, float], time_s: tuple[float, float]) -> tuple[float, float]:
+    """A speed and the distance it covers in a drawn time (m/s, m; rounded to 1 mm/s and 1 mm)."""
+    v = float(rng.uniform(*speed))
+    return round(v, 3), round(v * float(rng.uniform(*time_s)), 3)
+
+
+class _Lanes:
+    """The approach lanes of one generated scenario: the distances to entry taken on each (by arm)."""
+
+    def __init__(self, rng: np.random.Generator, road_m: float):
+        self.rng, self.road = rng, road_m
+        self.spacing = VEHICLE_LENGTH_M + MIN_BUMPER_GAP_M
+        self.taken: dict[str, list[float]] = {}
+
+    def free(self, arm: str) -> float | None:
+        """Where a vehicle fits on ``arm``'s lane: the spacing behind its rearmost vehicle if that
+        lies on the road, else the nearest gap of the spacing from the entry line; None when full."""
+        taken = sorted(self.taken.get(arm, []))
+        if not taken:
+            return 0.0
+        for d in [taken[-1] + self.spacing, 0.0] + [x + self.spacing for x in taken[:-1]]:
+            d = round(d, 3)
+            if d <= self.road and all(abs(d - x) >= self.spacing - 1e-9 for x in taken):
+                return d
+        return None
+
+    def pick(self, routes: tuple[str, ...] | list[str], vehicles: int) -> str:
+        """A random one of ``routes`` whose approach lane has room."""
+        room = [r for r in routes if self.free(parse_route(r)[0]) is not None]
+        if not room:
+            raise ScenarioError(f"traffic_suite: {vehicles} vehicles do not fit on the approach lanes "
+                                f"({self.road:g} m each)")
+        return room[int(self.rng.integers(len(room)))]
+
+    def place(self, route: str, draw: Callable[[], tuple[float, float]]) -> tuple[float, float]:
+        """``(distance to entry, speed)``: ``draw()`` (speed and distance) drawn again while it starts
+        beyond the road or within the spacing of a vehicle of the same lane (:data:`_PLACEMENT_TRIES`
+        times at most), then placed where :meth:`free` finds room (behind the lane's rearmost vehicle
+        while the road is long enough)."""
+        arm = parse_route(route)[0]
+        taken = self.taken.setdefault(arm, [])
+        for _ in range(_PLACEMENT_TRIES):
+            v, d = draw()
+            if d <= self.road and all(abs(d - x) >= self.spacing - 1e-9 for x in taken):
+                break
+        else:
+            d = self.free(arm)
+            if d is None:
+                raise ScenarioError(f"traffic_suite: no room left on the lane of {route!r}")
+        taken.append(d)
+        return d, v
+
+
+def traffic_suite(n: int, seed: int, vehicles: int = 3, *, layout: str = "intersection", behavior: str = "malicious",
+                  duration_s: float = 15.0, prefix: str = "traffic") -> list[Scenario]:
+    """A seeded suite of vehicle-list scenarios with traffic, ``vehicles`` vehicles each (2 to
+    :data:`MAX_VEHICLES`).
+
+    Every scenario has the ego on :data:`EGO_ROUTE` (``S:straight``), one target of ``behavior``
+    on a route that conflicts with the ego's and comes from another approach (it crosses or merges
+    with the ego's path rather than queueing behind it), and ``vehicles - 2`` traffic vehicles
+    (behaviour ``"idm"``) on routes that conflict with the ego's, those from the ego's own approach
+    included (queues). Routes and conflicts are those of ``layout``'s default world
+    (:func:`envs.routes.conflicting_routes`).
+
+    Arrival times are at the entry line, at constant speed: the ego drives at
+    :data:`EGO_SPEED_RANGE_MPS` and arrives after :data:`EGO_TIME_TO_CONFLICT_RANGE_S`; the target
+    at :data:`TARGET_SPEED_RANGE_MPS` arrives :data:`ARRIVAL_GAP_RANGE_S` later (negative: earlier;
+    at least 0.5 s after the start), as :func:`random_suite` draws them; traffic drives at
+    :data:`TRAFFIC_SPEED_RANGE_MPS` and arrives after :data:`TRAFFIC_TIME_TO_ENTRY_RANGE_S`.
+    Vehicles of one approach lane start at least :data:`VEHICLE_LENGTH_M` +
+    :data:`MIN_BUMPER_GAP_M` apart (centre to centre): a vehicle whose draw comes closer is drawn
+    again (up to 20 times), then placed that far behind the rearmost vehicle of its lane. Every
+    start lies on the approach road (a distance to entry of at most the default
+    ``world.approach_length_m``). Same arguments, same suite.
+    """
+    from aseq_marl.model.config import WorldConfig
+
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 0 <= n <= MAX_SCENARIOS:
+        raise ScenarioError(f"traffic_suite: n must be an integer in [0, {MAX_SCENARIOS}], got {n!r}")
+    if isinstance(vehicles, bool) or not isinstance(vehicles, (int, np.integer)) or not 2 <= vehicles <= MAX_VEHICLES:
+        raise ScenarioError(f"traffic_suite: vehicles must be an integer in [2, {MAX_VEHICLES}] (an ego, a target "
+                            f"and the traffic), got {vehicles!r}")
+    if layout not in WORLDS:
+        raise ScenarioError(f"traffic_suite: layout is {layout!r}, which is not a known world (known: {', '.join(WORLDS)})")
+    if not isinstance(behavior, str) or not behavior.isidentifier():
+        raise ScenarioError(f"traffic_suite: behaviour name must be an identifier, got {behavior!r}")
+    check_name(prefix, "traffic_suite: prefix")
+    if not (isinstance(duration_s, (int, float)) and 0 < duration_s <= MAX_DURATION_S):
+        raise ScenarioError(f"traffic_suite: duration_s must be > 0 s and <= {MAX_DURATION_S:g} s, got {duration_s}")
+    ego_arm = parse_route(EGO_ROUTE)[0]
+    others = _conflicting(layout, EGO_ROUTE)
+    target_routes = [r for r in others if parse_route(r)[0] != ego_arm]
+    road = WorldConfig().approach_length_m
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        lanes = _Lanes(rng, road)
+        d_e, v_e = lanes.place(EGO_ROUTE, lambda: _draw(rng, EGO_SPEED_RANGE_MPS, EGO_TIME_TO_CONFLICT_RANGE_S))
+        t_e = d_e / v_e
+        gaps: list[float] = []
+
+        def target_draw(t_e: float = t_e, gaps: list[float] = gaps) -> tuple[float, float]:
+            v = float(rng.uniform(*TARGET_SPEED_RANGE_MPS))
+            gaps.append(float(rng.uniform(*ARRIVAL_GAP_RANGE_S)))
+            return round(v, 3), round(v * max(t_e + gaps[-1], 0.5), 3)
+
+        route = lanes.pick(target_routes, vehicles)
+        listed = [VehicleInit("ego", EGO_ROUTE, d_e, v_e),
+                  VehicleInit("target", route, *lanes.place(route, target_draw), behavior=behavior)]
+        for _ in range(vehicles - 2):
+            route = lanes.pick(others, vehicles)
+            d, v = lanes.place(route, lambda: _draw(rng, TRAFFIC_SPEED_RANGE_MPS, TRAFFIC_TIME_TO_ENTRY_RANGE_S))
+            listed.append(VehicleInit("traffic", route, d, v, behavior="idm"))
+        gap = gaps[-1]
+        out.append(Scenario(
+            name=f"{prefix}_{i:04d}", world=layout, duration_s=float(duration_s), seed=int(rng.integers(2**31 - 1)),
+            description=f"traffic: {vehicles} vehicles, target on {listed[1].route}, arrival gap {gap:+.2f} s",
+            vehicles=tuple(listed)))
+    return out
+
+
 MAX_SPEC_SCENARIOS = 100_000
 """the most scenarios a suite spec may ask for"""
 
 
 def suite_from_spec(spec: str, prefix: str | None = None) -> list[Scenario]:
-    """The generated suite ``KIND:N:SEED[:BEHAVIOUR]``: ``random`` (:func:`random_suite`, the
-    training distribution) or ``wide`` (:func:`wide_suite`), ``N`` scenarios of one behaviour
-    (malicious by default; the agents layer checks the name). ``prefix`` names the scenarios
-    (default: ``KIND`` plus the behaviour's first three letters, e.g. ``wide_dec_0007``)."""
+    """The generated suite a spec string names:
+
+    * ``random:N:SEED[:BEHAVIOUR]`` (:func:`random_suite`, the training distribution) and
+      ``wide:N:SEED[:BEHAVIOUR]`` (:func:`wide_suite`): ``N`` duels of one behaviour (malicious by
+      default; the agents layer checks the name);
+    * ``traffic:N:SEED:K`` (:func:`traffic_suite`): ``N`` scenarios of ``K`` vehicles each (an ego, a
+      malicious target and ``K - 2`` traffic vehicles; ``K`` from 2 to :data:`MAX_VEHICLES`).
+
+    ``prefix`` names the scenarios (default: ``KIND`` plus the behaviour's first three letters,
+    e.g. ``wide_dec_0007``; ``traffic`` for a traffic suite, e.g. ``traffic_0007``)."""
     parts = spec.split(":") if isinstance(spec, str) else []
     if len(parts) not in (3, 4) or parts[0] not in SUITE_SPEC_KINDS:
         raise ScenarioError(f"suite spec {spec!r} must read KIND:N:SEED[:BEHAVIOUR] with KIND one of "
-                            f"{', '.join(SUITE_SPEC_KINDS)}")
+                            f"{', '.join(k for k in SUITE_SPEC_KINDS if k != 'traffic')}, or traffic:N:SEED:K")
+    if parts[0] == "traffic" and len(parts) != 4:
+        raise ScenarioError(f"suite spec {spec!r} must read traffic:N:SEED:K (K: the vehicles of each scenario, "
+                            f"2 to {MAX_VEHICLES})")
     try:
         n, seed = int(parts[1]), int(parts[2])
     except ValueError:
         raise ScenarioError(f"suite spec {spec!r}: N and SEED must be integers") from None
     if not 1 <= n <= MAX_SPEC_SCENARIOS or seed < 0:
         raise ScenarioError(f"suite spec {spec!r}: N must be in 1..{MAX_SPEC_SCENARIOS} and SEED >= 0")
+    if parts[0] == "traffic":
+        try:
+            k = int(parts[3])
+        except ValueError:
+            raise ScenarioError(f"suite spec {spec!r}: K (the vehicles of each scenario) must be an integer") from None
+        if not 2 <= k <= MAX_VEHICLES:
+            raise ScenarioError(f"suite spec {spec!r}: K (the vehicles of each scenario) must be in 2..{MAX_VEHICLES}")
+        return traffic_suite(n, seed, vehicles=k, prefix=prefix or "traffic")
     behaviour = parts[3] if len(parts) == 4 else "malicious"
     make = wide_suite if parts[0] == "wide" else random_suite
     return make(n, seed, behaviors={behaviour: 1.0}, prefix=prefix or f"{parts[0]}_{behaviour[:3]}")
@@ -454,11 +822,15 @@ def _toml_value(v: Any) -> str:
 
 
 def dump_scenarios(scenarios: list[Scenario]) -> str:
-    """TOML text that :func:`load_scenarios` reads back to the same scenarios."""
+    """TOML text that :func:`load_scenarios` reads back to the same scenarios (a vehicle list as
+    ``[[scenario.vehicle]]`` tables)."""
     chunks = []
     for s in scenarios:
         d = s.to_dict()
+        vehicles = d.pop("vehicle", [])
         lines = ["[[scenario]]"] + [f"{k} = {_toml_value(v)}" for k, v in d.items()
                                     if not (k == "description" and not v)]
+        for v in vehicles:
+            lines += ["[[scenario.vehicle]]"] + [f"{k} = {_toml_value(x)}" for k, x in v.items()]
         chunks.append("\n".join(lines))
     return "\n\n".join(chunks) + "\n"
