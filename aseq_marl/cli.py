@@ -309,7 +309,7 @@ def _cmd_tom_order(args) -> int:
 
 def _cmd_scenarios(args) -> int:
     from aseq_marl.runs import atomic_write_text, check_out_path
-    from envs.scenarios import ScenarioError, dump_scenarios, random_suite
+    from envs.scenarios import MAX_VEHICLES, ScenarioError, dump_scenarios, random_suite, traffic_suite
     if args.out is not None:
         check_out_path(args.out, directory=False)
     mix = {}
@@ -321,10 +321,32 @@ def _cmd_scenarios(args) -> int:
             mix[name.strip()] = float(w) if w else 1.0
         except ValueError:
             raise ScenarioError(f"--behaviors: weight {w!r} of {name.strip()!r} is not a number") from None
-    suite = random_suite(args.n, args.seed, target_speed_mps=(args.target_speed_min, args.target_speed_max),
-                         arrival_gap_s=(-args.gap, args.gap), behaviors=mix, prefix=args.prefix)
-    from agents.registry import check_scenarios
-    check_scenarios(suite)
+    if args.vehicles > MAX_VEHICLES:
+        raise ScenarioError(f"--vehicles must be <= {MAX_VEHICLES}, got {args.vehicles}")
+    if args.vehicles >= 3:  # a traffic suite: one target behaviour, the ranges of traffic_suite
+        from agents.registry import behaviors
+        duel_only = [flag for flag, value, default in (("--target-speed-min", args.target_speed_min, 10.0),
+                                                       ("--target-speed-max", args.target_speed_max, 18.0),
+                                                       ("--gap", args.gap, 1.5)) if value != default]
+        if duel_only:
+            raise ScenarioError(f"{duel_only[0]} applies to duel suites (--vehicles 2), not to traffic suites")
+        if len(mix) != 1:
+            raise ScenarioError(f"--behaviors: a traffic suite (--vehicles {args.vehicles}) takes one target "
+                                f"behaviour, got {len(mix)}")
+        (behaviour,) = mix
+        if behaviour not in behaviors():
+            raise ScenarioError(f"--behaviors: {behaviour!r} is not a known behaviour (known: {', '.join(behaviors())})")
+        suite = traffic_suite(args.n, args.seed, vehicles=args.vehicles, behavior=behaviour,
+                              prefix=args.prefix or "traffic")
+        from agents.registry import check_scenarios
+        from envs.scenarios import EgoInit, Scenario, TargetInit
+        if suite:  # the target's behaviour builds without parameters (as each duel's target is checked)
+            check_scenarios([Scenario(suite[0].name, EgoInit(0.0, 0.0), TargetInit(0.0, 0.0, behavior=behaviour))])
+    else:
+        suite = random_suite(args.n, args.seed, target_speed_mps=(args.target_speed_min, args.target_speed_max),
+                             arrival_gap_s=(-args.gap, args.gap), behaviors=mix, prefix=args.prefix or "rand")
+        from agents.registry import check_scenarios
+        check_scenarios(suite)
     text = dump_scenarios(suite)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -576,7 +598,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target-speed-min", type=float, default=10.0, help="m/s (default: %(default)s)")
     p.add_argument("--target-speed-max", type=float, default=18.0, help="m/s (default: %(default)s)")
     p.add_argument("--gap", type=float, default=1.5, help="arrival-time gaps within ±GAP s (default: %(default)s)")
-    p.add_argument("--prefix", default="rand", help="scenario name prefix")
+    p.add_argument("--vehicles", type=_int_arg(2), default=2, metavar="K",
+                   help="vehicles per scenario (default: %(default)s, the duel of an ego and a target); 3 or more "
+                        "(at most 64): a traffic suite of vehicle lists (envs.scenarios.traffic_suite): the ego on "
+                        "S:straight, a target (one --behaviors name) on a route from another approach that crosses or "
+                        "merges with the ego's, and K-2 'idm' traffic vehicles on routes that conflict with the ego's "
+                        "(--target-speed-* and --gap are for duels)")
+    p.add_argument("--prefix", help="scenario name prefix (default: rand; traffic with --vehicles 3 or more)")
     p.add_argument("--out", help="file to write (default: stdout)")
     p.set_defaults(func=_cmd_scenarios)
 
