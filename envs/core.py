@@ -40,6 +40,8 @@ from envs.routes import Junction
 KINDS = ("none", "crossing", "merging", "following")
 """conflict kinds of a pair of vehicles (:attr:`Fleet.kind` indexes this); see :mod:`envs.routes`"""
 NO_CONFLICT = np.nan
+MAX_STRETCHES = 2
+"""the most shared stretches one pair of routes has (two left turns at the roundabout)"""
 """the conflict arc length of a pair of vehicles whose footprints can never touch"""
 
 
@@ -133,8 +135,9 @@ class Fleet:
     kind: np.ndarray
     """(B, N, N) int: the pair's conflict kind, an index into :data:`KINDS`"""
     shared: np.ndarray
-    """(3, B, N, N): where i and j drive the same lane: the stretch ``[lo, hi]`` of i's arc
-    lengths, and the offset that maps j's arc length into i's (``s_j + offset``); NaN if none"""
+    """(S, 3, B, N, N): the stretches where i and j drive the same lane (at most S per pair):
+    each as the interval ``[lo, hi]`` of i's arc lengths and the offset that maps j's arc
+    length into i's (``s_j + offset``); NaN where there is none"""
     vehicles: list | None = None
     """each episode's :class:`VehicleConfig` per vehicle, as built"""
 
@@ -158,7 +161,7 @@ class Fleet:
         present = np.zeros(shape, dtype=bool)
         s_conf = np.full((B, N, N), NO_CONFLICT)
         kind = np.zeros((B, N, N), dtype=np.int64)
-        shared = np.full((3, B, N, N), np.nan)
+        shared = np.full((MAX_STRETCHES, 3, B, N, N), np.nan)
         entry = {r: junction.path(r).project_region_entry(junction.inside) for r in names}
         exit_ = {r: junction.path(r).project_region_exit(junction.inside) for r in names}
         curv = {r: max((1.0 / seg.radius for seg in junction.path(r).segments if isinstance(seg, Arc)), default=0.0)
@@ -180,10 +183,10 @@ class Fleet:
                         continue
                     s_conf[b, i, j], s_conf[b, j, i] = c.s_a, c.s_b
                     kind[b, i, j] = kind[b, j, i] = KINDS.index(c.kind)
-                    if c.shared_a is not None:
-                        off = c.shared_a[0] - c.shared_b[0]
-                        shared[:, b, i, j] = (c.shared_a[0], c.shared_a[1], off)
-                        shared[:, b, j, i] = (c.shared_b[0], c.shared_b[1], -off)
+                    for m, (sa, sb) in enumerate(c.stretches[:MAX_STRETCHES]):
+                        off = sa[0] - sb[0]
+                        shared[m, :, b, i, j] = (sa[0], sa[1], off)
+                        shared[m, :, b, j, i] = (sb[0], sb[1], -off)
         return cls(cfg, table, route, present, s_conflict=s_conf, kind=kind, shared=shared,
                    vehicles=[list(v) for v in vehicles], **f)
 

@@ -67,17 +67,32 @@ def idm(tc: TrafficConfig, v, gap, dv):
 def _leader(fleet: Fleet, s, v, alive):
     """``(gap, dv, ahead)``: each vehicle's gap (m) to its leader and the leader's speed deficit,
     and ``ahead[b, i, j]``: j drives ahead of i on a lane both use."""
-    lo, hi, off = fleet.shared
-    pos = s[:, None, :] + off  # j's arc length in i's coordinates
     si = s[:, :, None]
-    with np.errstate(invalid="ignore"):
-        ahead = (alive[:, None, :] & alive[:, :, None] & ~np.isnan(off) & (pos > si) & (pos >= lo)
-                 & (si <= hi + 2 * fleet.half_length[:, :, None]))
-    gap = np.where(ahead, pos - si - fleet.half_length[:, :, None] - fleet.half_length[:, None, :], np.inf)
+    gap = np.full(fleet.kind.shape, np.inf)
+    for lo, hi, off in fleet.shared:
+        pos = s[:, None, :] + off  # j's arc length in i's coordinates
+        with np.errstate(invalid="ignore"):
+            on = (alive[:, None, :] & alive[:, :, None] & ~np.isnan(off) & (pos > si) & (pos >= lo)
+                  & (si <= hi + 2 * fleet.half_length[:, :, None]) & (pos <= hi + 2 * fleet.half_length[:, None, :]))
+        gap = np.minimum(gap, np.where(on, pos - si - fleet.half_length[:, :, None] - fleet.half_length[:, None, :], np.inf))
+    ahead = np.isfinite(gap)
     j = np.argmin(gap, axis=-1)
     g = np.take_along_axis(gap, j[..., None], -1)[..., 0]
     vj = np.take_along_axis(v, j, -1)
     return g, np.where(np.isfinite(g), v - vj, 0.0), ahead
+
+
+def _next_conflict(fleet: Fleet, s):
+    """``(s_ij, s_ji)`` (B, N, N): the arc lengths on i's and on j's route of the next conflict
+    point of i with j: the crossing point, or the start of the next shared stretch ahead of i."""
+    s_ij, s_ji = fleet.s_conflict.copy(), np.swapaxes(fleet.s_conflict, 1, 2).copy()
+    si = s[:, :, None] - fleet.half_length[:, :, None]
+    best = np.full(s_ij.shape, np.inf)
+    for lo, _, off in fleet.shared:
+        with np.errstate(invalid="ignore"):
+            take = ~np.isnan(lo) & (lo >= si) & (lo < best)
+        s_ij, s_ji, best = np.where(take, lo, s_ij), np.where(take, lo - off, s_ji), np.where(take, lo, best)
+    return s_ij, s_ji
 
 
 def priority(fleet: Fleet, s, v, alive, a_min: float, tc: TrafficConfig):
@@ -105,7 +120,7 @@ def lawful_accel(fleet: Fleet, s, v, alive, tc: TrafficConfig, a_range: tuple[fl
     first = (kj < ki) | ((kj == ki) & (idx[None, :] < idx[:, None]))  # [b, i, j]: j goes before i
     kind = fleet.kind
     conflict = (kind == CROSSING) | (kind == MERGING)
-    s_ij, s_ji = fleet.s_conflict, np.swapaxes(fleet.s_conflict, 1, 2)
+    s_ij, s_ji = _next_conflict(fleet, s)
     hl_i, hl_j = fleet.half_length[:, :, None], fleet.half_length[:, None, :]
     hw_i, hw_j = fleet.half_width[:, :, None], fleet.half_width[:, None, :]
     sj, vj = s[:, None, :], v[:, None, :]

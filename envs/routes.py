@@ -100,6 +100,9 @@ class Conflict:
     """the stretch of ``a`` that ``b`` drives too (arc lengths on ``a``, m), None when they only cross"""
     shared_b: tuple[float, float] | None = None
     """the same stretch on ``b``"""
+    stretches: tuple = ()
+    """every stretch both drive, in order along ``a``, as ``((lo_a, hi_a), (lo_b, hi_b))``: two
+    left turns at the roundabout share two parts of the ring"""
 
 
 # -- the intersection -----------------------------------------------------------
@@ -255,21 +258,16 @@ _STEP_M = 0.05
 """sampling step along a path to find shared stretches and touching footprints (m)"""
 
 
-def _shared(pa: Path, pb: Path) -> tuple[tuple[float, float], tuple[float, float]] | None:
-    """The stretch of ``pa`` that lies on ``pb`` in the same direction, and the same on ``pb``
-    (the first such stretch), or None."""
+def _shared(pa: Path, pb: Path) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    """The stretches of ``pa`` that lie on ``pb`` in the same direction, each with the same
+    stretch on ``pb``, in order along ``pa`` (empty: none)."""
     s = np.arange(0.0, pa.length + _STEP_M / 2, _STEP_M)
     x, y, h = pa.poses(s)
     sb, d, (cb, snb) = _project(pb, x, y)
     on = (d < 1e-6) & (np.cos(h) * cb + np.sin(h) * snb > 0.999)
-    if on.sum() < 2:
-        return None
     idx = np.flatnonzero(on)
-    # the first run of consecutive samples
-    breaks = np.flatnonzero(np.diff(idx) > 1)
-    last = idx[breaks[0]] if breaks.size else idx[-1]
-    first = idx[0]
-    return (float(s[first]), float(s[last])), (float(sb[first]), float(sb[last]))
+    runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if idx.size else []
+    return [((float(s[r[0]]), float(s[r[-1]])), (float(sb[r[0]]), float(sb[r[-1]]))) for r in runs if r.size >= 2]
 
 
 def _touch(pa: Path, pb: Path, length_m, width_m, junction: Junction) -> bool:
@@ -301,9 +299,11 @@ def _conflict(junction: Junction, a: str, b: str, length_m, width_m) -> Conflict
     if a == b:
         s = pa.project_region_exit(junction.inside)
         x, y, _ = pa.pose(s)
-        out = Conflict("following", (x, y), s, s, (0.0, pa.length), (0.0, pb.length))
+        out = Conflict("following", (x, y), s, s, (0.0, pa.length), (0.0, pb.length),
+                       (((0.0, pa.length), (0.0, pb.length)),))
     else:
-        shared = _shared(pa, pb)
+        runs = _shared(pa, pb)
+        shared = runs[0] if runs else None
         try:
             cx, cy, sa, sb = conflict_point(pa, pb)
         except ValueError:
@@ -314,13 +314,13 @@ def _conflict(junction: Junction, a: str, b: str, length_m, width_m) -> Conflict
             if cx is not None and abs(sa - sa_) < 1.0:
                 sa_, sb_ = sa, sb
             x, y, _ = pa.pose(sa_)
-            out = Conflict("following", (x, y), sa_, sb_, shared[0], shared[1])
+            out = Conflict("following", (x, y), sa_, sb_, shared[0], shared[1], tuple(runs))
         elif shared is not None:
             sa_, sb_ = shared[0][0], shared[1][0]
             if cx is not None and abs(sa - sa_) < 1.0:  # the exact merge point where the geometry finds it
                 sa_, sb_ = sa, sb
             x, y, _ = pa.pose(sa_)
-            out = Conflict("merging", (x, y), sa_, sb_, shared[0], shared[1])
+            out = Conflict("merging", (x, y), sa_, sb_, shared[0], shared[1], tuple(runs))
         elif cx is not None:
             out = Conflict("crossing", (cx, cy), sa, sb)
         elif _touch(pa, pb, length_m, width_m, junction):
