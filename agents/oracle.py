@@ -47,8 +47,8 @@ history, layers hit ``beam`` and the result is the best within the beam.
 Methods
 -------
 ``"dp"`` (default) expands a whole layer at once in numpy — the target's
-observations (:func:`envs.batch.observe`), its actions (``act_batch``), the
-kinematics and the swept collision test (:func:`envs.batch.swept_collision`) —
+observations (:func:`envs.planning.observe`), its actions (``act_batch``), the
+kinematics and the swept collision test (:func:`envs.planning.swept_collision`) —
 and applies the same dominance, tie-breaking and beam as ``"beam"``, the
 original node-by-node search (kept as the reference for the equivalence
 tests). Both give the same plans (equal on all 55 scenarios of
@@ -59,7 +59,7 @@ beside every node, so it is stepped once per layer, by the reference's own
 scalar calls, and the dominance key has one target group. Layers are then
 small and the fixed cost per numpy call dominates; the swept test therefore
 hands its last few undecided elements to the world's scalar conservative
-advancement (:mod:`envs.batch`), which continues them from where the array
+advancement (:mod:`envs.planning`), which continues them from where the array
 loop stopped.
 
 ``"suite"`` runs the suite search of :mod:`agents.oracle_suite` on the env's
@@ -245,7 +245,7 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
     appeared, and the done node is the first furthest.
     """
     from aseq_marl.model.ops import ARRAY
-    from envs import batch
+    from envs import planning
     from envs.kinematics import VehicleState, advance
     world = env.world
     cfg = world.cfg
@@ -282,14 +282,14 @@ def _plan_layers(env, tpol, beam: int, max_jerk_mps3: float | None = None) -> Pl
                 t2 = world.advance("target", t, float(acc_t[j]))
                 a_here, v_t = np.array([t2.a]), np.array([t2.v])
             else:
-                obs = batch.observe(env, "target", {"ego": es[sub], "target": ts[sub]},
+                obs = planning.observe(env, "target", {"ego": es[sub], "target": ts[sub]},
                                     {"ego": ev[sub], "target": tv[sub]}, {"ego": ea[sub], "target": ta[sub]})
                 j = (np.asarray(act_batch(obs), dtype=np.int64) if act_batch is not None
                      else np.fromiter((int(tpol.act(o)) for o in obs), dtype=np.int64, count=len(obs)))
                 a_here = acc_t[j]
                 ds_t, v_t = advance(tv[sub], a_here, dt, cap_t, ARRAY)
             # children, shape (n, n_e), in the reference's iteration order
-            hit_here = batch.swept_collision(world, es[sub, None], ev[sub, None], ts[sub, None], tv[sub, None],
+            hit_here = planning.swept_collision(world, es[sub, None], ev[sub, None], ts[sub, None], tv[sub, None],
                                              a_order[None, :], a_here[:, None])
             if shared:
                 ts2, tv2, ta2 = np.array([t2.s]), v_t, a_here

@@ -18,7 +18,7 @@ the same (same actions, crossing time and node count, checked by
   the reference's own scalar calls (``env.observe``, ``act``,
   ``world.advance``) beside the scenario's first node, once per layer, and its
   state is shared by all the scenario's nodes;
-* a reactive target's nodes are observed together (:func:`envs.batch.observe`)
+* a reactive target's nodes are observed together (:func:`envs.planning.observe`)
   and asked in one ``act_batch`` call per policy object (scenarios whose target
   is built from the same behaviour and parameters share one object);
 * the ego's children are only those its actuator allows: under a jerk bound
@@ -28,7 +28,7 @@ the same (same actions, crossing time and node count, checked by
   actions are in reach is looked up by the node's acceleration class
   (:func:`_reach_table`), not recomputed per node;
 * the swept test runs only on the children of nodes near their target: a node
-  that :func:`envs.batch.apart` clears under the strongest acceleration is
+  that :func:`envs.planning.apart` clears under the strongest acceleration is
   cleared for all its actions (the test's own quick rejection would clear each);
 * dominance and the beam are per scenario: the key gains the scenario, and the
   ``beam`` survivors of each scenario are its furthest, ties by where their key
@@ -101,7 +101,7 @@ def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None)
     scenario's in the per-scenario search's order.
     """
     from aseq_marl.model.ops import ARRAY
-    from envs import batch
+    from envs import planning
     from envs.kinematics import VehicleState, advance, advance_free
     world = env.world
     dt = world.cfg.dt_s
@@ -167,14 +167,14 @@ def search(env, starts: Sequence[tuple], beam: int, max_jerk_mps3: float | None)
                 ts2[rows], tv2[rows], ta2[rows], a_sw[rows] = sh_s[k], sh_v[k], sh_a[k], sh_a[k]
         rows = np.flatnonzero(~shared & here)
         if rows.size:
-            obs = batch.observe(env, "target", {"ego": es[rows], "target": ts[rows]},
+            obs = planning.observe(env, "target", {"ego": es[rows], "target": ts[rows]},
                                 {"ego": ev[rows], "target": tv[rows]}, {"ego": ea[rows], "target": ta[rows]})
             j = _target_actions(group_pol, grp_scn[sid[rows]], obs)
             a_here = acc_t[j]
             ds_t, v_t = advance(tv[rows], a_here, dt, cap_t, ARRAY)
             ts2[rows], tv2[rows], ta2[rows], a_sw[rows] = ts[rows] + ds_t, v_t, a_here, a_here
         near = here.copy()  # the nodes whose children need the swept test (the others cannot touch)
-        near[here] = ~batch.apart(world, es[here], ev[here], ts[here], tv[here], a_top, a_sw[here])
+        near[here] = ~planning.apart(world, es[here], ev[here], ts[here], tv[here], a_top, a_sw[here])
         groups = target_groups(ts2, tv2, sid, all_shared)
         drop = _dominated(groups, es, ev, ~near, ec, col0, n_reach, a_dt, a_order, cap_e)
         c_par, c_col = _children(col0, n_reach, ec, drop)
@@ -364,18 +364,18 @@ def _collision_free(world, es, ev, ts, tv, a_sw, near, c_par, a_c) -> np.ndarray
     """Per child (parent ``c_par``, acceleration ``a_c``): True unless the swept test finds a
     contact over the step (``a_sw``: each node's target acceleration).
 
-    ``near``: the nodes whose target is still in play and that :func:`envs.batch.apart` does not
+    ``near``: the nodes whose target is still in play and that :func:`envs.planning.apart` does not
     clear under the strongest acceleration (a node it clears is cleared for all its children:
     the test's own quick rejection would clear each of them); only their children are tested,
     each node's poses once."""
-    from envs import batch
+    from envs import planning
     ok = np.ones(c_par.size, dtype=bool)
     rows = np.flatnonzero(near)
     if not rows.size:
         return ok
     at = np.flatnonzero(near[c_par])
     node = np.cumsum(near) - 1  # a node's row among the near ones
-    ok[at] = ~batch.swept_collision(world, es[rows], ev[rows], ts[rows], tv[rows], a_c[at], a_sw[c_par[at]],
+    ok[at] = ~planning.swept_collision(world, es[rows], ev[rows], ts[rows], tv[rows], a_c[at], a_sw[c_par[at]],
                                     rows=node[c_par[at]])
     return ok
 

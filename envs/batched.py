@@ -4,11 +4,10 @@
 (the reference): the same world (:class:`envs.world.IntersectionWorld`), the same
 payoff models, the same scenarios and the same observation layout
 (:mod:`envs.observation`), for ``B`` independent episodes in lockstep. Nothing is
-written twice: the kinematics are :func:`envs.kinematics.advance` (eq1–eq4), the
-collision test is the world's conservative advancement on
-:func:`envs.geometry.rectangle_gap`, TTC is :func:`aseq_marl.model.payoffs.time_to_collision`
-(eq8) and the rewards are the payoff models' ``evaluate`` (eq5–eq14), all with the
-``ARRAY`` backend of :mod:`aseq_marl.model.ops`. ``tests/envs/test_batched.py`` checks
+written twice: the actuator, the kinematics (eq1–eq4), the swept collision test and the
+observation are the world core's (:mod:`envs.core`), TTC is
+:func:`aseq_marl.model.payoffs.time_to_collision` (eq8) and the rewards are the payoff models'
+``evaluate`` (eq5–eq14), all with the ``ARRAY`` backend of :mod:`aseq_marl.model.ops`. ``tests/envs/test_batched.py`` checks
 that every transition equals the reference env's.
 
 State is held per slot ``b`` (one episode each) and per agent (row 0 the ego,
@@ -37,14 +36,14 @@ import numpy as np
 
 from aseq_marl.model.ops import ARRAY
 from aseq_marl.model.payoffs import Kin, PayoffParts, time_to_collision
-from envs import observation as O
+from envs import core
 from envs.geometry import rectangle_gap
 from envs.kinematics import VehicleState, advance
 from envs.world import AGENTS
 
 EGO, TARGET = 0, 1
-_STRAGGLERS = 4  # swept tests left to the scalar loop once this few pairs remain
-_ABSENT_XY = 1e6  # the reference env's pose of a vehicle that has left (envs.intersection._ABSENT)
+O_SIZE = core.observation_size(1)
+_ABSENT_XY = 1e6  # the reference env's pose of a vehicle that has left (envs.intersection.ABSENT)
 
 
 @dataclass
@@ -191,14 +190,11 @@ class BatchedIntersection:
             return x, y, c, sn
         return self._frames(s)
 
-    def _gap(self, x, y, c, sn):
-        return rectangle_gap(x[0], y[0], c[0], sn[0], x[1], y[1], c[1], sn[1], *self.world._halves, ops=ARRAY)
-
     def swept_collision(self, acc: np.ndarray, both: np.ndarray) -> np.ndarray:
-        """:meth:`envs.world.IntersectionWorld.swept_collision` for every slot where
-        ``both`` agents are live, from the current (pre-step) states and
-        accelerations ``acc`` (2, B); the same skip test and the same conservative
-        advancement (or, with ``collision_check = "substeps"``, the world's own test per slot)."""
+        """:meth:`envs.world.World.swept_collision` for every slot where ``both`` agents are
+        live, from the current (pre-step) states and accelerations ``acc`` (2, B): the same
+        quick rejection (:func:`envs.core.travel`) and the world core's swept test
+        (:func:`envs.core.swept_pairs`)."""
         w, dt = self.world, self.dt
         hit = np.zeros(self.B, dtype=bool)
         idx = np.nonzero(both)[0]
@@ -206,41 +202,12 @@ class BatchedIntersection:
             return hit
         s0, v0, a = self.s[:, idx], self.v[:, idx], acc[:, idx]
         x, y, c, sn = self._frames_now(idx, s0)
-        reach = (v0 * dt + 0.5 * np.maximum(a, 0.0) * dt * dt).sum(axis=0)
-        near = np.hypot(x[0] - x[1], y[0] - y[1]) - reach <= w._reach
-        idx, s0, v0, a = idx[near], s0[:, near], v0[:, near], a[:, near]
+        near = np.hypot(x[0] - x[1], y[0] - y[1]) - core.travel(v0[0], a[0], v0[1], a[1], dt) <= w.touch_reach
+        if not near.any():
+            return hit
         x, y, c, sn = x[:, near], y[:, near], c[:, near], sn[:, near]
-        if not idx.size:
-            return hit
-        if w.cfg.collision_check == "substeps":
-            for k, b in enumerate(idx):
-                hit[b] = w.swept_collision(VehicleState(s0[0, k], v0[0, k]), VehicleState(s0[1, k], v0[1, k]),
-                                           float(a[0, k]), float(a[1, k]))
-            return hit
-        cap = self.cap
-        # speed is monotone within the interval, so its bound is the larger end value
-        vb = np.maximum(v0, np.minimum(np.maximum(v0 + a * dt, 0.0), cap))
-        bound = vb[0] * w._spin[0] + vb[1] * w._spin[1]
-        tol = w.cfg.collision_tolerance_m
-        tau = np.zeros(idx.size)
-        gap = self._gap(x, y, c, sn)
-        todo = np.arange(idx.size)  # positions into idx still being advanced
-        while todo.size > _STRAGGLERS:
-            g = gap[todo]
-            touch = g <= 0.0
-            hit[idx[todo[touch]]] = True
-            todo = todo[~touch & ~(g > bound[todo] * (dt - tau[todo]))]
-            if not todo.size:
-                break
-            tau[todo] = np.minimum(tau[todo] + np.maximum(gap[todo], tol) / bound[todo], dt)
-            ds, _ = advance(v0[:, todo], a[:, todo], tau[todo], cap, ARRAY)
-            gap[todo] = self._gap(*self._frames(s0[:, todo] + ds))
-        # the last few pairs (grazing ones take many advancement steps): the world's own scalar
-        # test from the start of the interval, cheaper than numpy calls on tiny arrays
-        for k in todo:
-            e, t = VehicleState(s0[0, k], v0[0, k]), VehicleState(s0[1, k], v0[1, k])
-            hit[idx[k]] = w._swept_collision(e, t, float(a[0, k]), float(a[1, k]), w.paths["ego"].pose_cs(e.s),
-                                             w.paths["target"].pose_cs(t.s))
+        gap = rectangle_gap(x[0], y[0], c[0], sn[0], x[1], y[1], c[1], sn[1], *w.halves, ops=ARRAY)
+        hit[idx[near]] = w.swept_pairs(s0[:, near], v0[:, near], a[:, near], gap=gap)
         return hit
 
     # -- stepping -------------------------------------------------------------
@@ -262,8 +229,7 @@ class BatchedIntersection:
                 raise ValueError(f"invalid action(s) {act[bad].tolist()} for agent {AGENTS[i]!r}: expected integers "
                                  f"in [0, {n - 1}] (Discrete({n}))")
             acc[i] = np.where(live[i], self.acc[i][np.where(live[i], act, 0).astype(np.int64)], 0.0)
-            if self._reach[i] != np.inf:  # the jerk-limited actuator (envs.world.World.applied)
-                acc[i] = np.where(live[i], np.clip(acc[i], self.a[i] - self._reach[i], self.a[i] + self._reach[i]), 0.0)
+            acc[i] = np.where(live[i], core.applied(self.a[i], acc[i], self._reach[i]), 0.0)
         any_live = live.any(axis=0)
         both = live[0] & live[1]
         # with one vehicle left the env keeps its flag, which is False then (a collision ends both)
@@ -309,52 +275,15 @@ class BatchedIntersection:
     # -- observations ---------------------------------------------------------
 
     def _observe(self, x, y, c, sn, s, v, a, present) -> np.ndarray:
-        """Observations (2, k, 20) of both agents from arrays (2, k) — the env's ``_obs``
-        for each; ``present[i]``: whether agent i sees the other vehicle."""
-        cap = self.ttc_cap
+        """Observations (2, k, 20) of both agents from arrays (2, k) — the env's for each
+        (:func:`envs.core.observation_entries`); ``present[i]``: whether agent i sees the other."""
         d = self.s_conflict - s
-        vx, vy = v * c, v * sn
-        k = s.shape[1]
-        obs = np.empty((2, k, O.SIZE))
-        zero = np.zeros(k)
-        kin = [Kin(x[i], y[i], vx[i], vy[i], v[i], a[i], zero, zero) for i in range(2)]
-        ttc = np.minimum(time_to_collision(kin[0], kin[1], ARRAY), cap)
-        dist = np.hypot(x[1] - x[0], y[1] - y[0])
-        # time to the conflict point: -1 once past it, capped, the cap when stopped
-        t_conf = np.where(d < 0, -1.0, np.where(v > 1e-9, np.minimum(d / np.maximum(v, 1e-9), cap), cap))
-        # both agents at once: the other's entries are the own ones of the other row (agent axis reversed)
-        own = np.stack((x, y, vx, vy, v, a, d, self.s_clear - s), axis=-1)  # OWN_X .. OWN_TO_CLEAR
-        obs[:, :, :O.OWN_SIZE] = own
-        obs[:, :, O.OTHER_X:O.OTHER_PRESENT] = own[::-1, :, :O.OTHER_PRESENT - O.OTHER_X]
-        obs[:, :, O.OTHER_PRESENT] = present
-        obs[:, :, O.DISTANCE] = np.where(present, dist, O.FAR)
-        obs[:, :, O.TTC] = np.where(present, ttc, cap)
-        obs[:, :, O.OWN_TIME_TO_CONFLICT], obs[:, :, O.OTHER_TIME_TO_CONFLICT] = t_conf, t_conf[::-1]
+        rows = [(x[i], y[i], c[i], sn[i], v[i], a[i], d[i], self.s_clear[i] - s[i]) for i in range(2)]
+        obs = np.empty((2, s.shape[1], O_SIZE))
+        for i in range(2):
+            cols = core.observation_entries(rows[i], rows[1 - i], present[i], self.ttc_cap)
+            for e, col in enumerate(cols):
+                obs[i, :, e] = col
         obs = obs.astype(np.float32)
         np.maximum(obs, self.obs_low, out=obs)
         return np.minimum(obs, self.obs_high, out=obs)
-
-
-def lookahead(world, agent: str, s, v, a_prev, axis: int) -> Kin:
-    """:meth:`envs.world.IntersectionWorld.lookahead` for k states at once: the
-    post-decision kinematics of ``agent`` for each of its actions from states
-    ``(s, v, a_prev)`` (arrays (k,)), shaped to broadcast into ``(k, n_ego, n_target)``
-    bimatrices (``axis=0``: ``(k, n, 1)``; ``axis=1``: ``(k, 1, m)``). Per state it takes
-    the same branch as the scalar method (plain constant acceleration when no action
-    reaches a stop or the cap within the step, else :func:`envs.kinematics.advance`)."""
-    acc = world.accelerations[agent]
-    dt, cap = world._dt, world._cap[agent]
-    lo, hi = world._a_range[agent]
-    s, v = np.asarray(s, dtype=float)[:, None], np.asarray(v, dtype=float)[:, None]
-    plain = (v + lo * dt >= 0.0) & (v + hi * dt <= cap)
-    ds, v1 = v * dt + world._half_a_dt2[agent], v + world._a_dt[agent]
-    if not plain.all():
-        ds_adv, v_adv = advance(v, acc[None, :], dt, cap, ARRAY)
-        ds, v1 = np.where(plain, ds, ds_adv), np.where(plain, v1, v_adv)
-    s1 = s + ds
-    x, y, h = world.paths[agent].poses(s1)
-    block = (x, y, v1 * np.cos(h), v1 * np.sin(h), v1, world.s_clear[agent] - s1)
-    cols = [b[:, :, None] if axis == 0 else b[:, None, :] for b in block]
-    a = acc[None, :, None] if axis == 0 else acc[None, None, :]
-    ap = np.asarray(a_prev, dtype=float)[:, None, None]
-    return Kin(cols[0], cols[1], cols[2], cols[3], cols[4], a, ap, cols[5])

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aseq_marl.model.config import VehicleConfig, WorldConfig
-from aseq_marl.model.ops import ARRAY
+from aseq_marl.model.ops import ARRAY, SCALAR
 from aseq_marl.model.payoffs import Kin, time_to_collision
 from envs import observation as O
 from envs.geometry import Arc, Line, Path, rectangle_gap
@@ -162,19 +162,15 @@ class Fleet:
         s_conf = np.full((B, N, N), NO_CONFLICT)
         kind = np.zeros((B, N, N), dtype=np.int64)
         shared = np.full((MAX_STRETCHES, 3, B, N, N), np.nan)
-        entry = {r: junction.path(r).project_region_entry(junction.inside) for r in names}
-        exit_ = {r: junction.path(r).project_region_exit(junction.inside) for r in names}
-        curv = {r: max((1.0 / seg.radius for seg in junction.path(r).segments if isinstance(seg, Arc)), default=0.0)
-                for r in names}
         for b, (ep_routes, ep_cfgs) in enumerate(zip(routes, vehicles)):
             for i, (r, vc) in enumerate(zip(ep_routes, ep_cfgs)):
-                hd = math.hypot(vc.length_m, vc.width_m) / 2
+                path = junction.path(r)
                 route[b, i], present[b, i] = index[r], True
                 f["half_length"][b, i], f["half_width"][b, i] = vc.length_m / 2, vc.width_m / 2
                 f["cap"][b, i], f["reach"][b, i] = vc.max_speed_mps, vc.reach_mps2(cfg.dt_s)
-                f["half_diag"][b, i], f["spin"][b, i] = hd, 1.0 + hd * curv[r]
-                f["s_entry"][b, i] = entry[r] - vc.length_m / 2
-                f["s_clear"][b, i] = exit_[r] + vc.length_m / 2
+                f["half_diag"][b, i] = math.hypot(vc.length_m, vc.width_m) / 2
+                f["spin"][b, i] = footprint_spin(path, vc)
+                f["s_entry"][b, i], f["s_clear"][b, i] = entry_and_clear(path, junction.inside, vc.length_m)
             for i in range(len(ep_routes)):
                 for j in range(i + 1, len(ep_routes)):
                     c = junction.conflict(ep_routes[i], ep_routes[j], (ep_cfgs[i].length_m, ep_cfgs[j].length_m),
@@ -206,21 +202,31 @@ class Fleet:
 # -- the actuator and the kinematics (eq1-eq4) ------------------------------------
 
 
-def applied(fleet: Fleet, a_prev: np.ndarray, command: np.ndarray) -> np.ndarray:
-    """The acceleration the actuator applies for ``command`` after ``a_prev`` (m/s^2):
-    ``clip(command, a_prev - J dt, a_prev + J dt)``, the command itself without a limit."""
-    limited = fleet.reach != np.inf
-    if not limited.any():
+def applied(a_prev, command, reach):
+    """The acceleration a jerk-limited actuator applies for ``command`` after ``a_prev`` (m/s^2):
+    ``clip(command, a_prev - reach, a_prev + reach)`` with ``reach = J dt``, the command itself
+    where ``reach`` is inf (no limit). Floats or arrays."""
+    if isinstance(command, np.ndarray) or isinstance(a_prev, np.ndarray) or isinstance(reach, np.ndarray):
+        limited = np.asarray(reach) != np.inf
+        if not limited.any():
+            return command
+        return np.where(limited, np.clip(command, np.asarray(a_prev) - reach, np.asarray(a_prev) + reach), command)
+    if reach == math.inf:
         return command
-    return np.where(limited, np.clip(command, a_prev - fleet.reach, a_prev + fleet.reach), command)
+    return min(max(command, a_prev - reach), a_prev + reach)
 
 
-def settled(fleet: Fleet, v: np.ndarray, accel: np.ndarray) -> np.ndarray:
+def settled(v, accel, reach, cap):
     """The acceleration a jerk-limited actuator goes on from after a step that ended at speed
     ``v`` under ``accel``: 0 once braking has stopped the vehicle or accelerating brought it to
-    its cap, else ``accel``; without a limit the command itself (the paper's model)."""
-    rest = ((v <= 0.0) & (accel < 0.0)) | ((v >= fleet.cap) & (accel > 0.0))
-    return np.where((fleet.reach != np.inf) & rest, 0.0, accel)
+    its ``cap`` (its brakes hold it still; its speed is held), else ``accel``; without a limit
+    (``reach`` inf) the command itself, the paper's model. Floats or arrays."""
+    if isinstance(v, np.ndarray) or isinstance(accel, np.ndarray) or isinstance(reach, np.ndarray):
+        rest = ((v <= 0.0) & (accel < 0.0)) | ((v >= cap) & (accel > 0.0))
+        return np.where((np.asarray(reach) != np.inf) & rest, 0.0, accel)
+    if reach == math.inf:
+        return accel
+    return 0.0 if (v <= 0.0 and accel < 0.0) or (v >= cap and accel > 0.0) else accel
 
 
 def move(fleet: Fleet, s, v, a, accel, live, dt: float):
@@ -229,10 +235,123 @@ def move(fleet: Fleet, s, v, a, accel, live, dt: float):
     ds, v_new = advance(v, accel, dt, fleet.cap, ARRAY)
     s1 = np.where(live, s + ds, s)
     v1 = np.where(live, v_new, v)
-    return s1, v1, np.where(live, settled(fleet, v1, accel), a)
+    return s1, v1, np.where(live, settled(v1, accel, fleet.reach, fleet.cap), a)
+
+
+def entry_and_clear(path: Path, inside, length_m: float) -> tuple[float, float]:
+    """``(s_entry, s_clear)`` of a vehicle of ``length_m`` on ``path``: its front reaches the
+    region ``inside`` at ``s_entry`` and its rear leaves it for the last time at ``s_clear``."""
+    return path.project_region_entry(inside) - length_m / 2, path.project_region_exit(inside) + length_m / 2
+
+
+def footprint_spin(path: Path, vc: VehicleConfig) -> float:
+    """No point of a footprint on ``path`` moves faster than this many times its centre (the
+    footprint turns with the path's tangent): ``1 + half-diagonal x the largest curvature``."""
+    curv = max((1.0 / seg.radius for seg in path.segments if isinstance(seg, Arc)), default=0.0)
+    return 1.0 + math.hypot(vc.length_m, vc.width_m) / 2 * curv
 
 
 # -- the swept collision test ------------------------------------------------------
+
+SCALAR_TAIL = 16
+"""When at most this many pairs of :func:`swept_pairs`' conservative advancement are still
+undecided, they are finished one at a time by :func:`advance_to_contact` from where the array
+loop left them (one numpy iteration costs as much as dozens of scalar ones): the same steps,
+so the same answers."""
+
+
+def travel(v0, a0, v1, a1, dt: float, ops=ARRAY):
+    """The most two vehicles close in within a step of ``dt`` at speeds ``v0, v1`` and
+    accelerations ``a0, a1`` (m): the swept test's quick rejection subtracts it from the
+    centre distance. It only grows with the accelerations."""
+    return v0 * dt + 0.5 * ops.maximum(a0, 0.0) * dt * dt + v1 * dt + 0.5 * ops.maximum(a1, 0.0) * dt * dt
+
+
+def speed_bound(v0, a, cap, dt: float, ops=ARRAY):
+    """The larger end speed of a step (speed is monotone within it): bounds the speed in it."""
+    return ops.maximum(v0, ops.minimum(ops.maximum(v0 + a * dt, 0.0), cap))
+
+
+def advance_to_contact(gap_at, s0, v0, a0, cap0, s1, v1, a1, cap1, bound: float, tau: float, gap: float,
+                       dt: float, tol: float) -> bool:
+    """The conservative advancement of one pair (floats) from time ``tau`` of the step, where
+    the separating-axis gap is ``gap``: ``gap_at(s0, s1)`` gives the gap at arc lengths
+    ``s0, s1``; ``bound`` bounds the speed of any footprint point (m/s). True at a contact."""
+    while gap > 0.0:
+        if gap > bound * (dt - tau):
+            return False  # no contact possible before the step ends
+        tau = min(tau + max(gap, tol) / bound, dt)
+        ds0, _ = advance(v0, a0, tau, cap0, SCALAR)
+        ds1, _ = advance(v1, a1, tau, cap1, SCALAR)
+        gap = gap_at(s0 + ds0, s1 + ds1)
+    return True
+
+
+def swept_pairs(gap_at, s0, v0, a, cap, spin, dt: float, cfg: WorldConfig, gap=None, scalar_gap_at=None) -> np.ndarray:
+    """Do the footprints of each pair overlap at any time of the coming step? (bool (P,))
+
+    The pairs' states are arrays ``(2, P)`` (row 0 one vehicle, row 1 the other): arc lengths
+    ``s0``, speeds ``v0``, the accelerations ``a`` both hold over the step (the exact motion
+    of :func:`envs.kinematics.advance`), speed caps ``cap`` and footprint spins ``spin``
+    (:func:`footprint_spin`; arrays or floats). ``gap_at(s, rows)`` is the separating-axis gap
+    of pairs ``rows`` at arc lengths ``s`` (2, len(rows)); ``gap`` the gap at the start if known.
+    With ``world.collision_check``:
+
+    * ``"swept"`` (default) — conservative advancement: the separating-axis gap ``g`` is a lower
+      bound on the distance between the footprints, and no footprint point moves faster than a
+      known bound ``V``, so no contact happens within ``g / V``; the test jumps ahead by
+      ``max(g, collision_tolerance_m) / V`` until the footprints overlap or the step ends. No
+      overlap deeper than ``collision_tolerance_m`` is missed, however fast the vehicles move.
+      The last :data:`SCALAR_TAIL` pairs finish in :func:`advance_to_contact` when
+      ``scalar_gap_at(row, s0, s1)`` (floats) is given.
+    * ``"substeps"`` — only the poses at ``collision_substeps`` evenly spaced times in
+      ``(0, dt]`` are checked; a graze between them is missed.
+
+    Callers skip pairs that :func:`travel` rules out first (the quick rejection).
+    """
+    P = s0.shape[1]
+    rows = np.arange(P)
+    cap0, cap1 = (np.broadcast_to(np.asarray(c, dtype=float), (P,)) for c in cap)
+
+    def at(tau, live):
+        ds0, _ = advance(v0[0, live], a[0, live], tau, cap0[live], ARRAY)
+        ds1, _ = advance(v0[1, live], a[1, live], tau, cap1[live], ARRAY)
+        return gap_at(np.stack((s0[0, live] + ds0, s0[1, live] + ds1)), live)
+
+    if cfg.collision_check == "substeps":
+        n = cfg.collision_substeps
+        hit = np.zeros(P, dtype=bool)
+        for m in range(1, n + 1):
+            hit |= at(dt * m / n, rows) <= 0.0
+        return hit
+    gap = gap_at(s0, rows) if gap is None else gap
+    bound = speed_bound(v0[0], a[0], cap0, dt) * spin[0] + speed_bound(v0[1], a[1], cap1, dt) * spin[1]
+    bound = np.broadcast_to(bound, (P,))
+    tol = cfg.collision_tolerance_m
+    hit = gap <= 0.0
+    live = np.flatnonzero(~hit & ~(gap > bound * dt))
+    tail = SCALAR_TAIL if scalar_gap_at is not None else 0
+    if live.size > tail:
+        # overlapping at the step's end: the advancement is bound to reach a contact (it stops
+        # early only when no contact is possible before the end), so decide those at once
+        end = at(dt, live) <= 0.0
+        hit[live[end]] = True
+        live = live[~end]
+    g, tau = gap[live], np.zeros(live.size)
+    while live.size:
+        if live.size <= tail:
+            args = zip(live.tolist(), *(x[live].tolist() for x in (s0[0], v0[0], a[0], cap0, s0[1], v0[1], a[1], cap1,
+                                                                     bound)), tau.tolist(), g.tolist())
+            hit[live] = [advance_to_contact(lambda p, q, r=row: scalar_gap_at(r, p, q), *rest, dt, tol)
+                         for row, *rest in args]
+            break
+        t = np.minimum(tau + np.maximum(g, tol) / bound[live], dt)
+        g = at(t, live)
+        touching = g <= 0.0
+        hit[live[touching]] = True
+        go_on = ~touching & ~(g > bound[live] * (dt - t))
+        live, g, tau = live[go_on], g[go_on], t[go_on]
+    return hit
 
 
 def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -244,70 +363,35 @@ def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
 def swept_collision(fleet: Fleet, s, v, accel, live, dt: float) -> np.ndarray:
     """``(B, N, N)`` bool: do footprints i and j overlap at any time of the coming step?
 
-    Both vehicles hold their accelerations ``accel`` over the interval (the exact motion of
-    :func:`envs.kinematics.advance`), from ``s, v`` (B, N); only pairs of ``live`` vehicles are
-    tested. A pair is skipped at once when the centres cannot come within touching distance
-    (centre distance minus the distance both can travel exceeds the sum of half-diagonals).
-    Otherwise, with ``world.collision_check``:
-
-    * ``"swept"`` (default) — conservative advancement: the separating-axis gap ``g`` is a
-      lower bound on the distance between the footprints, and no footprint point moves faster
-      than a known bound ``V`` (:attr:`Fleet.spin`), so no contact happens within ``g / V``; the
-      test jumps ahead by ``max(g, collision_tolerance_m) / V`` until the footprints overlap or
-      the interval ends. No overlap deeper than ``collision_tolerance_m`` is missed.
-    * ``"substeps"`` — only the poses at ``collision_substeps`` evenly spaced times in
-      ``(0, dt]`` are checked.
-    """
+    Every pair of ``live`` vehicles at ``s, v`` (B, N) under the held accelerations ``accel``:
+    the quick rejection (the centres end further apart than touching distance however both
+    move, :func:`travel`), then :func:`swept_pairs` on the rest."""
     B, N = s.shape
     hit = np.zeros((B, N, N), dtype=bool)
     pi, pj = pairs(N)
-    both = live[:, pi] & live[:, pj]
-    b, k = np.nonzero(both)
+    b, k = np.nonzero(live[:, pi] & live[:, pj])
     if not b.size:
         return hit
     i, j = pi[k], pj[k]
-    route = np.stack((fleet.route[b, i], fleet.route[b, j]))
     s0, v0, a = np.stack((s[b, i], s[b, j])), np.stack((v[b, i], v[b, j])), np.stack((accel[b, i], accel[b, j]))
-    cap = np.stack((fleet.cap[b, i], fleet.cap[b, j]))
-    halves = (fleet.half_length[b, i], fleet.half_width[b, i], fleet.half_length[b, j], fleet.half_width[b, j])
+    route = np.stack((fleet.route[b, i], fleet.route[b, j]))
     x, y, c, sn = fleet.routes.poses_cs(route, s0)
-    travel = v0[0] * dt + 0.5 * np.maximum(a[0], 0.0) * dt * dt + v0[1] * dt + 0.5 * np.maximum(a[1], 0.0) * dt * dt
-    near = np.hypot(x[0] - x[1], y[0] - y[1]) - travel <= fleet.half_diag[b, i] + fleet.half_diag[b, j]
+    near = (np.hypot(x[0] - x[1], y[0] - y[1]) - travel(v0[0], a[0], v0[1], a[1], dt)
+            <= fleet.half_diag[b, i] + fleet.half_diag[b, j])
     if not near.any():
         return hit
-    b, i, j = b[near], i[near], j[near]
-    route, s0, v0, a, cap = route[:, near], s0[:, near], v0[:, near], a[:, near], cap[:, near]
-    halves = tuple(h[near] for h in halves)
-    x, y, c, sn = x[:, near], y[:, near], c[:, near], sn[:, near]
+    b, i, j, s0, v0, a, route = b[near], i[near], j[near], s0[:, near], v0[:, near], a[:, near], route[:, near]
+    halves = (fleet.half_length[b, i], fleet.half_width[b, i], fleet.half_length[b, j], fleet.half_width[b, j])
 
-    def gap_at(tau, rows):
-        ds, _ = advance(v0[:, rows], a[:, rows], tau, cap[:, rows], ARRAY)
-        xx, yy, cc, ss = fleet.routes.poses_cs(route[:, rows], s0[:, rows] + ds)
-        return rectangle_gap(xx[0], yy[0], cc[0], ss[0], xx[1], yy[1], cc[1], ss[1], *(h[rows] for h in halves), ops=ARRAY)
+    def gap_at(ss, rows):
+        xx, yy, cc, ssn = fleet.routes.poses_cs(route[:, rows], ss)
+        return rectangle_gap(xx[0], yy[0], cc[0], ssn[0], xx[1], yy[1], cc[1], ssn[1], *(h[rows] for h in halves),
+                             ops=ARRAY)
 
-    found = np.zeros(b.size, dtype=bool)
-    if fleet.cfg.collision_check == "substeps":
-        n = fleet.cfg.collision_substeps
-        rows = np.arange(b.size)
-        for m in range(1, n + 1):
-            found |= gap_at(dt * m / n, rows) <= 0.0
-    else:
-        # speed is monotone within the interval, so its bound is the larger end value
-        vb = np.maximum(v0, np.minimum(np.maximum(v0 + a * dt, 0.0), cap))
-        bound = vb[0] * fleet.spin[b, i] + vb[1] * fleet.spin[b, j]
-        tol = fleet.cfg.collision_tolerance_m
-        gap = rectangle_gap(x[0], y[0], c[0], sn[0], x[1], y[1], c[1], sn[1], *halves, ops=ARRAY)
-        tau = np.zeros(b.size)
-        todo = np.arange(b.size)
-        while todo.size:
-            g = gap[todo]
-            touch = g <= 0.0
-            found[todo[touch]] = True
-            todo = todo[~touch & ~(g > bound[todo] * (dt - tau[todo]))]
-            if not todo.size:
-                break
-            tau[todo] = np.minimum(tau[todo] + np.maximum(gap[todo], tol) / bound[todo], dt)
-            gap[todo] = gap_at(tau[todo], todo)
+    gap = rectangle_gap(x[0, near], y[0, near], c[0, near], sn[0, near], x[1, near], y[1, near], c[1, near],
+                        sn[1, near], *halves, ops=ARRAY)
+    found = swept_pairs(gap_at, s0, v0, a, (fleet.cap[b, i], fleet.cap[b, j]), (fleet.spin[b, i], fleet.spin[b, j]),
+                        dt, fleet.cfg, gap)
     hit[b[found], i[found], j[found]] = True
     hit[b[found], j[found], i[found]] = True
     return hit
@@ -323,6 +407,31 @@ BLOCK = O.SIZE - O.OWN_SIZE
 def observation_size(k: int) -> int:
     """Length of an observation with ``k`` other-vehicle slots."""
     return O.OWN_SIZE + BLOCK * k
+
+
+def time_to_point(d, v, cap: float, ops=ARRAY):
+    """Time to a point ``d`` ahead along the path at speed ``v`` (s): -1 once past it, at most
+    ``cap``, the cap when stopped."""
+    return ops.where(d < 0, -1.0, ops.where(v > 1e-9, ops.minimum(d / ops.maximum(v, 1e-9), cap), cap))
+
+
+def observation_entries(own, other, present, cap: float, ops=ARRAY):
+    """The 20 entries of the two-vehicle observation (:mod:`envs.observation`), floats or arrays.
+
+    ``own`` and ``other`` are ``(x, y, cos h, sin h, v, a, to_conflict, to_clear)`` of the
+    observing vehicle and of the other (``to_clear`` of the other is not read); ``present``:
+    whether the other is on the map (else distance :data:`envs.observation.FAR`, TTC at the
+    cap). Entries 0-7 describe the observing vehicle, 8-19 the other one and the pair."""
+    xo, yo, co, so, vo, ao, d_own, clear = own
+    xt, yt, ct, st, vt, at, d_oth, _ = other
+    vx, vy, ux, uy = vo * co, vo * so, vt * ct, vt * st
+    ttc = ops.minimum(time_to_collision(Kin(xo, yo, vx, vy, vo, 0.0, 0.0, 0.0), Kin(xt, yt, ux, uy, vt, 0.0, 0.0, 0.0),
+                                        ops), cap)
+    dist = ops.hypot(xt - xo, yt - yo)
+    return (xo, yo, vx, vy, vo, ao, d_own, clear,
+            xt, yt, ux, uy, vt, at, d_oth, ops.where(present, 1.0, 0.0),
+            ops.where(present, dist, O.FAR), ops.where(present, ttc, cap),
+            time_to_point(d_own, vo, cap, ops), time_to_point(d_oth, vt, cap, ops))
 
 
 def relevance(fleet: Fleet, s, x, y, alive) -> np.ndarray:
@@ -345,8 +454,9 @@ def relevance(fleet: Fleet, s, x, y, alive) -> np.ndarray:
 
 def observe(fleet: Fleet, s, v, a, present, k: int, ttc_cap: float, low: np.ndarray, high: np.ndarray,
             order: np.ndarray | None = None, frames=None) -> np.ndarray:
-    """Observations ``(B, N, 8 + 12 k)`` float32 of every vehicle (layout: :mod:`envs.observation`
-    for the own entries 0-7 and, per other slot, the entries 8-19 of the two-vehicle layout).
+    """Observations ``(B, N, 8 + 12 k)`` float32 of every vehicle: its own entries 0-7 of
+    :mod:`envs.observation`, then per other slot the entries 8-19 of the two-vehicle layout
+    (:func:`observation_entries`).
 
     ``present`` (B, N): whether each vehicle is seen as on the map (its last state stays
     visible with ``OTHER_PRESENT = 0``, distance :data:`envs.observation.FAR` and TTC at the
@@ -358,33 +468,27 @@ def observe(fleet: Fleet, s, v, a, present, k: int, ttc_cap: float, low: np.ndar
     are clipped into ``[low, high]``."""
     B, N = s.shape
     x, y, c, sn = fleet.poses_cs(s) if frames is None else frames
-    vx, vy = v * c, v * sn
     if order is None:
         order = np.argsort(relevance(fleet, s, x, y, present), axis=-1, kind="stable")[:, :, :N - 1]
     kk = min(k, N - 1)
-    j = order[:, :, :kk]  # (B, N, kk)
-    bi = np.arange(B)[:, None, None]
-    ii = np.arange(N)[None, :, None]
-    s_own_c = fleet.s_conflict[bi, ii, j]
-    s_oth_c = fleet.s_conflict[bi, j, ii]
+    j = order[:, :, :max(kk, 1)] if N > 1 else np.zeros((B, N, 1), dtype=np.int64)
+    bi, ii = np.arange(B)[:, None, None], np.arange(N)[None, :, None]
+    s_own_c, s_oth_c = fleet.s_conflict[bi, ii, j], fleet.s_conflict[bi, j, ii]
     none = np.isnan(s_own_c)
     d_own = np.where(none, -O.FAR, s_own_c - s[:, :, None])
     d_oth = np.where(none, -O.FAR, s_oth_c - s[bi, j])
-    own_kin = Kin(x[:, :, None], y[:, :, None], vx[:, :, None], vy[:, :, None], v[:, :, None], 0.0, 0.0, 0.0)
-    oth_kin = Kin(x[bi, j], y[bi, j], vx[bi, j], vy[bi, j], v[bi, j], 0.0, 0.0, 0.0)
-    seen = present[bi, j]
-    ttc = np.minimum(time_to_collision(own_kin, oth_kin, ARRAY), ttc_cap)
-    dist = np.hypot(oth_kin.x - own_kin.x, oth_kin.y - own_kin.y)
-    vo, vt = v[:, :, None], v[bi, j]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_own = np.where(d_own < 0, -1.0, np.where(vo > 1e-9, np.minimum(d_own / np.where(vo > 1e-9, vo, 1.0), ttc_cap), ttc_cap))
-        t_oth = np.where(d_oth < 0, -1.0, np.where(vt > 1e-9, np.minimum(d_oth / np.where(vt > 1e-9, vt, 1.0), ttc_cap), ttc_cap))
-    obs = np.zeros((B, N, observation_size(k)))
-    d_first = d_own[:, :, 0] if kk else np.full((B, N), -O.FAR)
-    obs[:, :, :O.OWN_SIZE] = np.stack((x, y, vx, vy, v, a, d_first, fleet.s_clear - s), axis=-1)
-    block = np.stack((oth_kin.x, oth_kin.y, oth_kin.vx, oth_kin.vy, vt, a[bi, j], d_oth, seen.astype(float),
-                      np.where(seen, dist, O.FAR), np.where(seen, ttc, ttc_cap), t_own, t_oth), axis=-1)
-    obs[:, :, O.OWN_SIZE:O.OWN_SIZE + BLOCK * kk] = block.reshape(B, N, BLOCK * kk)
+    zero = np.zeros(j.shape)
+    own = tuple(np.broadcast_to(q[:, :, None], j.shape) for q in (x, y, c, sn, v, a)) + (
+        d_own, np.broadcast_to((fleet.s_clear - s)[:, :, None], j.shape))
+    other = (x[bi, j], y[bi, j], c[bi, j], sn[bi, j], v[bi, j], a[bi, j], d_oth, zero)
+    cols = observation_entries(own, other, present[bi, j], ttc_cap)
+    obs = np.empty((B, N, observation_size(k)))
+    for e in range(O.OWN_SIZE):
+        obs[:, :, e] = cols[e][:, :, 0]
+    if N == 1:
+        obs[:, :, O.OWN_TO_CONFLICT] = -O.FAR
+    for e in range(BLOCK):
+        obs[:, :, O.OWN_SIZE + e:O.OWN_SIZE + BLOCK * kk:BLOCK] = cols[O.OWN_SIZE + e][:, :, :kk]
     if k > kk:  # padding slots
         pad = np.zeros(BLOCK)
         pad[O.DISTANCE - O.OWN_SIZE], pad[O.TTC - O.OWN_SIZE] = O.FAR, ttc_cap
@@ -412,25 +516,52 @@ def observation_bounds(cfg: WorldConfig, extent_m: float, max_speed: float, max_
 # -- the one-step look-ahead (eq15-eq17) ---------------------------------------------------
 
 
-def lookahead(path: Path, accelerations: np.ndarray, cap: float, s_clear: float, dt: float,
-              s, v, a_prev, axis: int) -> Kin:
-    """Post-decision kinematics of a vehicle on ``path`` for each of its ``accelerations``
-    from ``k`` states ``(s, v, a_prev)`` (arrays (k,)), shaped to broadcast into ``(k, n_ego,
-    n_target)`` bimatrices (``axis=0``: ``(k, n, 1)``; ``axis=1``: ``(k, 1, m)``). Per state
-    the plain constant-acceleration motion where no action reaches a stop or the cap within
-    the step, else :func:`envs.kinematics.advance` (the same numbers either way)."""
-    acc = np.asarray(accelerations, dtype=float)
-    s, v = np.asarray(s, dtype=float)[:, None], np.asarray(v, dtype=float)[:, None]
-    lo, hi = float(acc.min()), float(acc.max())
-    plain = (v + lo * dt >= 0.0) & (v + hi * dt <= cap)
-    ds, v1 = v * dt + 0.5 * acc * dt ** 2, v + acc * dt
-    if not plain.all():
-        ds_adv, v_adv = advance(v, acc[None, :], dt, cap, ARRAY)
+@dataclass(frozen=True)
+class ActionSet:
+    """A vehicle's actions and what the look-ahead needs of them, computed once."""
+
+    acc: np.ndarray
+    """the accelerations (m/s^2)"""
+    lo: float
+    hi: float
+    a_dt: np.ndarray
+    """``acc * dt`` (m/s)"""
+    half_a_dt2: np.ndarray
+    """``0.5 * acc * dt^2`` (m)"""
+
+    @classmethod
+    def of(cls, accelerations, dt: float) -> "ActionSet":
+        acc = np.asarray(accelerations, dtype=float)
+        return cls(acc, float(acc.min()), float(acc.max()), acc * dt, 0.5 * acc * dt ** 2)
+
+
+def post_decision(path: Path, actions: ActionSet, cap: float, s_clear: float, dt: float, s, v) -> np.ndarray:
+    """``(x, y, vx, vy, v, remaining)`` one step after each of ``actions`` from arc length ``s``
+    and speed ``v`` on ``path`` (eq1–eq4): floats give ``(6, n)``, column arrays ``(k, 1)`` give
+    ``(6, k, n)``. The plain constant-acceleration motion where no action reaches a stop or the
+    cap within the step, else :func:`envs.kinematics.advance` (the same numbers either way)."""
+    plain = (v + actions.lo * dt >= 0.0) & (v + actions.hi * dt <= cap)
+    ds, v1 = v * dt + actions.half_a_dt2, v + actions.a_dt
+    if not (plain if isinstance(plain, bool) else plain.all()):
+        ds_adv, v_adv = advance(v, actions.acc, dt, cap, ARRAY)
         ds, v1 = np.where(plain, ds, ds_adv), np.where(plain, v1, v_adv)
     s1 = s + ds
-    x, y, h = path.poses(s1)
-    block = (x, y, v1 * np.cos(h), v1 * np.sin(h), v1, s_clear - s1)
-    cols = [q[:, :, None] if axis == 0 else q[:, None, :] for q in block]
+    if s1.ndim == 1:
+        x, y, h = path.poses(s1)
+    else:
+        x, y, h = (q.reshape(s1.shape) for q in path.poses(s1.ravel()))  # 1-D: the poses' one-segment fast path
+    return np.stack((x, y, v1 * np.cos(h), v1 * np.sin(h), v1, s_clear - s1))
+
+
+def lookahead(path: Path, actions: ActionSet, cap: float, s_clear: float, dt: float,
+              s, v, a_prev, axis: int) -> Kin:
+    """Post-decision kinematics (:func:`post_decision`) of a vehicle on ``path`` for each of its
+    ``actions`` from ``k`` states ``(s, v, a_prev)`` (arrays (k,)), shaped to broadcast into
+    ``(k, n_ego, n_target)`` bimatrices (``axis=0``: ``(k, n, 1)``; ``axis=1``: ``(k, 1, m)``)."""
+    block = post_decision(path, actions, cap, s_clear, dt, np.asarray(s, dtype=float)[:, None],
+                          np.asarray(v, dtype=float)[:, None])
+    cols = block[:, :, :, None] if axis == 0 else block[:, :, None, :]
+    acc = actions.acc
     a = acc[None, :, None] if axis == 0 else acc[None, None, :]
     ap = np.asarray(a_prev, dtype=float)[:, None, None]
     return Kin(cols[0], cols[1], cols[2], cols[3], cols[4], a, ap, cols[5])

@@ -167,7 +167,9 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from aseq_marl.model.config import EnvConfig
+from aseq_marl.model.ops import SCALAR
 from aseq_marl.model.payoffs import Kin, PayoffModel, make_payoff, time_to_collision
+from envs import core
 from envs import observation as O
 from envs.errors import EnvError
 from envs.kinematics import VehicleState
@@ -515,27 +517,9 @@ class IntersectionEnv(ParallelEnv):
         s_own, s_oth = states[agent], states[other]
         xo, yo, _, co, so = frames[agent]
         xt, yt, _, ct, st = frames[other]
-        d_own = w.s_conflict[agent] - s_own.s
-        d_oth = w.s_conflict[other] - s_oth.s
-        vo, vt = s_own.v, s_oth.v
-        vx, vy = vo * co, vo * so
-        ux, uy = vt * ct, vt * st
-        cap = self._ttc_cap
-        if present:
-            dist = math.hypot(xt - xo, yt - yo)
-            rx, ry, wx, wy = xt - xo, yt - yo, ux - vx, uy - vy
-            dot, vv = rx * wx + ry * wy, wx * wx + wy * wy
-            ttc = -dot / vv if (dot < 0 and vv > 1e-12) else cap
-        else:
-            dist, ttc = O.FAR, cap
-        # time to the conflict point: -1 once past it, capped, the cap when stopped
-        t_own = -1.0 if d_own < 0 else (min(d_own / vo, cap) if vo > 1e-9 else cap)
-        t_oth = -1.0 if d_oth < 0 else (min(d_oth / vt, cap) if vt > 1e-9 else cap)
-        obs = np.array([
-            xo, yo, vx, vy, vo, s_own.a, d_own, w.s_clear[agent] - s_own.s,
-            xt, yt, ux, uy, vt, s_oth.a, d_oth, 1.0 if present else 0.0,
-            dist, ttc, t_own, t_oth,
-        ], dtype=np.float32)
+        own = (xo, yo, co, so, s_own.v, s_own.a, w.s_conflict[agent] - s_own.s, w.s_clear[agent] - s_own.s)
+        oth = (xt, yt, ct, st, s_oth.v, s_oth.a, w.s_conflict[other] - s_oth.s, 0.0)
+        obs = np.array(core.observation_entries(own, oth, present, self._ttc_cap, SCALAR), dtype=np.float32)
         # clip into the observation space (np.clip's Python wrapper costs more than the two ufuncs)
         np.maximum(obs, self._obs_low, out=obs)
         return np.minimum(obs, self._obs_high, out=obs)

@@ -378,7 +378,7 @@ class TrafficEnv(ParallelEnv):
         for a in live:
             command[0, self._agent_slot[a]] = self._command(a, actions[a])
         command = np.where(alive, command, 0.0)
-        accel = np.where(alive, core.applied(fleet, self.a, command), 0.0)
+        accel = np.where(alive, core.applied(self.a, command, fleet.reach), 0.0)
         hit = core.swept_collision(fleet, self.s, self.v, accel, alive, dt)[0]
         collided = hit.any(axis=1)
         prev = self.a[0].copy()

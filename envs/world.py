@@ -36,8 +36,10 @@ import numpy as np
 from aseq_marl.model.config import WorldConfig
 from aseq_marl.model.ops import ARRAY, SCALAR
 from aseq_marl.model.payoffs import Kin
-from envs.geometry import Arc, Line, Path, conflict_point, rectangle_gap, square_region
+from envs import core
+from envs.geometry import Path, conflict_point, rectangle_gap
 from envs.kinematics import VehicleState, advance
+from envs.routes import Junction
 
 AGENTS = ("ego", "target")
 
@@ -75,33 +77,27 @@ class World:
         cx, cy, s_e, s_t = conflict_point(self.paths["ego"], self.paths["target"])
         self.conflict_xy = (cx, cy)
         self.s_conflict = {"ego": s_e, "target": s_t}
-        # a vehicle has cleared the conflict area once its rear is out of it
-        self.s_clear = {a: self.paths[a].project_region_exit(inside) + self.vehicles[a].length_m / 2
-                        for a in AGENTS}
-        self.s_entry = {a: self.paths[a].project_region_entry(inside) - self.vehicles[a].length_m / 2
-                        for a in AGENTS}
+        # entered: the front reaches the conflict area; cleared: the rear has left it for the last time
+        ends = {a: core.entry_and_clear(self.paths[a], inside, self.vehicles[a].length_m) for a in AGENTS}
+        self.s_entry = {a: ends[a][0] for a in AGENTS}
+        self.s_clear = {a: ends[a][1] for a in AGENTS}
         self.extent_m = max(p.extent() for p in paths.values())
         """largest ``|x|`` or ``|y|`` any path reaches (m): bounds the observed positions"""
         self.s_end = {a: self.paths[a].length for a in AGENTS}
         self.accelerations = {a: np.array(self.vehicles[a].actions.accelerations) for a in AGENTS}
+        self._actions = {a: core.ActionSet.of(self.accelerations[a], cfg.dt_s) for a in AGENTS}
         self._windows: dict[tuple[float, float], dict[str, tuple[float, float]]] = {}
-        self._a_range = {a: (float(self.accelerations[a].min()), float(self.accelerations[a].max())) for a in AGENTS}
         self.jerk_reach = {a: self.vehicles[a].reach_mps2(cfg.dt_s) for a in AGENTS}
         """largest change of each vehicle's applied acceleration per step (m/s^2; inf: no jerk limit)"""
-        self._a_dt = {a: self.accelerations[a] * cfg.dt_s for a in AGENTS}
-        self._half_a_dt2 = {a: 0.5 * self.accelerations[a] * cfg.dt_s ** 2 for a in AGENTS}
-        self._sizes = ((cfg.ego.length_m, cfg.target.length_m), (cfg.ego.width_m, cfg.target.width_m))
-        half_diag = [math.hypot(v.length_m, v.width_m) / 2 for v in (cfg.ego, cfg.target)]
-        self._reach = sum(half_diag)
-        # per-step constants of the hot path (env.step, swept_collision)
-        self._dt = cfg.dt_s
-        self._cap = {a: self.vehicles[a].max_speed_mps for a in AGENTS}
-        self._halves = (cfg.ego.length_m / 2, cfg.ego.width_m / 2, cfg.target.length_m / 2, cfg.target.width_m / 2)
-        # no point of a footprint moves faster than (1 + half-diagonal * max curvature) x its
-        # centre's speed (the footprint turns with the path's tangent); bounds the swept test
-        self._spin = tuple(1.0 + hd * max((1.0 / seg.radius for seg in self.paths[a].segments
-                                           if isinstance(seg, Arc)), default=0.0)
-                           for a, hd in zip(AGENTS, half_diag))
+        self.dt = cfg.dt_s
+        self.cap = {a: self.vehicles[a].max_speed_mps for a in AGENTS}
+        """each vehicle's speed cap (m/s)"""
+        self.halves = (cfg.ego.length_m / 2, cfg.ego.width_m / 2, cfg.target.length_m / 2, cfg.target.width_m / 2)
+        """half-length and half-width of the ego's, then the target's footprint (m)"""
+        self.touch_reach = sum(math.hypot(v.length_m, v.width_m) / 2 for v in (cfg.ego, cfg.target))
+        """the centre distance within which the footprints can touch (the sum of half-diagonals, m)"""
+        self.spin = tuple(core.footprint_spin(self.paths[a], self.vehicles[a]) for a in AGENTS)
+        """bound on any footprint point's speed over its centre's, per vehicle (:func:`envs.core.footprint_spin`)"""
 
     # -- states ---------------------------------------------------------------
 
@@ -135,15 +131,9 @@ class World:
     # -- the actuator (jerk limit) ---------------------------------------------
 
     def applied(self, agent: str, a_prev, command):
-        """The acceleration the actuator applies for ``command`` after ``a_prev`` (m/s^2):
-        ``clip(command, a_prev - J dt, a_prev + J dt)`` with ``J = jerk_limit_mps3``
-        (the command itself without a limit). Scalars or arrays."""
-        r = self.jerk_reach[agent]
-        if r == math.inf:
-            return command
-        if isinstance(command, np.ndarray) or isinstance(a_prev, np.ndarray):
-            return np.clip(command, np.asarray(a_prev) - r, np.asarray(a_prev) + r)
-        return min(max(command, a_prev - r), a_prev + r)  # the env's per-step scalar path
+        """The acceleration the actuator applies for ``command`` after ``a_prev`` (m/s^2),
+        :func:`envs.core.applied`. Scalars or arrays."""
+        return core.applied(a_prev, command, self.jerk_reach[agent])
 
     def feasible(self, agent: str, a_prev) -> np.ndarray:
         """Which of ``agent``'s actions the actuator can apply after ``a_prev``: a bool array
@@ -172,96 +162,53 @@ class World:
 
         With a jerk-limited actuator the stored acceleration is the one the vehicle goes on
         with (:meth:`settled`): 0 at a standstill after braking or at the cap after accelerating."""
-        ds, v = advance(state.v, accel, self._dt if tau is None else tau, self._cap[agent], SCALAR)
+        ds, v = advance(state.v, accel, self.dt if tau is None else tau, self.cap[agent], SCALAR)
         return VehicleState(state.s + ds, v, self.settled(agent, v, accel))
 
     def settled(self, agent: str, v, accel):
-        """The acceleration a jerk-limited actuator ramps on from after a step that ended at speed
-        ``v`` with ``accel``: 0 when braking has stopped the vehicle or accelerating has brought it
-        to its cap (its brakes hold it still; its speed is held), else ``accel``. Without a limit
-        the command itself (the paper's model, where the next step may jump anywhere). Arrays too."""
-        if self.jerk_reach[agent] == math.inf:
-            return accel
-        cap = self._cap[agent]
-        if isinstance(v, np.ndarray) or isinstance(accel, np.ndarray):
-            return np.where(((v <= 0.0) & (accel < 0.0)) | ((v >= cap) & (accel > 0.0)), 0.0, accel)
-        return 0.0 if (v <= 0.0 and accel < 0.0) or (v >= cap and accel > 0.0) else accel
+        """The acceleration the actuator goes on from after a step that ended at speed ``v``
+        with ``accel`` (:func:`envs.core.settled`). Arrays too."""
+        return core.settled(v, accel, self.jerk_reach[agent], self.cap[agent])
+
+    def gap(self, ego_s, target_s, ops=SCALAR):
+        """Separating-axis gap of the two footprints at arc lengths ``ego_s``, ``target_s`` (m;
+        ``<= 0``: they overlap). Floats, or arrays with ``ops=ARRAY``."""
+        if ops is SCALAR:
+            pe, pt = self.paths["ego"].pose_cs(ego_s), self.paths["target"].pose_cs(target_s)
+            return rectangle_gap(pe[0], pe[1], pe[3], pe[4], pt[0], pt[1], pt[3], pt[4], *self.halves)
+        xe, ye, ce, se = self.paths["ego"].poses_cs(ego_s)
+        xt, yt, ct, st = self.paths["target"].poses_cs(target_s)
+        return rectangle_gap(xe, ye, ce, se, xt, yt, ct, st, *self.halves, ops=ARRAY)
 
     def swept_collision(self, ego0: VehicleState, tgt0: VehicleState, a_ego: float, a_tgt: float) -> bool:
         """Do the two footprints overlap at any time of the coming interval ``[0, dt]``?
 
-        Each vehicle holds its acceleration over the interval (exact motion of
-        :func:`envs.kinematics.advance`). The interval is skipped at once when
-        the centres cannot come within touching distance (centre distance
-        minus the distance both can travel exceeds the sum of
-        half-diagonals). Otherwise, with ``world.collision_check``:
-
-        * ``"swept"`` (default) — conservative advancement: the separating-axis
-          gap ``g`` is a lower bound on the distance between the footprints,
-          and no point of either footprint moves faster than a known bound
-          ``V``, so no contact can happen within ``g / V``; the test jumps
-          ahead by ``max(g, collision_tolerance_m) / V`` until the footprints
-          overlap or the interval ends. No overlap deeper than
-          ``collision_tolerance_m`` is missed, however fast the vehicles move.
-        * ``"substeps"`` — only the poses at ``collision_substeps`` evenly
-          spaced times in ``(0, dt]`` are checked; a graze between them
-          (a corner clipping through) is missed.
-        """
-        dt = self._dt
+        The world core's swept test (:func:`envs.core.swept_pairs`: conservative advancement,
+        or sub-steps with ``world.collision_check = "substeps"``) for one pair of states, each
+        vehicle holding its acceleration over the interval, after the quick rejection
+        (:func:`envs.core.travel`). No overlap deeper than ``collision_tolerance_m`` is missed."""
+        dt = self.dt
         pe = self.paths["ego"].pose_cs(ego0.s)
         pt = self.paths["target"].pose_cs(tgt0.s)
-        reach = ego0.v * dt + 0.5 * max(a_ego, 0.0) * dt * dt + tgt0.v * dt + 0.5 * max(a_tgt, 0.0) * dt * dt
-        if math.hypot(pe[0] - pt[0], pe[1] - pt[1]) - reach > self._reach:
+        if math.hypot(pe[0] - pt[0], pe[1] - pt[1]) - core.travel(ego0.v, a_ego, tgt0.v, a_tgt, dt, SCALAR) > self.touch_reach:
             return False
+        gap = rectangle_gap(pe[0], pe[1], pe[3], pe[4], pt[0], pt[1], pt[3], pt[4], *self.halves)
         if self.cfg.collision_check == "substeps":
-            return self._substep_collision(ego0, tgt0, a_ego, a_tgt)
-        return self._swept_collision(ego0, tgt0, a_ego, a_tgt, pe, pt)
+            return bool(self.swept_pairs(np.array([[ego0.s], [tgt0.s]]), np.array([[ego0.v], [tgt0.v]]),
+                                         np.array([[a_ego], [a_tgt]]), gap=np.array([gap]))[0])
+        bound = (core.speed_bound(ego0.v, a_ego, self.cap["ego"], dt, SCALAR) * self.spin[0]
+                 + core.speed_bound(tgt0.v, a_tgt, self.cap["target"], dt, SCALAR) * self.spin[1])
+        return core.advance_to_contact(self.gap, ego0.s, ego0.v, a_ego, self.cap["ego"], tgt0.s, tgt0.v, a_tgt,
+                                       self.cap["target"], bound, 0.0, gap, dt, self.cfg.collision_tolerance_m)
 
-    def _gap(self, pe, pt) -> float:
-        hla, hwa, hlb, hwb = self._halves
-        return rectangle_gap(pe[0], pe[1], pe[3], pe[4], pt[0], pt[1], pt[3], pt[4], hla, hwa, hlb, hwb)
+    def swept_pairs(self, s, v, a, gap=None) -> np.ndarray:
+        """:func:`envs.core.swept_pairs` for arrays ``(2, P)`` of ego (row 0) and target (row 1)
+        states and accelerations, without the quick rejection (the caller's)."""
+        def gap_at(ss, _rows):
+            return self.gap(ss[0], ss[1], ARRAY)
 
-    def _substep_collision(self, ego0: VehicleState, tgt0: VehicleState, a_ego: float, a_tgt: float) -> bool:
-        dt, n = self._dt, self.cfg.collision_substeps
-        path_e, path_t = self.paths["ego"], self.paths["target"]
-        cap_e, cap_t = self._cap["ego"], self._cap["target"]
-        for k in range(1, n + 1):
-            tau = dt * k / n
-            ds_e, _ = advance(ego0.v, a_ego, tau, cap_e, SCALAR)
-            ds_t, _ = advance(tgt0.v, a_tgt, tau, cap_t, SCALAR)
-            if self._gap(path_e.pose_cs(ego0.s + ds_e), path_t.pose_cs(tgt0.s + ds_t)) <= 0.0:
-                return True
-        return False
-
-    def _swept_collision(self, ego0: VehicleState, tgt0: VehicleState, a_ego: float, a_tgt: float,
-                         pe, pt) -> bool:
-        dt = self._dt
-        cap_e, cap_t = self._cap["ego"], self._cap["target"]
-        # speed is monotone within the interval, so its bound is the larger end value
-        v_e = max(ego0.v, min(max(ego0.v + a_ego * dt, 0.0), cap_e))
-        v_t = max(tgt0.v, min(max(tgt0.v + a_tgt * dt, 0.0), cap_t))
-        bound = v_e * self._spin[0] + v_t * self._spin[1]
-        return self._advance_to_contact(ego0.s, ego0.v, a_ego, tgt0.s, tgt0.v, a_tgt, bound, 0.0,
-                                        self._gap(pe, pt))
-
-    def _advance_to_contact(self, se: float, ve: float, a_ego: float, st: float, vt: float, a_tgt: float,
-                            bound: float, tau: float, gap: float) -> bool:
-        """The conservative advancement of :meth:`swept_collision` from time ``tau`` of the
-        interval, where the gap is ``gap`` (``bound``: the speed bound of any footprint
-        point, m/s). :func:`envs.batch.swept_collision` finishes its last few elements
-        here, one at a time, from where its array loop left them."""
-        dt = self._dt
-        cap_e, cap_t = self._cap["ego"], self._cap["target"]
-        tol = self.cfg.collision_tolerance_m
-        path_e, path_t = self.paths["ego"], self.paths["target"]
-        while gap > 0.0:
-            if gap > bound * (dt - tau):
-                return False  # no contact possible before the interval ends
-            tau = min(tau + max(gap, tol) / bound, dt)
-            ds_e, _ = advance(ve, a_ego, tau, cap_e, SCALAR)
-            ds_t, _ = advance(vt, a_tgt, tau, cap_t, SCALAR)
-            gap = self._gap(path_e.pose_cs(se + ds_e), path_t.pose_cs(st + ds_t))
-        return True
+        return core.swept_pairs(gap_at, s, v, a, (self.cap["ego"], self.cap["target"]), self.spin, self.dt, self.cfg,
+                                gap=gap, scalar_gap_at=lambda _row, p, q: self.gap(p, q))
 
     def conflict_windows(self, resolution_m: float = 0.05, reach_m: float = 15.0) -> dict[str, tuple[float, float]]:
         """Where along its path each vehicle can touch the other: ``{agent: (before_m, after_m)}``.
@@ -282,7 +229,7 @@ class World:
                 poses[a] = (x, y, np.cos(h), np.sin(h))
             xe, ye, ce, se = (v[:, None] for v in poses["ego"])
             xt, yt, ct, st = (v[None, :] for v in poses["target"])
-            touch = rectangle_gap(xe, ye, ce, se, xt, yt, ct, st, *self._halves, ops=ARRAY) <= 0.0
+            touch = rectangle_gap(xe, ye, ce, se, xt, yt, ct, st, *self.halves, ops=ARRAY) <= 0.0
             out = {}
             for a, hit in (("ego", touch.any(axis=1)), ("target", touch.any(axis=0))):
                 if not hit.any():
@@ -295,43 +242,31 @@ class World:
 
     def overlap(self, ego: VehicleState, tgt: VehicleState) -> bool:
         """Do the footprints overlap in the given poses?"""
-        return self._gap(self.paths["ego"].pose_cs(ego.s), self.paths["target"].pose_cs(tgt.s)) <= 0.0
+        return self.gap(ego.s, tgt.s) <= 0.0
 
     # -- look-ahead for the game ----------------------------------------------
 
     def lookahead(self, agent: str, state: VehicleState, axis: int) -> Kin:
-        """Post-decision kinematics of ``agent`` for *each* of its actions.
-
-        The arrays are shaped to broadcast into the ``(n_ego, n_target)``
-        bimatrix: ``axis=0`` gives ``(n, 1)``, ``axis=1`` gives ``(1, m)``.
-        """
+        """Post-decision kinematics of ``agent`` for *each* of its actions
+        (:func:`envs.core.lookahead` of one state), shaped to broadcast into the
+        ``(n_ego, n_target)`` bimatrix: ``axis=0`` gives ``(n, 1)``, ``axis=1`` gives ``(1, m)``."""
+        block = core.post_decision(self.paths[agent], self._actions[agent], self.cap[agent], self.s_clear[agent],
+                                   self.dt, state.s, state.v)
+        cols = block[:, :, None] if axis == 0 else block[:, None, :]  # one (6, n) block, then views
         acc = self.accelerations[agent]
-        dt, cap = self._dt, self._cap[agent]
-        lo, hi = self._a_range[agent]
-        if state.v + lo * dt >= 0.0 and state.v + hi * dt <= cap:
-            # no action reaches a stop or the cap within the step: plain constant acceleration
-            ds = state.v * dt + self._half_a_dt2[agent]
-            v = state.v + self._a_dt[agent]
-        else:
-            ds, v = advance(state.v, acc, dt, cap, ARRAY)
-        s = state.s + ds
-        x, y, h = self.paths[agent].poses(s)
-        # one (6, n) block, then views: cheaper than six reshapes
-        block = np.stack((x, y, v * np.cos(h), v * np.sin(h), v, self.s_clear[agent] - s))
-        cols = block[:, :, None] if axis == 0 else block[:, None, :]
-        a = acc[:, None] if axis == 0 else acc[None, :]
-        return Kin(cols[0], cols[1], cols[2], cols[3], cols[4], a, state.a, cols[5])
+        return Kin(cols[0], cols[1], cols[2], cols[3], cols[4], acc[:, None] if axis == 0 else acc[None, :],
+                   state.a, cols[5])
 
-
-def _disc(radius: float) -> Region:
-    """The disc ``hypot(x, y) <= radius`` around the origin."""
-    def inside(x, y):
-        return np.hypot(x, y) <= radius + 1e-9
-    return inside
+    def lookahead_states(self, agent: str, s, v, a_prev, axis: int) -> Kin:
+        """:func:`envs.core.lookahead` of ``agent`` for k states ``(s, v, a_prev)`` (arrays (k,)),
+        shaped ``(k, n, 1)`` (``axis=0``) or ``(k, 1, m)`` (``axis=1``)."""
+        return core.lookahead(self.paths[agent], self._actions[agent], self.cap[agent], self.s_clear[agent],
+                              self.dt, s, v, a_prev, axis)
 
 
 class IntersectionWorld(World):
-    """The paper's four-way intersection (module docstring: the layout).
+    """The paper's four-way intersection (module docstring: the layout): the routes
+    ``S:straight`` (the ego) and ``N:left`` (the target) of :mod:`envs.routes`.
 
     Parameters
     ----------
@@ -343,27 +278,8 @@ class IntersectionWorld(World):
 
     def __init__(self, cfg: WorldConfig | None = None):
         cfg = cfg or WorldConfig()
-        w = cfg.lane_width_m
-        paths = {
-            "ego": Path([Line((w / 2, -w - cfg.approach_length_m), (w / 2, w + cfg.exit_length_m))]),
-            "target": Path([
-                Line((-w / 2, w + cfg.approach_length_m), (-w / 2, w)),
-                Arc(center=(w, w), radius=1.5 * w, theta0=math.pi, sweep=math.pi / 2),
-                Line((w, -w / 2), (w + cfg.exit_length_m, -w / 2)),
-            ]),
-        }
-        super().__init__(cfg, paths, square_region(w), half_box=w)
-
-
-def _rotate(p: tuple[float, float], beta: float) -> tuple[float, float]:
-    c, s = math.cos(beta), math.sin(beta)
-    return (c * p[0] - s * p[1], s * p[0] + c * p[1])
-
-
-def _rotated(seg, beta: float):
-    if isinstance(seg, Line):
-        return Line(_rotate(seg.start, beta), _rotate(seg.end, beta))
-    return Arc(center=_rotate(seg.center, beta), radius=seg.radius, theta0=seg.theta0 + beta, sweep=seg.sweep)
+        j = Junction(cfg.replace(layout="intersection") if cfg.layout != "intersection" else cfg)
+        super().__init__(cfg, {"ego": j.path("S:straight"), "target": j.path("N:left")}, j.inside, half_box=j.half_box)
 
 
 class RoundaboutWorld(World):
@@ -371,7 +287,7 @@ class RoundaboutWorld(World):
 
     Layout (right-hand traffic, counter-clockwise circulation, centre at the
     origin, arms north, east, south and west, one lane of width ``w`` per
-    direction on each arm as at the intersection):
+    direction on each arm as at the intersection; the routes of :mod:`envs.routes`):
 
     * the **ring**: its lane's centre line is a circle of radius
       ``R = world.ring_radius_m`` (13 m by default: a compact single-lane urban
@@ -382,10 +298,10 @@ class RoundaboutWorld(World):
       ``r = world.ring_entry_radius_m`` (12 m) tangent to both the lane and the
       ring (its centre is ``R + r`` from the origin), so a vehicle joins the ring
       tangentially; an **exit** is the mirror image, onto the arm's outgoing lane;
-    * the **ego** enters from the south and leaves at the opposite (north) exit,
-      driving the east side of the ring ("crossing" the roundabout);
-    * the **target** enters from the north, circulates through the west and south
-      side, passes the ego's entry and leaves at the east exit.
+    * the **ego** (``S:straight``) enters from the south and leaves at the opposite (north)
+      exit, driving the east side of the ring ("crossing" the roundabout);
+    * the **target** (``N:left``) enters from the north, circulates through the west and
+      south side, passes the ego's entry and leaves at the east exit.
 
     The **conflict point** is where the ego's entry curve meets the ring, the
     point where the circulating target passes the ego's entry: the paths merge
@@ -410,27 +326,6 @@ class RoundaboutWorld(World):
 
     def __init__(self, cfg: WorldConfig | None = None):
         cfg = cfg or WorldConfig(layout="roundabout")
-        w, R, r = cfg.lane_width_m, cfg.ring_radius_m, cfg.ring_entry_radius_m
-        # the south arm's entry curve: centre (w/2 + r, y_c) with |centre| = R + r (tangent to the ring)
-        cx = w / 2 + r
-        y_c = -math.sqrt((R + r) ** 2 - cx ** 2)
-        phi = math.atan2(y_c, cx)  # polar angle (on the ring) where the entry curve joins it; < 0
-        entry = [Line((w / 2, y_c - cfg.approach_length_m), (w / 2, y_c)),
-                 Arc(center=(cx, y_c), radius=r, theta0=math.pi, sweep=phi)]
-        exit_ = [Arc(center=(-cx, y_c), radius=r, theta0=-phi, sweep=phi),
-                 Line((-w / 2, y_c), (-w / 2, y_c - cfg.exit_length_m))]
-        # arm angles (radians of rotation from the south arm): south 0, east pi/2, north pi, west 3pi/2
-        arms = {"south": 0.0, "east": math.pi / 2, "north": math.pi, "west": 3 * math.pi / 2}
-
-        def route(arm_in: str, arm_out: str) -> Path:
-            b_in, b_out = arms[arm_in], arms[arm_out]
-            theta_in = phi + b_in  # where the entry joins the ring
-            theta_out = math.pi - phi + b_out  # where the exit leaves it
-            sweep = (theta_out - theta_in) % (2 * math.pi)
-            return Path([_rotated(s, b_in) for s in entry]
-                        + [Arc(center=(0.0, 0.0), radius=R, theta0=theta_in, sweep=sweep)]
-                        + [_rotated(s, b_out) for s in exit_])
-
-        paths = {"ego": route("south", "north"), "target": route("north", "east")}
-        self.ring_radius_m = R
-        super().__init__(cfg, paths, _disc(R + w / 2), half_box=R + w / 2)
+        j = Junction(cfg.replace(layout="roundabout") if cfg.layout != "roundabout" else cfg)
+        self.ring_radius_m = cfg.ring_radius_m
+        super().__init__(cfg, {"ego": j.path("S:straight"), "target": j.path("N:left")}, j.inside, half_box=j.half_box)

@@ -34,7 +34,6 @@ from aseq_marl.method.tom import tom_reward
 from aseq_marl.model.config import Config, param
 from aseq_marl.model.ops import ARRAY
 from aseq_marl.model.payoffs import PayoffModel, time_to_collision
-from envs.batched import lookahead
 
 
 @dataclass(frozen=True)
@@ -108,8 +107,8 @@ def bimatrix_batch(world, ego, target, ego_payoff: PayoffModel,
     :class:`envs.batched.BatchedIntersection` holds them). Returns ``(A, B)``, each
     ``(k, n_ego, n_target)``, equal to :func:`bimatrix` of each pair.
     """
-    e = lookahead(world, "ego", *ego, axis=0)
-    t = lookahead(world, "target", *target, axis=1)
+    e = world.lookahead_states("ego", *ego, axis=0)
+    t = world.lookahead_states("target", *target, axis=1)
     shape = (e.v.shape[0], e.v.shape[1], t.v.shape[2])
     ttc = time_to_collision(e, t, ARRAY)
     A = np.broadcast_to(ego_payoff.evaluate(e, t, ARRAY, ttc).U, shape)

@@ -22,6 +22,7 @@ class _ScalarOps:
     inf = math.inf
     exp = staticmethod(math.exp)
     sqrt = staticmethod(math.sqrt)
+    hypot = staticmethod(math.hypot)
     cos = staticmethod(math.cos)
     sin = staticmethod(math.sin)
     atan2 = staticmethod(math.atan2)
@@ -59,6 +60,7 @@ class _ArrayOps:
     inf = np.inf
     exp = staticmethod(np.exp)
     sqrt = staticmethod(np.sqrt)
+    hypot = staticmethod(np.hypot)
     cos = staticmethod(np.cos)
     sin = staticmethod(np.sin)
     atan2 = staticmethod(np.arctan2)

@@ -30,7 +30,7 @@ def drive(routes, to_entry, speed, steps=600, accel=None, layout="intersection")
     alive = np.ones_like(s, dtype=bool)
     for t in range(steps):
         cmd = lawful_accel(fleet, s, v, alive, TC, (-6.0, 3.0)) if accel is None else np.full_like(s, accel)
-        acc = np.where(alive, core.applied(fleet, a, cmd), 0.0)
+        acc = np.where(alive, core.applied(a, cmd, fleet.reach), 0.0)
         hit = core.swept_collision(fleet, s, v, acc, alive, DT)[0]
         if hit.any():
             return "collision", t, sorted({tuple(sorted(p)) for p in np.argwhere(hit).tolist()})

@@ -180,7 +180,7 @@ def test_lookahead_matches_stepping_each_action():
 def test_world_constants():
     w = WORLD.cfg.lane_width_m
     assert WORLD.half_box == w
-    assert WORLD._spin[0] == 1.0  # the ego's path is straight: its footprint does not turn
-    assert WORLD._spin[1] == pytest.approx(1.0 + math.hypot(4.5, 1.8) / 2 / (1.5 * w))
+    assert WORLD.spin[0] == 1.0  # the ego's path is straight: its footprint does not turn
+    assert WORLD.spin[1] == pytest.approx(1.0 + math.hypot(4.5, 1.8) / 2 / (1.5 * w))
     assert WORLD.s_entry["ego"] < WORLD.s_conflict["ego"] < WORLD.s_clear["ego"] < WORLD.s_end["ego"]
     assert WORLD.s_entry["target"] < WORLD.s_conflict["target"] < WORLD.s_clear["target"] < WORLD.s_end["target"]

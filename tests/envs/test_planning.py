@@ -1,10 +1,10 @@
-"""envs.batch: the array versions equal the world's scalar operations element by element."""
+"""envs.planning: the array versions equal the world's scalar operations element by element."""
 
 import numpy as np
 import pytest
 
 from aseq_marl.model.config import EnvConfig, WorldConfig
-from envs import batch
+from envs import core, planning
 from envs.intersection import IntersectionEnv
 from envs.kinematics import VehicleState
 
@@ -28,7 +28,7 @@ def test_observe_equals_env_observe(agent):
     env = IntersectionEnv()
     env.reset()
     se, ve, ae, st, vt, at = _states(env, 1500)
-    got = batch.observe(env, agent, {"ego": se, "target": st}, {"ego": ve, "target": vt}, {"ego": ae, "target": at})
+    got = planning.observe(env, agent, {"ego": se, "target": st}, {"ego": ve, "target": vt}, {"ego": ae, "target": at})
     ref = np.array([env.observe(agent, {"ego": VehicleState(se[k], ve[k], ae[k]),
                                         "target": VehicleState(st[k], vt[k], at[k])}) for k in range(len(se))])
     assert got.dtype == np.float32
@@ -39,7 +39,7 @@ def test_observe_equals_env_observe(agent):
 def test_swept_collision_equals_the_world_test(check):
     env = IntersectionEnv(config=EnvConfig(world=WorldConfig(collision_check=check)))
     se, ve, ae, st, vt, at = _states(env)
-    got = batch.swept_collision(env.world, se, ve, st, vt, ae, at)
+    got = planning.swept_collision(env.world, se, ve, st, vt, ae, at)
     ref = np.array([env.world.swept_collision(VehicleState(se[k], ve[k]), VehicleState(st[k], vt[k]), ae[k], at[k])
                     for k in range(len(se))])
     assert ref.sum() > 100  # the sample holds real collisions
@@ -50,9 +50,9 @@ def test_swept_collision_broadcasts_nodes_against_actions():
     env = IntersectionEnv()
     se, ve, _, st, vt, at = _states(env, 300)
     acc = np.array(env.accelerations("ego"))
-    grid = batch.swept_collision(env.world, se[:, None], ve[:, None], st[:, None], vt[:, None], acc[None, :],
+    grid = planning.swept_collision(env.world, se[:, None], ve[:, None], st[:, None], vt[:, None], acc[None, :],
                                  at[:, None])
-    flat = batch.swept_collision(env.world, np.repeat(se, len(acc)), np.repeat(ve, len(acc)), np.repeat(st, len(acc)),
+    flat = planning.swept_collision(env.world, np.repeat(se, len(acc)), np.repeat(ve, len(acc)), np.repeat(st, len(acc)),
                                  np.repeat(vt, len(acc)), np.tile(acc, len(se)), np.repeat(at, len(acc)))
     np.testing.assert_array_equal(grid.ravel(), flat)
 
@@ -66,24 +66,24 @@ def test_swept_collision_of_states_by_rows_equals_the_world_test(check):
     rng = np.random.default_rng(8)
     rows = np.sort(rng.integers(0, se.size, 4000))
     ae, at = (rng.integers(-6, 4, rows.size).astype(float) for _ in range(2))
-    got = batch.swept_collision(env.world, se, ve, st, vt, ae, at, rows=rows)
+    got = planning.swept_collision(env.world, se, ve, st, vt, ae, at, rows=rows)
     ref = np.array([env.world.swept_collision(VehicleState(se[r], ve[r]), VehicleState(st[r], vt[r]), ae[k], at[k])
                     for k, r in enumerate(rows)])
     assert ref.sum() > 100
     np.testing.assert_array_equal(got, ref)
-    assert not batch.swept_collision(env.world, se, ve, st, vt, ae[:0], at[:0], rows=rows[:0]).size
+    assert not planning.swept_collision(env.world, se, ve, st, vt, ae[:0], at[:0], rows=rows[:0]).size
 
 
 @pytest.mark.parametrize("tail", [0, 16, 10_000])
 def test_swept_collision_scalar_tail_gives_the_same_answers(tail, monkeypatch):
-    """The array loop, the scalar finish (batch.SCALAR_TAIL) and any mix of both give
+    """The array loop, the scalar finish (core.SCALAR_TAIL) and any mix of both give
     the world's answer: 0 never finishes by scalar calls, 10,000 always does."""
     env = IntersectionEnv()
     se, ve, ae, st, vt, at = _states(env, 3000, seed=3)
     ref = np.array([env.world.swept_collision(VehicleState(se[k], ve[k]), VehicleState(st[k], vt[k]), ae[k], at[k])
                     for k in range(len(se))])
-    monkeypatch.setattr(batch, "SCALAR_TAIL", tail)
-    np.testing.assert_array_equal(batch.swept_collision(env.world, se, ve, st, vt, ae, at), ref)
+    monkeypatch.setattr(core, "SCALAR_TAIL", tail)
+    np.testing.assert_array_equal(planning.swept_collision(env.world, se, ve, st, vt, ae, at), ref)
 
 
 def test_swept_collision_with_one_target_state_for_many_nodes():
@@ -92,7 +92,7 @@ def test_swept_collision_with_one_target_state_for_many_nodes():
     se, ve, _, st, vt, at = _states(env, 400, seed=5)
     acc = np.array(env.accelerations("ego"))
     for k in range(0, 400, 37):
-        one = batch.swept_collision(env.world, se[:, None], ve[:, None], st[k:k + 1, None], vt[k:k + 1, None],
+        one = planning.swept_collision(env.world, se[:, None], ve[:, None], st[k:k + 1, None], vt[k:k + 1, None],
                                     acc[None, :], at[k:k + 1, None])
         ref = np.array([[env.world.swept_collision(VehicleState(se[i], ve[i]), VehicleState(st[k], vt[k]), a, at[k])
                          for a in acc] for i in range(len(se))])
@@ -105,9 +105,9 @@ def test_apart_clears_only_pairs_the_swept_test_clears_for_every_smaller_acceler
     env = IntersectionEnv()
     se, ve, _, st, vt, at = _states(env)
     acc = np.array(env.accelerations("ego"))
-    far = batch.apart(env.world, se, ve, st, vt, acc.max(), at)
+    far = planning.apart(env.world, se, ve, st, vt, acc.max(), at)
     assert 0 < far.sum() < far.size
     for a in acc:
-        hit = batch.swept_collision(env.world, se, ve, st, vt, np.full(se.size, a), at)
+        hit = planning.swept_collision(env.world, se, ve, st, vt, np.full(se.size, a), at)
         assert not (hit & far).any()
-        assert (batch.apart(env.world, se, ve, st, vt, a, at) >= far).all()  # monotone in the acceleration
+        assert (planning.apart(env.world, se, ve, st, vt, a, at) >= far).all()  # monotone in the acceleration
