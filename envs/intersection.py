@@ -340,8 +340,11 @@ class IntersectionEnv(ParallelEnv):
 
     def initial_states(self, sc: Scenario) -> dict[str, VehicleState]:
         """The scenario's initial states; :class:`ScenarioError` if this env cannot run it:
-        a vehicle off its approach road or above its speed cap, an episode shorter than
+        a vehicle list (not a duel), a vehicle off its approach road or above its speed cap, an episode shorter than
         one step, or footprints that overlap at the start (e.g. both at the conflict point)."""
+        if not sc.is_duel:
+            raise ScenarioError(f"scenario {sc.name!r} lists vehicles on routes ([[scenario.vehicle]]); this env runs "
+                                f"duels of an ego and a target only")
         try:
             states = {
                 "ego": self.world.initial_state("ego", sc.ego.distance_to_conflict_m, sc.ego.speed_mps, sc.ego.accel_mps2),

@@ -193,6 +193,12 @@ def test_arrival_gap_needs_an_ego_and_a_target():
         scenario_from_dict(listed(EGO, TRAFFIC)).arrival_gap_s()
 
 
+def test_the_duel_env_refuses_a_vehicle_list_clearly():
+    from envs.intersection import IntersectionEnv
+    with pytest.raises(ScenarioError, match=r"scenario 'traffic_0000' lists vehicles on routes .* runs duels"):
+        IntersectionEnv(scenarios="traffic:2:1:3")
+
+
 # -- round trips ----------------------------------------------------------------------------
 
 def test_both_forms_round_trip_through_dump_and_load(tmp_path):
