@@ -37,6 +37,7 @@ import numpy as np
 from aseq_marl.model.ops import ARRAY
 from aseq_marl.model.payoffs import Kin, PayoffParts, time_to_collision
 from envs import core
+from envs.drivers import lawful_accel
 from envs.geometry import rectangle_gap
 from envs.kinematics import VehicleState, advance
 from envs.world import AGENTS
@@ -287,3 +288,151 @@ class BatchedIntersection:
         obs = obs.astype(np.float32)
         np.maximum(obs, self.obs_low, out=obs)
         return np.minimum(obs, self.obs_high, out=obs)
+
+
+@dataclass
+class TrafficStep:
+    """One step of B traffic episodes; arrays are ``(A, B)`` (agent, slot) unless noted, agents
+    in the env's :attr:`possible_agents` order."""
+
+    obs: np.ndarray
+    """(A, B, 8 + 12 K) float32 observations (:func:`envs.core.observe`)"""
+    terminated: np.ndarray
+    truncated: np.ndarray
+    cleared: np.ndarray
+    collided: np.ndarray
+    """the agent's footprint overlapped another vehicle's during this step"""
+    live: np.ndarray
+    """the agents that acted in this step"""
+    accel: np.ndarray
+    """the acceleration each agent applied (m/s^2)"""
+    time_s: np.ndarray
+    """(B,) episode time after the step (s)"""
+    vehicles_alive: np.ndarray
+    """(B, N) the vehicles (traffic included) still in the world after the step"""
+
+
+class BatchedTraffic:
+    """B episodes of a :class:`envs.traffic.TrafficEnv`'s junction, scenarios and traffic, stepped
+    as arrays of shape (episodes, vehicles): the batched face of the world core (:mod:`envs.core`),
+    with the env's traffic drivers (:mod:`envs.drivers`). ``tests/envs/test_batched_traffic.py``
+    checks that every transition equals the env's. Rewards are the env's (payoffs against the
+    most critical vehicle) only in the env; the kernel gives the motion, the endings and the
+    observations, which is what a learner's own reward reads.
+
+    Parameters
+    ----------
+    env : the reference env (its scenarios, configs and bounds are used; it is not stepped)
+    batch_size : number of slots B
+    """
+
+    def __init__(self, env, batch_size: int):
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.env, self.B = env, int(batch_size)
+        B = self.B
+        w = env.config.world
+        self.dt = w.dt_s
+        layouts = env.layouts
+        self.N = N = max(len(v) for v, _, _ in layouts)
+        self.agents = list(env.possible_agents)
+        n_sc = len(layouts)
+        self._fleets = core.Fleet.empty(w, env.junction, n_sc, N)
+        for i, (_, _, fl) in enumerate(layouts):
+            self._fleets.assign(np.array([i]), fl, np.array([0]))
+        self.fleet = core.Fleet.empty(w, env.junction, B, N)
+        self._init = np.zeros((3, n_sc, N))
+        self._traffic = np.zeros((n_sc, N), dtype=bool)
+        self._slot = np.zeros((n_sc, len(self.agents)), dtype=np.int64)  # the agents' vehicle indices
+        for i, (vehicles, _, _) in enumerate(layouts):
+            for j, vh in enumerate(vehicles):
+                self._init[:, i, j] = (vh.s, vh.v, vh.a)
+                self._traffic[i, j] = vh.role == "traffic"
+            self._slot[i] = [j for j, vh in enumerate(vehicles) if vh.role != "traffic"]
+        roles = [env.role(a) for a in self.agents]
+        self._acc = [np.asarray(env.accelerations(a), dtype=float) for a in self.agents]
+        self._roles = roles
+        self._duration = np.array([sc.duration_s for sc in env.scenarios])
+        lo, hi = env.accelerations_of("traffic")[0], env.accelerations_of("traffic")[-1]
+        self._traffic_range = (lo, hi)
+        self.s, self.v, self.a = np.zeros((B, N)), np.zeros((B, N)), np.zeros((B, N))
+        self.alive = np.zeros((B, N), dtype=bool)
+        self.traffic = np.zeros((B, N), dtype=bool)
+        self.slot = np.zeros((B, len(self.agents)), dtype=np.int64)
+        self.scenario = np.zeros(B, dtype=np.int64)
+        self.steps = np.zeros(B, dtype=np.int64)
+        self._times = [0.0]
+
+    def _time(self, k: int) -> float:
+        while len(self._times) <= k:
+            self._times.append(round(self._times[-1] + self.dt, 9))
+        return self._times[k]
+
+    def reset(self, slots, scenarios) -> np.ndarray:
+        """Start new episodes in ``slots`` on the scenarios of the given indices; returns the
+        agents' observations ``(A, len(slots), D)``."""
+        slots, sc = np.asarray(slots, dtype=np.int64), np.asarray(scenarios, dtype=np.int64)
+        self.fleet.assign(slots, self._fleets, sc)
+        self.s[slots], self.v[slots], self.a[slots] = self._init[0, sc], self._init[1, sc], self._init[2, sc]
+        self.alive[slots] = self.fleet.present[slots]
+        self.traffic[slots] = self._traffic[sc]
+        self.slot[slots] = self._slot[sc]
+        self.scenario[slots] = sc
+        self.steps[slots] = 0
+        return self._observe(slots, self.alive[slots])
+
+    def _observe(self, slots, present) -> np.ndarray:
+        env = self.env
+        sub = _FleetView(self.fleet, slots)
+        obs = core.observe(sub, self.s[slots], self.v[slots], self.a[slots], present, env.traffic.observed_vehicles,
+                           env.config.world.ttc_cap_s, env.observation_space(self.agents[0]).low,
+                           env.observation_space(self.agents[0]).high, who=self.slot[slots])
+        return np.moveaxis(obs, 1, 0)
+
+    def step(self, actions) -> TrafficStep:
+        """Step every slot with a live agent by the agents' action indices ``actions`` (A, B)
+        (entries of agents that are not live are ignored), as ``env.step`` does."""
+        actions = np.asarray(actions)
+        B, fleet = self.B, self.fleet
+        rows = np.arange(B)
+        alive = self.alive.copy()
+        live = alive[rows[:, None], self.slot].T  # (A, B)
+        command = np.zeros((B, self.N))
+        if self.traffic.any():
+            command = np.where(self.traffic, lawful_accel(fleet, self.s, self.v, alive, self.env.traffic,
+                                                          self._traffic_range), 0.0)
+        for k, acc in enumerate(self._acc):
+            act = actions[k]
+            bad = live[k] & ((act < 0) | (act >= len(acc)) | (act != np.round(act)))
+            if bad.any():
+                raise ValueError(f"invalid action(s) {act[bad].tolist()} for agent {self.agents[k]!r}: expected "
+                                 f"integers in [0, {len(acc) - 1}] (Discrete({len(acc)}))")
+            command[rows, self.slot[:, k]] = np.where(live[k], acc[np.where(live[k], act, 0).astype(np.int64)], 0.0)
+        accel = np.where(alive, core.applied(self.a, command, fleet.reach), 0.0)
+        hit = core.swept_collision(fleet, self.s, self.v, accel, alive, self.dt).any(axis=2)
+        self.s, self.v, self.a = core.move(fleet, self.s, self.v, self.a, accel, alive, self.dt)
+        self.steps = self.steps + live.any(axis=0)
+        self._time(int(self.steps.max()))
+        time_s = np.array(self._times)[self.steps]
+        obs = self._observe(rows, alive)
+        cleared = fleet.cleared(self.s)
+        timeout = time_s >= self._duration[self.scenario] - 1e-9
+        pick = lambda x: x[rows[:, None], self.slot].T  # noqa: E731  (B, N) -> (A, B)
+        term = live & (pick(hit) | pick(cleared))
+        trunc = live & timeout[None] & ~term
+        done = alive & (hit | cleared)
+        self.alive = alive & ~done & ~timeout[:, None]
+        return TrafficStep(obs, term, trunc, live & pick(cleared), live & pick(hit), live, pick(accel), time_s,
+                           self.alive.copy())
+
+
+class _FleetView:
+    """The episodes ``slots`` of a fleet, as :func:`envs.core.observe` reads it."""
+
+    def __init__(self, fleet, slots):
+        self._f, self._slots = fleet, slots
+        self.routes, self.s_clear, self.s_conflict = fleet.routes, fleet.s_clear[slots], fleet.s_conflict[slots]
+        self.route = fleet.route[slots]
+
+    def poses_cs(self, s):
+        return self.routes.poses_cs(self.route, s)

@@ -35,7 +35,7 @@ from aseq_marl.model.payoffs import Kin, time_to_collision
 from envs import observation as O
 from envs.geometry import Arc, Line, Path, rectangle_gap
 from envs.kinematics import advance
-from envs.routes import Junction
+from envs.routes import ROUTES, Junction
 
 KINDS = ("none", "crossing", "merging", "following")
 """conflict kinds of a pair of vehicles (:attr:`Fleet.kind` indexes this); see :mod:`envs.routes`"""
@@ -73,33 +73,49 @@ class RouteTable:
                     self.p[:, r, m] = (seg.center[0], seg.center[1], seg.radius, seg.theta0, 0.0, seg._turn,
                                        seg._quarter)
         self.any_arc = bool(self.is_arc.any())
+        self.M = M
+        self._p_flat = [q.reshape(-1).copy() for q in self.p]  # segment (r, m) at r * M + m
+        self._start_flat = self.start.reshape(-1).copy()
+        self._arc_flat = self.is_arc.reshape(-1).copy()
 
     def poses_cs(self, route: np.ndarray, s: np.ndarray):
         """``(x, y, cos h, sin h)`` of vehicles on routes ``route`` (int array) at arc lengths
         ``s`` (same shape)."""
         s = np.asarray(s, dtype=float)
-        m = (s[..., None] >= self.joins[route]).sum(axis=-1)
-        ls = s - self.start[route, m]
-        p = self.p[:, route, m]
+        joins = self.joins[route]
+        m = (s >= joins[..., 0]).astype(np.int64)
+        for q in range(1, joins.shape[-1]):
+            m += s >= joins[..., q]
+        flat = route * self.M + m
+        ls = s - self._start_flat[flat]
+        p0, p1, p2, p3 = (self._p_flat[q][flat] for q in range(4))
+        x, y = p0 + p2 * ls, p1 + p3 * ls
         if not self.any_arc:
-            return p[0] + p[2] * ls, p[1] + p[3] * ls, p[2].copy(), p[3].copy()
-        arc = self.is_arc[route, m]
-        x = p[0] + p[2] * ls
-        y = p[1] + p[3] * ls
-        c, sn = p[2].copy(), p[3].copy()
+            return x, y, p2, p3
+        arc = self._arc_flat[flat]
         if arc.any():
-            cx, cy, rad, th0, turn, quarter = (q[arc] for q in (p[0], p[1], p[2], p[3], p[5], p[6]))
-            theta = th0 + turn * ls[arc] / rad
-            x[arc] = cx + rad * np.cos(theta)
-            y[arc] = cy + rad * np.sin(theta)
-            h = theta + quarter
-            c[arc], sn[arc] = np.cos(h), np.sin(h)
-        return x, y, c, sn
+            f, la = flat[arc], ls[arc]
+            rad = self._p_flat[2][f]
+            theta = self._p_flat[3][f] + self._p_flat[5][f] * la / rad
+            x[arc] = self._p_flat[0][f] + rad * np.cos(theta)
+            y[arc] = self._p_flat[1][f] + rad * np.sin(theta)
+            h = theta + self._p_flat[6][f]
+            p2, p3 = p2.copy(), p3.copy()
+            p2[arc], p3[arc] = np.cos(h), np.sin(h)
+        return x, y, p2, p3
 
     def poses(self, route: np.ndarray, s: np.ndarray):
         """``(x, y, heading)``: :meth:`poses_cs` with the heading angle."""
         x, y, c, sn = self.poses_cs(route, s)
         return x, y, np.arctan2(sn, c)
+
+
+def route_table(junction: Junction) -> RouteTable:
+    """The :class:`RouteTable` of every route of ``junction`` (:data:`envs.routes.ROUTES` order),
+    built once per junction."""
+    if "_route_table" not in junction.__dict__:
+        junction.__dict__["_route_table"] = RouteTable([junction.path(r) for r in ROUTES])
+    return junction.__dict__["_route_table"]
 
 
 @dataclass
@@ -151,9 +167,8 @@ class Fleet:
         """The fleet of ``len(routes)`` episodes: ``routes[b][i]`` is vehicle i's route name and
         ``vehicles[b][i]`` its :class:`VehicleConfig`; shorter episodes are padded."""
         B, N = len(routes), max(len(r) for r in routes)
-        names = sorted({r for ep in routes for r in ep})
-        table = RouteTable([junction.path(r) for r in names])
-        index = {r: k for k, r in enumerate(names)}
+        table = route_table(junction)
+        index = {r: k for k, r in enumerate(ROUTES)}
         shape = (B, N)
         f = {k: np.zeros(shape) for k in ("half_length", "half_width", "cap", "reach", "spin", "half_diag",
                                           "s_entry", "s_clear")}
@@ -185,6 +200,34 @@ class Fleet:
                         shared[m, :, b, j, i] = (sb[0], sb[1], -off)
         return cls(cfg, table, route, present, s_conflict=s_conf, kind=kind, shared=shared,
                    vehicles=[list(v) for v in vehicles], **f)
+
+    ROWS = ("route", "present", "half_length", "half_width", "cap", "reach", "spin", "half_diag", "s_entry", "s_clear")
+    """the per-vehicle arrays (B, N); :attr:`s_conflict`, :attr:`kind` and :attr:`shared` are per pair"""
+
+    def assign(self, slots: np.ndarray, other: "Fleet", rows: np.ndarray) -> None:
+        """Put ``other``'s episodes ``rows`` into this fleet's episodes ``slots`` (a batched
+        kernel's reset; both fleets on one route table, ``other`` no wider than this one)."""
+        n = other.route.shape[1]
+        for name in self.ROWS:
+            dst = getattr(self, name)
+            dst[slots] = 0
+            dst[slots, :n] = getattr(other, name)[rows]
+        self.s_conflict[slots] = np.nan
+        self.s_conflict[slots, :n, :n] = other.s_conflict[rows]
+        self.kind[slots] = 0
+        self.kind[slots, :n, :n] = other.kind[rows]
+        self.shared[:, :, slots] = np.nan
+        self.shared[:, :, slots, :n, :n] = other.shared[:, :, rows]
+
+    @classmethod
+    def empty(cls, cfg: WorldConfig, junction: Junction, batch_size: int, n: int) -> "Fleet":
+        """A fleet of ``batch_size`` episodes of ``n`` slots holding no vehicle yet (:meth:`assign`)."""
+        shape = (batch_size, n)
+        f = {k: np.zeros(shape) for k in cls.ROWS if k not in ("route", "present")}
+        f["reach"][:] = np.inf
+        return cls(cfg, route_table(junction), np.zeros(shape, dtype=np.int64), np.zeros(shape, dtype=bool),
+                   s_conflict=np.full((batch_size, n, n), np.nan), kind=np.zeros((batch_size, n, n), dtype=np.int64),
+                   shared=np.full((MAX_STRETCHES, 3, batch_size, n, n), np.nan), **f)
 
     def poses_cs(self, s: np.ndarray):
         """``(x, y, cos h, sin h)`` of every vehicle at arc lengths ``s`` (B, N)."""
@@ -369,7 +412,8 @@ def swept_collision(fleet: Fleet, s, v, accel, live, dt: float) -> np.ndarray:
     B, N = s.shape
     hit = np.zeros((B, N, N), dtype=bool)
     pi, pj = pairs(N)
-    b, k = np.nonzero(live[:, pi] & live[:, pj])
+    # routes whose footprints can never touch (no conflict, envs.routes) are skipped
+    b, k = np.nonzero(live[:, pi] & live[:, pj] & (fleet.kind[:, pi, pj] != 0))
     if not b.size:
         return hit
     i, j = pi[k], pj[k]
@@ -390,8 +434,14 @@ def swept_collision(fleet: Fleet, s, v, accel, live, dt: float) -> np.ndarray:
 
     gap = rectangle_gap(x[0, near], y[0, near], c[0, near], sn[0, near], x[1, near], y[1, near], c[1, near],
                         sn[1, near], *halves, ops=ARRAY)
+    paths = fleet.routes.paths
+
+    def scalar_gap_at(row, p, q):
+        pa, pb = paths[route[0, row]].pose_cs(p), paths[route[1, row]].pose_cs(q)
+        return rectangle_gap(pa[0], pa[1], pa[3], pa[4], pb[0], pb[1], pb[3], pb[4], *(float(h[row]) for h in halves))
+
     found = swept_pairs(gap_at, s0, v0, a, (fleet.cap[b, i], fleet.cap[b, j]), (fleet.spin[b, i], fleet.spin[b, j]),
-                        dt, fleet.cfg, gap)
+                        dt, fleet.cfg, gap, scalar_gap_at)
     hit[b[found], i[found], j[found]] = True
     hit[b[found], j[found], i[found]] = True
     return hit
@@ -453,7 +503,7 @@ def relevance(fleet: Fleet, s, x, y, alive) -> np.ndarray:
 
 
 def observe(fleet: Fleet, s, v, a, present, k: int, ttc_cap: float, low: np.ndarray, high: np.ndarray,
-            order: np.ndarray | None = None, frames=None) -> np.ndarray:
+            order: np.ndarray | None = None, frames=None, who: np.ndarray | None = None) -> np.ndarray:
     """Observations ``(B, N, 8 + 12 k)`` float32 of every vehicle: its own entries 0-7 of
     :mod:`envs.observation`, then per other slot the entries 8-19 of the two-vehicle layout
     (:func:`observation_entries`).
@@ -465,24 +515,30 @@ def observe(fleet: Fleet, s, v, a, present, k: int, ttc_cap: float, low: np.ndar
     others are padding (zeros, not present, ``FAR``, TTC at the cap, times -1). The own
     distance to conflict (entry 6) is to the conflict point with the first slot's vehicle.
     A pair that cannot touch has its distances to conflict at ``-FAR`` and times -1. Values
-    are clipped into ``[low, high]``."""
+    are clipped into ``[low, high]``. ``who`` (B, M): observe only these vehicles (the result is
+    then ``(B, M, D)``; ``order``, if given, is theirs)."""
     B, N = s.shape
     x, y, c, sn = fleet.poses_cs(s) if frames is None else frames
+    ii = np.broadcast_to(np.arange(N)[None, :], (B, N)) if who is None else np.asarray(who)
+    M = ii.shape[1]
+    bi = np.arange(B)[:, None, None]
     if order is None:
-        order = np.argsort(relevance(fleet, s, x, y, present), axis=-1, kind="stable")[:, :, :N - 1]
+        key = relevance(fleet, s, x, y, present)[np.arange(B)[:, None], ii]
+        order = np.argsort(key, axis=-1, kind="stable")[:, :, :N - 1]
     kk = min(k, N - 1)
-    j = order[:, :, :max(kk, 1)] if N > 1 else np.zeros((B, N, 1), dtype=np.int64)
-    bi, ii = np.arange(B)[:, None, None], np.arange(N)[None, :, None]
+    j = order[:, :, :max(kk, 1)] if N > 1 else np.zeros((B, M, 1), dtype=np.int64)
+    own_sel = (np.arange(B)[:, None], ii)
+    ii = ii[:, :, None]
     s_own_c, s_oth_c = fleet.s_conflict[bi, ii, j], fleet.s_conflict[bi, j, ii]
     none = np.isnan(s_own_c)
-    d_own = np.where(none, -O.FAR, s_own_c - s[:, :, None])
+    d_own = np.where(none, -O.FAR, s_own_c - s[own_sel][:, :, None])
     d_oth = np.where(none, -O.FAR, s_oth_c - s[bi, j])
     zero = np.zeros(j.shape)
-    own = tuple(np.broadcast_to(q[:, :, None], j.shape) for q in (x, y, c, sn, v, a)) + (
-        d_own, np.broadcast_to((fleet.s_clear - s)[:, :, None], j.shape))
+    own = tuple(np.broadcast_to(q[own_sel][:, :, None], j.shape) for q in (x, y, c, sn, v, a)) + (
+        d_own, np.broadcast_to((fleet.s_clear - s)[own_sel][:, :, None], j.shape))
     other = (x[bi, j], y[bi, j], c[bi, j], sn[bi, j], v[bi, j], a[bi, j], d_oth, zero)
     cols = observation_entries(own, other, present[bi, j], ttc_cap)
-    obs = np.empty((B, N, observation_size(k)))
+    obs = np.empty((B, M, observation_size(k)))
     for e in range(O.OWN_SIZE):
         obs[:, :, e] = cols[e][:, :, 0]
     if N == 1:

@@ -95,14 +95,16 @@ def _next_conflict(fleet: Fleet, s):
     return s_ij, s_ji
 
 
-def priority(fleet: Fleet, s, v, alive, a_min: float, tc: TrafficConfig):
-    """``(key, committed)``: each vehicle's priority key (module docstring) and whether it is committed."""
+def priority(fleet: Fleet, s, v, alive, a_min: float, tc: TrafficConfig, ahead=None):
+    """``(key, committed)``: each vehicle's priority key (module docstring) and whether it is
+    committed (``ahead``: :func:`_leader`'s, if known)."""
     to_line = fleet.s_entry - s
     brake = np.maximum(-a_min, 1e-6)
     committed = (to_line <= 0.0) | (v * v / (2.0 * brake) > to_line)
     to_clear = np.maximum(fleet.s_clear - s, 0.0) / np.maximum(v, 1.0)
     key = np.where(committed, COMMITTED_KEY + to_clear, np.maximum(to_line, 0.0) / np.maximum(v, 1.0))
-    _, _, ahead = _leader(fleet, s, v, alive)
+    if ahead is None:
+        _, _, ahead = _leader(fleet, s, v, alive)
     inherited = np.where(ahead & ~committed[:, :, None], key[:, None, :], -np.inf).max(axis=-1)
     key = np.where(committed, key, np.maximum(key, inherited))
     return np.where(alive, key, np.inf), committed
@@ -112,9 +114,9 @@ def lawful_accel(fleet: Fleet, s, v, alive, tc: TrafficConfig, a_range: tuple[fl
     """``(B, N)`` the ``idm`` driver's acceleration for every vehicle (the env applies it to its
     traffic only), clipped to ``a_range`` (m/s^2)."""
     B, N = s.shape
-    gap, dv, _ = _leader(fleet, s, v, alive)
+    gap, dv, ahead = _leader(fleet, s, v, alive)
     acc = idm(tc, v, gap, dv)
-    key, committed = priority(fleet, s, v, alive, a_range[0], tc)
+    key, committed = priority(fleet, s, v, alive, a_range[0], tc, ahead)
     idx = np.arange(N)
     kj, ki = key[:, None, :], key[:, :, None]
     first = (kj < ki) | ((kj == ki) & (idx[None, :] < idx[:, None]))  # [b, i, j]: j goes before i

@@ -189,9 +189,9 @@ class TrafficEnv(ParallelEnv):
         w = self.config.world
         self._class = {"ego": w.ego, "target": w.target, "traffic": self.traffic.vehicle}
         self._acc = {r: [float(x) for x in vc.actions.accelerations] for r, vc in self._class.items()}
-        self._layouts = [self._layout(sc) for sc in self.scenarios]  # checks every scenario up front
-        names = self._layouts[0][1]
-        if any(n != names for _, n, _ in self._layouts):
+        self.layouts = [self._layout(sc) for sc in self.scenarios]  # checks every scenario up front
+        names = self.layouts[0][1]
+        if any(n != names for _, n, _ in self.layouts):
             raise ScenarioError("every scenario of one env must have the same agents (roles in the same order); "
                                 f"the first has {names}")
         self.possible_agents = list(names)
@@ -200,10 +200,10 @@ class TrafficEnv(ParallelEnv):
         vmax = max(vc.max_speed_mps for vc in self._class.values())
         amax = max(abs(x) for acc in self._acc.values() for x in acc)
         self._low, self._high = core.observation_bounds(w, extent, vmax, amax, k)
-        self._roles = {a: vh.role for a, vh in zip(names, [v for v in self._layouts[0][0] if v.role != "traffic"])}
+        self._roles = {a: vh.role for a, vh in zip(names, [v for v in self.layouts[0][0] if v.role != "traffic"])}
         self._action_spaces = {a: spaces.Discrete(len(self._acc[self._roles[a]])) for a in names}
         self._observation_spaces = {a: spaces.Box(self._low, self._high, dtype=np.float32) for a in names}
-        n_veh = len(self._layouts[0][0])
+        n_veh = len(self.layouts[0][0])
         self._state_space = spaces.Box(np.concatenate([self._low[:O.OWN_SIZE]] * n_veh + [np.zeros(n_veh, np.float32)]),
                                        np.concatenate([self._high[:O.OWN_SIZE]] * n_veh + [np.ones(n_veh, np.float32)]),
                                        dtype=np.float32)
@@ -271,6 +271,15 @@ class TrafficEnv(ParallelEnv):
         """The acceleration (m/s^2) of each action index of ``agent``."""
         return tuple(self._acc[self._roles[agent]])
 
+    def accelerations_of(self, role: str) -> tuple[float, ...]:
+        """The action set (m/s^2) of a role (``ego``, ``target`` or ``traffic``: the traffic
+        driver's acceleration is clipped to its range)."""
+        return tuple(self._acc[role])
+
+    def role(self, agent: str) -> str:
+        """``ego`` or ``target``: the role of ``agent``."""
+        return self._roles[agent]
+
     # -- episode ------------------------------------------------------------------------
 
     def reset(self, seed: int | None = None, options: dict | None = None):
@@ -289,7 +298,7 @@ class TrafficEnv(ParallelEnv):
         else:
             raise EnvError(f"options['scenario'] = {chosen!r} is not one of this env's scenario names")
         self.scenario, self.scenario_index = self.scenarios[idx], idx
-        self.vehicles, names, self.fleet = self._layouts[idx]
+        self.vehicles, names, self.fleet = self.layouts[idx]
         self._agent_slot = {a: i for a, i in zip(names, [k for k, v in enumerate(self.vehicles) if v.role != "traffic"])}
         self._traffic = np.array([v.role == "traffic" for v in self.vehicles])
         self.s = np.array([[v.s for v in self.vehicles]])
