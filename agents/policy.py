@@ -34,3 +34,41 @@ class Policy(Protocol):
     def reset(self, seed: int | None = None) -> None: ...
 
     def act(self, obs: np.ndarray) -> int: ...
+
+
+class Watching:
+    """A policy written for a duel, among traffic: it sees the duel observation of ``agent``
+    against the vehicle of agent ``focus`` (:meth:`envs.traffic.TrafficEnv.duel_observation`),
+    whatever the env's own observation ranks first. A malicious target watches the ego."""
+
+    def __init__(self, policy, env, agent: str, focus: str):
+        self.policy, self.env, self.agent, self.focus = policy, env, agent, focus
+        self.name = getattr(policy, "name", type(policy).__name__)
+
+    def reset(self, seed: int | None = None) -> None:
+        if hasattr(self.policy, "reset"):
+            self.policy.reset(seed)
+
+    def act(self, obs: np.ndarray) -> int:
+        return self.policy.act(self.env.duel_observation(self.agent, self.env.vehicle_of(self.focus)))
+
+
+def watching(policy, env, agent: str, focus: str) -> Watching:
+    """:class:`Watching`: ``policy`` of ``agent`` reading its duel against ``focus``."""
+    return Watching(policy, env, agent, focus)
+
+
+class Leading:
+    """A policy written for a duel, among traffic: it reads the first 20 entries of the traffic
+    observation, which are the duel layout against the most relevant vehicle."""
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.name = getattr(policy, "name", type(policy).__name__)
+
+    def reset(self, seed: int | None = None) -> None:
+        if hasattr(self.policy, "reset"):
+            self.policy.reset(seed)
+
+    def act(self, obs: np.ndarray) -> int:
+        return self.policy.act(obs[:20])

@@ -50,6 +50,14 @@ class EpisodeLog:
     cleared_time_s: dict[str, float | None]
     truncated: bool
     extras: dict[str, list] = field(default_factory=dict)
+    roles: dict[str, str] = field(default_factory=dict)
+    """each vehicle's role (``ego``, ``target``, ``traffic``); empty for a duel (ego and target)"""
+    routes: dict[str, str] = field(default_factory=dict)
+    """each vehicle's route (``APPROACH:MOVEMENT``); empty for a duel"""
+    behaviors: dict[str, str] = field(default_factory=dict)
+    """each vehicle's behaviour name (the ego's policy name); empty for a duel"""
+    collisions: list = field(default_factory=list)
+    """``(time_s, vehicle, vehicle)`` of every collision (traffic episodes)"""
 
     @property
     def steps(self) -> int:
@@ -62,11 +70,16 @@ class EpisodeLog:
         return alive | np.concatenate([[True], alive[:-1]])
 
     def distance(self) -> np.ndarray:
-        """Centre-to-centre distance at each time while both vehicles are on the map
-        (:meth:`on_map`), NaN once either is gone."""
-        e, t = self.vehicles["ego"], self.vehicles["target"]
-        d = np.hypot(e["x"] - t["x"], e["y"] - t["y"])
-        return np.where(self.on_map("ego") & self.on_map("target"), d, np.nan)
+        """Centre-to-centre distance of the ego to the nearest other vehicle at each time while
+        both are on the map (:meth:`on_map`), NaN when none is (a duel: to the target)."""
+        e = self.vehicles["ego"]
+        out = np.full(len(self.time_s), np.nan)
+        for name, t in self.vehicles.items():
+            if name == "ego":
+                continue
+            d = np.where(self.on_map("ego") & self.on_map(name), np.hypot(e["x"] - t["x"], e["y"] - t["y"]), np.nan)
+            out = np.fmin(out, d)
+        return out
 
 
 def _snapshot(env, agent: str) -> dict[str, float]:
@@ -147,3 +160,90 @@ def run_episode(env, policies: Mapping[str, Any] | None = None, *, seed: int | N
         actions={a: np.asarray(v, dtype=int) for a, v in actions.items()},
         collided=env.collided, collision_time_s=env.time_s if env.collided else None,
         cleared_time_s=cleared, truncated=truncated, extras=extras)
+
+
+def run_traffic_episode(env, policies: Mapping[str, Any] | None = None, *, seed: int | None = None,
+                        scenario=None, on_step: Callable[[dict], None] | None = None) -> EpisodeLog:
+    """Play one episode of a :class:`envs.traffic.TrafficEnv` (any number of vehicles).
+
+    ``policies`` maps agent names to policies; every ego needs one. A target without one is
+    its scenario behaviour (:func:`agents.registry.make_target`), watching the first ego
+    (:func:`agents.policy.watching`). Traffic is driven by the env. The log holds every
+    vehicle (traffic as ``traffic_0``, ...), with :attr:`EpisodeLog.roles`, ``routes``,
+    ``behaviors`` and ``collisions``; ``collided`` and ``collision_time_s`` are the ego's (the
+    first ego's, with several)."""
+    from agents.policy import watching
+    policies = dict(policies or {})
+    obs, _ = env.reset(seed=seed, options={"scenario": scenario} if scenario is not None else None)
+    sc = env.scenario
+    names = env.vehicle_names()
+    egos = [a for a in env.possible_agents if env.role(a) == "ego"]
+    for a in env.possible_agents:
+        vh = env.vehicles[env.vehicle_of(a)]
+        if a not in policies:
+            if env.role(a) == "ego":
+                raise ValueError(f"run_traffic_episode needs a policy for {a!r}")
+            pol = make_target(vh, env.accelerations(a))
+            policies[a] = watching(pol, env, a, egos[0]) if egos else pol
+    target_seed = sc.seed if sc.seed is not None else int(env.np_random.integers(2**31 - 1))
+    for agent, pol in policies.items():
+        if hasattr(pol, "reset"):
+            pol.reset(target_seed if env.role(agent) == "target" else seed)
+    rows = {n: {c: [] for c in VEHICLE_COLUMNS + PART_COLUMNS} for n in names}
+    times, actions = [0.0], {a: [] for a in env.possible_agents}
+    cleared = {n: None for n in names}
+    collisions, truncated = [], False
+    extras: dict[str, list] = {}
+
+    def snapshot(infos=None, rewards=None):
+        x, y, h = env.poses()
+        alive = env.alive[0]
+        for i, n in enumerate(names):
+            for c, v in zip(("x", "y", "heading", "s", "speed", "accel", "alive"),
+                            (x[i], y[i], h[i], env.s[0, i], env.v[0, i], env.a[0, i], float(alive[i]))):
+                rows[n][c].append(float(v))
+            info = (infos or {}).get(n)
+            for c in PART_COLUMNS:
+                rows[n][c].append(rewards[n] if c == "reward" and rewards and n in rewards else
+                                  (info[c] if info is not None and c in info else np.nan))
+
+    snapshot()
+    was = env.alive[0].copy()
+    while env.agents:
+        act = {a: int(policies[a].act(obs[a])) for a in env.agents}
+        live = list(env.agents)
+        obs, rewards, terms, truncs, infos = env.step(act)
+        for a in live:
+            pol = policies[a]
+            if hasattr(pol, "after_step"):
+                pol.after_step(act, obs, rewards, infos)
+            for k, v in (getattr(pol, "diagnostics", None) or {}).items():
+                extras.setdefault(f"{a}/{k}", [None] * (len(times) - 1)).append(v)
+        times.append(env.time_s)
+        for col in extras.values():
+            if len(col) < len(times) - 1:
+                col.append(None)
+        snapshot(infos, rewards)
+        for a in env.possible_agents:
+            actions[a].append(act.get(a, -1))
+        hit = env.hits
+        for i, j in zip(*np.nonzero(np.triu(hit))):
+            collisions.append((env.time_s, names[i], names[j]))
+        for i, n in enumerate(names):
+            if was[i] and env.fleet.cleared(env.s)[0, i]:
+                cleared[n] = env.time_s if cleared[n] is None else cleared[n]
+        was = env.alive[0].copy()
+        truncated = truncated or any(truncs.values())
+        if on_step is not None:
+            on_step({"obs": obs, "rewards": rewards, "infos": infos, "actions": act})
+    first = egos[0] if egos else env.possible_agents[0]
+    hit_t = [t for t, a, b in collisions if first in (a, b)]
+    roles = {n: env.vehicles[i].role for i, n in enumerate(names)}
+    behaviors = {n: (env.vehicles[i].behavior or getattr(policies.get(n), "name", "")) for i, n in enumerate(names)}
+    return EpisodeLog(
+        scenario=sc.name, dt_s=env.config.world.dt_s, time_s=np.asarray(times),
+        vehicles={n: {c: np.asarray(v, dtype=float) for c, v in rows[n].items()} for n in names},
+        actions={a: np.asarray(v, dtype=int) for a, v in actions.items()},
+        collided=bool(hit_t), collision_time_s=hit_t[0] if hit_t else None, cleared_time_s=cleared,
+        truncated=truncated, extras=extras, roles=roles,
+        routes={n: env.vehicles[i].route for i, n in enumerate(names)}, behaviors=behaviors, collisions=collisions)

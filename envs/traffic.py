@@ -87,6 +87,7 @@ alive flag per vehicle.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -124,6 +125,8 @@ class Vehicle:
     v: float
     a: float
     behavior: str = ""
+    params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    """the behaviour's parameters"""
 
 
 def vehicles_of(sc: Scenario, junction: Junction, cfg: EnvConfig) -> list[Vehicle]:
@@ -137,11 +140,12 @@ def vehicles_of(sc: Scenario, junction: Junction, cfg: EnvConfig) -> list[Vehicl
         return [Vehicle("ego", DUEL_ROUTES["ego"], c.s_a - sc.ego.distance_to_conflict_m, sc.ego.speed_mps,
                         sc.ego.accel_mps2),
                 Vehicle("target", DUEL_ROUTES["target"], c.s_b - sc.target.distance_to_conflict_m,
-                        sc.target.speed_mps, sc.target.accel_mps2, sc.target.behavior)]
+                        sc.target.speed_mps, sc.target.accel_mps2, sc.target.behavior, dict(sc.target.params))]
     out = []
     for v in listed:
         entry = junction.path(v.route).project_region_entry(junction.inside)
-        out.append(Vehicle(v.role, v.route, entry - v.distance_to_entry_m, v.speed_mps, v.accel_mps2, v.behavior))
+        out.append(Vehicle(v.role, v.route, entry - v.distance_to_entry_m, v.speed_mps, v.accel_mps2, v.behavior,
+                           dict(v.params)))
     return out
 
 
@@ -349,11 +353,46 @@ class TrafficEnv(ParallelEnv):
                     scenario_index=self.scenario_index)
 
     def _observe(self, frames, present) -> np.ndarray:
+        self._present = present
         x, y = frames[0], frames[1]
         self._order = np.argsort(core.relevance(self.fleet, self.s, x, y, present), axis=-1,
                                  kind="stable")[:, :, :len(self.vehicles) - 1]
         return core.observe(self.fleet, self.s, self.v, self.a, present, self.traffic.observed_vehicles,
                             self.config.world.ttc_cap_s, self._low, self._high, order=self._order, frames=frames)[0]
+
+    def vehicle_names(self) -> list[str]:
+        """A name for every vehicle of the episode (scenario order): the agents' names, and
+        ``traffic_0``, ``traffic_1``, ... for the traffic."""
+        agent_of = {i: a for a, i in self._agent_slot.items()}
+        names, k = [], 0
+        for i in range(len(self.vehicles)):
+            if i in agent_of:
+                names.append(agent_of[i])
+            else:
+                names.append(f"traffic_{k}")
+                k += 1
+        return names
+
+    def poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(x, y, heading)`` of every vehicle now (scenario order)."""
+        x, y, h = self.fleet.routes.poses(self.fleet.route, self.s)
+        return x[0], y[0], h[0]
+
+    def vehicle_of(self, agent: str) -> int:
+        """The index (scenario order) of ``agent``'s vehicle in the current episode."""
+        return self._agent_slot[agent]
+
+    def duel_observation(self, agent: str, other: int) -> np.ndarray:
+        """``agent``'s observation with vehicle ``other`` (an index, :meth:`vehicle_of`) in its one
+        slot: the 20 entries of the two-vehicle layout (:mod:`envs.observation`), for policies
+        written for a duel (a malicious target watching the ego among traffic)."""
+        i = self._agent_slot[agent]
+        present = self._present
+        order = np.array([[[other]]])
+        obs = core.observe(self.fleet, self.s, self.v, self.a, present, 1, self.config.world.ttc_cap_s,
+                           self._low[:core.observation_size(1)], self._high[:core.observation_size(1)], order=order,
+                           who=np.array([[i]]))
+        return obs[0, 0]
 
     def _command(self, agent: str, action: Any) -> float:
         acc = self._acc[self._roles[agent]]
@@ -389,6 +428,8 @@ class TrafficEnv(ParallelEnv):
         command = np.where(alive, command, 0.0)
         accel = np.where(alive, core.applied(self.a, command, fleet.reach), 0.0)
         hit = core.swept_collision(fleet, self.s, self.v, accel, alive, dt)[0]
+        self.hits = hit
+        """which vehicles collided with which in the last step ((N, N), symmetric)"""
         collided = hit.any(axis=1)
         prev = self.a[0].copy()
         self.s, self.v, self.a = core.move(fleet, self.s, self.v, self.a, accel, alive, dt)
