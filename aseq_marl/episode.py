@@ -170,8 +170,9 @@ def run_traffic_episode(env, policies: Mapping[str, Any] | None = None, *, seed:
     its scenario behaviour (:func:`agents.registry.make_target`), watching the first ego
     (:func:`agents.policy.watching`). Traffic is driven by the env. The log holds every
     vehicle (traffic as ``traffic_0``, ...), with :attr:`EpisodeLog.roles`, ``routes``,
-    ``behaviors`` and ``collisions``; ``collided`` and ``collision_time_s`` are the ego's (the
-    first ego's, with several)."""
+    ``behaviors`` and ``collisions`` and, per vehicle, the column ``applied`` (the acceleration
+    applied in the step that led to each time; 0 at t = 0); ``collided`` and
+    ``collision_time_s`` are the ego's (the first ego's, with several)."""
     from agents.policy import watching
     policies = dict(policies or {})
     obs, _ = env.reset(seed=seed, options={"scenario": scenario} if scenario is not None else None)
@@ -189,7 +190,7 @@ def run_traffic_episode(env, policies: Mapping[str, Any] | None = None, *, seed:
     for agent, pol in policies.items():
         if hasattr(pol, "reset"):
             pol.reset(target_seed if env.role(agent) == "target" else seed)
-    rows = {n: {c: [] for c in VEHICLE_COLUMNS + PART_COLUMNS} for n in names}
+    rows = {n: {c: [] for c in VEHICLE_COLUMNS + ("applied",) + PART_COLUMNS} for n in names}
     times, actions = [0.0], {a: [] for a in env.possible_agents}
     cleared = {n: None for n in names}
     collisions, truncated = [], False
@@ -198,7 +199,9 @@ def run_traffic_episode(env, policies: Mapping[str, Any] | None = None, *, seed:
     def snapshot(infos=None, rewards=None):
         x, y, h = env.poses()
         alive = env.alive[0]
+        applied = env.applied if infos is not None else np.zeros(len(names))
         for i, n in enumerate(names):
+            rows[n]["applied"].append(float(applied[i]))
             for c, v in zip(("x", "y", "heading", "s", "speed", "accel", "alive"),
                             (x[i], y[i], h[i], env.s[0, i], env.v[0, i], env.a[0, i], float(alive[i]))):
                 rows[n][c].append(float(v))

@@ -430,6 +430,8 @@ class TrafficEnv(ParallelEnv):
         hit = core.swept_collision(fleet, self.s, self.v, accel, alive, dt)[0]
         self.hits = hit
         """which vehicles collided with which in the last step ((N, N), symmetric)"""
+        self.applied = accel[0].copy()
+        """the acceleration each vehicle applied in the last step (m/s^2; 0 for those not moving)"""
         collided = hit.any(axis=1)
         prev = self.a[0].copy()
         self.s, self.v, self.a = core.move(fleet, self.s, self.v, self.a, accel, alive, dt)
