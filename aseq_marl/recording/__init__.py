@@ -21,6 +21,12 @@ complete file (with an ``exception`` event) when the episode raises;
 :func:`aseq_marl.bench.bench_recording` (``aseq bench recording``) measures the cost. Open a file with
 ``aseq replay PATH`` (:mod:`aseq_marl.replay`) or ``rerun PATH``.
 
+:func:`record_traffic_episode` (:mod:`aseq_marl.recording.traffic`) records a traffic episode
+(:func:`aseq_marl.episode.run_traffic_episode`, any number of vehicles) with a layout of its
+own: the junction, every vehicle with its label, trail and route, speeds, beliefs about the
+targets, collisions; its module docstring lists the entities. Everything below describes the
+duel recordings of :func:`record_episode`.
+
 Timelines
 ---------
 ``step`` (sequence): 0 is the initial state, ``k`` the state after the
@@ -180,6 +186,7 @@ from aseq_marl.recording.scene import (
     road_lines,
     screen,
 )
+from aseq_marl.recording.traffic import belief_series, record_traffic_episode
 
 __all__ = [
     "BELIEF_THRESHOLD",
@@ -199,7 +206,9 @@ __all__ = [
     "map_view_range",
     "outlines",
     "read_recording",
+    "belief_series",
     "record_episode",
+    "record_traffic_episode",
     "road_lines",
     "screen",
     "series",
