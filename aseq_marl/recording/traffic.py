@@ -58,10 +58,11 @@ entity                             archetype     content
 Beliefs are read from ``log.extras``: ``<agent>/belief/<target>`` (a number per step) is
 ``<agent>``'s belief about ``<target>``; ``<agent>/p_malicious`` is a number per step about
 the episode's one target (named ``target`` when there are several), or a mapping ``{target:
-number}`` per step. Missing values (``None``, NaN) are left out; a value of any other type
+number}`` per step; where both name the same pair, ``belief/<target>`` is recorded. Missing values (``None``, NaN) are left out; a value of any other type
 makes :func:`record_traffic_episode` raise ``TypeError`` naming the key.
 
-Coordinates follow the duel recordings: 2-D entities are stored with y negated
+A name that is not a plain entity-path part (a space, ``/``, ``:``) is escaped as rerun does
+(``rr.escape_entity_path_part``). Coordinates follow the duel recordings: 2-D entities are stored with y negated
 (:func:`aseq_marl.recording.scene.screen`) so that the map shows north up.
 
 The file is written under a temporary name in the target folder and moved into place once the
@@ -119,7 +120,8 @@ def record_traffic_episode(log, junction, path: str | os.PathLike, *, applicatio
         target on the duel's routes)
     junction : the :class:`envs.routes.Junction` it ran on, or the
         :class:`envs.traffic.TrafficEnv` (its ``junction``; the footprints then come from
-        ``env.config.world.ego`` / ``.target`` and ``env.traffic.vehicle``)
+        ``env.config.world.ego`` / ``.target`` and ``env.traffic.vehicle``; from a junction,
+        the ego's and target's come from its ``cfg``)
     path : the file to write, in an existing folder (see the module docstring)
     application_id : rerun application id
     recording_name : shown by the viewer; default ``"<scenario> <file stem>"``
@@ -162,6 +164,11 @@ def record_traffic_episode(log, junction, path: str | os.PathLike, *, applicatio
     return path
 
 
+def _part(name: str) -> str:
+    """A vehicle's name as one entity-path part (rerun's escaping: ``a b`` is ``a\\ b``)."""
+    return rr.escape_entity_path_part(str(name))
+
+
 def _checked_path(path: str | os.PathLike) -> Path:
     p = Path(path)
     if p.is_dir():
@@ -190,8 +197,7 @@ def _route(log, name: str) -> str | None:
 def _sizes(log, junction, sizes) -> dict[str, tuple[float, float]]:
     """The footprint ``(length, width)`` of every vehicle of ``log``."""
     by_role: dict[str, tuple[float, float]] = {}
-    config = getattr(junction, "config", None)
-    world = getattr(config, "world", None)
+    world = getattr(getattr(junction, "config", None), "world", None) or getattr(junction, "cfg", None)
     for role in ("ego", "target"):
         vc = getattr(world, role, None)
         if vc is not None:
@@ -379,7 +385,7 @@ class _Scene:
         rec.log("world/map", rr.LineStrips2D(strips, colors=colors, radii=radii, draw_order=0.0), static=True)
         for n in self.names:
             if self.routes[n]:
-                rec.log(f"world/routes/{n}", rr.LineStrips2D([screen(self.route_points(self.routes[n]))],
+                rec.log(f"world/routes/{_part(n)}", rr.LineStrips2D([screen(self.route_points(self.routes[n]))],
                                                              colors=[(*self.colors[n], 110)], radii=[0.25],
                                                              draw_order=1.0), static=True)
 
@@ -421,12 +427,12 @@ class _Scene:
                                         colors=[color] * n_arrows_total, radii=[0.12] * n_arrows_total,
                                         labels=[label] * n_arrows_total, show_labels=[True] * n_arrows_total,
                                         draw_order=[4.0] * n_arrows_total).partition(n_arrows)]
-        rec.send_columns(f"world/vehicles/{name}", indexes=self.index(np.arange(len(x))), columns=columns)
+        rec.send_columns(f"world/vehicles/{_part(name)}", indexes=self.index(np.arange(len(x))), columns=columns)
 
     def speed(self, rec: rr.RecordingStream, name: str) -> None:
         v = np.asarray(self.log.vehicles[name]["speed"], dtype=float)
         rows = np.nonzero(self.on_map(name) & np.isfinite(v))[0]
-        path = f"plots/speed/{name}"
+        path = f"plots/speed/{_part(name)}"
         rec.log(path, rr.SeriesLines(names=[name], colors=[self.colors[name]],
                                      widths=[2.5 if self.roles[name] != "traffic" else 1.5]), static=True)
         if rows.size:
@@ -436,7 +442,7 @@ class _Scene:
         values = np.asarray(values, dtype=float)
         steps = np.arange(1, len(values) + 1)
         keep = np.isfinite(values) & (steps <= self.log.steps)
-        path = f"plots/belief/{agent}/{target}"
+        path = f"plots/belief/{_part(agent)}/{_part(target)}"
         color = self.colors.get(target, ROLE_COLORS["target"])
         rec.log(path, rr.SeriesLines(names=[f"{agent} about {target}"], colors=[color], widths=[2.5]), static=True)
         if keep.any():

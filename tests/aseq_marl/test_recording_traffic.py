@@ -231,3 +231,17 @@ def test_a_duel_log_records_too(tmp_path):
     data = R.read_recording(R.record_traffic_episode(log, TrafficEnv(load_scenarios("traffic:1:1:5")), tmp_path / "d.rrd"))
     assert R.style_of(data["world/vehicles/target"], "Arrows2D:labels")[0].startswith("target [target] N:left")
     assert len(data["world/vehicles/ego"].steps) == log.steps + 1
+
+
+def test_an_odd_vehicle_name_is_one_escaped_path_part(env, traffic, tmp_path):
+    log = traffic[0]
+
+    def renamed(d):
+        return {("car 1/x" if k == "traffic_0" else k): v for k, v in d.items()}
+
+    odd = dataclasses.replace(log, vehicles=renamed(log.vehicles), roles=renamed(log.roles), routes=renamed(log.routes),
+                              behaviors=renamed(log.behaviors), collisions=[], extras={})
+    data = R.read_recording(R.record_traffic_episode(odd, env, tmp_path / "odd.rrd"))
+    ent = data[f"world/vehicles/{rr.escape_entity_path_part('car 1/x')}"]
+    assert len(ent.steps) == log.steps + 1
+    assert R.style_of(ent, "Arrows2D:labels")[0].startswith("car 1/x [traffic]")
