@@ -36,7 +36,17 @@ from envs.scenarios import EVAL_SUITE_SEED
 def _add_scenarios(p, default="paper"):
     p.add_argument("--scenarios", default=default,
                    help="scenario TOML file, built-in suite name, or a generated suite random:N:SEED[:BEHAVIOUR] / "
-                        "wide:N:SEED[:BEHAVIOUR] (wide: beyond the training distribution) (default: %(default)s)")
+                        "wide:N:SEED[:BEHAVIOUR] (wide: beyond the training distribution) / traffic:N:SEED:K (K "
+                        "vehicles: the ego, a malicious target and lawful traffic) (default: %(default)s)")
+
+
+def _loaded(scenarios):
+    """The scenarios of a ``--scenarios`` value when it names a file or suite that loads, else None."""
+    from envs.scenarios import ScenarioError, load_scenarios
+    try:
+        return load_scenarios(scenarios)
+    except ScenarioError:
+        return None
 
 
 def _cmd_simulate(args) -> int:
@@ -44,7 +54,12 @@ def _cmd_simulate(args) -> int:
     from agents.scripted import make_ego_policy
     from aseq_marl.episode import run_episode
     from aseq_marl.metrics import episode_metrics
+    from aseq_marl.traffic_eval import evaluate_traffic, is_traffic_suite
     from envs.intersection import IntersectionEnv
+    if is_traffic_suite(args.scenarios) or is_traffic_suite(_loaded(args.scenarios)):
+        result = evaluate_traffic(args.ego_policy, args.scenarios, seed=args.seed, oracle=False)
+        print(json.dumps(result["scenarios"], indent=2))
+        return 0
     env = IntersectionEnv(scenarios=args.scenarios)
     check_scenarios(env.scenarios)
     out = []
@@ -148,6 +163,14 @@ def _cmd_eval(args) -> int:
         print("aseq eval: warning: --compensate does nothing without a latency or delay in --faults", file=sys.stderr)
     from aseq_marl.generalize import env_config as world_config
     from aseq_marl.generalize import trained_world
+    from aseq_marl.traffic_eval import evaluate_traffic, is_traffic_suite
+    if is_traffic_suite(args.scenarios) or is_traffic_suite(_loaded(args.scenarios)):
+        if faults.active or args.compensate:
+            raise ValueError("--faults and --compensate are for the two-vehicle env; a traffic suite runs without them")
+        summary = evaluate_traffic(args.policy, args.scenarios, out=args.out, record_dir=args.record, seed=args.seed,
+                                   oracle=not args.no_oracle, progress=not args.quiet, env_config=world_config(args.world))
+        print(json.dumps(summary["summary"], indent=2))
+        return 0
     env_config = world_config(args.world)
     world = trained_world(args.policy)  # a learned policy plays the vehicle it was trained on
     if world is not None:

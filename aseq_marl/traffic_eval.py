@@ -1,0 +1,122 @@
+"""Evaluating an ego among traffic: scenarios with any number of vehicles.
+
+:func:`evaluate_traffic` plays an ego policy on every scenario of a traffic suite (vehicle
+lists, e.g. ``traffic:N:SEED:K``) in :class:`envs.traffic.TrafficEnv` and reports, per
+scenario, the paper's metrics of the ego (:func:`aseq_marl.metrics.episode_metrics`: whether
+it collided, its crossing time, comfort, the distance to the nearest vehicle) together with
+the oracle's crossing time against every other vehicle's realised trajectory
+(:mod:`agents.oracle_traffic`) and ``avoidable``: True when the oracle crossed that scenario
+without a collision (so a collision of the ego there was avoidable). The summary counts
+collisions, avoidable collisions and time-outs, and gives the median crossing time over the
+oracle's.
+
+The egos here are the scripted ones (:data:`agents.scripted.EGO_POLICIES`, reading the duel
+layout against the most relevant vehicle, :class:`agents.policy.Leading`); the ASEQ table
+and the baselines are trained on the two-vehicle env and are not yet played among traffic.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from aseq_marl.metrics import episode_metrics, summarize
+
+TRAFFIC_POLICIES_NOTE = ("among traffic only the scripted egos play (constant, yielding, brake, accelerate, random); "
+                         "the ASEQ table and the baselines are trained on the two-vehicle env")
+
+
+def is_traffic_suite(scenarios) -> bool:
+    """Whether a suite (a spec, a path or a list) holds vehicle-list scenarios."""
+    if isinstance(scenarios, str) and scenarios.startswith("traffic:"):
+        return True
+    if isinstance(scenarios, (list, tuple)):
+        return any(getattr(sc, "vehicles", ()) for sc in scenarios)
+    return False
+
+
+def ego_policy(name: str, env):
+    """The scripted ego ``name`` reading the duel layout against the most relevant vehicle."""
+    from agents.policy import Leading
+    from agents.scripted import EGO_POLICIES, make_ego_policy
+    if name not in EGO_POLICIES:
+        raise ValueError(f"policy {name!r} cannot play among traffic: {TRAFFIC_POLICIES_NOTE}")
+    return Leading(make_ego_policy(name, env.accelerations("ego")))
+
+
+def evaluate_traffic(policy: str, scenarios, out: str | Path | None = None, record_dir=None, seed: int = 0,
+                     oracle: bool = True, progress: bool = False, env_config=None) -> dict:
+    """Evaluate the scripted ego ``policy`` on a traffic suite (module docstring); with ``out``
+    the result is written there as JSON (atomically), with ``record_dir`` one rerun recording
+    per scenario (:func:`aseq_marl.recording.record_traffic_episode`)."""
+    from agents.oracle_traffic import plan_traffic_crossing
+    from agents.registry import make_target_policy
+    from aseq_marl.episode import run_traffic_episode
+    from envs.scenarios import load_scenarios
+    from envs.traffic import TrafficEnv
+    suite = load_scenarios(scenarios) if isinstance(scenarios, (str, Path)) else list(scenarios)
+    env = TrafficEnv(suite, env_config)
+    for sc in suite:  # every target's behaviour is known before anything runs
+        for v in sc.vehicles:
+            if v.role == "target":
+                make_target_policy(v.behavior, env.accelerations_of("target"), **dict(v.params))
+    pol = ego_policy(policy, env)
+    rows, metrics = [], []
+    bar = _bar(len(suite), policy) if progress else None
+    for sc in suite:
+        log = run_traffic_episode(env, {"ego": pol}, seed=seed, scenario=sc.name)
+        m = episode_metrics(log)
+        metrics.append(m)
+        row = m.to_dict()
+        row["collisions"] = [[t, a, b] for t, a, b in log.collisions]
+        row["vehicles"] = len(log.vehicles)
+        row["timed_out"] = bool(log.cleared_time_s.get("ego") is None and not log.collided)
+        if oracle:
+            plan = plan_traffic_crossing(env, log)
+            row["oracle_crossing_time_s"] = plan.crossing_time_s
+            row["avoidable"] = plan.crossing_time_s is not None
+        if record_dir is not None:
+            from aseq_marl.recording import record_traffic_episode
+            from aseq_marl.recording.recorder import recording_path
+            Path(record_dir).mkdir(parents=True, exist_ok=True)
+            record_traffic_episode(log, env, recording_path(record_dir, sc.name))
+        rows.append(row)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    summary = summarize(metrics)
+    summary["time_outs"] = sum(r["timed_out"] for r in rows)
+    summary["vehicles"] = sorted({r["vehicles"] for r in rows})
+    if oracle:
+        summary["avoidable_collisions"] = sum(r["collided"] and r["avoidable"] for r in rows)
+        ratios = [r["crossing_time_s"] / r["oracle_crossing_time_s"] for r in rows
+                  if r["crossing_time_s"] and r["oracle_crossing_time_s"]]
+        summary["crossing_time_ratio_to_oracle"] = {"median": float(np.median(ratios)) if ratios else None,
+                                                    "n": len(ratios)}
+        summary["oracle_crossings"] = sum(r["avoidable"] for r in rows)
+    result = {"policy": policy, "scenarios": rows, "summary": summary, "kind": "traffic"}
+    if out is not None:
+        from aseq_marl.runs import atomic_write_text
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(Path(out), json.dumps(result, indent=2, default=_json_default))
+    return result
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    raise TypeError(f"cannot write {type(x).__name__} to JSON")
+
+
+def _bar(total: int, what: str):
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        return None
+    return tqdm(total=total, desc=f"traffic eval {what}", unit="episode")
