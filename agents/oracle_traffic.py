@@ -10,7 +10,8 @@ other vehicles do not react to the oracle (their trajectories are the realised o
 oracle answers "could this ego have crossed without a collision, given what the others did?":
 an evaluated collision is **avoidable** when the oracle crosses.
 
-Search: breadth-first over decision steps, as the two-vehicle oracle (:mod:`agents.oracle`)
+Search: breadth-first over decision steps (with a jerk-limited actuator, over the commands it
+applies as they are: any other command applies one of those), as the two-vehicle oracle (:mod:`agents.oracle`)
 does against a target that ignores the ego. A layer holds the ego states reachable after
 ``k`` steps without a collision; among states of the same speed and the same applied
 acceleration (the speed alone without a jerk limit, where the applied acceleration does not
@@ -19,6 +20,9 @@ worse for reaching the box first; it can be worse behind a slow leader in the sa
 where the search may then miss a plan), and at most ``beam`` states survive a step, the
 furthest first. The first step at which a state has cleared the junction is the crossing
 time.
+
+The recorded episode may end before the oracle's search does (the evaluated ego crossed or
+collided early); past its end each other vehicle still on the map goes on at its last speed.
 """
 
 from __future__ import annotations
@@ -32,7 +36,9 @@ from envs import core
 from envs.geometry import rectangle_gap
 from envs.kinematics import advance
 
-DEFAULT_BEAM = 4000
+DEFAULT_BEAM = 10_000
+"""states kept per step by default, as the two-vehicle oracle keeps (agents.oracle.DEFAULT_BEAM): with the
+ego's jerk limit a layer holds a state per (speed, acceleration), and a smaller beam drops slow, yielding plans"""
 
 
 @dataclass(frozen=True)
@@ -73,14 +79,20 @@ def plan_traffic_crossing(env, log, agent: str = "ego", beam: int = DEFAULT_BEAM
     for k in range(horizon):
         # children: every state under every action the actuator can apply
         n, m = s.size, acc.size
-        applied = core.applied(np.repeat(a, m), np.tile(acc, n), reach)
-        ps, pv, pa = np.repeat(s, m), np.repeat(v, m), applied
-        ok = np.ones(n * m, dtype=bool)
+        ps, pv, pa = np.repeat(s, m), np.repeat(v, m), np.tile(acc, n)
+        # with a jerk limit only the commands the actuator applies as they are (the others apply one of those)
+        ok = np.ones(n * m, dtype=bool) if reach == np.inf else np.abs(pa - np.repeat(a, m)) <= reach + 1e-9
         for j in conflicting:
             sj, vj, aj, alive = track[j]
-            if k >= steps or not alive[k]:
-                continue  # gone (or the episode had ended): it no longer stands in the way
-            ok &= ~_swept(table, route_me, int(fleet.route[0, j]), ps, pv, pa, sj[k], vj[k], aj[k + 1] if k + 1 < len(aj) else 0.0,
+            if k < steps:
+                if not alive[k]:
+                    continue  # gone: it no longer stands in the way
+                sk, vk, ak = sj[k], vj[k], aj[k + 1]
+            else:  # after the recorded episode: on at its last speed
+                if not alive[steps]:
+                    continue
+                sk, vk, ak = sj[steps] + vj[steps] * (k - steps) * dt, vj[steps], 0.0
+            ok &= ~_swept(table, route_me, int(fleet.route[0, j]), ps, pv, pa, sk, vk, ak,
                           (half[0][me], half[1][me], half[0][j], half[1][j]), (cap, float(fleet.cap[0, j])),
                           (spin[me], spin[j]), hd[me] + hd[j], dt, fleet.cfg)
         idx = np.flatnonzero(ok)
