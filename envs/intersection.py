@@ -232,6 +232,32 @@ def checked_actions(step):
     return checked
 
 
+def action_value(acc: list[float], agent: str, action: Any) -> float:
+    """The acceleration (m/s^2) of ``agent``'s ``action`` in its action set ``acc``;
+    :class:`EnvError` naming the action and the space otherwise (:func:`action_index`)."""
+    if type(action) is int and 0 <= action < len(acc):  # the common case, checked cheaply
+        return acc[action]
+    idx = action_index(action)
+    if idx is None or not 0 <= idx < len(acc):
+        text = repr(action)
+        text = text if len(text) <= 40 else text[:40] + "..."
+        raise EnvError(f"invalid action {text} for agent {agent!r}: expected an integer in "
+                       f"[0, {len(acc) - 1}] (Discrete({len(acc)}))")
+    return acc[idx]
+
+
+def reseed(env, seed, options) -> None:
+    """``reset(seed, options)``'s checks, and the env's generator reseeded when ``seed`` is given:
+    ``options`` a mapping or None (other keys than ``scenario`` are ignored, as PettingZoo's API
+    test expects), ``seed`` a non-negative integer or None; :class:`EnvError` otherwise."""
+    if options is not None and not isinstance(options, Mapping):
+        raise EnvError(f"reset() options must be a mapping or None, got {type(options).__name__}")
+    if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise EnvError(f"reset() seed must be a non-negative integer or None, got {seed!r}")
+    if seed is not None:
+        env.np_random, _ = gymnasium.utils.seeding.np_random(int(seed))
+
+
 class IntersectionEnv(ParallelEnv):
     """The intersection as a PettingZoo parallel env (this module's docstring is its documentation)."""
 
@@ -371,14 +397,7 @@ class IntersectionEnv(ParallelEnv):
         return states
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        if options is not None and not isinstance(options, Mapping):
-            raise EnvError(f"reset() options must be a mapping or None, got {type(options).__name__}")
-        # other keys are ignored, as PettingZoo's api test expects (it passes {"options": 1})
-        if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer))
-                                 or seed < 0):
-            raise EnvError(f"reset() seed must be a non-negative integer or None, got {seed!r}")
-        if seed is not None:
-            self.np_random, _ = gymnasium.utils.seeding.np_random(int(seed))
+        reseed(self, seed, options)
         self.scenario = self._pick_scenario(options or {})
         self.vehicles = self.initial_states(self.scenario)
         self.time_s = 0.0
@@ -435,16 +454,7 @@ class IntersectionEnv(ParallelEnv):
                          f"({shown})")
 
     def _action_value(self, agent: str, action: Any) -> float:
-        acc = self._acc[agent]
-        if type(action) is int and 0 <= action < len(acc):  # the common case, checked cheaply
-            return acc[action]
-        idx = action_index(action)
-        if idx is None or not 0 <= idx < len(acc):
-            text = repr(action)
-            text = text if len(text) <= 40 else text[:40] + "..."
-            raise EnvError(f"invalid action {text} for agent {agent!r}: expected an integer in "
-                           f"[0, {len(acc) - 1}] (Discrete({len(acc)}))")
-        return acc[idx]
+        return action_value(self._acc[agent], agent, action)
 
     @checked_actions
     def step(self, actions: Mapping[str, Any]):

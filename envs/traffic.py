@@ -104,7 +104,7 @@ from envs import observation as O
 from envs.drivers import lawful_accel
 from envs.errors import EnvError
 from envs.geometry import rectangle_gap
-from envs.intersection import action_index, checked_actions, resolve_scenarios
+from envs.intersection import action_value, checked_actions, reseed, resolve_scenarios
 from envs.routes import Junction
 from envs.scenarios import Scenario, ScenarioError
 
@@ -287,13 +287,7 @@ class TrafficEnv(ParallelEnv):
     # -- episode ------------------------------------------------------------------------
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        if options is not None and not isinstance(options, Mapping):
-            raise EnvError(f"reset() options must be a mapping or None, got {type(options).__name__}")
-        if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer))
-                                 or seed < 0):
-            raise EnvError(f"reset() seed must be a non-negative integer or None, got {seed!r}")
-        if seed is not None:
-            self.np_random, _ = gymnasium.utils.seeding.np_random(int(seed))
+        reseed(self, seed, options)
         chosen = (options or {}).get("scenario")
         if chosen is None:
             idx = 0 if len(self.scenarios) == 1 else int(self.np_random.integers(len(self.scenarios)))
@@ -395,16 +389,7 @@ class TrafficEnv(ParallelEnv):
         return obs[0, 0]
 
     def _command(self, agent: str, action: Any) -> float:
-        acc = self._acc[self._roles[agent]]
-        if type(action) is int and 0 <= action < len(acc):
-            return acc[action]
-        idx = action_index(action)
-        if idx is None or not 0 <= idx < len(acc):
-            text = repr(action)
-            text = text if len(text) <= 40 else text[:40] + "..."
-            raise EnvError(f"invalid action {text} for agent {agent!r}: expected an integer in "
-                           f"[0, {len(acc) - 1}] (Discrete({len(acc)}))")
-        return acc[idx]
+        return action_value(self._acc[self._roles[agent]], agent, action)
 
     @checked_actions
     def step(self, actions: Mapping[str, Any]):
