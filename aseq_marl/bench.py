@@ -28,6 +28,11 @@ name              what one repetition measures
 ``oracle_methods`` the oracle's suite and per-scenario vectorised searches against the node-by-node one
 ``baselines``     the torchrl baselines' collection frames/s (wrapped single env and batched
                   env, B = 16, 64, 256) and training frames/s per algorithm and backend
+``core_scaling``  the world core's µs per vehicle-step at N = 2, 4, 8, 16 vehicles (batched
+                  traffic kernel, B = 256) and each one's ratio to N = 2's
+``traffic_batched`` the batched traffic kernel's vehicle-steps per CPU-second (B = 256, N = 8)
+``traffic_highway`` ``traffic_v0`` with 8 vehicles beside highway-env's ``intersection-v0`` at its
+                  default traffic: the ratio of simulated seconds per CPU-second (extra ``bench``)
 ================  =============================================================
 
 Hooks: :data:`BENCHMARKS` maps a name to a zero-argument-callable returning a
@@ -628,7 +633,9 @@ def bench_highway_steps(steps: int = 2000, seed: int = 0, config: dict | None = 
     episodes = 1
     c0 = time.process_time()
     t0 = time.perf_counter()
+    alive = 0
     for i in range(steps):
+        alive += len(uw.road.vehicles)
         _, _, term, trunc, _ = env.step(acts[i])
         if term or trunc:
             env.reset()
@@ -638,7 +645,7 @@ def bench_highway_steps(steps: int = 2000, seed: int = 0, config: dict | None = 
     env.close()
     return {"steps": steps, "steps_per_s": steps / seconds, "cpu_seconds": cpu, "episodes": episodes,
             "sim_s_per_step": sim_dt, "sim_s_per_cpu_s": steps * sim_dt / max(cpu, 1e-9),
-            "vehicles": n_vehicles[0]}
+            "vehicles": n_vehicles[0], "vehicles_mean": alive / steps}
 
 
 def bench_highway_env(steps: int = 2000, our_steps: int = 50_000, seed: int = 0) -> Figures:
@@ -876,6 +883,164 @@ def bench_oracle_methods(n: int = 50, seed: int = 7, beam: int | None = None, su
     return out
 
 
+# -----------------------------------------------------------------------------
+# the world core with any number of vehicles: scaling, throughput, the env beside highway-env
+# -----------------------------------------------------------------------------
+
+TRAFFIC_VEHICLES = (2, 4, 8, 16)
+"""vehicles per episode (an ego, a malicious target, the rest lawful traffic) of :func:`bench_core_scaling`"""
+TRAFFIC_BATCH = 256
+"""episodes stepped at once by :func:`bench_core_scaling` and :func:`bench_traffic_batched`"""
+_TRAFFIC_ENVS: dict[str, Any] = {}
+
+
+def _traffic_env(spec: str):
+    """The :class:`envs.traffic.TrafficEnv` of suite ``spec`` (``traffic:N:SEED:K``), built once per
+    process (building checks every scenario; it is not what is timed)."""
+    if spec not in _TRAFFIC_ENVS:
+        from envs.scenarios import load_scenarios
+        from envs.traffic import TrafficEnv
+        _TRAFFIC_ENVS[spec] = TrafficEnv(load_scenarios(spec))
+    return _TRAFFIC_ENVS[spec]
+
+
+def _time_traffic_kernel(vehicles: int, batch_size: int, steps: int, scenarios: int, seed: int) -> Figures:
+    """:class:`envs.batched.BatchedTraffic` with ``batch_size`` episodes of ``vehicles`` vehicles
+    (suite ``traffic:scenarios:seed:vehicles``) for ``steps`` calls of ``step``, every agent holding
+    0 m/s^2, a slot whose agents are all done reset at once on a random scenario (continuous
+    collection, resets timed). CPU time of the process."""
+    from envs.batched import BatchedTraffic
+
+    env = _traffic_env(f"traffic:{scenarios}:{seed}:{vehicles}")
+    B, n_sc = batch_size, len(env.scenarios)
+    kern = BatchedTraffic(env, B)
+    rng = np.random.default_rng(seed)
+    hold = np.array([env.accelerations(a).index(0.0) for a in env.possible_agents], dtype=np.int64)
+    actions = np.repeat(hold[:, None], B, axis=1)
+    picks = rng.integers(0, n_sc, B * (steps + 1)).tolist()
+    kern.reset(np.arange(B), np.array(picks[:B]))
+    used = B
+    rows = np.arange(B)[:, None]
+    live = episodes = 0
+    c0 = time.process_time()
+    for _ in range(steps):
+        live += int(np.count_nonzero(kern.alive))
+        kern.step(actions)
+        done = np.flatnonzero(~kern.alive[rows, kern.slot].any(axis=1))
+        if done.size:
+            kern.reset(done, np.array(picks[used:used + done.size]))
+            used += done.size
+            episodes += done.size
+    cpu = time.process_time() - c0
+    slots = steps * B * kern.N
+    return {"vehicles": kern.N, "agents": len(env.possible_agents), "batch_size": B, "steps": steps,
+            "cpu_seconds": cpu, "ms_per_step": 1e3 * cpu / steps, "us_per_vehicle_step": 1e6 * cpu / slots,
+            "us_per_live_vehicle_step": 1e6 * cpu / max(live, 1), "live_vehicles_per_step": live / steps / B,
+            "vehicle_steps_per_s": slots / max(cpu, 1e-9), "live_vehicle_steps_per_s": live / max(cpu, 1e-9),
+            "episode_steps_per_s": steps * B / max(cpu, 1e-9), "episodes_finished": episodes}
+
+
+def bench_core_scaling(vehicles=TRAFFIC_VEHICLES, batch_size: int = TRAFFIC_BATCH, steps: int = 200,
+                       scenarios: int = 64, seed: int = 0) -> Figures:
+    """The world core's cost per vehicle-step against the number of vehicles.
+
+    For each ``N`` of ``vehicles``, :class:`envs.batched.BatchedTraffic` steps ``batch_size``
+    episodes of suite ``traffic:scenarios:seed:N`` (an ego, a malicious target, ``N - 2`` lawful
+    traffic vehicles) ``steps`` times, the agents holding 0 m/s^2 and finished slots reset
+    (:func:`_time_traffic_kernel`). Per ``N``: ``N{N}_us_per_vehicle_step`` (CPU time per step over
+    the ``B * N`` vehicle slots), ``N{N}_us_per_live_vehicle_step`` (over the vehicles still in the
+    world), ``N{N}_ms_per_step``, ``N{N}_live_vehicles_per_step`` (mean per episode) and
+    ``N{N}_ratio_to_N{first}`` (µs per vehicle-step against the first ``N``'s; goal: within 2x
+    at 8 and 16 vehicles), ``N{N}_live_ratio_to_N{first}`` (the same per live vehicle)."""
+    _check_steps(steps)
+    vehicles = tuple(int(n) for n in vehicles)
+    if not vehicles:
+        raise ValueError("vehicles must name at least one vehicle count")
+    out: Figures = {"batch_size": batch_size, "steps": steps, "vehicle_counts": ",".join(map(str, vehicles))}
+    first = None
+    for n in vehicles:
+        r = _time_traffic_kernel(n, batch_size, steps, scenarios, seed)
+        first = first or r
+        p = f"N{n}_"
+        out[p + "vehicles"] = r["vehicles"]
+        for key in ("us_per_vehicle_step", "us_per_live_vehicle_step", "ms_per_step", "live_vehicles_per_step"):
+            out[p + key] = r[key]
+        out[f"{p}ratio_to_N{vehicles[0]}"] = r["us_per_vehicle_step"] / first["us_per_vehicle_step"]
+        out[f"{p}live_ratio_to_N{vehicles[0]}"] = r["us_per_live_vehicle_step"] / first["us_per_live_vehicle_step"]
+    return out
+
+
+def bench_traffic_batched(vehicles: int = 8, batch_size: int = TRAFFIC_BATCH, steps: int = 300, scenarios: int = 64,
+                          seed: int = 0) -> Figures:
+    """Throughput of the batched kernel: vehicle-steps per CPU-second on one core.
+
+    :class:`envs.batched.BatchedTraffic` at ``batch_size`` episodes of ``vehicles`` vehicles, as
+    :func:`bench_core_scaling` steps it. ``vehicle_steps_per_s`` counts the ``B * N`` vehicle
+    slots of each step (goal: at least 1 M at B = 256, N = 8), ``live_vehicle_steps_per_s`` the
+    vehicles still in the world, ``episode_steps_per_s`` the ``B`` episodes."""
+    _check_steps(steps)
+    return _time_traffic_kernel(vehicles, batch_size, steps, scenarios, seed)
+
+
+def bench_traffic_env(steps: int = 3000, vehicles: int = 8, scenarios: int = 32, seed: int = 0) -> Figures:
+    """``traffic_v0`` through the parallel API: one env of ``vehicles`` vehicles (suite
+    ``traffic:scenarios:seed:vehicles``), seeded random actions drawn up front, resets included,
+    as :func:`bench_env` steps the two-vehicle env. Returns ``steps``, ``steps_per_s``,
+    ``cpu_seconds``, ``episodes``, ``sim_s_per_cpu_s`` (``steps * dt`` per CPU-second),
+    ``vehicles`` (per episode) and ``vehicles_mean`` (still in the world, mean over the steps)."""
+    _check_steps(steps)
+    env = _traffic_env(f"traffic:{scenarios}:{seed}:{vehicles}")
+    dt = float(env.config.world.dt_s)
+    agents = tuple(env.possible_agents)
+    rng = np.random.default_rng(seed)
+    cols = {a: rng.integers(env.action_space(a).n, size=steps).tolist() for a in agents}
+    env.reset(seed=seed)
+    n_vehicles = len(env.vehicles)
+    episodes, alive = 1, 0
+    c0 = time.process_time()
+    t0 = time.perf_counter()
+    for i in range(steps):
+        if not env.agents:
+            env.reset()
+            episodes += 1
+        alive += int(np.count_nonzero(env.alive))
+        env.step({a: cols[a][i] for a in env.agents})
+    seconds = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    return {"steps": steps, "steps_per_s": steps / seconds, "cpu_seconds": cpu, "episodes": episodes,
+            "sim_s_per_cpu_s": steps * dt / max(cpu, 1e-9), "vehicles": n_vehicles, "vehicles_mean": alive / steps}
+
+
+def highway_traffic_config() -> dict:
+    """highway-env ``intersection-v0`` at its default traffic (its own ``initial_vehicle_count``,
+    ``spawn_probability`` and ``duration``), deciding and simulating at our rate (every 0.1 s:
+    :data:`HIGHWAY_POLICY_HZ`, :data:`HIGHWAY_SIMULATION_HZ`), no rendering."""
+    return {"controlled_vehicles": 1, "policy_frequency": HIGHWAY_POLICY_HZ, "simulation_frequency": HIGHWAY_SIMULATION_HZ,
+            "offscreen_rendering": True, "real_time_rendering": False}
+
+
+def bench_traffic_highway(steps: int = 300, our_steps: int = 3000, vehicles: int = 8, seed: int = 0) -> Figures:
+    """``traffic_v0`` with ``vehicles`` vehicles (:func:`bench_traffic_env`) against highway-env's
+    ``intersection-v0`` at its default traffic (:func:`highway_traffic_config`) in the same run, both
+    deciding every 0.1 s. ``ratio`` = our simulated seconds per CPU-second / highway-env's (goal:
+    at least 100). ``ours_vehicles`` / ``highway_vehicles``: vehicles at the start of an episode
+    (highway-env's: its road's vehicles after the first reset), ``*_vehicles_mean`` the mean over the
+    steps (vehicles leave ours when they clear the junction; highway-env spawns and removes its
+    own). Without highway-env, ``installed: False`` and ``ratio: None``."""
+    version = highway_env_version()
+    ours = bench_traffic_env(our_steps, vehicles, seed=seed)
+    head = {"ours_sim_s_per_cpu_s": ours["sim_s_per_cpu_s"], "ours_steps_per_s": ours["steps_per_s"],
+            "ours_vehicles": ours["vehicles"], "ours_vehicles_mean": ours["vehicles_mean"]}
+    if version is None:
+        return {"installed": False, "ratio": None, **head,
+                "note": "highway-env is not installed: pip install -e '.[bench]'"}
+    theirs = bench_highway_steps(steps, seed, highway_traffic_config())
+    return {"installed": True, "version": version, "ratio": ours["sim_s_per_cpu_s"] / theirs["sim_s_per_cpu_s"], **head,
+            "highway_sim_s_per_cpu_s": theirs["sim_s_per_cpu_s"], "highway_steps_per_s": theirs["steps_per_s"],
+            "highway_vehicles": theirs["vehicles"], "highway_vehicles_mean": theirs["vehicles_mean"],
+            "policy_hz": HIGHWAY_POLICY_HZ, "highway_simulation_hz": HIGHWAY_SIMULATION_HZ}
+
+
 def bench_baselines(**kw) -> Figures:
     """The torchrl baselines: collection frames/s (the ego env, wrapped, and the batched env through a
     collector for several B, in the same run) and training frames/s per algorithm and backend."""
@@ -914,6 +1079,9 @@ BENCHMARKS: dict[str, Callable[..., Figures]] = {
     "reward_batched": bench_reward_batched,
     "oracle_methods": bench_oracle_methods,
     "baselines": bench_baselines,
+    "core_scaling": bench_core_scaling,
+    "traffic_batched": bench_traffic_batched,
+    "traffic_highway": bench_traffic_highway,
 }
 """Benchmark name -> function returning a dict of figures for one repetition.
 Plug-in hooks, one line each (the functions live with their code):
@@ -928,13 +1096,16 @@ QUICK: dict[str, dict] = {
     "reward_batched": {"n": 64, "batch_sizes": (8,)},
     "oracle_methods": {"n": 2, "beam": 200, "suite_repeats": 1, "malicious_n": 3, "malicious_beam_sample": 1},
     "baselines": {"seconds": 0.2, "batch_sizes": (16,), "train_frames": 2000},
+    "core_scaling": {"steps": 5, "scenarios": 8}, "traffic_batched": {"steps": 5, "scenarios": 8},
+    "traffic_highway": {"steps": 20, "our_steps": 200},
 }
 """Small sizes for ``aseq bench --quick`` (checks that every benchmark runs; figures are noisy)."""
 
 DEFAULT_REPEATS = 5
 """Timed repetitions of each benchmark; the median of each figure is reported."""
 REPEATS: dict[str, int] = {"train": 3, "recording": 3, "recording_aseq": 3, "highway_env": 3, "env_batched": 3, "train_batched": 3,
-                           "reward_batched": 3, "oracle_methods": 1, "baselines": 1}
+                           "reward_batched": 3, "oracle_methods": 1, "baselines": 1,
+                           "core_scaling": 3, "traffic_batched": 3, "traffic_highway": 3}
 """Fewer repetitions for the long ones (seconds each)."""
 
 
