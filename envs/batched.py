@@ -362,6 +362,7 @@ class BatchedTraffic:
         self.scenario = np.zeros(B, dtype=np.int64)
         self.steps = np.zeros(B, dtype=np.int64)
         self._times = [0.0]
+        self._frames = tuple(np.zeros((B, N)) for _ in range(4))  # (x, y, cos h, sin h) of every slot at s
 
     def _time(self, k: int) -> float:
         while len(self._times) <= k:
@@ -379,14 +380,18 @@ class BatchedTraffic:
         self.slot[slots] = self._slot[sc]
         self.scenario[slots] = sc
         self.steps[slots] = 0
-        return self._observe(slots, self.alive[slots])
+        frames = self.fleet.routes.poses_cs(self.fleet.route[slots], self.s[slots])
+        for q, f in zip(self._frames, frames):
+            q[slots] = f
+        return self._observe(slots, self.alive[slots], frames)
 
-    def _observe(self, slots, present) -> np.ndarray:
+    def _observe(self, slots, present, frames) -> np.ndarray:
+        """The agents' observations of the episodes ``slots``, whose vehicles' poses are ``frames`` (4 x (k, N))."""
         env = self.env
         sub = _FleetView(self.fleet, slots)
         obs = core.observe(sub, self.s[slots], self.v[slots], self.a[slots], present, env.traffic.observed_vehicles,
                            env.config.world.ttc_cap_s, env.observation_space(self.agents[0]).low,
-                           env.observation_space(self.agents[0]).high, who=self.slot[slots])
+                           env.observation_space(self.agents[0]).high, frames=frames, who=self.slot[slots])
         return np.moveaxis(obs, 1, 0)
 
     def step(self, actions) -> TrafficStep:
@@ -409,12 +414,13 @@ class BatchedTraffic:
                                  f"integers in [0, {len(acc) - 1}] (Discrete({len(acc)}))")
             command[rows, self.slot[:, k]] = np.where(live[k], acc[np.where(live[k], act, 0).astype(np.int64)], 0.0)
         accel = np.where(alive, core.applied(self.a, command, fleet.reach), 0.0)
-        hit = core.swept_collision(fleet, self.s, self.v, accel, alive, self.dt).any(axis=2)
+        hit = core.swept_collision(fleet, self.s, self.v, accel, alive, self.dt, self._frames).any(axis=2)
         self.s, self.v, self.a = core.move(fleet, self.s, self.v, self.a, accel, alive, self.dt)
         self.steps = self.steps + live.any(axis=0)
         self._time(int(self.steps.max()))
         time_s = np.array(self._times)[self.steps]
-        obs = self._observe(rows, alive)
+        self._frames = fleet.poses_cs(self.s)
+        obs = self._observe(rows, alive, self._frames)
         cleared = fleet.cleared(self.s)
         timeout = time_s >= self._duration[self.scenario] - 1e-9
         pick = lambda x: x[rows[:, None], self.slot].T  # noqa: E731  (B, N) -> (A, B)

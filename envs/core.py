@@ -403,12 +403,14 @@ def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     return i.astype(np.int64), j.astype(np.int64)
 
 
-def swept_collision(fleet: Fleet, s, v, accel, live, dt: float) -> np.ndarray:
+def swept_collision(fleet: Fleet, s, v, accel, live, dt: float, frames=None) -> np.ndarray:
     """``(B, N, N)`` bool: do footprints i and j overlap at any time of the coming step?
 
     Every pair of ``live`` vehicles at ``s, v`` (B, N) under the held accelerations ``accel``:
     the quick rejection (the centres end further apart than touching distance however both
-    move, :func:`travel`), then :func:`swept_pairs` on the rest."""
+    move, :func:`travel`), then :func:`swept_pairs` on the rest. ``frames``: the vehicles'
+    ``(x, y, cos h, sin h)`` (B, N) at ``s`` (:meth:`Fleet.poses_cs`), if known: poses are a
+    function of the arc length alone, so the pairs read theirs from it (the same numbers)."""
     B, N = s.shape
     hit = np.zeros((B, N, N), dtype=bool)
     pi, pj = pairs(N)
@@ -419,7 +421,10 @@ def swept_collision(fleet: Fleet, s, v, accel, live, dt: float) -> np.ndarray:
     i, j = pi[k], pj[k]
     s0, v0, a = np.stack((s[b, i], s[b, j])), np.stack((v[b, i], v[b, j])), np.stack((accel[b, i], accel[b, j]))
     route = np.stack((fleet.route[b, i], fleet.route[b, j]))
-    x, y, c, sn = fleet.routes.poses_cs(route, s0)
+    if frames is None:
+        x, y, c, sn = fleet.routes.poses_cs(route, s0)
+    else:
+        x, y, c, sn = (np.stack((q[b, i], q[b, j])) for q in frames)
     near = (np.hypot(x[0] - x[1], y[0] - y[1]) - travel(v0[0], a[0], v0[1], a[1], dt)
             <= fleet.half_diag[b, i] + fleet.half_diag[b, j])
     if not near.any():
@@ -484,21 +489,32 @@ def observation_entries(own, other, present, cap: float, ops=ARRAY):
             time_to_point(d_own, vo, cap, ops), time_to_point(d_oth, vt, cap, ops))
 
 
-def relevance(fleet: Fleet, s, x, y, alive) -> np.ndarray:
+def relevance(fleet: Fleet, s, x, y, alive, who: np.ndarray | None = None) -> np.ndarray:
     """``(B, N, N)`` sort key of vehicle j for vehicle i (smaller: more relevant).
 
     The nearest conflict first: a vehicle j that conflicts with i's route and has not passed
     the conflict point together with i ranks by the centre-to-centre distance; a vehicle with
     no conflict ahead follows (``1e4 +`` the distance); an absent one comes after all present
-    ones (``2e4 +`` its index); i itself is last (inf)."""
+    ones (``2e4 +`` its index); i itself is last (inf). ``who`` (B, M): the rows of these
+    vehicles i only (``(B, M, N)``, the same numbers as those rows of the whole)."""
     B, N = s.shape
-    dist = np.hypot(x[:, None, :] - x[:, :, None], y[:, None, :] - y[:, :, None])
-    d_own = fleet.s_conflict - s[:, :, None]
-    d_oth = np.swapaxes(fleet.s_conflict, 1, 2) - s[:, None, :]
-    active = ~np.isnan(fleet.s_conflict) & ~((d_own < 0) & (d_oth < 0))
+    if who is None:
+        xi, yi, si, s_conf = x[:, :, None], y[:, :, None], s[:, :, None], fleet.s_conflict
+        s_conf_t = np.swapaxes(fleet.s_conflict, 1, 2)
+    else:
+        sel = (np.arange(B)[:, None], who)
+        xi, yi, si, s_conf = x[sel][:, :, None], y[sel][:, :, None], s[sel][:, :, None], fleet.s_conflict[sel]
+        s_conf_t = np.swapaxes(fleet.s_conflict, 1, 2)[sel]
+    dist = np.hypot(x[:, None, :] - xi, y[:, None, :] - yi)
+    d_own = s_conf - si
+    d_oth = s_conf_t - s[:, None, :]
+    active = ~np.isnan(s_conf) & ~((d_own < 0) & (d_oth < 0))
     key = np.where(active, dist, 1e4 + dist)
     key = np.where(alive[:, None, :], key, 2e4 + np.arange(N)[None, None, :])
-    key[:, np.arange(N), np.arange(N)] = np.inf
+    if who is None:
+        key[:, np.arange(N), np.arange(N)] = np.inf
+    else:
+        key[np.arange(B)[:, None], np.arange(who.shape[1])[None, :], who] = np.inf
     return key
 
 
@@ -523,7 +539,7 @@ def observe(fleet: Fleet, s, v, a, present, k: int, ttc_cap: float, low: np.ndar
     M = ii.shape[1]
     bi = np.arange(B)[:, None, None]
     if order is None:
-        key = relevance(fleet, s, x, y, present)[np.arange(B)[:, None], ii]
+        key = relevance(fleet, s, x, y, present, who=ii)
         order = np.argsort(key, axis=-1, kind="stable")[:, :, :N - 1]
     kk = min(k, N - 1)
     j = order[:, :, :max(kk, 1)] if N > 1 else np.zeros((B, M, 1), dtype=np.int64)
