@@ -64,15 +64,22 @@ def idm(tc: TrafficConfig, v, gap, dv):
     return a * (free - inter)
 
 
+def _stretches(fleet: Fleet):
+    """The rows ``(lo, hi, off)`` of :attr:`envs.core.Fleet.shared` that hold a stretch for some
+    pair (a row that is NaN throughout changes no gap and no conflict point)."""
+    return [row for row in fleet.shared if not np.isnan(row[2]).all()]
+
+
 def _leader(fleet: Fleet, s, v, alive):
     """``(gap, dv, ahead)``: each vehicle's gap (m) to its leader and the leader's speed deficit,
     and ``ahead[b, i, j]``: j drives ahead of i on a lane both use."""
     si = s[:, :, None]
     gap = np.full(fleet.kind.shape, np.inf)
-    for lo, hi, off in fleet.shared:
+    both = alive[:, None, :] & alive[:, :, None]
+    for lo, hi, off in _stretches(fleet):
         pos = s[:, None, :] + off  # j's arc length in i's coordinates
         with np.errstate(invalid="ignore"):
-            on = (alive[:, None, :] & alive[:, :, None] & ~np.isnan(off) & (pos > si) & (pos >= lo)
+            on = (both & ~np.isnan(off) & (pos > si) & (pos >= lo)
                   & (si <= hi + 2 * fleet.half_length[:, :, None]) & (pos <= hi + 2 * fleet.half_length[:, None, :]))
         gap = np.minimum(gap, np.where(on, pos - si - fleet.half_length[:, :, None] - fleet.half_length[:, None, :], np.inf))
     ahead = np.isfinite(gap)
@@ -88,7 +95,7 @@ def _next_conflict(fleet: Fleet, s):
     s_ij, s_ji = fleet.s_conflict.copy(), np.swapaxes(fleet.s_conflict, 1, 2).copy()
     si = s[:, :, None] - fleet.half_length[:, :, None]
     best = np.full(s_ij.shape, np.inf)
-    for lo, _, off in fleet.shared:
+    for lo, _, off in _stretches(fleet):
         with np.errstate(invalid="ignore"):
             take = ~np.isnan(lo) & (lo >= si) & (lo < best)
         s_ij, s_ji, best = np.where(take, lo, s_ij), np.where(take, lo - off, s_ji), np.where(take, lo, best)
