@@ -419,17 +419,15 @@ def swept_collision(fleet: Fleet, s, v, accel, live, dt: float, frames=None) -> 
     if not b.size:
         return hit
     i, j = pi[k], pj[k]
-    s0, v0, a = np.stack((s[b, i], s[b, j])), np.stack((v[b, i], v[b, j])), np.stack((accel[b, i], accel[b, j]))
-    route = np.stack((fleet.route[b, i], fleet.route[b, j]))
-    if frames is None:
-        x, y, c, sn = fleet.routes.poses_cs(route, s0)
-    else:
-        x, y, c, sn = (np.stack((q[b, i], q[b, j])) for q in frames)
-    near = (np.hypot(x[0] - x[1], y[0] - y[1]) - travel(v0[0], a[0], v0[1], a[1], dt)
+    X, Y, C, SN = fleet.poses_cs(s) if frames is None else frames
+    # the quick rejection reads only what it needs of every candidate pair; the rest is gathered for the near ones
+    near = (np.hypot(X[b, i] - X[b, j], Y[b, i] - Y[b, j]) - travel(v[b, i], accel[b, i], v[b, j], accel[b, j], dt)
             <= fleet.half_diag[b, i] + fleet.half_diag[b, j])
     if not near.any():
         return hit
-    b, i, j, s0, v0, a, route = b[near], i[near], j[near], s0[:, near], v0[:, near], a[:, near], route[:, near]
+    b, i, j = b[near], i[near], j[near]
+    s0, v0, a = np.stack((s[b, i], s[b, j])), np.stack((v[b, i], v[b, j])), np.stack((accel[b, i], accel[b, j]))
+    route = np.stack((fleet.route[b, i], fleet.route[b, j]))
     halves = (fleet.half_length[b, i], fleet.half_width[b, i], fleet.half_length[b, j], fleet.half_width[b, j])
 
     def gap_at(ss, rows):
@@ -437,8 +435,7 @@ def swept_collision(fleet: Fleet, s, v, accel, live, dt: float, frames=None) -> 
         return rectangle_gap(xx[0], yy[0], cc[0], ssn[0], xx[1], yy[1], cc[1], ssn[1], *(h[rows] for h in halves),
                              ops=ARRAY)
 
-    gap = rectangle_gap(x[0, near], y[0, near], c[0, near], sn[0, near], x[1, near], y[1, near], c[1, near],
-                        sn[1, near], *halves, ops=ARRAY)
+    gap = rectangle_gap(X[b, i], Y[b, i], C[b, i], SN[b, i], X[b, j], Y[b, j], C[b, j], SN[b, j], *halves, ops=ARRAY)
     paths = fleet.routes.paths
 
     def scalar_gap_at(row, p, q):
