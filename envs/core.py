@@ -437,10 +437,13 @@ def swept_collision(fleet: Fleet, s, v, accel, live, dt: float, frames=None) -> 
 
     gap = rectangle_gap(X[b, i], Y[b, i], C[b, i], SN[b, i], X[b, j], Y[b, j], C[b, j], SN[b, j], *halves, ops=ARRAY)
     paths = fleet.routes.paths
+    path_a, path_b = ([paths[r] for r in rr.tolist()] for rr in route)
+    hla, hwa, hlb, hwb = (h.tolist() for h in halves)  # Python floats, as the scalar tail computes
 
     def scalar_gap_at(row, p, q):
-        pa, pb = paths[route[0, row]].pose_cs(p), paths[route[1, row]].pose_cs(q)
-        return rectangle_gap(pa[0], pa[1], pa[3], pa[4], pb[0], pb[1], pb[3], pb[4], *(float(h[row]) for h in halves))
+        pa, pb = path_a[row].pose_cs(p), path_b[row].pose_cs(q)
+        return rectangle_gap(pa[0], pa[1], pa[3], pa[4], pb[0], pb[1], pb[3], pb[4], hla[row], hwa[row], hlb[row],
+                             hwb[row])
 
     found = swept_pairs(gap_at, s0, v0, a, (fleet.cap[b, i], fleet.cap[b, j]), (fleet.spin[b, i], fleet.spin[b, j]),
                         dt, fleet.cfg, gap, scalar_gap_at)
