@@ -89,13 +89,21 @@ def _leader(fleet: Fleet, s, v, alive):
     return g, np.where(np.isfinite(g), v - vj, 0.0), ahead
 
 
-def _next_conflict(fleet: Fleet, s):
+def _next_conflict(fleet: Fleet, s, pair=None):
     """``(s_ij, s_ji)`` (B, N, N): the arc lengths on i's and on j's route of the next conflict
-    point of i with j: the crossing point, or the start of the next shared stretch ahead of i."""
-    s_ij, s_ji = fleet.s_conflict.copy(), np.swapaxes(fleet.s_conflict, 1, 2).copy()
-    si = s[:, :, None] - fleet.half_length[:, :, None]
+    point of i with j: the crossing point, or the start of the next shared stretch ahead of i.
+    ``pair``: index arrays ``(b, i, j)``: those pairs only (1-D, the same numbers)."""
+    if pair is None:
+        s_ij, s_ji = fleet.s_conflict.copy(), np.swapaxes(fleet.s_conflict, 1, 2).copy()
+        si = s[:, :, None] - fleet.half_length[:, :, None]
+        stretches = [(lo, off) for lo, _, off in _stretches(fleet)]
+    else:
+        b, i, j = pair
+        s_ij, s_ji = fleet.s_conflict[b, i, j], fleet.s_conflict[b, j, i]
+        si = (s - fleet.half_length)[b, i]
+        stretches = [(lo[b, i, j], off[b, i, j]) for lo, _, off in _stretches(fleet)]
     best = np.full(s_ij.shape, np.inf)
-    for lo, _, off in _stretches(fleet):
+    for lo, off in stretches:
         with np.errstate(invalid="ignore"):
             take = ~np.isnan(lo) & (lo >= si) & (lo < best)
         s_ij, s_ji, best = np.where(take, lo, s_ij), np.where(take, lo - off, s_ji), np.where(take, lo, best)
@@ -129,21 +137,23 @@ def lawful_accel(fleet: Fleet, s, v, alive, tc: TrafficConfig, a_range: tuple[fl
     first = (kj < ki) | ((kj == ki) & (idx[None, :] < idx[:, None]))  # [b, i, j]: j goes before i
     kind = fleet.kind
     conflict = (kind == CROSSING) | (kind == MERGING)
-    s_ij, s_ji = _next_conflict(fleet, s)
-    hl_i, hl_j = fleet.half_length[:, :, None], fleet.half_length[:, None, :]
-    hw_i, hw_j = fleet.half_width[:, :, None], fleet.half_width[:, None, :]
-    sj, vj = s[:, None, :], v[:, None, :]
-    si, vi = s[:, :, None], v[:, :, None]
+    # the pairs where i may have to yield to j; the gap acceptance is computed for those only
+    b, i, j = np.nonzero(conflict & first & alive[:, None, :] & ~committed[:, :, None])
+    s_ij, s_ji = _next_conflict(fleet, s, (b, i, j))
+    hl_i, hl_j = fleet.half_length[b, i], fleet.half_length[b, j]
+    hw_i, hw_j = fleet.half_width[b, i], fleet.half_width[b, j]
+    sj, vj = s[b, j], v[b, j]
+    si, vi = s[b, i], v[b, i]
     with np.errstate(invalid="ignore"):
         # j is out of the way once its rear is past the conflict point by the jam distance
-        j_clear = np.where(kind == MERGING, sj - hl_j - s_ji > tc.min_gap_m, sj - hl_j - hw_i > s_ji + 0.5)
+        j_clear = np.where(kind[b, i, j] == MERGING, sj - hl_j - s_ji > tc.min_gap_m, sj - hl_j - hw_i > s_ji + 0.5)
         t_j = np.maximum(s_ji - hl_j - hw_i - 1.0 - sj, 0.0) / np.maximum(vj, 0.1)
         d_i = np.maximum(s_ij + hl_i + hw_j + 1.0 - si, 0.0)
         a = tc.max_accel_mps2
         t_i = (np.sqrt(vi * vi + 2.0 * a * d_i) - vi) / a
-        must = (conflict & first & alive[:, None, :] & ~committed[:, :, None] & ~j_clear
-                & (t_j < t_i + tc.critical_gap_s))
-    yielding = must.any(axis=-1)
+        must = ~j_clear & (t_j < t_i + tc.critical_gap_s)
+    yielding = np.zeros((B, N), dtype=bool)
+    yielding[b[must], i[must]] = True
     stop = idm(tc, v, np.maximum(fleet.s_entry - s, 0.0), v)
     acc = np.where(yielding, np.minimum(acc, stop), acc)
     return np.clip(np.where(alive, acc, 0.0), a_range[0], a_range[1])
