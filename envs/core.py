@@ -24,6 +24,7 @@ transition (``tests/envs/test_core_reference.py``).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -397,10 +398,12 @@ def swept_pairs(gap_at, s0, v0, a, cap, spin, dt: float, cfg: WorldConfig, gap=N
     return hit
 
 
+@functools.lru_cache(maxsize=None)
 def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Index arrays ``(i, j)`` of every pair ``i < j`` of ``n`` vehicles."""
-    i, j = np.triu_indices(n, 1)
-    return i.astype(np.int64), j.astype(np.int64)
+    """Index arrays ``(i, j)`` of every pair ``i < j`` of ``n`` vehicles (built once per ``n``; read-only)."""
+    i, j = (q.astype(np.int64) for q in np.triu_indices(n, 1))
+    i.flags.writeable = j.flags.writeable = False
+    return i, j
 
 
 def swept_collision(fleet: Fleet, s, v, accel, live, dt: float, frames=None) -> np.ndarray:
