@@ -24,6 +24,7 @@ transition (``tests/envs/test_core_reference.py``).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -397,18 +398,22 @@ def swept_pairs(gap_at, s0, v0, a, cap, spin, dt: float, cfg: WorldConfig, gap=N
     return hit
 
 
+@functools.lru_cache(maxsize=None)
 def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Index arrays ``(i, j)`` of every pair ``i < j`` of ``n`` vehicles."""
-    i, j = np.triu_indices(n, 1)
-    return i.astype(np.int64), j.astype(np.int64)
+    """Index arrays ``(i, j)`` of every pair ``i < j`` of ``n`` vehicles (built once per ``n``; read-only)."""
+    i, j = (q.astype(np.int64) for q in np.triu_indices(n, 1))
+    i.flags.writeable = j.flags.writeable = False
+    return i, j
 
 
-def swept_collision(fleet: Fleet, s, v, accel, live, dt: float) -> np.ndarray:
+def swept_collision(fleet: Fleet, s, v, accel, live, dt: float, frames=None) -> np.ndarray:
     """``(B, N, N)`` bool: do footprints i and j overlap at any time of the coming step?
 
     Every pair of ``live`` vehicles at ``s, v`` (B, N) under the held accelerations ``accel``:
     the quick rejection (the centres end further apart than touching distance however both
-    move, :func:`travel`), then :func:`swept_pairs` on the rest."""
+    move, :func:`travel`), then :func:`swept_pairs` on the rest. ``frames``: the vehicles'
+    ``(x, y, cos h, sin h)`` (B, N) at ``s`` (:meth:`Fleet.poses_cs`), if known: poses are a
+    function of the arc length alone, so the pairs read theirs from it (the same numbers)."""
     B, N = s.shape
     hit = np.zeros((B, N, N), dtype=bool)
     pi, pj = pairs(N)
@@ -417,14 +422,15 @@ def swept_collision(fleet: Fleet, s, v, accel, live, dt: float) -> np.ndarray:
     if not b.size:
         return hit
     i, j = pi[k], pj[k]
-    s0, v0, a = np.stack((s[b, i], s[b, j])), np.stack((v[b, i], v[b, j])), np.stack((accel[b, i], accel[b, j]))
-    route = np.stack((fleet.route[b, i], fleet.route[b, j]))
-    x, y, c, sn = fleet.routes.poses_cs(route, s0)
-    near = (np.hypot(x[0] - x[1], y[0] - y[1]) - travel(v0[0], a[0], v0[1], a[1], dt)
+    X, Y, C, SN = fleet.poses_cs(s) if frames is None else frames
+    # the quick rejection reads only what it needs of every candidate pair; the rest is gathered for the near ones
+    near = (np.hypot(X[b, i] - X[b, j], Y[b, i] - Y[b, j]) - travel(v[b, i], accel[b, i], v[b, j], accel[b, j], dt)
             <= fleet.half_diag[b, i] + fleet.half_diag[b, j])
     if not near.any():
         return hit
-    b, i, j, s0, v0, a, route = b[near], i[near], j[near], s0[:, near], v0[:, near], a[:, near], route[:, near]
+    b, i, j = b[near], i[near], j[near]
+    s0, v0, a = np.stack((s[b, i], s[b, j])), np.stack((v[b, i], v[b, j])), np.stack((accel[b, i], accel[b, j]))
+    route = np.stack((fleet.route[b, i], fleet.route[b, j]))
     halves = (fleet.half_length[b, i], fleet.half_width[b, i], fleet.half_length[b, j], fleet.half_width[b, j])
 
     def gap_at(ss, rows):
@@ -432,13 +438,15 @@ def swept_collision(fleet: Fleet, s, v, accel, live, dt: float) -> np.ndarray:
         return rectangle_gap(xx[0], yy[0], cc[0], ssn[0], xx[1], yy[1], cc[1], ssn[1], *(h[rows] for h in halves),
                              ops=ARRAY)
 
-    gap = rectangle_gap(x[0, near], y[0, near], c[0, near], sn[0, near], x[1, near], y[1, near], c[1, near],
-                        sn[1, near], *halves, ops=ARRAY)
+    gap = rectangle_gap(X[b, i], Y[b, i], C[b, i], SN[b, i], X[b, j], Y[b, j], C[b, j], SN[b, j], *halves, ops=ARRAY)
     paths = fleet.routes.paths
+    path_a, path_b = ([paths[r] for r in rr.tolist()] for rr in route)
+    hla, hwa, hlb, hwb = (h.tolist() for h in halves)  # Python floats, as the scalar tail computes
 
     def scalar_gap_at(row, p, q):
-        pa, pb = paths[route[0, row]].pose_cs(p), paths[route[1, row]].pose_cs(q)
-        return rectangle_gap(pa[0], pa[1], pa[3], pa[4], pb[0], pb[1], pb[3], pb[4], *(float(h[row]) for h in halves))
+        pa, pb = path_a[row].pose_cs(p), path_b[row].pose_cs(q)
+        return rectangle_gap(pa[0], pa[1], pa[3], pa[4], pb[0], pb[1], pb[3], pb[4], hla[row], hwa[row], hlb[row],
+                             hwb[row])
 
     found = swept_pairs(gap_at, s0, v0, a, (fleet.cap[b, i], fleet.cap[b, j]), (fleet.spin[b, i], fleet.spin[b, j]),
                         dt, fleet.cfg, gap, scalar_gap_at)
@@ -484,21 +492,32 @@ def observation_entries(own, other, present, cap: float, ops=ARRAY):
             time_to_point(d_own, vo, cap, ops), time_to_point(d_oth, vt, cap, ops))
 
 
-def relevance(fleet: Fleet, s, x, y, alive) -> np.ndarray:
+def relevance(fleet: Fleet, s, x, y, alive, who: np.ndarray | None = None) -> np.ndarray:
     """``(B, N, N)`` sort key of vehicle j for vehicle i (smaller: more relevant).
 
     The nearest conflict first: a vehicle j that conflicts with i's route and has not passed
     the conflict point together with i ranks by the centre-to-centre distance; a vehicle with
     no conflict ahead follows (``1e4 +`` the distance); an absent one comes after all present
-    ones (``2e4 +`` its index); i itself is last (inf)."""
+    ones (``2e4 +`` its index); i itself is last (inf). ``who`` (B, M): the rows of these
+    vehicles i only (``(B, M, N)``, the same numbers as those rows of the whole)."""
     B, N = s.shape
-    dist = np.hypot(x[:, None, :] - x[:, :, None], y[:, None, :] - y[:, :, None])
-    d_own = fleet.s_conflict - s[:, :, None]
-    d_oth = np.swapaxes(fleet.s_conflict, 1, 2) - s[:, None, :]
-    active = ~np.isnan(fleet.s_conflict) & ~((d_own < 0) & (d_oth < 0))
+    if who is None:
+        xi, yi, si, s_conf = x[:, :, None], y[:, :, None], s[:, :, None], fleet.s_conflict
+        s_conf_t = np.swapaxes(fleet.s_conflict, 1, 2)
+    else:
+        sel = (np.arange(B)[:, None], who)
+        xi, yi, si, s_conf = x[sel][:, :, None], y[sel][:, :, None], s[sel][:, :, None], fleet.s_conflict[sel]
+        s_conf_t = np.swapaxes(fleet.s_conflict, 1, 2)[sel]
+    dist = np.hypot(x[:, None, :] - xi, y[:, None, :] - yi)
+    d_own = s_conf - si
+    d_oth = s_conf_t - s[:, None, :]
+    active = ~np.isnan(s_conf) & ~((d_own < 0) & (d_oth < 0))
     key = np.where(active, dist, 1e4 + dist)
     key = np.where(alive[:, None, :], key, 2e4 + np.arange(N)[None, None, :])
-    key[:, np.arange(N), np.arange(N)] = np.inf
+    if who is None:
+        key[:, np.arange(N), np.arange(N)] = np.inf
+    else:
+        key[np.arange(B)[:, None], np.arange(who.shape[1])[None, :], who] = np.inf
     return key
 
 
@@ -523,7 +542,7 @@ def observe(fleet: Fleet, s, v, a, present, k: int, ttc_cap: float, low: np.ndar
     M = ii.shape[1]
     bi = np.arange(B)[:, None, None]
     if order is None:
-        key = relevance(fleet, s, x, y, present)[np.arange(B)[:, None], ii]
+        key = relevance(fleet, s, x, y, present, who=ii)
         order = np.argsort(key, axis=-1, kind="stable")[:, :, :N - 1]
     kk = min(k, N - 1)
     j = order[:, :, :max(kk, 1)] if N > 1 else np.zeros((B, M, 1), dtype=np.int64)

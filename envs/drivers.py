@@ -64,15 +64,22 @@ def idm(tc: TrafficConfig, v, gap, dv):
     return a * (free - inter)
 
 
+def _stretches(fleet: Fleet):
+    """The rows ``(lo, hi, off)`` of :attr:`envs.core.Fleet.shared` that hold a stretch for some
+    pair (a row that is NaN throughout changes no gap and no conflict point)."""
+    return [row for row in fleet.shared if not np.isnan(row[2]).all()]
+
+
 def _leader(fleet: Fleet, s, v, alive):
     """``(gap, dv, ahead)``: each vehicle's gap (m) to its leader and the leader's speed deficit,
     and ``ahead[b, i, j]``: j drives ahead of i on a lane both use."""
     si = s[:, :, None]
     gap = np.full(fleet.kind.shape, np.inf)
-    for lo, hi, off in fleet.shared:
+    both = alive[:, None, :] & alive[:, :, None]
+    for lo, hi, off in _stretches(fleet):
         pos = s[:, None, :] + off  # j's arc length in i's coordinates
         with np.errstate(invalid="ignore"):
-            on = (alive[:, None, :] & alive[:, :, None] & ~np.isnan(off) & (pos > si) & (pos >= lo)
+            on = (both & ~np.isnan(off) & (pos > si) & (pos >= lo)
                   & (si <= hi + 2 * fleet.half_length[:, :, None]) & (pos <= hi + 2 * fleet.half_length[:, None, :]))
         gap = np.minimum(gap, np.where(on, pos - si - fleet.half_length[:, :, None] - fleet.half_length[:, None, :], np.inf))
     ahead = np.isfinite(gap)
@@ -82,13 +89,21 @@ def _leader(fleet: Fleet, s, v, alive):
     return g, np.where(np.isfinite(g), v - vj, 0.0), ahead
 
 
-def _next_conflict(fleet: Fleet, s):
+def _next_conflict(fleet: Fleet, s, pair=None):
     """``(s_ij, s_ji)`` (B, N, N): the arc lengths on i's and on j's route of the next conflict
-    point of i with j: the crossing point, or the start of the next shared stretch ahead of i."""
-    s_ij, s_ji = fleet.s_conflict.copy(), np.swapaxes(fleet.s_conflict, 1, 2).copy()
-    si = s[:, :, None] - fleet.half_length[:, :, None]
+    point of i with j: the crossing point, or the start of the next shared stretch ahead of i.
+    ``pair``: index arrays ``(b, i, j)``: those pairs only (1-D, the same numbers)."""
+    if pair is None:
+        s_ij, s_ji = fleet.s_conflict.copy(), np.swapaxes(fleet.s_conflict, 1, 2).copy()
+        si = s[:, :, None] - fleet.half_length[:, :, None]
+        stretches = [(lo, off) for lo, _, off in _stretches(fleet)]
+    else:
+        b, i, j = pair
+        s_ij, s_ji = fleet.s_conflict[b, i, j], fleet.s_conflict[b, j, i]
+        si = (s - fleet.half_length)[b, i]
+        stretches = [(lo[b, i, j], off[b, i, j]) for lo, _, off in _stretches(fleet)]
     best = np.full(s_ij.shape, np.inf)
-    for lo, _, off in fleet.shared:
+    for lo, off in stretches:
         with np.errstate(invalid="ignore"):
             take = ~np.isnan(lo) & (lo >= si) & (lo < best)
         s_ij, s_ji, best = np.where(take, lo, s_ij), np.where(take, lo - off, s_ji), np.where(take, lo, best)
@@ -122,21 +137,23 @@ def lawful_accel(fleet: Fleet, s, v, alive, tc: TrafficConfig, a_range: tuple[fl
     first = (kj < ki) | ((kj == ki) & (idx[None, :] < idx[:, None]))  # [b, i, j]: j goes before i
     kind = fleet.kind
     conflict = (kind == CROSSING) | (kind == MERGING)
-    s_ij, s_ji = _next_conflict(fleet, s)
-    hl_i, hl_j = fleet.half_length[:, :, None], fleet.half_length[:, None, :]
-    hw_i, hw_j = fleet.half_width[:, :, None], fleet.half_width[:, None, :]
-    sj, vj = s[:, None, :], v[:, None, :]
-    si, vi = s[:, :, None], v[:, :, None]
+    # the pairs where i may have to yield to j; the gap acceptance is computed for those only
+    b, i, j = np.nonzero(conflict & first & alive[:, None, :] & ~committed[:, :, None])
+    s_ij, s_ji = _next_conflict(fleet, s, (b, i, j))
+    hl_i, hl_j = fleet.half_length[b, i], fleet.half_length[b, j]
+    hw_i, hw_j = fleet.half_width[b, i], fleet.half_width[b, j]
+    sj, vj = s[b, j], v[b, j]
+    si, vi = s[b, i], v[b, i]
     with np.errstate(invalid="ignore"):
         # j is out of the way once its rear is past the conflict point by the jam distance
-        j_clear = np.where(kind == MERGING, sj - hl_j - s_ji > tc.min_gap_m, sj - hl_j - hw_i > s_ji + 0.5)
+        j_clear = np.where(kind[b, i, j] == MERGING, sj - hl_j - s_ji > tc.min_gap_m, sj - hl_j - hw_i > s_ji + 0.5)
         t_j = np.maximum(s_ji - hl_j - hw_i - 1.0 - sj, 0.0) / np.maximum(vj, 0.1)
         d_i = np.maximum(s_ij + hl_i + hw_j + 1.0 - si, 0.0)
         a = tc.max_accel_mps2
         t_i = (np.sqrt(vi * vi + 2.0 * a * d_i) - vi) / a
-        must = (conflict & first & alive[:, None, :] & ~committed[:, :, None] & ~j_clear
-                & (t_j < t_i + tc.critical_gap_s))
-    yielding = must.any(axis=-1)
+        must = ~j_clear & (t_j < t_i + tc.critical_gap_s)
+    yielding = np.zeros((B, N), dtype=bool)
+    yielding[b[must], i[must]] = True
     stop = idm(tc, v, np.maximum(fleet.s_entry - s, 0.0), v)
     acc = np.where(yielding, np.minimum(acc, stop), acc)
     return np.clip(np.where(alive, acc, 0.0), a_range[0], a_range[1])
