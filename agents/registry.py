@@ -78,23 +78,37 @@ def make_target(target, accelerations) -> Any:
 def check_scenarios(scenarios: Iterable) -> None:
     """Check every scenario's behaviour name and parameters up front; raise
     :class:`envs.scenarios.ScenarioError` naming the scenario and the field."""
+    from envs.drivers import DRIVERS
     for sc in scenarios:
-        b = sc.target.behavior
-        if b not in _BEHAVIORS:
-            raise ScenarioError(f"scenario {sc.name!r}: field 'target.behavior' is {b!r}, which is not a known "
-                                f"behaviour (known: {', '.join(_BEHAVIORS)})")
-        check = getattr(_BEHAVIORS[b], "check_params", None)
-        if check is not None:  # a factory that checks its own parameters (e.g. verifies a file)
-            try:
-                check(**dict(sc.target.params))
-            except (TypeError, ValueError) as exc:
-                raise ScenarioError(f"scenario {sc.name!r}: behaviour {b!r}: {exc}") from None
+        listed = getattr(sc, "vehicles", ())
+        if not listed:
+            _check_target(sc, sc.target, "target")
             continue
+        for k, v in enumerate(listed):
+            if v.role == "target":
+                _check_target(sc, v, f"vehicle[{k}]")
+            elif v.role == "traffic" and v.behavior not in DRIVERS:
+                raise ScenarioError(f"scenario {sc.name!r}: field 'vehicle[{k}].behavior' is {v.behavior!r}, which is "
+                                    f"not a traffic driver (known: {', '.join(DRIVERS)})")
+
+
+def _check_target(sc, target, field: str) -> None:
+    b = target.behavior
+    if b not in _BEHAVIORS:
+        raise ScenarioError(f"scenario {sc.name!r}: field '{field}.behavior' is {b!r}, which is not a known "
+                            f"behaviour (known: {', '.join(_BEHAVIORS)})")
+    check = getattr(_BEHAVIORS[b], "check_params", None)
+    if check is not None:  # a factory that checks its own parameters (e.g. verifies a file)
         try:
-            make_target(sc.target, _PROBE_ACTIONS)
+            check(**dict(target.params))
         except (TypeError, ValueError) as exc:
-            raise ScenarioError(f"scenario {sc.name!r}: field 'target.params' is invalid for behaviour "
-                                f"{b!r}: {exc}") from None
+            raise ScenarioError(f"scenario {sc.name!r}: behaviour {b!r}: {exc}") from None
+        return
+    try:
+        make_target(target, _PROBE_ACTIONS)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"scenario {sc.name!r}: field '{field}.params' is invalid for behaviour "
+                            f"{b!r}: {exc}") from None
 
 
 for _cls in (*scripted.BEHAVIORS.values(), *scripted.LEVEL_K_BEHAVIORS.values()):

@@ -371,8 +371,9 @@ class IntersectionEnv(ParallelEnv):
         a vehicle list (not a duel), a vehicle off its approach road or above its speed cap, an episode shorter than
         one step, or footprints that overlap at the start (e.g. both at the conflict point)."""
         if not sc.is_duel:
-            raise ScenarioError(f"scenario {sc.name!r} lists vehicles on routes ([[scenario.vehicle]]); this env runs "
-                                f"duels of an ego and a target only")
+            raise ScenarioError(f"scenario {sc.name!r} lists vehicles on routes ([[scenario.vehicle]]); this env (and "
+                                f"what trains on it: the ASEQ learner, the baselines) runs duels of an ego and a target "
+                                f"only: play vehicle lists in traffic_v0 (aseq eval and aseq simulate take them)")
         try:
             states = {
                 "ego": self.world.initial_state("ego", sc.ego.distance_to_conflict_m, sc.ego.speed_mps, sc.ego.accel_mps2),
