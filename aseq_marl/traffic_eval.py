@@ -120,3 +120,60 @@ def _bar(total: int, what: str):
     except ImportError:  # pragma: no cover - tqdm is a dependency
         return None
     return tqdm(total=total, desc=f"traffic eval {what}", unit="episode")
+
+
+def summary_table(results: dict[str, dict]) -> str:
+    """A markdown table of :func:`evaluate_traffic` results (``{label: result}``): episodes,
+    vehicles, collisions, avoidable collisions, time-outs, the oracle's crossings and the median
+    crossing time over the oracle's, one row per result."""
+    head = ("| run | policy | vehicles | episodes | collisions | avoidable | time-outs | oracle crossed | "
+            "median crossing / oracle |\n|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    for label, r in results.items():
+        s = r["summary"]
+        ratio = (s.get("crossing_time_ratio_to_oracle") or {}).get("median")
+        rows.append(f"| {label} | {r['policy']} | {', '.join(map(str, s['vehicles']))} | {s['episodes']} | "
+                    f"{s['collisions']} | {s.get('avoidable_collisions', '-')} | {s['time_outs']} | "
+                    f"{s.get('oracle_crossings', '-')} | {'-' if ratio is None else f'{ratio:.3f}'} |")
+    return "\n".join([head] + rows) + "\n"
+
+
+def plot_routes(layout: str, path: str | Path) -> Path:
+    """A figure of a junction's 12 routes and, beside it, the kind of conflict of every pair of
+    routes (a 12 x 12 grid: crossing, merging, following, none), written to ``path`` (PNG)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from aseq_marl.model.config import WorldConfig
+    from envs.routes import CONFLICT_KINDS, ROUTES, Junction
+    j = Junction(WorldConfig(layout=layout))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5.6))
+    colors = {"S": "tab:blue", "N": "tab:red", "E": "tab:green", "W": "tab:purple"}
+    reach = 3.0 * j.half_box + 6.0
+    for r in ROUTES:
+        p = j.path(r)
+        x, y, h = p.poses(np.linspace(0.0, p.length, 4000))
+        near = (np.abs(x) < reach) & (np.abs(y) < reach)
+        ax.plot(x[near], y[near], color=colors[r[0]], lw=1.2, alpha=0.8, label=f"from {r[0]}" if r.endswith("straight") else None)
+        k = np.flatnonzero(near)[-1]  # an arrow where the route leaves the drawing
+        ax.annotate("", xy=(x[k], y[k]), xytext=(x[k] - 2 * np.cos(h[k]), y[k] - 2 * np.sin(h[k])),
+                    arrowprops=dict(arrowstyle="->", color=colors[r[0]]))
+    ax.set_xlim(-reach, reach)
+    ax.set_ylim(-reach, reach)
+    ax.set_aspect("equal")
+    ax.set_title(f"{layout}: the 12 routes (colour: approach)")
+    ax.legend(loc="lower left", fontsize=8)
+    code = {None: 0, **{k: i + 1 for i, k in enumerate(CONFLICT_KINDS)}}
+    grid = np.array([[code[(j.conflict(a, b) or type("n", (), {"kind": None})).kind] for b in ROUTES] for a in ROUTES])
+    im = bx.imshow(grid, cmap=matplotlib.colors.ListedColormap(["white", "tab:red", "tab:orange", "tab:blue"]), vmin=0, vmax=3)
+    bx.set_xticks(range(12), ROUTES, rotation=90, fontsize=7)
+    bx.set_yticks(range(12), ROUTES, fontsize=7)
+    bx.set_title("conflict of every pair of routes")
+    cb = fig.colorbar(im, ax=bx, ticks=[0.4, 1.1, 1.9, 2.6], fraction=0.046)
+    cb.ax.set_yticklabels(["none", *CONFLICT_KINDS])
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
