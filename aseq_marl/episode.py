@@ -88,6 +88,26 @@ def _snapshot(env, agent: str) -> dict[str, float]:
     return {"x": x, "y": y, "heading": h, "s": st.s, "speed": st.v, "accel": st.a}
 
 
+def _play(env, policies, obs, extras: dict[str, list], times: list) -> tuple[dict, list, tuple]:
+    """One step of every live agent's policy: ``(actions, live agents, env.step's 5-tuple)``;
+    each policy's ``after_step`` is called and its ``diagnostics`` appended to ``extras`` (None
+    for a step without), and the env's clock to ``times``."""
+    act = {a: int(policies[a].act(obs[a])) for a in env.agents}
+    live = list(env.agents)
+    out = env.step(act)
+    for a in live:
+        pol = policies[a]
+        if hasattr(pol, "after_step"):
+            pol.after_step(act, out[0], out[1], out[4])
+        for k, v in (getattr(pol, "diagnostics", None) or {}).items():
+            extras.setdefault(f"{a}/{k}", [None] * (len(times) - 1)).append(v)
+    times.append(env.time_s)
+    for col in extras.values():
+        if len(col) < len(times) - 1:
+            col.append(None)
+    return act, live, out
+
+
 def run_episode(env, policies: Mapping[str, Any] | None = None, *, seed: int | None = None,
                 scenario=None, on_step: Callable[[dict], None] | None = None) -> EpisodeLog:
     """Play one episode of ``env`` (a parallel intersection env).
@@ -126,19 +146,7 @@ def run_episode(env, policies: Mapping[str, Any] | None = None, *, seed: int | N
     cleared = {a: None for a in AGENTS}
     truncated = False
     while env.agents:
-        act = {a: int(policies[a].act(obs[a])) for a in env.agents}
-        live = list(env.agents)
-        obs, rewards, terms, truncs, infos = env.step(act)
-        for a in live:
-            pol = policies[a]
-            if hasattr(pol, "after_step"):
-                pol.after_step(act, obs, rewards, infos)
-            for k, v in (getattr(pol, "diagnostics", None) or {}).items():
-                extras.setdefault(f"{a}/{k}", [None] * (len(times) - 1)).append(v)
-        times.append(env.time_s)
-        for _key, col in extras.items():
-            if len(col) < len(times) - 1:
-                col.append(None)
+        act, live, (obs, rewards, terms, truncs, infos) = _play(env, policies, obs, extras, times)
         for a in AGENTS:
             snap = _snapshot(env, a)
             for c, v in snap.items():
@@ -213,19 +221,7 @@ def run_traffic_episode(env, policies: Mapping[str, Any] | None = None, *, seed:
     snapshot()
     was = env.alive[0].copy()
     while env.agents:
-        act = {a: int(policies[a].act(obs[a])) for a in env.agents}
-        live = list(env.agents)
-        obs, rewards, terms, truncs, infos = env.step(act)
-        for a in live:
-            pol = policies[a]
-            if hasattr(pol, "after_step"):
-                pol.after_step(act, obs, rewards, infos)
-            for k, v in (getattr(pol, "diagnostics", None) or {}).items():
-                extras.setdefault(f"{a}/{k}", [None] * (len(times) - 1)).append(v)
-        times.append(env.time_s)
-        for col in extras.values():
-            if len(col) < len(times) - 1:
-                col.append(None)
+        act, live, (obs, rewards, terms, truncs, infos) = _play(env, policies, obs, extras, times)
         snapshot(infos, rewards)
         for a in env.possible_agents:
             actions[a].append(act.get(a, -1))
