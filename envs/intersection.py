@@ -258,6 +258,21 @@ def reseed(env, seed, options) -> None:
         env.np_random, _ = gymnasium.utils.seeding.np_random(int(seed))
 
 
+def check_step(env, live: list[str], actions: Mapping[str, Any]) -> None:
+    """``step(actions)``'s checks: an episode under way, an action for every live agent, and
+    no name that is no agent (actions for agents that have left are ignored: torchrl sends one
+    for every agent of a group)."""
+    if not live:
+        raise RuntimeError("step() called on a finished episode; call reset() first")
+    if len(actions) != len(live) or not all(a in actions for a in live):
+        missing = [a for a in live if a not in actions]
+        if missing:
+            raise ValueError(f"step() needs an action for every live agent; missing {missing}")
+        unknown = [a for a in actions if a not in env.possible_agents]
+        if unknown:
+            raise ValueError(f"step() got actions for unknown agent(s) {unknown}; agents are {env.possible_agents}")
+
+
 class IntersectionEnv(ParallelEnv):
     """The intersection as a PettingZoo parallel env (this module's docstring is its documentation)."""
 
@@ -460,17 +475,7 @@ class IntersectionEnv(ParallelEnv):
     @checked_actions
     def step(self, actions: Mapping[str, Any]):
         live = self.agents
-        if not live:
-            raise RuntimeError("step() called on a finished episode; call reset() first")
-        if len(actions) != len(live) or not all(a in actions for a in live):
-            missing = [a for a in live if a not in actions]
-            if missing:
-                raise ValueError(f"step() needs an action for every live agent; missing {missing}")
-            # actions for agents that have left are ignored (torchrl sends one for
-            # every agent of a group); a name that is no agent at all is an error
-            unknown = [a for a in actions if a not in self._action_spaces]
-            if unknown:
-                raise ValueError(f"step() got actions for unknown agent(s) {unknown}; agents are {self.possible_agents}")
+        check_step(self, live, actions)
         live = list(live)
         world, state, alive = self.world, self.vehicles, self._alive
         acc = {a: self._action_value(a, actions[a]) for a in live}

@@ -104,7 +104,7 @@ from envs import observation as O
 from envs.drivers import lawful_accel
 from envs.errors import EnvError
 from envs.geometry import rectangle_gap
-from envs.intersection import action_value, checked_actions, reseed, resolve_scenarios
+from envs.intersection import action_value, check_step, checked_actions, reseed, resolve_scenarios
 from envs.routes import Junction
 from envs.scenarios import Scenario, ScenarioError
 
@@ -394,14 +394,7 @@ class TrafficEnv(ParallelEnv):
     @checked_actions
     def step(self, actions: Mapping[str, Any]):
         live = list(self.agents)
-        if not live:
-            raise RuntimeError("step() called on a finished episode; call reset() first")
-        missing = [a for a in live if a not in actions]
-        if missing:
-            raise ValueError(f"step() needs an action for every live agent; missing {missing}")
-        unknown = [a for a in actions if a not in self._action_spaces]
-        if unknown:
-            raise ValueError(f"step() got actions for unknown agent(s) {unknown}; agents are {self.possible_agents}")
+        check_step(self, live, actions)
         fleet, dt = self.fleet, self.config.world.dt_s
         alive = self.alive.copy()
         command = np.zeros_like(self.s)
