@@ -1258,3 +1258,29 @@ def main(argv: list[str] | None = None) -> dict:
 
 if __name__ == "__main__":
     main()
+
+
+def traffic_tables(result: dict) -> str:
+    """The markdown tables of ``docs/benchmarks.md``'s world-core section, from the JSON of
+    ``aseq bench core_scaling traffic_batched traffic_highway --json`` (``result``)."""
+    cs, tb, th = result["core_scaling"], result["traffic_batched"], result["traffic_highway"]
+    lines = ["| N | µs per vehicle-step | ratio to N = 2 | µs per live vehicle-step | ratio to N = 2 | ms per step | "
+             "live vehicles per episode |", "|---|---|---|---|---|---|---|"]
+    counts = cs["vehicle_counts"]
+    for n in (counts.split(",") if isinstance(counts, str) else counts):
+        p = f"N{n}_"
+        lines.append(f"| {n} | {cs[p + 'us_per_vehicle_step']:.2f} | {cs[p + 'ratio_to_N2']:.2f} | "
+                     f"{cs[p + 'us_per_live_vehicle_step']:.2f} | {cs[p + 'live_ratio_to_N2']:.2f} | "
+                     f"{cs[p + 'ms_per_step']:.2f} | {cs[p + 'live_vehicles_per_step']:.2f} |")
+    lines += ["", "| benchmark | figure | value |", "|---|---|---|",
+              f"| traffic_batched | vehicle-steps per CPU-second (B = {tb['batch_size']}, N = {tb['vehicles']}) | "
+              f"{tb['vehicle_steps_per_s']:,.0f} |",
+              f"| traffic_batched | live vehicle-steps per CPU-second | {tb['live_vehicle_steps_per_s']:,.0f} |",
+              f"| traffic_batched | ms per step | {tb['ms_per_step']:.2f} |"]
+    if th.get("installed", True) and "ratio" in th:
+        lines += [f"| traffic_highway | ours: simulated s per CPU-s ({th['ours_vehicles']} vehicles, "
+                  f"{th['ours_vehicles_mean']:.1f} on average) | {th['ours_sim_s_per_cpu_s']:.1f} |",
+                  f"| traffic_highway | highway-env {th['version']}: simulated s per CPU-s ({th['highway_vehicles']} vehicles "
+                  f"at the first reset, {th['highway_vehicles_mean']:.1f} on average) | {th['highway_sim_s_per_cpu_s']:.2f} |",
+                  f"| traffic_highway | ratio | {th['ratio']:.1f}× |"]
+    return "\n".join(lines) + "\n"

@@ -78,3 +78,17 @@ def test_traffic_benchmarks_run_quick_through_the_runner():
     out = bench.run_benchmark("traffic_batched", repeats=1, quick=True)
     assert out["repeats"] == 1 and out["steps"] == bench.QUICK["traffic_batched"]["steps"]
     assert out["vehicles"] == 8 and out["batch_size"] == bench.TRAFFIC_BATCH and out["vehicle_steps_per_s"] > 0
+
+
+def test_the_documented_tables_come_from_the_json():
+    from aseq_marl.bench import traffic_tables
+    result = {"core_scaling": {"vehicle_counts": "2,8", **{f"N{n}_{k}": v for n in (2, 8) for k, v in (
+        ("us_per_vehicle_step", 4.0 / (n // 2)), ("ratio_to_N2", 1.0 / (n // 2)), ("us_per_live_vehicle_step", 5.0),
+        ("live_ratio_to_N2", 1.0), ("ms_per_step", 2.0), ("live_vehicles_per_step", n - 0.5))}},
+              "traffic_batched": {"batch_size": 256, "vehicles": 8, "vehicle_steps_per_s": 1.5e6,
+                                  "live_vehicle_steps_per_s": 1e6, "ms_per_step": 1.2},
+              "traffic_highway": {"installed": True, "version": "1.0", "ratio": 120.0, "ours_vehicles": 8,
+                                  "ours_vehicles_mean": 5.0, "ours_sim_s_per_cpu_s": 600.0, "highway_vehicles": 7,
+                                  "highway_vehicles_mean": 12.0, "highway_sim_s_per_cpu_s": 5.0}}
+    text = traffic_tables(result)
+    assert "| 8 | 1.00 | 0.25 |" in text and "1,500,000" in text and "120.0×" in text
