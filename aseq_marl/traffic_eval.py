@@ -25,8 +25,8 @@ import numpy as np
 
 from aseq_marl.metrics import episode_metrics, summarize
 
-TRAFFIC_POLICIES_NOTE = ("among traffic only the scripted egos play (constant, yielding, brake, accelerate, random); "
-                         "the ASEQ table and the baselines are trained on the two-vehicle env")
+TRAFFIC_POLICIES_NOTE = ("among traffic the scripted egos (constant, yielding, brake, accelerate, random) and ASEQ runs "
+                         "play; the torchrl baselines are trained on the two-vehicle env")
 
 
 def is_traffic_suite(scenarios) -> bool:
@@ -38,20 +38,30 @@ def is_traffic_suite(scenarios) -> bool:
     return False
 
 
-def ego_policy(name: str, env):
-    """The scripted ego ``name`` reading the duel layout against the most relevant vehicle."""
+def ego_policy(name: str, env, rule: str = "cautious"):
+    """The ego ``name`` among traffic: a scripted ego reading the duel layout against the most
+    relevant vehicle, or an ASEQ run (a run folder or checkpoint of ``aseq train``) playing a
+    game per conflicting vehicle (:class:`agents.aseq_traffic.ASEQTrafficPolicy`)."""
     from agents.policy import Leading
     from agents.scripted import EGO_POLICIES, make_ego_policy
-    if name not in EGO_POLICIES:
-        raise ValueError(f"policy {name!r} cannot play among traffic: {TRAFFIC_POLICIES_NOTE}")
-    return Leading(make_ego_policy(name, env.accelerations("ego")))
+    if name in EGO_POLICIES:
+        return Leading(make_ego_policy(name, env.accelerations("ego")))
+    p = Path(name)
+    if p.exists() and ((p / "checkpoint.npz").is_file() or p.suffix == ".npz"):
+        from agents.aseq_agent import load_table
+        from agents.aseq_traffic import ASEQTrafficPolicy
+        from aseq_marl.training import tom_model_for
+        q, cfg, _ = load_table(p)
+        return ASEQTrafficPolicy(cfg, q, env, tom_model=tom_model_for(cfg), rule=rule)
+    raise ValueError(f"policy {name!r} cannot play among traffic: {TRAFFIC_POLICIES_NOTE}")
 
 
 def evaluate_traffic(policy: str, scenarios, out: str | Path | None = None, record_dir=None, seed: int = 0,
-                     oracle: bool = True, progress: bool = False, env_config=None) -> dict:
+                     oracle: bool = True, progress: bool = False, env_config=None, rule: str = "cautious") -> dict:
     """Evaluate the scripted ego ``policy`` on a traffic suite (module docstring); with ``out``
     the result is written there as JSON (atomically), with ``record_dir`` one rerun recording
-    per scenario (:func:`aseq_marl.recording.record_traffic_episode`)."""
+    per scenario (:func:`aseq_marl.recording.record_traffic_episode`); ``rule``: how an ASEQ ego
+    combines its games (:attr:`agents.aseq_traffic.ASEQTrafficPolicy.RULES`)."""
     from agents.oracle_traffic import plan_traffic_crossing
     from agents.registry import make_target_policy
     from aseq_marl.episode import run_traffic_episode
@@ -63,7 +73,7 @@ def evaluate_traffic(policy: str, scenarios, out: str | Path | None = None, reco
         for v in sc.vehicles:
             if v.role == "target":
                 make_target_policy(v.behavior, env.accelerations_of("target"), **dict(v.params))
-    pol = ego_policy(policy, env)
+    pol = ego_policy(policy, env, rule)
     rows, metrics = [], []
     bar = _bar(len(suite), policy) if progress else None
     for sc in suite:

@@ -70,7 +70,7 @@ def _stretches(fleet: Fleet):
     return [row for row in fleet.shared if not np.isnan(row[2]).all()]
 
 
-def _leader(fleet: Fleet, s, v, alive):
+def leaders(fleet: Fleet, s, v, alive):
     """``(gap, dv, ahead)``: each vehicle's gap (m) to its leader and the leader's speed deficit,
     and ``ahead[b, i, j]``: j drives ahead of i on a lane both use."""
     si = s[:, :, None]
@@ -112,14 +112,14 @@ def _next_conflict(fleet: Fleet, s, pair=None):
 
 def priority(fleet: Fleet, s, v, alive, a_min: float, tc: TrafficConfig, ahead=None):
     """``(key, committed)``: each vehicle's priority key (module docstring) and whether it is
-    committed (``ahead``: :func:`_leader`'s, if known)."""
+    committed (``ahead``: :func:`leaders`'s, if known)."""
     to_line = fleet.s_entry - s
     brake = np.maximum(-a_min, 1e-6)
     committed = (to_line <= 0.0) | (v * v / (2.0 * brake) > to_line)
     to_clear = np.maximum(fleet.s_clear - s, 0.0) / np.maximum(v, 1.0)
     key = np.where(committed, COMMITTED_KEY + to_clear, np.maximum(to_line, 0.0) / np.maximum(v, 1.0))
     if ahead is None:
-        _, _, ahead = _leader(fleet, s, v, alive)
+        _, _, ahead = leaders(fleet, s, v, alive)
     inherited = np.where(ahead & ~committed[:, :, None], key[:, None, :], -np.inf).max(axis=-1)
     key = np.where(committed, key, np.maximum(key, inherited))
     return np.where(alive, key, np.inf), committed
@@ -129,7 +129,7 @@ def lawful_accel(fleet: Fleet, s, v, alive, tc: TrafficConfig, a_range: tuple[fl
     """``(B, N)`` the ``idm`` driver's acceleration for every vehicle (the env applies it to its
     traffic only), clipped to ``a_range`` (m/s^2)."""
     B, N = s.shape
-    gap, dv, ahead = _leader(fleet, s, v, alive)
+    gap, dv, ahead = leaders(fleet, s, v, alive)
     acc = idm(tc, v, gap, dv)
     key, committed = priority(fleet, s, v, alive, a_range[0], tc, ahead)
     idx = np.arange(N)
