@@ -118,8 +118,9 @@ class ASEQTrafficPolicy:
         cap = self._following_cap()
         if cap is not None and self.acc[a] > cap:
             a = self._towards(a_now, cap, below=True)
+        # p_malicious: the belief about each vehicle in play (what a traffic recording plots per target)
         self.diagnostics = {"players": len(self.players), "action": a,
-                            "beliefs": {env.vehicle_names()[i]: float(p.p) for i, p in self.players.items()}}
+                            "p_malicious": {env.vehicle_names()[i]: float(p.p) for i, p in self.players.items()}}
         return int(a)
 
     def _towards(self, a_now: float, goal: float, below: bool = False) -> int:

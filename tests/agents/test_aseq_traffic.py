@@ -33,7 +33,7 @@ def test_a_player_per_conflicting_vehicle_and_the_cautious_command():
     decisions = [p.decide(0.0) for p in pol.players.values()]
     if decisions and pol._following_cap() is None:
         assert pol.acc[a] == min(pol.acc[d] for d in decisions)
-    assert set(pol.diagnostics["beliefs"]) == {env.vehicle_names()[i] for i in pol.players}
+    assert set(pol.diagnostics["p_malicious"]) == {env.vehicle_names()[i] for i in pol.players}
 
 
 def test_plays_whole_episodes_and_the_critical_rule_too():
