@@ -7,7 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 from aseq_marl.model.config import TrafficConfig
 from envs import traffic, traffic_v0
@@ -56,6 +56,11 @@ def test_agent_names_per_role():
 @pytest.mark.parametrize("suite", sorted(SUITES))
 def test_parallel_api(suite):
     parallel_api_test(traffic_v0.parallel_env(scenarios=SUITES[suite]()), num_cycles=400)
+
+
+@pytest.mark.parametrize("suite", ["4", "4_agents_8"])
+def test_aec_api(suite):
+    api_test(traffic_v0.env(scenarios=SUITES[suite]()), num_cycles=300)
 
 
 @pytest.mark.parametrize("suite", sorted(SUITES))
