@@ -10,7 +10,8 @@ ahead of both, and leaves once either has passed it.
 
 **The rule that combines them** (``rule``): the most cautious command — the lowest acceleration
 among the players' (``cautious``, the default) — or the command of the player whose vehicle is
-the most critical by time to collision (``critical``); and, for a vehicle ahead in the ego's own lane (a queue, or after a merge), no more
+the most critical by time to collision, lowered to any player's shield brake (``critical``); and,
+for a vehicle ahead in the ego's own lane (a queue, or after a merge), no more
 than the car-following acceleration of :func:`envs.drivers.idm` with the ego's limits (the
 table has never seen a leader). With no vehicle in play the ego accelerates towards its speed
 cap through its planner's ramp.
@@ -110,6 +111,11 @@ class ASEQTrafficPolicy:
         if choices and self.rule == "critical":
             ttc = {i: float(env.duel_observation(self.agent, i)[O.TTC]) for i in choices}
             a = choices[min(ttc, key=ttc.get)]
+            # a shield that brakes for its own conflict stands, whichever game is the most critical
+            braked = [c for i, c in choices.items()
+                      if self.acc[c] < self.acc[self.players[i].command(self.players[i].a, a_now)]]
+            if braked:
+                a = min([a, *braked], key=lambda k: self.acc[k])
         elif choices:
             a = min(choices.values(), key=lambda k: self.acc[k])
         else:
