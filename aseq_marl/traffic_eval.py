@@ -10,9 +10,11 @@ without a collision (so a collision of the ego there was avoidable). The summary
 collisions, avoidable collisions and time-outs, and gives the median crossing time over the
 oracle's.
 
-The egos here are the scripted ones (:data:`agents.scripted.EGO_POLICIES`, reading the duel
-layout against the most relevant vehicle, :class:`agents.policy.Leading`); the ASEQ table
-and the baselines are trained on the two-vehicle env and are not yet played among traffic.
+The egos are the scripted ones (:data:`agents.scripted.EGO_POLICIES`, reading the duel layout
+against the most relevant vehicle, :class:`agents.policy.Leading`) and ASEQ runs, a table
+trained in the two-vehicle world playing a game per conflicting vehicle
+(:class:`agents.aseq_traffic.ASEQTrafficPolicy`); the torchrl baselines play the two-vehicle
+env only.
 """
 
 from __future__ import annotations
@@ -142,7 +144,7 @@ def summary_table(results: dict[str, dict]) -> str:
     for label, r in results.items():
         s = r["summary"]
         ratio = (s.get("crossing_time_ratio_to_oracle") or {}).get("median")
-        rows.append(f"| {label} | {r['policy']} | {', '.join(map(str, s['vehicles']))} | {s['episodes']} | "
+        rows.append(f"| {label} | {Path(r['policy']).name} | {', '.join(map(str, s['vehicles']))} | {s['episodes']} | "
                     f"{s['collisions']} | {s.get('avoidable_collisions', '-')} | {s['time_outs']} | "
                     f"{s.get('oracle_crossings', '-')} | {'-' if ratio is None else f'{ratio:.3f}'} |")
     return "\n".join([head] + rows) + "\n"
