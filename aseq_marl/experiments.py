@@ -177,8 +177,11 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
                       if m.crossing_time_s and o.crossing_time_s]
             for row, o in zip(rows, om):
                 row["oracle_crossing_time_s"] = o.crossing_time_s
+                # the oracle crossed without a collision: a collision of the policy there was avoidable
+                row["avoidable"] = o.crossing_time_s is not None and not o.collided
             mean, ci, n = mean_ci(ratios)
             summary["crossing_time_ratio_to_oracle"] = {"mean": mean, "ci95": ci, "n": n}
+            summary["avoidable_collisions"] = sum(r["collided"] and r["avoidable"] for r in rows)
     finally:
         for f in lines:
             f.close()

@@ -84,6 +84,8 @@ def test_train_then_eval_with_oracle_ratio(tmp_path, capsys):
     data = json.loads(out.read_text())
     assert "crossing_time_ratio_to_oracle" in data["summary"]
     assert all(r["oracle_crossing_time_s"] for r in data["scenarios"])
+    assert all(r["avoidable"] for r in data["scenarios"])  # the oracle crosses every paper case
+    assert data["summary"]["avoidable_collisions"] == sum(r["collided"] for r in data["scenarios"])
 
 
 def test_train_rejects_unknown_config_field(tmp_path, capsys):
