@@ -148,16 +148,8 @@ def _swept(table, r0: int, r1: int, s0, v0, a0, s1: float, v1: float, a1: float,
     if not near.any():
         return hit
     route, ss, vv, aa = route[:, near], ss[:, near], vv[:, near], aa[:, near]
-
-    def gap_at(q, rows):
-        xx, yy, cc, qs = table.poses_cs(route[:, rows], q)
-        return rectangle_gap(xx[0], yy[0], cc[0], qs[0], xx[1], yy[1], cc[1], qs[1], *halves, ops=ARRAY)
-
-    p0, p1 = table.paths[r0], table.paths[r1]
-
-    def scalar_gap_at(_row, q0, q1):
-        a, b = p0.pose_cs(q0), p1.pose_cs(q1)
-        return rectangle_gap(a[0], a[1], a[3], a[4], b[0], b[1], b[3], b[4], *halves)
-
-    hit[near] = core.swept_pairs(gap_at, ss, vv, aa, caps, spins, dt, cfg, scalar_gap_at=scalar_gap_at)
+    halves = tuple(np.full(route.shape[1], h) for h in halves)
+    xx, yy, cc, qs = x[:, near], y[:, near], c[:, near], sn[:, near]
+    gap = rectangle_gap(xx[0], yy[0], cc[0], qs[0], xx[1], yy[1], cc[1], qs[1], *halves, ops=ARRAY)
+    hit[near] = core.swept_route_pairs(table, route, ss, vv, aa, halves, caps, spins, dt, cfg, gap)
     return hit

@@ -11,7 +11,7 @@ m/s^2) and a bool array ``alive``. The functions here are the world's equations:
   (eq1–eq4, :func:`envs.kinematics.advance`) with what the actuator settles on;
 * :func:`swept_collision` — the swept oriented-box test of every live pair (conservative
   advancement on :func:`envs.geometry.rectangle_gap`);
-* :meth:`Fleet.cleared` / :meth:`Fleet.entered` — entering and clearing the junction;
+* :func:`entry_and_clear` and :meth:`Fleet.cleared` — entering and clearing the junction;
 * :func:`observe` — the fixed-size observation: the vehicle's own state, then its ``K``
   most relevant others (:func:`relevance`), padded, with a presence flag;
 * :func:`lookahead` — the post-decision kinematics of every action of a vehicle (the game's
@@ -41,9 +41,9 @@ from envs.routes import ROUTES, Junction
 KINDS = ("none", "crossing", "merging", "following")
 """conflict kinds of a pair of vehicles (:attr:`Fleet.kind` indexes this); see :mod:`envs.routes`"""
 NO_CONFLICT = np.nan
+"""the conflict arc length of a pair of vehicles whose footprints can never touch"""
 MAX_STRETCHES = 2
 """the most shared stretches one pair of routes has (two left turns at the roundabout)"""
-"""the conflict arc length of a pair of vehicles whose footprints can never touch"""
 
 
 class RouteTable:
@@ -58,26 +58,26 @@ class RouteTable:
     def __init__(self, paths: list[Path]):
         self.paths = list(paths)
         R, M = len(paths), max(len(p.segments) for p in paths)
+        self.M = M
         self.joins = np.full((R, max(M - 1, 1)), np.inf)
-        self.start = np.zeros((R, M))
-        self.is_arc = np.zeros((R, M), dtype=bool)
+        start = np.zeros((R, M))
+        is_arc = np.zeros((R, M), dtype=bool)
         # a line: origin (x0, y0) and heading cos/sin; an arc: centre, radius, theta0, turn, quarter
-        self.p = np.zeros((7, R, M))
+        p = np.zeros((7, R, M))
         for r, path in enumerate(paths):
             self.joins[r, :len(path.segments) - 1] = path.starts[1:-1]
             for m, seg in enumerate(path.segments):
-                self.start[r, m] = path.starts[m]
+                start[r, m] = path.starts[m]
                 if isinstance(seg, Line):
-                    self.p[:4, r, m] = (seg.start[0], seg.start[1], seg._cos, seg._sin)
+                    p[:4, r, m] = (seg.start[0], seg.start[1], seg.cos, seg.sin)
                 else:
-                    self.is_arc[r, m] = True
-                    self.p[:, r, m] = (seg.center[0], seg.center[1], seg.radius, seg.theta0, 0.0, seg._turn,
-                                       seg._quarter)
-        self.any_arc = bool(self.is_arc.any())
-        self.M = M
-        self._p_flat = [q.reshape(-1).copy() for q in self.p]  # segment (r, m) at r * M + m
-        self._start_flat = self.start.reshape(-1).copy()
-        self._arc_flat = self.is_arc.reshape(-1).copy()
+                    is_arc[r, m] = True
+                    p[:, r, m] = (seg.center[0], seg.center[1], seg.radius, seg.theta0, 0.0, seg.turn, seg.quarter)
+        self.any_arc = bool(is_arc.any())
+        # segment (r, m) at flat index r * M + m
+        self._p_flat = [q.reshape(-1) for q in p]
+        self._start_flat = start.reshape(-1)
+        self._arc_flat = is_arc.reshape(-1)
 
     def poses_cs(self, route: np.ndarray, s: np.ndarray):
         """``(x, y, cos h, sin h)`` of vehicles on routes ``route`` (int array) at arc lengths
@@ -155,12 +155,6 @@ class Fleet:
     """(S, 3, B, N, N): the stretches where i and j drive the same lane (at most S per pair):
     each as the interval ``[lo, hi]`` of i's arc lengths and the offset that maps j's arc
     length into i's (``s_j + offset``); NaN where there is none"""
-    vehicles: list | None = None
-    """each episode's :class:`VehicleConfig` per vehicle, as built"""
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return self.route.shape
 
     @classmethod
     def build(cls, cfg: WorldConfig, junction: Junction, routes: list[list[str]],
@@ -199,8 +193,7 @@ class Fleet:
                         off = sa[0] - sb[0]
                         shared[m, :, b, i, j] = (sa[0], sa[1], off)
                         shared[m, :, b, j, i] = (sb[0], sb[1], -off)
-        return cls(cfg, table, route, present, s_conflict=s_conf, kind=kind, shared=shared,
-                   vehicles=[list(v) for v in vehicles], **f)
+        return cls(cfg, table, route, present, s_conflict=s_conf, kind=kind, shared=shared, **f)
 
     ROWS = ("route", "present", "half_length", "half_width", "cap", "reach", "spin", "half_diag", "s_entry", "s_clear")
     """the per-vehicle arrays (B, N); :attr:`s_conflict`, :attr:`kind` and :attr:`shared` are per pair"""
@@ -237,10 +230,6 @@ class Fleet:
     def cleared(self, s: np.ndarray) -> np.ndarray:
         """Whose rear has left the junction (at arc lengths ``s``)."""
         return s >= self.s_clear
-
-    def entered(self, s: np.ndarray) -> np.ndarray:
-        """Whose front has reached the junction."""
-        return s >= self.s_entry
 
 
 # -- the actuator and the kinematics (eq1-eq4) ------------------------------------
@@ -406,6 +395,27 @@ def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     return i, j
 
 
+def swept_route_pairs(table: RouteTable, route, s0, v0, a, halves, cap, spin, dt: float, cfg: WorldConfig,
+                      gap) -> np.ndarray:
+    """:func:`swept_pairs` of pairs of vehicles on the routes ``route`` (2, P) of ``table``, with
+    footprint half sizes ``halves`` (half-length and half-width of row 0, then row 1; arrays (P,))
+    and the gap at the start ``gap``; the last pairs finish one at a time on the paths' scalar poses."""
+    def gap_at(ss, rows):
+        xx, yy, cc, ssn = table.poses_cs(route[:, rows], ss)
+        return rectangle_gap(xx[0], yy[0], cc[0], ssn[0], xx[1], yy[1], cc[1], ssn[1], *(h[rows] for h in halves),
+                             ops=ARRAY)
+
+    path_a, path_b = ([table.paths[r] for r in rr.tolist()] for rr in route)
+    hla, hwa, hlb, hwb = (h.tolist() for h in halves)  # Python floats, as the scalar tail computes
+
+    def scalar_gap_at(row, p, q):
+        pa, pb = path_a[row].pose_cs(p), path_b[row].pose_cs(q)
+        return rectangle_gap(pa[0], pa[1], pa[3], pa[4], pb[0], pb[1], pb[3], pb[4], hla[row], hwa[row], hlb[row],
+                             hwb[row])
+
+    return swept_pairs(gap_at, s0, v0, a, cap, spin, dt, cfg, gap, scalar_gap_at)
+
+
 def swept_collision(fleet: Fleet, s, v, accel, live, dt: float, frames=None) -> np.ndarray:
     """``(B, N, N)`` bool: do footprints i and j overlap at any time of the coming step?
 
@@ -432,24 +442,9 @@ def swept_collision(fleet: Fleet, s, v, accel, live, dt: float, frames=None) -> 
     s0, v0, a = np.stack((s[b, i], s[b, j])), np.stack((v[b, i], v[b, j])), np.stack((accel[b, i], accel[b, j]))
     route = np.stack((fleet.route[b, i], fleet.route[b, j]))
     halves = (fleet.half_length[b, i], fleet.half_width[b, i], fleet.half_length[b, j], fleet.half_width[b, j])
-
-    def gap_at(ss, rows):
-        xx, yy, cc, ssn = fleet.routes.poses_cs(route[:, rows], ss)
-        return rectangle_gap(xx[0], yy[0], cc[0], ssn[0], xx[1], yy[1], cc[1], ssn[1], *(h[rows] for h in halves),
-                             ops=ARRAY)
-
     gap = rectangle_gap(X[b, i], Y[b, i], C[b, i], SN[b, i], X[b, j], Y[b, j], C[b, j], SN[b, j], *halves, ops=ARRAY)
-    paths = fleet.routes.paths
-    path_a, path_b = ([paths[r] for r in rr.tolist()] for rr in route)
-    hla, hwa, hlb, hwb = (h.tolist() for h in halves)  # Python floats, as the scalar tail computes
-
-    def scalar_gap_at(row, p, q):
-        pa, pb = path_a[row].pose_cs(p), path_b[row].pose_cs(q)
-        return rectangle_gap(pa[0], pa[1], pa[3], pa[4], pb[0], pb[1], pb[3], pb[4], hla[row], hwa[row], hlb[row],
-                             hwb[row])
-
-    found = swept_pairs(gap_at, s0, v0, a, (fleet.cap[b, i], fleet.cap[b, j]), (fleet.spin[b, i], fleet.spin[b, j]),
-                        dt, fleet.cfg, gap, scalar_gap_at)
+    found = swept_route_pairs(fleet.routes, route, s0, v0, a, halves, (fleet.cap[b, i], fleet.cap[b, j]),
+                              (fleet.spin[b, i], fleet.spin[b, j]), dt, fleet.cfg, gap)
     hit[b[found], i[found], j[found]] = True
     hit[b[found], j[found], i[found]] = True
     return hit

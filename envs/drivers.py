@@ -89,19 +89,14 @@ def leaders(fleet: Fleet, s, v, alive):
     return g, np.where(np.isfinite(g), v - vj, 0.0), ahead
 
 
-def _next_conflict(fleet: Fleet, s, pair=None):
-    """``(s_ij, s_ji)`` (B, N, N): the arc lengths on i's and on j's route of the next conflict
-    point of i with j: the crossing point, or the start of the next shared stretch ahead of i.
-    ``pair``: index arrays ``(b, i, j)``: those pairs only (1-D, the same numbers)."""
-    if pair is None:
-        s_ij, s_ji = fleet.s_conflict.copy(), np.swapaxes(fleet.s_conflict, 1, 2).copy()
-        si = s[:, :, None] - fleet.half_length[:, :, None]
-        stretches = [(lo, off) for lo, _, off in _stretches(fleet)]
-    else:
-        b, i, j = pair
-        s_ij, s_ji = fleet.s_conflict[b, i, j], fleet.s_conflict[b, j, i]
-        si = (s - fleet.half_length)[b, i]
-        stretches = [(lo[b, i, j], off[b, i, j]) for lo, _, off in _stretches(fleet)]
+def _next_conflict(fleet: Fleet, s, pair):
+    """``(s_ij, s_ji)`` of the pairs ``pair`` (index arrays ``(b, i, j)``, 1-D): the arc lengths on
+    i's and on j's route of the next conflict point of i with j: the crossing point, or the start
+    of the next shared stretch ahead of i."""
+    b, i, j = pair
+    s_ij, s_ji = fleet.s_conflict[b, i, j], fleet.s_conflict[b, j, i]
+    si = (s - fleet.half_length)[b, i]
+    stretches = [(lo[b, i, j], off[b, i, j]) for lo, _, off in _stretches(fleet)]
     best = np.full(s_ij.shape, np.inf)
     for lo, off in stretches:
         with np.errstate(invalid="ignore"):

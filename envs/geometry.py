@@ -43,6 +43,16 @@ class Line:
         """Direction of travel (rad, from +x, counter-clockwise)."""
         return self._heading
 
+    @property
+    def cos(self) -> float:
+        """Cosine of the heading (cached: every pose on the line uses this one value)."""
+        return self._cos
+
+    @property
+    def sin(self) -> float:
+        """Sine of the heading (cached)."""
+        return self._sin
+
     def pose(self, ls, ops=SCALAR):
         """Pose ``(x, y, heading)`` at local arc length ``ls`` (m; may lie outside [0, length])."""
         return self.start[0] + self._cos * ls, self.start[1] + self._sin * ls, self._heading + 0.0 * ls
@@ -72,6 +82,16 @@ class Arc:
     @property
     def length(self) -> float:
         return abs(self.sweep) * self.radius
+
+    @property
+    def turn(self) -> float:
+        """+1 for a left (counter-clockwise) arc, -1 for a right one."""
+        return self._turn
+
+    @property
+    def quarter(self) -> float:
+        """Heading minus polar angle along the arc (rad): ``turn * pi / 2``."""
+        return self._quarter
 
     def pose(self, ls, ops=SCALAR):
         theta = self.theta0 + self._turn * ls / self.radius

@@ -368,16 +368,8 @@ class IntersectionEnv(ParallelEnv):
 
     def _obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         w = self.config.world
-        pos = self.world.extent_m + 10.0
-        vmax = max(w.ego.max_speed_mps, w.target.max_speed_mps)
-        amax = max(abs(x) for a in AGENTS for x in self._acc[a])
-        dmax = pos * 3
-        own = [(-pos, pos), (-pos, pos), (-vmax, vmax), (-vmax, vmax), (0, vmax), (-amax, amax),
-               (-dmax, dmax), (-dmax, dmax)]
-        other = own[:7] + [(0, 1)]
-        rel = [(0, O.FAR), (0, w.ttc_cap_s), (-1, w.ttc_cap_s), (-1, w.ttc_cap_s)]
-        b = np.array(own + other + rel, dtype=np.float32)
-        return b[:, 0].copy(), b[:, 1].copy()
+        return core.observation_bounds(w, self.world.extent_m, max(w.ego.max_speed_mps, w.target.max_speed_mps),
+                                       max(abs(x) for a in AGENTS for x in self._acc[a]), 1)
 
     # -- episode --------------------------------------------------------------
 

@@ -235,7 +235,7 @@ def _project(path: Path, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.n
     best_s = np.zeros(x.shape)
     for i, seg in enumerate(path.segments):
         if isinstance(seg, Line):
-            c, s = seg._cos, seg._sin
+            c, s = seg.cos, seg.sin
             t = np.clip((x - seg.start[0]) * c + (y - seg.start[1]) * s, 0.0, seg.length)
         else:
             ang = np.arctan2(y - seg.center[1], x - seg.center[0])

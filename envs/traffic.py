@@ -312,9 +312,7 @@ class TrafficEnv(ParallelEnv):
         infos = {}
         for a in self.agents:
             i = self._agent_slot[a]
-            other = self._critical(i, kin, obs)
-            parts = self.payoffs[self._roles[a]].evaluate(kin[i], kin[other] if other is not None else _ABSENT,
-                                                          ttc=self._ttc(kin, i, other))
+            parts = self._payoff(a, kin)
             infos[a] = self._info(i, parts, kin[i], self.a[0, i], False, False)
         return {a: obs[self._agent_slot[a]] for a in self.agents}, infos
 
@@ -324,22 +322,21 @@ class TrafficEnv(ParallelEnv):
         return [Kin(float(x[i]), float(y[i]), float(v[i] * c[i]), float(v[i] * sn[i]), float(v[i]), float(a[i]),
                     float(prev[i]), float(self.fleet.s_clear[0, i] - s[i])) for i in range(len(s))]
 
-    def _ttc(self, kin, i, other):
-        return time_to_collision(kin[i], kin[other]) if other is not None else None
-
-    def _critical(self, i: int, kin: list[Kin], order) -> int | None:
-        """The other vehicle vehicle ``i``'s payoff is evaluated against (smallest TTC)."""
-        alive = self.alive[0]
-        others = [j for j in range(len(kin)) if j != i and alive[j]]
-        if not others:
-            return None
-        if len(others) == 1:
-            return others[0]
+    def _payoff(self, agent: str, kin: list[Kin]):
+        """``agent``'s payoff parts against its most critical other vehicle: the one of smallest
+        TTC (eq8) among those still in the world, or its first observation slot's when none
+        closes in; against an absent vehicle when it is alone."""
+        i = self._agent_slot[agent]
+        others = [j for j in range(len(kin)) if j != i and self.alive[0, j]]
         ttc = [time_to_collision(kin[i], kin[j]) for j in others]
-        best = int(np.argmin(ttc))
-        if ttc[best] == math.inf:
-            return int(self._order[0, i, 0])
-        return others[best]
+        if not others:
+            other, t = _ABSENT, None
+        elif len(others) == 1 or min(ttc) < math.inf:
+            k = int(np.argmin(ttc))
+            other, t = kin[others[k]], ttc[k]
+        else:
+            other, t = kin[int(self._order[0, i, 0])], math.inf
+        return self.payoffs[self._roles[agent]].evaluate(kin[i], other, ttc=t)
 
     def _info(self, i: int, parts, kin: Kin, accel: float, collided: bool, cleared: bool) -> dict:
         return dict(zip(parts._fields, parts), speed=float(self.v[0, i]), accel=float(accel), x=kin.x, y=kin.y,
@@ -425,9 +422,7 @@ class TrafficEnv(ParallelEnv):
         rewards, terms, truncs, infos = {}, {}, {}, {}
         for a in live:
             i = self._agent_slot[a]
-            other = self._critical(i, kin, obs)
-            parts = self.payoffs[self._roles[a]].evaluate(kin[i], kin[other] if other is not None else _ABSENT,
-                                                          ttc=self._ttc(kin, i, other))
+            parts = self._payoff(a, kin)
             bonus = self.config.world.collision_reward if collided[i] else 0.0
             rewards[a] = float(parts.U + bonus)
             terms[a] = term = bool(collided[i] or cleared[i])
