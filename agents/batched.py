@@ -164,11 +164,21 @@ class BatchedLearner:
         m = self._margins(sl, disc) if disc.cfg.scheme == "margins" else None
         return disc.index(sl.obs_ego, sl.p, m)
 
-    def train(self, start: int, stop: int) -> Iterator[tuple[int, dict]]:
+    def train(self, start: int, stop: int, halt=None) -> Iterator[tuple[int, dict]]:
         """Training episodes ``start .. stop-1`` (ε of each from the table's schedule, scenarios
-        drawn by the env); yields ``(episode, outcome)`` as each ends (not in order when B > 1)."""
+        drawn by the env); yields ``(episode, outcome)`` as each ends (not in order when B > 1).
+
+        When the iterator is exhausted no episode is in flight: the episodes that ended are
+        ``start .. k-1`` for some k. ``halt`` (a callable): once it returns true no further
+        episode starts, so the running ones end and k < ``stop`` (a drain)."""
         eps = self.learner.table.epsilon
-        return self._run(((ep, eps(ep), None) for ep in range(start, stop)), learn=True, rewards=True)
+
+        def schedule():
+            for ep in range(start, stop):
+                if halt is not None and halt():
+                    return
+                yield ep, eps(ep), None
+        return self._run(schedule(), learn=True, rewards=True)
 
     def play(self, scenarios: list[str], epsilon: float = 0.0, learn: bool = False,
              rewards: bool = False) -> list[dict]:

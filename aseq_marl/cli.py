@@ -32,6 +32,9 @@ from pathlib import Path
 
 from envs.scenarios import EVAL_SUITE_SEED
 
+DEFAULT_CHECKPOINT_EVERY = 500
+"""``aseq train``'s checkpoint interval (episodes)."""
+
 
 def _add_scenarios(p, default="paper"):
     p.add_argument("--scenarios", default=default,
@@ -108,10 +111,12 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def _agent_config(args):
+def _agent_config(args, base=None):
+    """The agent config of a command: ``base`` (default: the defaults), or the ``--config``
+    file, with the flags that set config fields applied on top."""
     from agents.aseq_agent import AgentConfig
     from aseq_marl.model.config import ConfigError
-    cfg = AgentConfig()
+    cfg = AgentConfig() if base is None else base
     if getattr(args, "config", None) is not None:
         data = _json_file(args.config)
         if not isinstance(data, dict):
@@ -132,11 +137,29 @@ def _agent_config(args):
     return cfg
 
 
+def _resumed_run(path: str) -> tuple:
+    """The config, seed and checkpoint interval a ``--resume`` checkpoint (or run folder) was trained with."""
+    from agents.aseq import load_checkpoint
+    from agents.aseq_agent import check_compatible
+    p = Path(path)
+    _, meta = load_checkpoint(p / "checkpoint_last.npz" if p.is_dir() else p)
+    seed = meta.get("seed", 0)
+    return check_compatible(meta), seed if isinstance(seed, int) else 0, meta.get("checkpoint_every", DEFAULT_CHECKPOINT_EVERY)
+
+
 def _cmd_train(args) -> int:
     from aseq_marl import runs
     from aseq_marl.training import train
-    cfg = _agent_config(args)
     runs.check_out_path(args.out)  # before any work (train checks the folder's content)
+    if args.resume is not None:  # the run's own settings; a flag that changes one is refused unless --force
+        base, seed, every = _resumed_run(args.resume)
+        cfg = _agent_config(args, base=None if args.config is not None else base)
+        args.seed = seed if args.seed is None else args.seed
+        args.checkpoint_every = every if args.checkpoint_every is None else args.checkpoint_every
+    else:
+        cfg = _agent_config(args)
+        args.seed = 0 if args.seed is None else args.seed
+        args.checkpoint_every = DEFAULT_CHECKPOINT_EVERY if args.checkpoint_every is None else args.checkpoint_every
     on_episode = None
     if args.record_every:
         from aseq_marl.experiments import recorder_callback
@@ -460,16 +483,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train an ASEQ ego")
     p.add_argument("--out", required=True, help="run directory to write")
-    p.add_argument("--seed", type=_int_arg(0), default=0, help="training seed (default: %(default)s)")
+    p.add_argument("--seed", type=_int_arg(0), default=None, help="training seed (default: 0; with --resume the run's)")
     p.add_argument("--ablation", choices=["A", "B", "C"], help="paper case (default: C, full ASEQ)")
-    p.add_argument("--episodes", type=_int_arg(1), help="training budget (default: the config's)")
+    p.add_argument("--episodes", type=_int_arg(1), help="training budget (default: the config's; with --resume the run's)")
     p.add_argument("--config", help="JSON file with AgentConfig fields (unknown fields are errors)")
-    p.add_argument("--resume", help="checkpoint to continue from (a run's checkpoint_last.npz, or its folder); "
-                   "the continuation equals an uninterrupted run")
-    p.add_argument("--checkpoint-every", type=_int_arg(0), default=500, metavar="N",
+    p.add_argument("--resume", help="checkpoint to continue from (a run's checkpoint_last.npz, or its folder): the run "
+                   "continues with its own config, seed, budget and checkpoint interval and equals an uninterrupted "
+                   "run; a flag that changes one of them is refused unless --force")
+    p.add_argument("--checkpoint-every", type=_int_arg(0), default=None, metavar="N",
                    help="write checkpoint_last.npz (resumable) and checkpoint.npz atomically every N episodes; "
-                        "0: only at the end (default: %(default)s)")
-    p.add_argument("--force", action="store_true", help="replace the run files of an existing --out folder")
+                        "0: only at the end. With lockstep batches each checkpoint is a barrier, so the interval "
+                        f"is part of the run (default: {DEFAULT_CHECKPOINT_EVERY}; with --resume the run's)")
+    p.add_argument("--force", action="store_true", help="replace the run files of an existing --out folder; with "
+                   "--resume, continue under changed settings (recorded in config.json)")
     p.add_argument("--scenarios", dest="train_scenarios",
                    help="scenario TOML file or built-in suite to train on (config: suite.file; default: the random suite)")
     p.add_argument("--tom-model", help="fitted ToM network from 'aseq tom fit' (config: tom.model_file)")
@@ -683,8 +709,12 @@ def main(argv: list[str] | None = None) -> int:
     (``ASEQ_TRACEBACK=1`` shows its traceback); Ctrl-C as one line and 130."""
     import os
     args = build_parser().parse_args(argv)
+    from aseq_marl.runs import TrainingInterrupted
     try:
         return int(args.func(args) or 0)
+    except TrainingInterrupted as exc:
+        print(f"aseq {args.command}: {_one_line(exc)}", file=sys.stderr)
+        return 128 + exc.signum
     except OSError as exc:
         where = f" ({exc.filename})" if getattr(exc, "filename", None) and str(exc.filename) not in str(exc.strerror) else ""
         print(f"aseq {args.command}: error: {exc.strerror or _one_line(exc)}{where}", file=sys.stderr)

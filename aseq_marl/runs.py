@@ -12,7 +12,17 @@ A training run (``aseq train --out DIR``) keeps in ``DIR``:
   validations). The ε schedule follows from ``episodes_done`` and the config;
 * ``checkpoint.npz`` — the table model selection picked so far (what
   ``aseq eval --policy DIR`` plays, so a killed run's folder is usable);
-* at the end: ``learning_curve.csv``/``.png`` and ``train_summary.json``.
+* at the end: ``learning_curve.csv``/``.png`` and ``train_summary.json``;
+* ``.aseq.lock`` while a process writes the run (:class:`RunLock`).
+
+A run resumes from its own state: ``--resume`` continues with the config, seed,
+budget and checkpoint interval the checkpoint records, and a different one is
+refused unless forced (:func:`resume_changes`). With lockstep batches
+(``qlearning.training_batch_size`` B > 1) every checkpoint is a barrier: the
+slots finish their episodes before it is written and new ones start after it,
+so a checkpoint holds no episode in flight and a killed run continues from it
+exactly as the uninterrupted run went on. SIGINT and SIGTERM stop a run at its
+next barrier with a checkpoint (:class:`StopRequest`).
 
 Every file is written under a temporary name in the same folder and moved into
 place with ``os.replace``; temporaries left by a killed process are removed
@@ -21,11 +31,14 @@ when the next run on the folder starts (:func:`prepare_out_dir`).
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import platform
+import signal
 import sys
 import tempfile
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,8 +62,20 @@ _LIBRARIES = ("numpy", "gymnasium", "pettingzoo", "torch", "torchrl", "tensordic
               "matplotlib", "scipy", "pandas", "networkx", "tqdm")
 
 
+LOCK_NAME = ".aseq.lock"
+"""The lock file of a folder a process writes (:class:`RunLock`)."""
+
+
 class RunError(ValueError):
-    """A run folder cannot be used: it exists with files, is not writable, or the run is finished."""
+    """A run folder cannot be used: it exists with files, is not writable, is in use, or the run is finished."""
+
+
+class TrainingInterrupted(RunError):
+    """A run stopped on SIGINT or SIGTERM after writing a checkpoint (the CLI exits with 128 + signal)."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.signum = signum
 
 
 # ----------------------------------------------------------------------------
@@ -90,7 +115,7 @@ def check_run_folder(out: str | os.PathLike, *, resume: bool = False, force: boo
     """The checks of :func:`prepare_out_dir` without creating anything: :func:`check_out_path`,
     and an existing folder with files is an error unless ``resume`` or ``force``."""
     p = check_out_path(out)
-    if p.is_dir() and any(p.iterdir()) and not (resume or force):
+    if p.is_dir() and any(f.name != LOCK_NAME for f in p.iterdir()) and not (resume or force):
         raise RunError(f"--out {str(p)!r} already holds files; pass --resume DIR/checkpoint_last.npz to continue "
                        f"that run, --force to replace it, or choose a new folder")
     return p
@@ -212,8 +237,9 @@ class RunState:
         arrays = {"visits": self.visits}
         if self.best_q is not None:
             arrays["best_q"] = self.best_q
+        curve = sorted(self.curve, key=lambda c: c["episode"])  # lockstep batches end episodes out of order
         for name, dtype in _CURVE:
-            col = [c[name] for c in self.curve]
+            col = [c[name] for c in curve]
             arrays[f"curve_{name}"] = np.array(col, dtype=dtype) if col else np.zeros(0, dtype=dtype if dtype is not str else "<U1")
         state = {"episodes_done": self.episodes_done, "validations": self.validations,
                  "best_score": list(self.best_score) if self.best_score is not None else None,
@@ -223,8 +249,12 @@ class RunState:
                                                   run_state=state), arrays=arrays)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, episodes: int) -> tuple["RunState", dict]:
-        """Read a checkpoint to resume from, for a run of ``episodes`` episodes.
+    def load(cls, path: str | os.PathLike, episodes: int, *, force: bool = False,
+             finished_ok: bool = False) -> tuple["RunState", dict]:
+        """Read a checkpoint to resume from, for a run of ``episodes`` episodes (``force``:
+        the budget may differ from the run's own, see :func:`resume_changes`;
+        ``finished_ok``: a checkpoint of exactly ``episodes`` episodes is returned, not
+        refused as a finished run).
 
         A :data:`STATE_KIND` checkpoint gives the full state; an older or a plain table
         checkpoint (``checkpoint.npz``) gives the table and ``episodes_done`` only (the
@@ -236,9 +266,10 @@ class RunState:
         done = meta.get("episodes_done", 0)
         if isinstance(done, bool) or not isinstance(done, int) or done < 0:
             raise CheckpointError(f"checkpoint {str(p)!r}: episodes_done must be a non-negative integer, got {done!r}")
-        if done >= episodes:
+        if done > episodes or (done == episodes and not finished_ok):
+            how = "pass a larger --episodes" if force else "pass a larger --episodes with --force"
             raise RunError(f"the run in {str(p)!r} is finished: {done} of {episodes} episodes done; "
-                           f"pass a larger --episodes to continue it")
+                           f"{how} to continue it")
         st = cls(episodes_done=done, q=q)
         if meta.get("kind") != STATE_KIND:
             return st, meta
@@ -281,3 +312,165 @@ def read_json(path: Path) -> Any:
         return json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return None
+
+
+# ----------------------------------------------------------------------------
+# one writer per folder
+# ----------------------------------------------------------------------------
+
+class RunLock:
+    """An exclusive lock on a folder while a process writes it.
+
+    The lock is an advisory ``flock`` on :data:`LOCK_NAME` in the folder, which holds
+    the writer's PID. The kernel drops the lock when its process dies however it
+    dies (kill -9 included), so a lock file left behind by a dead process is stale:
+    the next writer takes it over and says so on stderr. A live writer's lock
+    refuses a second writer with :class:`RunError` naming its PID.
+    """
+
+    def __init__(self, folder: str | os.PathLike):
+        self.path = Path(folder) / LOCK_NAME
+        self._fd: int | None = None
+
+    @staticmethod
+    def _holder(fd: int) -> str:
+        try:
+            text = os.pread(fd, 200, 0).decode("utf-8", "replace").strip()
+        except OSError:
+            text = ""
+        return text.split()[0] if text else "unknown"
+
+    def acquire(self) -> "RunLock":
+        """Take the lock or raise :class:`RunError`; the folder must exist."""
+        import fcntl
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as exc:
+            raise RunError(f"cannot lock {str(self.path.parent)!r}: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            holder = self._holder(fd)
+            os.close(fd)
+            if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise RunError(f"{str(self.path.parent)!r} is in use by another writer (process {holder}); "
+                               f"wait for it to end or choose another folder") from None
+            raise RunError(f"cannot lock {str(self.path.parent)!r}: {exc.strerror or exc}") from None
+        previous = self._holder(fd)
+        if previous not in ("unknown", str(os.getpid())):
+            print(f"aseq: notice: taking over the lock of {str(self.path.parent)!r} left by process {previous}, "
+                  f"which no longer runs", file=sys.stderr)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        """Drop the lock and remove its file (a no-op when not held)."""
+        if self._fd is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)
+        except OSError:
+            pass
+        os.close(self._fd)  # closing the descriptor releases the flock
+        self._fd = None
+
+    @classmethod
+    def check(cls, folder: str | os.PathLike) -> None:
+        """Refuse (:class:`RunError`) when a live process holds the folder's lock; takes nothing."""
+        if (Path(folder) / LOCK_NAME).exists():
+            cls(folder).acquire()._release_quietly()
+
+    def _release_quietly(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "RunLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+# ----------------------------------------------------------------------------
+# resuming a run as it was started
+# ----------------------------------------------------------------------------
+
+def config_changes(old: Any, new: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """The fields (dotted names) where two config mappings differ, with both values."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for key in sorted(set(old) | set(new)):
+            name = f"{prefix}.{key}" if prefix else str(key)
+            out += config_changes(old.get(key), new.get(key), name)
+        return out
+    return [] if old == new else [(prefix, old, new)]
+
+
+def resume_changes(meta: dict, cfg_dict: dict, seed: int, checkpoint_every: int) -> list[tuple[str, Any, Any]]:
+    """What a resumed run would change against the checkpoint's run: config fields, the seed
+    and the checkpoint interval (which places the barriers of a batched run)."""
+    changes = config_changes(meta.get("config", {}), cfg_dict)
+    if meta.get("seed") != seed:
+        changes.append(("seed", meta.get("seed"), seed))
+    if "checkpoint_every" in meta and meta["checkpoint_every"] != checkpoint_every:
+        changes.append(("checkpoint_every", meta["checkpoint_every"], checkpoint_every))
+    return changes
+
+
+def checkpoint_interval(path: str | os.PathLike, default: int = 0) -> int:
+    """The checkpoint interval a checkpoint (or run folder) records (``default`` when it has none)."""
+    p = Path(path)
+    _, meta = load_checkpoint(p / "checkpoint_last.npz" if p.is_dir() else p)
+    every = meta.get("checkpoint_every", default)
+    return every if isinstance(every, int) and not isinstance(every, bool) and every >= 0 else default
+
+
+def describe_changes(changes: list[tuple[str, Any, Any]], limit: int = 4) -> str:
+    """``field (run: a, now: b)`` for the first ``limit`` changes."""
+    parts = [f"{name} (run: {json.dumps(a)}, now: {json.dumps(b)})" for name, a, b in changes[:limit]]
+    more = f" and {len(changes) - limit} more" if len(changes) > limit else ""
+    return ", ".join(parts) + more
+
+
+# ----------------------------------------------------------------------------
+# stopping at a checkpoint on SIGINT / SIGTERM
+# ----------------------------------------------------------------------------
+
+class StopRequest:
+    """SIGINT and SIGTERM handlers for the span of a run (main thread only).
+
+    The first signal sets :attr:`signum`; the run ends at its next barrier after
+    writing a checkpoint. A second signal stops at once (``KeyboardInterrupt``); the
+    last checkpoint on disk then stands.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, notice: str = ""):
+        self.signum: int | None = None
+        self.notice = notice
+        self._old: dict = {}
+
+    def __bool__(self) -> bool:
+        return self.signum is not None
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        if self.notice:
+            print(f"\n{self.notice.format(signal=signal.Signals(signum).name)}", file=sys.stderr, flush=True)
+
+    def __enter__(self) -> "StopRequest":
+        if threading.current_thread() is threading.main_thread():
+            for s in self.SIGNALS:
+                self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)
+        self._old = {}

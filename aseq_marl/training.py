@@ -10,6 +10,7 @@ run back into the greedy :class:`agents.aseq_agent.ASEQPolicy`.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -74,7 +75,7 @@ def plateau_episode(returns: list[float], window: int = 500, fraction: float = 0
 
 def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *, progress: bool = True,
           resume: str | Path | None = None, scenarios=None,
-          on_episode: Callable[[int, "Learner"], None] | None = None, checkpoint_every: int = 0,
+          on_episode: Callable[[int, "Learner"], None] | None = None, checkpoint_every: int | None = None,
           force: bool = False) -> TrainResult:
     """Train an ASEQ ego (Algorithm 1).
 
@@ -83,62 +84,187 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
     cfg : the agent and run config (budget in ``cfg.qlearning.episodes``)
     seed : seeds the env's scenario draws and the exploration generator
     out_dir : if given, checked (and created) before any work, see
-        :func:`aseq_marl.runs.prepare_out_dir`; ``config.json`` is written at the
-        start, ``checkpoint.npz``, ``checkpoint_last.npz``, ``learning_curve.csv``/
-        ``.png`` and ``train_summary.json`` at the end
+        :func:`aseq_marl.runs.prepare_out_dir`, and locked while the run writes it
+        (:class:`aseq_marl.runs.RunLock`); ``config.json`` is written at the start,
+        ``checkpoint.npz``, ``checkpoint_last.npz``, ``learning_curve.csv``/``.png`` and
+        ``train_summary.json`` at the end. SIGINT and SIGTERM then stop the run at its
+        next checkpoint (:class:`aseq_marl.runs.TrainingInterrupted`)
     resume : a checkpoint (or run folder) to continue from. A ``checkpoint_last.npz``
         holds the full :class:`aseq_marl.runs.RunState`, so the continuation equals
-        an uninterrupted run (same ε schedule, generator states, curve, selection)
+        an uninterrupted run (same ε schedule, generator states, curve, selection).
+        ``cfg``, ``seed`` and ``checkpoint_every`` must be the run's own
+        (:func:`aseq_marl.runs.resume_changes`) unless ``force``
     scenarios : override the training suite
     on_episode : called after each episode (e.g. to record a replay)
     checkpoint_every : with ``out_dir``, write ``checkpoint_last.npz`` and
-        ``checkpoint.npz`` atomically every this many episodes (0: only at the end)
-    force : replace the run files of an existing ``out_dir``
+        ``checkpoint.npz`` atomically every this many episodes (0: only at the end;
+        None: 0, or with ``resume`` the run's own interval)
+    force : replace the run files of an existing ``out_dir``; with ``resume``,
+        continue under changed settings (recorded in ``config.json``'s ``changes``)
 
     With ``qlearning.training_batch_size`` B > 1 the episodes run in lockstep
-    batches (:mod:`agents.batched`); a checkpoint taken mid-batch holds the
-    finished episodes only, so a resumed batched run restarts the episodes that
-    were in flight and equals an uninterrupted run only for B = 1.
+    batches (:mod:`agents.batched`), and every ``checkpoint_every`` episodes is a
+    barrier: the episodes before it all end before any after it starts. A
+    checkpoint therefore never has an episode in flight, and a resumed run equals
+    the uninterrupted one at every batch size. The barriers are part of the
+    schedule, so a batched run's table depends on ``checkpoint_every`` (0: no
+    barrier), and a resumed run keeps its interval.
     """
     from aseq_marl import runs
+    if checkpoint_every is None:
+        checkpoint_every = runs.checkpoint_interval(resume) if resume is not None else 0
     if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every < 0:
         raise ConfigError(f"checkpoint_every must be a non-negative integer, got {checkpoint_every!r}")
     n = cfg.qlearning.episodes
-    state = runs.RunState()
-    if resume is not None:
-        state, meta = runs.RunState.load(resume, n)
-        check_compatible(meta, cfg)
     if out_dir is not None:
         runs.check_run_folder(out_dir, resume=resume is not None, force=force)
+        if Path(out_dir).is_dir():
+            runs.RunLock.check(out_dir)  # a live writer: refused before any work
+    state, changes = runs.RunState(), []
+    if resume is not None:
+        state, changes = _resumed(resume, cfg, seed, checkpoint_every, force)
+        if state.episodes_done == n:  # killed while writing its end files: write them from the state
+            if out_dir is None or not state.exact:
+                raise runs.RunError(f"the run in {str(resume)!r} is finished: {n} of {n} episodes done; "
+                                    f"pass a larger --episodes with --force to continue it")
+            lock = _lock(out_dir)
+            try:
+                return _complete(cfg, seed, state, runs.prepare_out_dir(out_dir, resume=True), checkpoint_every)
+            finally:
+                lock.release()
     env = IntersectionEnv(scenarios=scenarios or cfg.suite.scenarios(), config=cfg.env)
     start = state.episodes_done
     learner = make_learner(cfg, env, seed, state.q)
-    # created after the suite and the ToM model load: a bad one leaves nothing behind
-    out = runs.prepare_out_dir(out_dir, resume=resume is not None, force=force) if out_dir is not None else None
-    if out is not None:
-        runs.atomic_write_text(out / "config.json", json.dumps(
-            {"agent": cfg.to_dict(), "seed": seed, "environment": runs.environment_info()}, indent=2))
-    env.reset(seed=seed + start)
-    state.restore(learner, env)
+    lock = _lock(out_dir) if out_dir is not None else None
+    stop = runs.StopRequest("aseq train: {signal} received: stopping at the next checkpoint "
+                            "(send it again to stop at once)") if out_dir is not None else None
+    try:
+        with stop if stop is not None else contextlib.nullcontext():
+            # created after the suite and the ToM model load: a bad one leaves nothing behind
+            out = runs.prepare_out_dir(out_dir, resume=resume is not None, force=force) if out_dir is not None else None
+            if out is not None:
+                _write_config(out, cfg, seed, checkpoint_every, resumed=resume is not None, at=start, changes=changes)
+            env.reset(seed=seed + start)
+            state.restore(learner, env)
+            return _loop(cfg, seed, learner, env, state, out, progress=progress, on_episode=on_episode,
+                         checkpoint_every=checkpoint_every, stop=stop)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _resumed(resume, cfg: AgentConfig, seed: int, checkpoint_every: int, force: bool):
+    """The run state to continue from, and the settings that differ from the run's own
+    (refused with :class:`aseq_marl.runs.RunError` naming them unless ``force``)."""
+    from aseq_marl import runs
+    state, meta = runs.RunState.load(resume, cfg.qlearning.episodes, force=force,
+                                     finished_ok=_unfinished(resume))
+    changes = runs.resume_changes(meta, cfg.to_dict(), seed, checkpoint_every)
+    if changes and not force:
+        raise runs.RunError(f"--resume {str(resume)!r}: the run was started with other settings: "
+                            f"{runs.describe_changes(changes)}; resume without them to continue the run as it "
+                            f"was started, or pass --force to continue under the new ones")
+    check_compatible(meta, cfg)  # a forced change must still fit the table
+    return state, changes
+
+
+def _unfinished(resume) -> bool:
+    """Does the run folder of a ``--resume`` checkpoint lack ``train_summary.json`` (the last
+    file a finished run writes)?"""
+    p = Path(resume)
+    return not ((p if p.is_dir() else p.parent) / "train_summary.json").exists()
+
+
+def _complete(cfg: AgentConfig, seed: int, state, out: Path, checkpoint_every: int) -> TrainResult:
+    """The end files of a run whose last checkpoint holds every episode (a kill during its
+    end writes), from that checkpoint's state."""
+    from agents.aseq import save_checkpoint
+    n = cfg.qlearning.episodes
+    curve = sorted(state.curve, key=lambda c: c["episode"])
+    result = TrainResult(state.q if state.best_q is None else state.best_q, curve, state.seconds,
+                         plateau_episode([c["return"] for c in curve]), out, state.q, state.best_episode,
+                         state.best_score, state.validations)
+    meta = dict(checkpoint_meta(cfg, seed, n), checkpoint_every=checkpoint_every)
+    save_checkpoint(out / "checkpoint.npz", result.q, dict(meta, selected_episode=state.best_episode,
+                                                           validation_score=state.best_score))
+    write_run(result, cfg, seed, n)
+    return result
+
+
+def _lock(out_dir) -> "object":
+    """Create the run folder and lock it (:class:`aseq_marl.runs.RunLock`)."""
+    from aseq_marl import runs
+    try:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise runs.RunError(f"--out {str(out_dir)!r}: {exc.strerror or exc}") from None
+    return runs.RunLock(out_dir).acquire()
+
+
+def _write_config(out: Path, cfg: AgentConfig, seed: int, checkpoint_every: int, *, resumed: bool, at: int,
+                  changes: list) -> None:
+    """``config.json``: written when a run starts; on resume kept as it is, except that settings
+    forced to change are recorded with the episode they apply from (``changes``) and become
+    the run's settings."""
+    from aseq_marl import runs
+    path = out / "config.json"
+    doc = runs.read_json(path) if resumed else None
+    if resumed and isinstance(doc, dict) and not changes:
+        return
+    record = {"agent": cfg.to_dict(), "seed": seed, "checkpoint_every": checkpoint_every,
+              "environment": runs.environment_info()}
+    if isinstance(doc, dict):
+        record["changes"] = list(doc.get("changes") or [])
+    if changes:
+        record.setdefault("changes", []).extend(
+            {"episode": at, "field": name, "run": old, "now": new} for name, old, new in changes)
+    runs.atomic_write_text(path, json.dumps(record, indent=2))
+
+
+def _episodes(learner: Learner, batch: int, start: int, n: int, every: int, stop):
+    """``(episode, outcome)`` of episodes ``start .. n-1`` as they end. B = 1: one at a
+    time; B > 1: lockstep segments that end at every multiple of ``every`` (barriers).
+    Once ``stop`` is true no further episode starts after the next barrier (B = 1: the
+    next episode; B > 1 without barriers: the running episodes end, a drain)."""
+    if batch == 1:
+        for ep in range(start, n):
+            if stop:
+                return
+            yield ep, learner.episode(learner.table.epsilon(ep))
+        return
+    from agents.batched import BatchedLearner
+    bl = BatchedLearner(learner, batch)
+    if not every:
+        yield from bl.train(start, n, halt=lambda: bool(stop))
+        return
+    a = start
+    while a < n and not stop:
+        b = min(n, (a // every + 1) * every)
+        yield from bl.train(a, b)
+        a = b
+
+
+def _loop(cfg: AgentConfig, seed: int, learner: Learner, env, state, out: Path | None, *, progress: bool,
+          on_episode, checkpoint_every: int, stop) -> TrainResult:
+    """The training loop of :func:`train` from ``state`` on: validation and model selection,
+    checkpoints, the progress bar, and the stop at a checkpoint once ``stop`` (a
+    :class:`aseq_marl.runs.StopRequest`) is set."""
+    from aseq_marl import runs
+    n, start = cfg.qlearning.episodes, state.episodes_done
     validator = Validator(cfg, learner) if cfg.qlearning.validate_every else None
     curve = state.curve
     n_before = len(curve)
     t0 = time.perf_counter()
-    batch = cfg.qlearning.training_batch_size
-    if batch > 1:  # B lockstep episodes on the shared table (agents.batched)
-        from agents.batched import BatchedLearner
-        it = BatchedLearner(learner, batch).train(start, n)
-    else:
-        it = ((ep, learner.episode(learner.table.epsilon(ep))) for ep in range(start, n))
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=n - start, desc=f"train {cfg.ablation}", unit="ep", mininterval=0.5)
-    seconds0 = state.seconds
-    for ep, out_ep in it:
+    seconds0, done = state.seconds, start
+    meta = lambda k: dict(checkpoint_meta(cfg, seed, k), checkpoint_every=checkpoint_every)  # noqa: E731
+    for ep, out_ep in _episodes(learner, cfg.qlearning.training_batch_size, start, n, checkpoint_every, stop):
         out_ep["episode"] = ep
         curve.append(out_ep)
-        done = start + len(curve) - n_before  # episodes finished (== ep + 1 one at a time; B > 1 ends them out of order)
+        done = start + len(curve) - n_before  # episodes ended (== ep + 1 one at a time; B > 1 ends them out of order)
         if bar is not None:
             bar.update(1)
         if on_episode is not None:
@@ -151,7 +277,7 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
                 state.best_q, state.best_score, state.best_episode = learner.table.q.copy(), score, done
         if out is not None and checkpoint_every and done % checkpoint_every == 0 and done < n:
             state.episodes_done, state.seconds = done, seconds0 + time.perf_counter() - t0
-            state.write(out, learner, env, checkpoint_meta(cfg, seed, done))
+            state.write(out, learner, env, meta(done))
         if bar is not None and done % 200 == 1:
             recent = curve[-200:]
             bar.set_postfix(ret=f"{np.mean([c['return'] for c in recent]):.2f}",
@@ -160,12 +286,19 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
     if bar is not None:
         bar.close()
     curve.sort(key=lambda c: c["episode"])
+    if stop and done < n:
+        state.episodes_done, state.seconds = done, seconds
+        state.write(out, learner, env, meta(done))
+        import signal as _signal
+        raise runs.TrainingInterrupted(
+            f"stopped by {_signal.Signals(stop.signum).name} after {done} of {n} episodes; checkpoint written to "
+            f"{str(out / 'checkpoint_last.npz')!r}; continue with: aseq train --out {out} --resume {out}", stop.signum)
     plateau = plateau_episode([c["return"] for c in curve])
     result = TrainResult(learner.table.q if state.best_q is None else state.best_q, curve, seconds, plateau,
                          out, learner.table.q, state.best_episode, state.best_score, state.validations)
     if out is not None:
         state.episodes_done, state.seconds = n, seconds
-        state.write(out, learner, env, checkpoint_meta(cfg, seed, n))
+        state.write(out, learner, env, meta(n))
         write_run(result, cfg, seed, n)
     return result
 
