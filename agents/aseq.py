@@ -28,7 +28,8 @@ previous acceleration and the belief. A "nothing in the way" bin (target
 gone, or stopped short of the conflict) and a "target stopped" bin keep a
 waiting target apart from a far one. The margins are where the decision
 is made, so this puts the bin edges where the outcome changes:
-11 (go) x 10 (yield/slack) x 7 x 10 x 2 = 15,400 states for case C.
+10 (yield/slack) x 11 (go) x 7 (speed) x 19 (previous acceleration) x 2 (belief)
+= 29,260 states for case C at the defaults (:func:`state_shape`).
 The margins assume the target holds its observed acceleration
 (``target_motion = "accel"``, default) or its speed (``"speed"``, the choice
 before issue 11's aggressive targets: docs/model.md, "Comfort").

@@ -73,8 +73,9 @@ per-scenario search the suite search is tested against.
 Comfort: ``max_jerk_mps3`` bounds the change of acceleration between steps
 (issue 11); an ego with a jerk-limited actuator (``world.ego.jerk_limit_mps3``)
 is planned under that limit (the tighter of the two when both are given), so
-the oracle drives the same vehicle as the agents it is compared with. With the default 1 m/s^2 action grid and dt = 0.1 s any bound in
-[10, 20) m/s^3 allows changes of one grid step per decision; the RMS jerk of a
+the oracle drives the same vehicle as the agents it is compared with. On a 1 m/s^2 action grid (the paper's) with dt = 0.1 s any bound in
+[10, 20) m/s^3 allows changes of one grid step per decision (on the ego's default 0.5 m/s^2
+grid, [5, 10) does); the RMS jerk of a
 plan is then ``10 m/s^3 x sqrt(fraction of steps that change)``.
 """
 

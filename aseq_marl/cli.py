@@ -165,7 +165,8 @@ def _cmd_train(args) -> int:
         from aseq_marl.experiments import recorder_callback
         on_episode = recorder_callback(Path(args.out) / "recordings", args.record_every, cfg, args.seed)
     res = train(cfg, seed=args.seed, out_dir=args.out, progress=not args.quiet, resume=args.resume,
-                on_episode=on_episode, checkpoint_every=args.checkpoint_every, force=args.force)
+                on_episode=on_episode, checkpoint_every=args.checkpoint_every, force=args.force,
+                stop_on_signal=True)
     print(json.dumps({"out": str(args.out), "episodes": cfg.qlearning.episodes, "seconds": round(res.seconds, 2),
                       "plateau_episode": res.plateau_episode}, indent=2))
     return 0

@@ -76,7 +76,7 @@ def plateau_episode(returns: list[float], window: int = 500, fraction: float = 0
 def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *, progress: bool = True,
           resume: str | Path | None = None, scenarios=None,
           on_episode: Callable[[int, "Learner"], None] | None = None, checkpoint_every: int | None = None,
-          force: bool = False) -> TrainResult:
+          force: bool = False, stop_on_signal: bool = False) -> TrainResult:
     """Train an ASEQ ego (Algorithm 1).
 
     Parameters
@@ -87,8 +87,7 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
         :func:`aseq_marl.runs.prepare_out_dir`, and locked while the run writes it
         (:class:`aseq_marl.runs.RunLock`); ``config.json`` is written at the start,
         ``checkpoint.npz``, ``checkpoint_last.npz``, ``learning_curve.csv``/``.png`` and
-        ``train_summary.json`` at the end. SIGINT and SIGTERM then stop the run at its
-        next checkpoint (:class:`aseq_marl.runs.TrainingInterrupted`)
+        ``train_summary.json`` at the end
     resume : a checkpoint (or run folder) to continue from. A ``checkpoint_last.npz``
         holds the full :class:`aseq_marl.runs.RunState`, so the continuation equals
         an uninterrupted run (same ε schedule, generator states, curve, selection).
@@ -101,6 +100,9 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
         None: 0, or with ``resume`` the run's own interval)
     force : replace the run files of an existing ``out_dir``; with ``resume``,
         continue under changed settings (recorded in ``config.json``'s ``changes``)
+    stop_on_signal : with ``out_dir`` (and in the main thread), SIGINT and SIGTERM stop
+        the run at its next checkpoint, which is written, and raise
+        :class:`aseq_marl.runs.TrainingInterrupted` (``aseq train`` sets it)
 
     With ``qlearning.training_batch_size`` B > 1 the episodes run in lockstep
     batches (:mod:`agents.batched`), and every ``checkpoint_every`` episodes is a
@@ -137,7 +139,7 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
     learner = make_learner(cfg, env, seed, state.q)
     lock = _lock(out_dir) if out_dir is not None else None
     stop = runs.StopRequest("aseq train: {signal} received: stopping at the next checkpoint "
-                            "(send it again to stop at once)") if out_dir is not None else None
+                            "(send it again to stop at once)") if out_dir is not None and stop_on_signal else None
     try:
         with stop if stop is not None else contextlib.nullcontext():
             # created after the suite and the ToM model load: a bad one leaves nothing behind

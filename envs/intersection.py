@@ -10,7 +10,7 @@
 | Agents | `agents = ["ego", "target"]` |
 | Agents count | 2 |
 | Action shape | () |
-| Action values | Discrete(10): accelerations -6, -5, ..., +3 m/s^2 |
+| Action values | ego Discrete(19): -6, -5.5, ..., +3 m/s^2; target Discrete(10): -6, -5, ..., +3 m/s^2 |
 | Observation shape | (20,) |
 | Observation values | float32, see :mod:`envs.observation` |
 
@@ -28,8 +28,9 @@ learned policy: the env treats both agents alike.
 ### Action Space
 
 `Discrete(n)` per agent: index `i` is the acceleration
-`world.<agent>.actions.accelerations[i]` (default `-6..+3` m/s^2 in steps of
-1; see `env.accelerations(agent)`). Speed is clipped to `[0, cap]` within the
+`world.<agent>.actions.accelerations[i]` (default `-6..+3` m/s^2, in steps of
+0.5 for the ego (19 actions) and of 1 for the target (10, the paper's); see
+`env.accelerations(agent)`). Speed is clipped to `[0, cap]` within the
 step: the ego's cap is the speed limit (12 m/s), the target's 25 m/s.
 The index is the *commanded* acceleration. With a jerk-limited actuator
 (`world.<agent>.jerk_limit_mps3 = J`) the applied one moves towards it by at most

@@ -10,7 +10,7 @@
 | Agents | `agents = ["ego", "target"]` |
 | Agents count | 2 |
 | Action shape | () |
-| Action values | Discrete(10): accelerations -6, -5, ..., +3 m/s^2 |
+| Action values | ego Discrete(19): -6, -5.5, ..., +3 m/s^2; target Discrete(10): -6, -5, ..., +3 m/s^2 |
 | Observation shape | (20,) |
 | Observation values | float32, see :mod:`envs.observation` |
 

@@ -4,7 +4,7 @@ conventional driving reward, networks, checkpoints and the greedy policy.
 The paper's comparative table (§IV, SPEC §7) quotes DQN, PG, A3C and PPO; these
 modules reproduce them with torchrl's own parts. Only the ego learns: the target
 is driven by its scenario's scripted behaviour (:func:`agents.registry.make_target_policy`),
-on the same randomized training suite as ASEQ (:class:`aseq_marl.training.SuiteConfig`).
+on the same randomized training suite as ASEQ (:class:`agents.aseq_agent.SuiteConfig`).
 
 * :class:`EgoEnv` — the single-agent view of :class:`envs.intersection.IntersectionEnv`
   (ego observation -> ego action, the target played inside), a ``gymnasium.Env``;
@@ -185,7 +185,7 @@ class EgoEnv(gymnasium.Env):
 
     The target is played inside by its scenario's scripted behaviour. Observation and
     action spaces are the ego's of :class:`envs.intersection.IntersectionEnv` (Box(20),
-    Discrete(10)). The episode ends when the ego's does (collision, cleared, time-out);
+    Discrete(19) at the defaults). The episode ends when the ego's does (collision, cleared, time-out);
     the reward is :func:`driving_reward` (or the shaped ASEQ reward with ``reward="aseq"``),
     its parts in ``info``.
     """

@@ -1,8 +1,8 @@
 """PPO with the clipped surrogate (Schulman et al. 2017) for the ego, from torchrl's parts.
 
 A torchrl :class:`~torchrl.collectors.Collector` steps :func:`agents.baselines.common.make_env`
-with a :class:`~torchrl.modules.ProbabilisticActor` (categorical over the ego's 10
-accelerations); :class:`~torchrl.objectives.value.GAE` computes advantages with a
+with a :class:`~torchrl.modules.ProbabilisticActor` (categorical over the ego's
+accelerations, 19 by default); :class:`~torchrl.objectives.value.GAE` computes advantages with a
 :class:`~torchrl.modules.ValueOperator` critic; :class:`~torchrl.objectives.ClipPPOLoss`
 is minimised for ``epochs`` passes of minibatches drawn without replacement from a
 :class:`~torchrl.data.ReplayBuffer` holding the batch. The greedy policy is the

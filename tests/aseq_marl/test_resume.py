@@ -68,7 +68,8 @@ def test_a_signal_stops_a_one_at_a_time_run_after_its_episode(tmp_path, signum):
     cfg = tiny_cfg(30)
     full = train(cfg, seed=2, out_dir=tmp_path / "full", progress=False)
     with pytest.raises(TrainingInterrupted, match=f"stopped by {signal.Signals(signum).name} after 11 of 30") as exc:
-        train(cfg, seed=2, out_dir=tmp_path / "cut", progress=False, on_episode=signal_at(11, signum))
+        train(cfg, seed=2, out_dir=tmp_path / "cut", progress=False, on_episode=signal_at(11, signum),
+              stop_on_signal=True)
     assert exc.value.signum == signum
     assert RunState.load(tmp_path / "cut", 30)[0].episodes_done == 11
     assert not (tmp_path / "cut" / LOCK_NAME).exists()
@@ -82,7 +83,7 @@ def test_a_signal_stops_a_batched_run_at_its_next_barrier(tmp_path):
     full = train(cfg, seed=3, out_dir=tmp_path / "full", progress=False, checkpoint_every=25)
     with pytest.raises(TrainingInterrupted, match="after 100 of 200"):
         train(cfg, seed=3, out_dir=tmp_path / "cut", progress=False, checkpoint_every=25,
-              on_episode=signal_at(81, signal.SIGTERM))
+              on_episode=signal_at(81, signal.SIGTERM), stop_on_signal=True)
     res = train(cfg, seed=3, out_dir=tmp_path / "cut", progress=False, resume=tmp_path / "cut")
     assert np.array_equal(res.last_q, full.last_q) and res.curve == full.curve
 
@@ -90,7 +91,8 @@ def test_a_signal_stops_a_batched_run_at_its_next_barrier(tmp_path):
 def test_a_signal_drains_a_batched_run_without_barriers(tmp_path):
     cfg = batched_cfg(400)
     with pytest.raises(TrainingInterrupted) as exc:
-        train(cfg, seed=0, out_dir=tmp_path / "r", progress=False, on_episode=signal_at(60, signal.SIGINT))
+        train(cfg, seed=0, out_dir=tmp_path / "r", progress=False, on_episode=signal_at(60, signal.SIGINT),
+              stop_on_signal=True)
     state, _ = RunState.load(tmp_path / "r", 400)
     assert 60 <= state.episodes_done < 60 + 4 and state.exact  # the episodes in flight ended, no new one
     assert f"after {state.episodes_done} of 400" in str(exc.value)
