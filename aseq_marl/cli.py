@@ -49,6 +49,12 @@ def _loaded(scenarios):
         return None
 
 
+def _inputs(**flags) -> list[tuple[str, str]]:
+    """``(flag, path)`` of a command's inputs that are existing paths (an output must not be one)."""
+    return [(f"--{name.replace('_', '-')}", str(v)) for name, v in flags.items()
+            if isinstance(v, str) and v and Path(v).exists()]
+
+
 def _cmd_simulate(args) -> int:
     from agents.registry import check_scenarios
     from agents.scripted import make_ego_policy
@@ -149,11 +155,17 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_eval(args) -> int:
-    from aseq_marl import runs
-    from aseq_marl.experiments import check_policy_spec, evaluate_policy
-    runs.check_out_path(args.out, directory=False)
+    from aseq_marl import outputs
+    from aseq_marl.experiments import check_policy_spec, episode_lines_path, evaluate_policy
+    from aseq_marl.traffic_eval import evaluate_traffic, is_traffic_suite
+    traffic = is_traffic_suite(args.scenarios) or is_traffic_suite(_loaded(args.scenarios))
+    inputs = _inputs(policy=args.policy, scenarios=args.scenarios)
+    out = outputs.check_file_output(args.out, force=args.force, inputs=inputs)
+    if not traffic:  # the per-episode lines beside the JSON (a traffic evaluation writes none)
+        outputs.check_file_outputs([("--out", out), ("--out's episode lines", episode_lines_path(out))],
+                                   force=args.force, inputs=inputs)
     if args.record is not None:
-        runs.check_out_path(args.record, what="--record")
+        outputs.check_record_folder(args.record, force=args.force)
     note = check_policy_spec(args.policy)
     if note:
         print(f"aseq eval: warning: {note}", file=sys.stderr)
@@ -163,8 +175,7 @@ def _cmd_eval(args) -> int:
         print("aseq eval: warning: --compensate does nothing without a latency or delay in --faults", file=sys.stderr)
     from aseq_marl.generalize import env_config as world_config
     from aseq_marl.generalize import trained_world
-    from aseq_marl.traffic_eval import evaluate_traffic, is_traffic_suite
-    if is_traffic_suite(args.scenarios) or is_traffic_suite(_loaded(args.scenarios)):
+    if traffic:
         if faults.active or args.compensate:
             raise ValueError("--faults and --compensate are for the two-vehicle env; a traffic suite runs without them")
         summary = evaluate_traffic(args.policy, args.scenarios, out=args.out, record_dir=args.record, seed=args.seed,
@@ -261,9 +272,16 @@ def _cmd_baselines(args) -> int:
         from aseq_marl.model.config import ConfigError
         raise ConfigError(f"config file {args.config!r} must hold a JSON object of the {args.algo} config's fields, "
                           f"got {json.dumps(cfg)[:40]}")
+    from aseq_marl import outputs
+    outputs.check_run_output(args.out, force=args.force)  # as 'aseq train': new or empty, --force to replace
+    # the config resolves (unknown fields, bad values) before anything is removed or written
+    common.resolve_config(common.algo_module(args.algo).Config, cfg, frames=args.frames, seed=args.seed,
+                          backend=args.backend, num_envs=args.num_envs)
     if isinstance(cfg, dict) and cfg.get("reward") == "aseq" and not cfg.get("tom_model_file"):
         from aseq_marl.tom_fit import default_model_file
         cfg = dict(cfg, tom_model_file=str(default_model_file()))
+    if args.force and Path(args.out).is_dir():
+        outputs.replace_run(args.out, "baseline")  # an earlier run of any kind: eval must play this one
     summary = common.run(args.algo, args.out, frames=args.frames, seed=args.seed, config=cfg, progress=not args.quiet,
                          backend=args.backend, num_envs=args.num_envs)
     print(json.dumps(dict(summary, out=str(args.out)), indent=2))
@@ -281,7 +299,10 @@ def _cmd_compare(args) -> int:
         if not Path(path).exists():
             raise ValueError(f"--run {item!r}: {path!r} does not exist")
         frameworks.setdefault(name.strip(), []).append(path)
+    from aseq_marl.compare import OUTPUT_FILES
+    from aseq_marl.outputs import check_output_folder
     check_out_path(args.out)
+    check_output_folder(args.out, OUTPUT_FILES, force=args.force)
     from aseq_marl.generalize import env_config as world_config
     env_config = world_config(args.world)
     path = compare(frameworks, args.out, n_malicious=args.n_malicious, n_other=args.n_other, progress=not args.quiet,
@@ -301,7 +322,9 @@ def _cmd_generalize(args) -> int:
         if not (Path(path) / "baseline.json").is_file() and not (Path(path) / "checkpoint.npz").is_file():
             raise ValueError(f"--baseline {item!r}: {path!r} is not a run directory (no baseline.json or checkpoint.npz)")
         baselines.setdefault(name.strip(), []).append(path)
+    from aseq_marl.outputs import check_new_folder
     check_out_path(args.out)
+    check_new_folder(args.out)  # its runs and report never mix with an earlier experiment's
     path = generalize(args.out, episodes=args.episodes, seeds=tuple(args.seeds), ablations=tuple(args.ablations),
                       baselines=baselines, n_malicious=args.n_malicious, n_other=args.n_other,
                       workers=args.workers, progress=not args.quiet)
@@ -331,10 +354,11 @@ def _cmd_tom_order(args) -> int:
 
 
 def _cmd_scenarios(args) -> int:
-    from aseq_marl.runs import atomic_write_text, check_out_path
+    from aseq_marl.outputs import check_file_output
+    from aseq_marl.runs import atomic_write_text
     from envs.scenarios import MAX_VEHICLES, ScenarioError, dump_scenarios, random_suite, traffic_suite
     if args.out is not None:
-        check_out_path(args.out, directory=False)
+        check_file_output(args.out, force=args.force)
     mix = {}
     for item in args.behaviors.split(","):
         name, _, w = item.partition(":")
@@ -381,9 +405,9 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_tom_fit(args) -> int:
-    from aseq_marl.runs import check_out_path
+    from aseq_marl.outputs import check_file_output
     from aseq_marl.tom_fit import fit_main
-    check_out_path(args.out, directory=False)
+    check_file_output(args.out, force=args.force)
     print(json.dumps(fit_main(args.out, args.episodes, args.seed), indent=2, default=str))
     return 0
 
@@ -436,6 +460,9 @@ def _cmd_config(args) -> int:
     return 0
 
 
+FORCE_FILE = "replace an existing output file (never a link, a special file, an input or a run's own file)"
+
+
 class _Parser(argparse.ArgumentParser):
     """Usage errors as one line on stderr (and exit code 2), like every other CLI error."""
 
@@ -484,7 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run directory from 'aseq train' or 'aseq baselines train', a checkpoint .npz, 'oracle', or a scripted ego name")
     p.add_argument("--out", required=True,
                    help="JSON file to write at the end; each episode is appended to the same name with .jsonl as it finishes")
-    p.add_argument("--record", help="directory for one rerun .rrd per scenario and their shared layout (.rbl)")
+    p.add_argument("--record", help="new or empty directory for one rerun .rrd per scenario and their shared layout (.rbl)")
     p.add_argument("--seed", type=_int_arg(0), default=0)
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle crossing-time ratio")
     p.add_argument("--world", default="intersection", choices=["intersection", "roundabout"],
@@ -494,6 +521,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compensate", action="store_true",
                    help="the ego knows its --faults latency and delay and acts on the state predicted for when its "
                         "command takes effect (agents.predictor)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out (and its .jsonl), and write into "
+                   "a --record folder that holds files (never a link, a special file, an input or a run's own file)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_eval)
 
@@ -508,7 +537,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="collection env: 'gym' GymWrapper(EgoEnv), one episode at a time, or 'batched', the batched "
                         "torch-native env (default: the config's, 'gym')")
     b.add_argument("--num-envs", type=int, help="sub-envs of the batched backend (default: the config's, 16)")
-    b.add_argument("--out", required=True, help="run directory to write")
+    b.add_argument("--out", required=True, help="run directory to write (new or empty)")
+    b.add_argument("--force", action="store_true", help="replace the run of an existing --out folder (its files "
+                   "of any run, ASEQ or baseline, are removed first)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b = bsub.add_parser("bench", help="collection and training frames/s on one core, as JSON")
     b.add_argument("--seconds", type=_positive_float, default=3.0, help="seconds per collection measurement")
@@ -561,6 +592,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run", action="append", required=True, metavar="NAME=RUN_DIR",
                    help="a trained run (aseq train or aseq baselines train); repeat a NAME for its seeds")
     p.add_argument("--out", required=True, help="folder for report.md, results.json and the case C speed figure")
+    p.add_argument("--force", action="store_true", help="replace those files of an earlier comparison in --out")
     p.add_argument("--n-malicious", type=_int_arg(1), default=200, help="random malicious scenarios (default: %(default)s)")
     p.add_argument("--n-other", type=_int_arg(1), default=100,
                    help="random scenarios of each other behaviour (default: %(default)s)")
@@ -629,6 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(--target-speed-* and --gap are for duels)")
     p.add_argument("--prefix", help="scenario name prefix (default: rand; traffic with --vehicles 3 or more)")
     p.add_argument("--out", help="file to write (default: stdout)")
+    p.add_argument("--force", action="store_true", help=FORCE_FILE)
     p.set_defaults(func=_cmd_scenarios)
 
     p = sub.add_parser("tom", help="theory-of-mind model")
@@ -637,6 +670,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--out", required=True, help="JSON model file to write")
     f.add_argument("--episodes", type=_int_arg(1), default=400, help="history episodes (default: %(default)s)")
     f.add_argument("--seed", type=_int_arg(0), default=0)
+    f.add_argument("--force", action="store_true", help=FORCE_FILE)
     f.set_defaults(func=_cmd_tom_fit)
 
     p = sub.add_parser("replay", help="open, serve or summarize a rerun recording")

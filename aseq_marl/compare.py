@@ -49,6 +49,10 @@ def _row(metrics, oracle) -> dict:
             "timeout_rate": tout / max(n, 1), "ratio_to_oracle": {"mean": mean, "ci95": ci, "n": k}}
 
 
+OUTPUT_FILES = ("report.md", "results.json", "speed_case_c.png")
+"""What :func:`compare` writes in its folder (``aseq compare --out`` checks them before any work)."""
+
+
 def compare(frameworks: dict[str, list[str]], out_dir: str | Path, *, n_malicious: int = 200, n_other: int = 100,
             seed: int = 0, progress: bool = True, env_config=None) -> Path:
     """Evaluate ``frameworks`` (name -> run directories, one per seed) and the oracle; write the report.
@@ -84,8 +88,9 @@ def compare(frameworks: dict[str, list[str]], out_dir: str | Path, *, n_maliciou
     env_logs, _ = run_suite("oracle", [s for s in sts["paper"] if s.name == "case_c"], seed, env_config=env_config)
     case_c_logs["oracle"] = env_logs
     speed_figure(out / "speed_case_c.png", case_c_logs, "Case C: ego speed of every framework (paper Fig. 13)")
-    (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
-    (out / "report.md").write_text(_report(results, sts, n_malicious, n_other))
+    from aseq_marl.model.files import atomic_write_text
+    atomic_write_text(out / "results.json", json.dumps(results, indent=2, default=float))
+    atomic_write_text(out / "report.md", _report(results, sts, n_malicious, n_other))
     return out / "report.md"
 
 

@@ -29,17 +29,45 @@ from envs.intersection import IntersectionEnv
 from envs.scenarios import EVAL_SUITE_SEED, load_scenarios, random_suite, wide_suite
 
 
+def builtin_policies() -> tuple[str, ...]:
+    """The names a ``--policy`` resolves without a file: ``oracle`` and the scripted egos."""
+    from agents.scripted import EGO_POLICIES
+    return ("oracle", *sorted(EGO_POLICIES))
+
+
+def check_name_clash(spec: str) -> None:
+    """A ``--policy`` that is both a built-in name and an existing path is ambiguous: a
+    :class:`ValueError` naming both and how to pick one (``./NAME`` is the path)."""
+    import os
+    if spec in builtin_policies() and os.path.lexists(spec):
+        raise ValueError(f"policy {spec!r} is both the built-in policy {spec!r} and the path {os.path.abspath(spec)!r}: "
+                         f"write ./{spec} for the path, or run from a folder without an entry {spec!r} for the built-in")
+
+
+def run_folder_kind(p: Path) -> str:
+    """What a policy folder holds: ``"baseline"`` (``baseline.json``) or ``"aseq"``; a folder
+    with both a baseline run and ``checkpoint.npz`` is ambiguous (an error naming both)."""
+    from aseq_marl.runs import RunError
+    baseline, table = (p / "baseline.json").is_file(), (p / "checkpoint.npz").is_file()
+    if baseline and table:
+        raise RunError(f"policy {str(p)!r} holds both a baseline run (baseline.json) and an ASEQ checkpoint "
+                       f"(checkpoint.npz): it is unclear which to play; retrain it into a new folder")
+    return "baseline" if baseline else "aseq"
+
+
 def make_policy(spec: str, env: IntersectionEnv):
-    """Resolve a policy spec: a run dir / checkpoint path, ``oracle``, or a scripted ego name."""
+    """Resolve a policy spec: a run dir / checkpoint path, ``oracle``, or a scripted ego name
+    (a name that is also an existing path is an error, :func:`check_name_clash`)."""
     from agents.oracle import OraclePolicy
     from agents.scripted import EGO_POLICIES, make_ego_policy
+    check_name_clash(spec)
     if spec == "oracle":
         return OraclePolicy(env)
     if spec in EGO_POLICIES:
         return make_ego_policy(spec, env.accelerations("ego"))
     p = Path(spec)
     if p.exists():
-        if (p / "baseline.json").is_file():  # a torchrl baseline's run (agents.baselines)
+        if p.is_dir() and run_folder_kind(p) == "baseline":  # a torchrl baseline's run (agents.baselines)
             from agents.baselines.common import load_policy as load_baseline
             return load_baseline(p, env)
         from aseq_marl.training import load_policy
@@ -51,16 +79,18 @@ def make_policy(spec: str, env: IntersectionEnv):
 def check_policy_spec(spec: str) -> str | None:
     """Check a ``--policy`` before work starts; a note to show (or None).
 
-    A folder must hold a checkpoint (``checkpoint.npz``) or be a baseline run of
+    A built-in name that is also a path is an error (:func:`check_name_clash`). A folder
+    must hold a checkpoint (``checkpoint.npz``) or be a baseline run of
     ``aseq baselines train`` (``baseline.json``, checked by
-    :func:`agents.baselines.common.read_meta`); one without ``train_summary.json`` is an
+    :func:`agents.baselines.common.read_meta`), not both; one without ``train_summary.json`` is an
     unfinished run (killed, or still training): it is evaluated with the table selected so
     far, and the note says so."""
+    check_name_clash(spec)
     p = Path(spec)
     if not p.is_dir():
         return None
     from aseq_marl.runs import RunError, read_json
-    if (p / "baseline.json").is_file():
+    if run_folder_kind(p) == "baseline":
         from agents.baselines.common import read_meta
         read_meta(p)
         return None
@@ -142,8 +172,10 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
 
     With ``out``, each episode's metrics are appended to
     :func:`episode_lines_path` (``out`` with suffix ``.jsonl``) as it finishes (one JSON object per line, with ``"policy"``:
-    the evaluated policy, then ``"oracle"`` for the reference runs); ``out``
-    itself is written at the end. ``faults`` (an :class:`envs.faults.FaultConfig`)
+    the evaluated policy, then ``"oracle"`` for the reference runs; the file is created afresh at the first
+    finished episode, never through a link: :func:`aseq_marl.model.files.create_stream`); ``out``
+    itself is written at the end, atomically. Which paths may be written is the caller's check
+    (:mod:`aseq_marl.outputs`, as ``aseq eval`` does before any work). ``faults`` (an :class:`envs.faults.FaultConfig`)
     applies to the evaluated policy; the oracle reference of the crossing-time
     ratio always runs fault-free (it is the ideal); ``compensate``: see
     :func:`run_suite`. ``progress`` shows a bar.
@@ -158,8 +190,9 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
 
         def emit(m):
             if not lines:
+                from aseq_marl.model.files import create_stream
                 Path(out).parent.mkdir(parents=True, exist_ok=True)
-                lines.append(open(episode_lines_path(out), "w"))
+                lines.append(create_stream(episode_lines_path(out)))  # created afresh, never through a link
             lines[0].write(json.dumps({"policy": name, **m.to_dict()}) + "\n")
             lines[0].flush()
         return emit
@@ -261,7 +294,8 @@ def speed_figure(path: Path, curves: dict[str, list[EpisodeLog]], title: str, di
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    from aseq_marl.outputs import save_figure
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -313,7 +347,8 @@ def _decision_figure(path: Path, run_dir: Path, t_s: float = 1.5) -> dict:
     fig.suptitle(f"Case C, decision at t = {t_s} s: ego at ({x:.1f}, {y:.1f}) m, {v0:.1f} m/s, "
                  f"P(malicious) = {d.get('p_malicious', float('nan')):.2f}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    from aseq_marl.outputs import save_figure
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return {"speed": float(v0), "x": float(x), "y": float(y), "chosen_accel": float(acc[int(np.argmax(q))]) if q is not None else None}
 

@@ -169,12 +169,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--no-baselines", action="store_true", help="only the --policy ones (no oracle, yielding, constant)")
     ap.add_argument("--out", help="markdown file to write (a .json with the rows goes beside it)")
+    ap.add_argument("--force", action="store_true", help="replace an existing --out and its .json (never a link, "
+                    "a special file, an input or a run's own file)")
     args = ap.parse_args(argv)
     compensated = _name_specs(args.compensate, "--compensate")
     plain = _name_specs(args.policy, "--policy")
     if compensated is None or plain is None:
         return 2
     policies = {**compensated, **plain}
+    if args.out:
+        from aseq_marl.outputs import check_file_output, check_file_outputs
+        inputs = [("--policy", spec) for spec in policies.values() if Path(spec).exists()]
+        try:  # the table and the rows beside it, before any episode runs
+            check_file_output(args.out, force=args.force, inputs=inputs)
+            check_file_outputs([("--out", args.out), ("--out's rows", Path(args.out).with_suffix(".json"))],
+                               force=args.force, inputs=inputs)
+        except ValueError as exc:
+            print(f"{ap.prog}: error: {exc}", file=sys.stderr)
+            return 2
     if not args.no_baselines:
         policies.update({p: p for p in ("oracle", "yielding", "constant") if p not in policies.values()})
     if not policies:
@@ -189,9 +201,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n{args.n} scenarios x {len(rows)} (policy, fault) runs: {wall:.0f} s wall, "
           f"{sum(r['cpu_s'] for r in rows):.0f} s CPU in episodes")
     if args.out:
+        from aseq_marl.model.files import atomic_write_text
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(table + "\n")
-        Path(args.out).with_suffix(".json").write_text(json.dumps({"rows": rows, "wall_s": wall}, indent=1))
+        atomic_write_text(Path(args.out), table + "\n")
+        atomic_write_text(Path(args.out).with_suffix(".json"), json.dumps({"rows": rows, "wall_s": wall}, indent=1))
     return 0
 
 

@@ -249,7 +249,8 @@ def _write(out: Path, rows: list[dict], oracle: dict, sts: dict, n_malicious: in
                 curves[label] = st["logs"]
     speed_figure(out / "speed_case_c_roundabout.png", curves,
                   "Roundabout, case C: ego speed (paper Fig. 15); faint lines: other seeds")
-    (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
+    from aseq_marl.model.files import atomic_write_text
+    atomic_write_text(out / "results.json", json.dumps(results, indent=2, default=float))
     header = "| row | seeds | " + " | ".join(k[1] for k in KEYS) + " |"
     rule = "|---|---|" + "---|" * len(KEYS)
     behav = [s for s in sts if s != "paper"]
@@ -279,7 +280,7 @@ def _write(out: Path, rows: list[dict], oracle: dict, sts: dict, n_malicious: in
     L += ["", _claim(table), "", "![Roundabout case C speed](speed_case_c_roundabout.png)", "",
           "Runs: " + "; ".join(f"{row['framework']} ({row['trained']}): {', '.join(row['runs'])}" for row in rows), ""]
     path = out / "report.md"
-    path.write_text("\n".join(L))
+    atomic_write_text(path, "\n".join(L))
     return path
 
 

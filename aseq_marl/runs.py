@@ -100,8 +100,9 @@ def prepare_out_dir(out: str | os.PathLike, *, resume: bool = False, force: bool
     """Check and create a run folder before any work starts.
 
     An existing folder with files is an error unless ``resume`` (continue in it) or
-    ``force`` (its previous run files, :data:`RUN_FILES` and ``recordings/``, are
-    removed, so old and new files never mix). Temporaries a killed run left are removed.
+    ``force`` (its previous run files, :data:`RUN_FILES` and ``recordings/``, and a baseline
+    run's files, are removed, so old and new files never mix and ``aseq eval --policy DIR``
+    plays the new run). Temporaries a killed run left are removed.
     """
     p = check_run_folder(out, resume=resume, force=force)
     try:
@@ -113,6 +114,8 @@ def prepare_out_dir(out: str | os.PathLike, *, resume: bool = False, force: bool
             if rec.is_dir():
                 for f in rec.glob("*.rrd"):
                     f.unlink()
+            from aseq_marl.outputs import remove_other_runs
+            remove_other_runs(p, keep="aseq")  # a baseline run's files too: a folder never holds two runs
         clean_stale_temps(p)
     except OSError as exc:
         raise RunError(f"--out {str(p)!r}: {exc.strerror or exc}") from None

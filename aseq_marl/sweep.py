@@ -516,9 +516,8 @@ def _check_out(out: Path) -> None:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    from aseq_marl.model.files import atomic_write_text
+    atomic_write_text(path, text)  # a unique temporary, fsynced; never replaces a link or a special file
 
 
 def run_sweep(sweep: Mapping | str | os.PathLike, out: str | os.PathLike | None = None, *, backend: str = "local",

@@ -46,6 +46,8 @@ def ego_policy(name: str, env, rule: str = "cautious"):
     game per conflicting vehicle (:class:`agents.aseq_traffic.ASEQTrafficPolicy`)."""
     from agents.policy import Leading
     from agents.scripted import EGO_POLICIES, make_ego_policy
+    from aseq_marl.experiments import check_name_clash
+    check_name_clash(name)  # a built-in name that is also a path is ambiguous
     if name in EGO_POLICIES:
         return Leading(make_ego_policy(name, env.accelerations("ego")))
     p = Path(name)

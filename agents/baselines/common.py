@@ -14,7 +14,8 @@ on the same randomized training suite as ASEQ (:class:`aseq_marl.training.SuiteC
   world kernel ``envs/batched.py``, ``num_envs`` episodes at once);
 * :class:`DrivingRewardConfig` / :func:`driving_reward` — the conventional reward;
 * :func:`save_run` / :func:`load_policy` — checkpoints (``state_dict`` written
-  atomically, loaded with ``weights_only=True``) and the greedy :class:`GreedyPolicy`.
+  atomically, its SHA-256 in ``baseline.json`` checked before it is loaded with
+  ``weights_only=True``, never unpickled) and the greedy :class:`GreedyPolicy`.
 
 torch and torchrl are imported inside the functions that need them, so importing
 this module (for example to recognise a run directory) stays cheap.
@@ -48,11 +49,25 @@ MARKER = "baseline.json"
 """The file that marks a baseline run directory (resolved config, algorithm, schema)."""
 WEIGHTS = "policy.pt"
 """The greedy network's ``state_dict`` (observation -> one score per action)."""
-SCHEMA = 1
+STATE = "state.pt"
+"""Other ``state_dict``\\ s of a run (e.g. the critic), not needed to play it."""
+RUN_FILES = (MARKER, WEIGHTS, STATE, "train_summary.json")
+"""The files a baseline run writes at the top of its folder (besides :data:`LOG_DIR`)."""
+LOG_DIR = "log"
+"""The folder of torchrl's CSV logger in a run folder."""
+SCHEMA = 2
+"""Layout of ``baseline.json``. 2: ``sha256`` maps each weights file to its SHA-256, checked
+at load (:func:`read_weights`); 1 (before): no checksum, loaded with a warning."""
+SCHEMAS = (1, 2)
+"""The schemas this code reads."""
 
 
 class BaselineCheckpointError(ValueError):
-    """A baseline run directory or checkpoint is missing, malformed or does not fit the env."""
+    """A baseline run directory or checkpoint is missing, malformed, damaged or does not fit the env."""
+
+
+class UnverifiedWeightsWarning(RuntimeWarning):
+    """A run written before weights carried a SHA-256 (``baseline.json`` schema 1) is loaded unchecked."""
 
 
 # -- config ---------------------------------------------------------------------
@@ -329,18 +344,28 @@ def _torch_bytes(obj) -> bytes:
     return buf.getvalue()
 
 
+def sha256_hex(data: bytes) -> str:
+    """The SHA-256 of ``data``, as hex (what ``baseline.json`` records per weights file)."""
+    import hashlib
+    return hashlib.sha256(data).hexdigest()
+
+
 def save_run(out_dir: str | Path, algo: str, cfg: Config, net, extra: dict | None = None,
              state: dict | None = None) -> Path:
     """Write ``policy.pt`` (the greedy network's ``state_dict``), ``state.pt`` (optional
     other ``state_dict``\\ s, e.g. the critic) and ``baseline.json`` (algorithm, resolved
-    config, action set, schema), each atomically."""
+    config, action set, schema, and ``sha256``: the SHA-256 of each weights file), each
+    atomically; ``baseline.json`` last, so it only ever names weights that are in place."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out / WEIGHTS, _torch_bytes(net.state_dict()))
+    files = {WEIGHTS: _torch_bytes(net.state_dict())}
     if state:
-        atomic_write_bytes(out / "state.pt", _torch_bytes(state))
+        files[STATE] = _torch_bytes(state)
+    for name, data in files.items():
+        atomic_write_bytes(out / name, data)
     meta = {"schema": SCHEMA, "algo": algo, "config": cfg.to_dict(),
-            "accelerations": list(cfg.base.env.world.ego.actions.accelerations), **(extra or {})}
+            "accelerations": list(cfg.base.env.world.ego.actions.accelerations),
+            "sha256": {name: sha256_hex(data) for name, data in files.items()}, **(extra or {})}
     atomic_write_text(out / MARKER, json.dumps(meta, indent=2))
     return out
 
@@ -358,10 +383,39 @@ def read_meta(run_dir: str | Path) -> dict:
         raise BaselineCheckpointError(f"{str(run_dir)!r} is not a baseline run directory (no {MARKER})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise BaselineCheckpointError(f"{str(p)!r} is not valid JSON: {exc}") from None
-    if not isinstance(meta, dict) or meta.get("schema") != SCHEMA or meta.get("algo") not in ALGOS:
+    if not isinstance(meta, dict) or meta.get("schema") not in SCHEMAS or meta.get("algo") not in ALGOS:
         raise BaselineCheckpointError(f"{str(p)!r} has an unknown schema or algorithm "
-                                      f"(schema {meta.get('schema') if isinstance(meta, dict) else None!r}; expected {SCHEMA}, algo in {ALGOS})")
+                                      f"(schema {meta.get('schema') if isinstance(meta, dict) else None!r}; expected one of "
+                                      f"{SCHEMAS}, algo in {ALGOS})")
     return meta
+
+
+def read_weights(run_dir: str | Path, meta: dict, name: str = WEIGHTS) -> bytes:
+    """The bytes of the weights file ``name`` of a run, checked against the SHA-256 its
+    ``baseline.json`` records (``meta``: :func:`read_meta`); a mismatch (one flipped bit, a
+    truncated or replaced file) is a :class:`BaselineCheckpointError` naming the file. A
+    schema-1 run (written before the checksum) loads with an :class:`UnverifiedWeightsWarning`."""
+    path = Path(run_dir) / name
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise BaselineCheckpointError(f"{str(run_dir)!r} has no {name}") from None
+    except IsADirectoryError:
+        raise BaselineCheckpointError(f"{str(path)!r} is a folder, not a weights file") from None
+    if meta.get("schema") == 1:
+        import warnings
+        warnings.warn(f"{str(path)!r} has no SHA-256 in its {MARKER} (written before weights were checksummed): "
+                      f"loaded unverified; retrain the run ('aseq baselines train --force') to add one",
+                      UnverifiedWeightsWarning, stacklevel=3)
+        return data
+    expected = (meta.get("sha256") or {}).get(name) if isinstance(meta.get("sha256"), dict) else None
+    if not isinstance(expected, str):
+        raise BaselineCheckpointError(f"{str(Path(run_dir) / MARKER)!r} records no SHA-256 of {name}: "
+                                      f"the run's metadata is damaged or edited")
+    if sha256_hex(data) != expected:
+        raise BaselineCheckpointError(f"{str(path)!r} fails its SHA-256 check ({MARKER}): the file was damaged, "
+                                      f"truncated or replaced after training")
+    return data
 
 
 def algo_module(algo: str):
@@ -384,10 +438,10 @@ def load_net(run_dir: str | Path):
     space = IntersectionEnv(config=cfg.base.env).observation_space("ego")
     net = make_net(cfg.base, space, len(cfg.base.env.world.ego.actions.accelerations))
     path = Path(run_dir) / WEIGHTS
+    data = read_weights(run_dir, meta)  # checked, then loaded from these very bytes
     try:
-        sd = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise BaselineCheckpointError(f"{str(run_dir)!r} has no {WEIGHTS}") from None
+        import io
+        sd = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for a corrupt or pickled file
         raise BaselineCheckpointError(f"{str(path)!r} is not a weights-only state_dict: {type(exc).__name__}: {exc}") from None
     if not isinstance(sd, dict):
@@ -458,7 +512,7 @@ class RunLog:
         self.logger = None
         if out_dir is not None:
             from torchrl.record.loggers import CSVLogger
-            self.logger = CSVLogger(exp_name=algo, log_dir=str(Path(out_dir) / "log"))
+            self.logger = CSVLogger(exp_name=algo, log_dir=str(Path(out_dir) / LOG_DIR))
         self.bar = None
         if progress:
             from tqdm import tqdm

@@ -101,18 +101,30 @@ def test_checkpoint_round_trip(run_dir):
     assert not list(run_dir.glob("*.tmp")), "atomic writes leave no temporary files"
 
 
+def _rehash(run_dir) -> None:
+    """Record the current policy.pt's SHA-256 in baseline.json (to reach the checks after the checksum)."""
+    meta = json.loads((run_dir / common.MARKER).read_text())
+    meta["sha256"][common.WEIGHTS] = common.sha256_hex((run_dir / common.WEIGHTS).read_bytes())
+    (run_dir / common.MARKER).write_text(json.dumps(meta))
+
+
 def test_malformed_checkpoints_are_rejected(run_dir, tmp_path_factory):
     env = IntersectionEnv()
     with pytest.raises(BaselineCheckpointError, match="not a baseline run directory"):
         common.load_policy(tmp_path_factory.mktemp("empty"), env)
     (run_dir / common.WEIGHTS).write_bytes(b"not a torch file")
+    with pytest.raises(BaselineCheckpointError, match="fails its SHA-256 check"):
+        common.load_policy(run_dir, env)
+    _rehash(run_dir)
     with pytest.raises(BaselineCheckpointError, match="not a weights-only state_dict"):
         common.load_policy(run_dir, env)
     torch.save({"mlp.0.weight": torch.zeros(3, 3)}, run_dir / common.WEIGHTS)
+    _rehash(run_dir)
     with pytest.raises(BaselineCheckpointError, match="does not fit the ppo network"):
         common.load_policy(run_dir, env)
     # a pickled object (not a state_dict) is refused by weights_only loading
     torch.save({"obj": object()}, run_dir / common.WEIGHTS)
+    _rehash(run_dir)
     with pytest.raises(BaselineCheckpointError, match="not a weights-only state_dict"):
         common.load_policy(run_dir, env)
     meta = json.loads((run_dir / common.MARKER).read_text())
@@ -122,6 +134,50 @@ def test_malformed_checkpoints_are_rejected(run_dir, tmp_path_factory):
     (run_dir / common.MARKER).write_text("{")
     with pytest.raises(BaselineCheckpointError, match="not valid JSON"):
         common.load_policy(run_dir, env)
+
+
+def _flip_exponent_bit(run_dir) -> tuple[str, float, float]:
+    """Flip the top exponent bit of the first weight of policy.pt in place (a float32 w becomes
+    about w * 2**128: -0.1125 -> -3.8e37); returns (key, value before, value after)."""
+    sd = torch.load(run_dir / common.WEIGHTS, weights_only=True)
+    key = next(k for k, v in sd.items() if k.endswith("weight"))
+    data = bytearray((run_dir / common.WEIGHTS).read_bytes())
+    raw = sd[key].flatten()[:4].numpy().tobytes()
+    at = data.find(raw)
+    assert at >= 0 and data.find(raw, at + 1) < 0, "the weight's bytes are found once in the file"
+    data[at + 3] ^= 0x40  # little-endian float32: byte 3 holds the sign and the top exponent bits
+    (run_dir / common.WEIGHTS).write_bytes(bytes(data))
+    after = torch.load(run_dir / common.WEIGHTS, weights_only=True)[key].flatten()[0].item()
+    return key, sd[key].flatten()[0].item(), after
+
+
+def test_a_flipped_bit_in_the_weights_is_refused_at_load(run_dir, capsys, tmp_path_factory):
+    meta = json.loads((run_dir / common.MARKER).read_text())
+    assert meta["schema"] == common.SCHEMA == 2
+    assert set(meta["sha256"]) == {common.WEIGHTS, common.STATE}  # the PPO run's critic too
+    assert meta["sha256"][common.WEIGHTS] == common.sha256_hex((run_dir / common.WEIGHTS).read_bytes())
+    key, before, after = _flip_exponent_bit(run_dir)
+    assert abs(after) > 1e30 * abs(before)  # torch alone loads it without a word
+    with pytest.raises(BaselineCheckpointError, match="fails its SHA-256 check") as exc:
+        common.load_policy(run_dir, IntersectionEnv())
+    assert str(run_dir / common.WEIGHTS) in str(exc.value) and "\n" not in str(exc.value)
+    from aseq_marl.cli import main
+    out = tmp_path_factory.mktemp("eval") / "e.json"
+    assert main(["eval", "--policy", str(run_dir), "--scenarios", "paper", "--no-oracle", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "policy.pt" in err and "SHA-256" in err and not out.exists()
+
+
+def test_weights_without_their_checksum(run_dir):
+    """Schema 1 (before the checksum) loads with a warning; a schema-2 file without one is refused."""
+    meta = json.loads((run_dir / common.MARKER).read_text())
+    old = {k: v for k, v in meta.items() if k != "sha256"}
+    (run_dir / common.MARKER).write_text(json.dumps(dict(old, schema=1)))
+    with pytest.warns(common.UnverifiedWeightsWarning, match="loaded unverified"):
+        assert isinstance(common.load_policy(run_dir, IntersectionEnv()), common.GreedyPolicy)
+    (run_dir / common.MARKER).write_text(json.dumps(old))
+    with pytest.raises(BaselineCheckpointError, match="records no SHA-256 of policy.pt"):
+        common.load_policy(run_dir, IntersectionEnv())
 
 
 def test_action_set_mismatch_is_rejected(run_dir):
