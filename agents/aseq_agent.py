@@ -70,7 +70,7 @@ class SuiteConfig(Config):
     """The seeded randomized training suite (:func:`envs.scenarios.random_suite`)."""
 
     n: int = param(400, "scenarios", "number of scenarios", low=1, high=100_000)
-    seed: int = param(1, "-", "suite seed (independent of the training seed)", low=0, high=2**63 - 1)
+    seed: int = param(1, "-", "suite seed (independent of the training seed); seed + 7919 draws the validation suite (with file: the validation sample of the file)", low=0, high=2**63 - 1)
     malicious_fraction: float = param(0.7, "-", "share of malicious targets", low=0.0, high=1.0)
     aggressive_fraction: float = param(0.0, "-", "share of aggressive targets (accelerate into the gap)", low=0.0,
                                        high=1.0)
@@ -85,7 +85,18 @@ class SuiteConfig(Config):
     gap_min_s: float = param(S.ARRIVAL_GAP_RANGE_S[0], "s", "earliest target arrival relative to the ego's", low=-60.0, high=0.0)
     gap_max_s: float = param(S.ARRIVAL_GAP_RANGE_S[1], "s", "latest target arrival relative to the ego's", low=0.0, high=60.0)
     file: str | None = param(None, "-", "a scenario TOML file (or built-in suite name) to train on instead of the "
-                             "random suite — any behaviour mix; it is also the validation suite")
+                             "random suite — any behaviour mix; validation plays a seeded sample of "
+                             "qlearning.validation_scenarios of its scenarios")
+
+    def inert_fields(self) -> dict[str, str]:
+        """With a ``file`` the random suite's fields (all but ``seed``, which draws the validation
+        sample) have no effect."""
+        if self.file is None:
+            return {}
+        return dict.fromkeys(("n", "malicious_fraction", "aggressive_fraction", "deceptive_fraction",
+                              "target_speed_min_mps", "target_speed_max_mps", "ego_time_min_s", "ego_time_max_s",
+                              "gap_min_s", "gap_max_s"),
+                             "with suite.file set (the file's scenarios are trained on, not a random suite)")
 
     def check(self) -> None:
         self._check_order("target_speed_min_mps", "target_speed_max_mps", "m/s")
@@ -151,6 +162,14 @@ class AgentConfig(Config):
     def tom_order(self) -> int:
         return self.tom.order
 
+    def inert_fields(self) -> dict[str, str]:
+        """Fields one section makes inert in another: the early close of a held decision
+        (``qlearning.interrupt``) is the margin scheme's. (The ToM settings without ToM are not
+        refused: a sweep over the ablations shares one ``tom`` section among A, B and C.)"""
+        if self.discretisation.scheme != "margins":
+            return {"qlearning.interrupt": "with discretisation.scheme = 'kinematic' (it closes on margin bins)"}
+        return {}
+
     def with_ablation(self, ablation: str) -> "AgentConfig":
         """This config as another paper case. Fields the current ablation set (they hold its
         values) are re-set by the new one; a field set to something else is kept, and is
@@ -172,12 +191,26 @@ class AgentConfig(Config):
         if data is None or not isinstance(data, dict):
             raise ConfigError(f"an agent config file must hold a JSON object, got {type(data).__name__}")
         if "agent" in data and isinstance(data["agent"], dict) and set(data) <= {"agent", "seed", "environment"}:
+            check_run_config(data)
             data = data["agent"]
         return cls.from_dict(data)
 
     def ego_game_payoff(self):
         """The ego's payoff model in the game (the ablation's weights)."""
         return make_payoff("standard", self.env, "ego")
+
+
+def check_run_config(data: dict) -> int | None:
+    """The checks of a run's ``config.json`` beyond its agent config: ``seed`` a non-negative
+    integer (or absent), ``environment`` a table (or absent). Returns the seed. The seed is
+    the run's record, not a setting: ``aseq train`` trains with ``--seed``."""
+    seed = data.get("seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise ConfigError(f"run config field 'seed' must be a non-negative integer, got {seed!r}")
+    env = data.get("environment")
+    if env is not None and not isinstance(env, dict):
+        raise ConfigError(f"run config field 'environment' must be a table (the run's library versions), got {env!r}")
+    return seed
 
 
 # ----------------------------------------------------------------------------
@@ -491,7 +524,7 @@ def check_compatible(meta: dict, cfg: AgentConfig | None = None) -> AgentConfig:
         schema = int(meta.get("config_schema", 1))
         if not 1 <= schema <= CONFIG_SCHEMA:
             raise CheckpointError(f"checkpoint config schema {schema} is unknown to this code (it reads 1 to {CONFIG_SCHEMA})")
-        saved = AgentConfig.from_dict(upgrade_config(meta["config"], schema))
+        saved = AgentConfig.from_dict(upgrade_config(meta["config"], schema), check_inert=False)
     except (KeyError, ConfigError, TypeError, ValueError, AttributeError) as exc:
         if isinstance(exc, CheckpointError):
             raise

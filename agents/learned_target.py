@@ -336,7 +336,7 @@ def load_target(path: str | Path) -> tuple[np.ndarray, LearnedTargetConfig, dict
                               "(agents.learned_target_ppo.load_ppo_target reads it)")
     check_role(ck, meta, ROLE, TARGET_SCHEMA, "a learned target (an ego's table? its role is", "target schema")
     try:
-        cfg = LearnedTargetConfig.from_dict(meta["target_config"])
+        cfg = LearnedTargetConfig.from_dict(meta["target_config"], check_inert=False)
         acc = [float(a) for a in meta["accelerations"]]
         LearnedTarget(q, cfg, acc, float(meta.get("dt_s", 0.1)))
     except (KeyError, TypeError, ValueError) as exc:

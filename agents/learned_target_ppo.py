@@ -205,7 +205,7 @@ def load_ppo_target(path: str | Path) -> PPOTarget:
     q, meta, arrays = read_checkpoint(ck)
     check_role(ck, meta, ROLE, PPO_TARGET_SCHEMA, "a PPO learned target (its role is", "PPO target schema")
     try:
-        cfg = PPOTargetConfig.from_dict(meta["target_config"])
+        cfg = PPOTargetConfig.from_dict(meta["target_config"], check_inert=False)
         acc = [float(a) for a in meta["accelerations"]]
         return PPOTarget(arrays, cfg, acc, float(meta.get("dt_s", 0.1)))
     except (KeyError, TypeError, ValueError) as exc:

@@ -64,6 +64,13 @@ class ShieldConfig(Config):
                             "the ego unable to stop short while going first and flowing in are not open (an "
                             "accelerating ego can lose more than one step of slack in a step)")
 
+    def inert_fields(self) -> dict[str, str]:
+        """Every threshold when the shield is off."""
+        if self.enabled:
+            return {}
+        return dict.fromkeys(("slack_s", "go_margin_s", "flow_margin_s", "commit_yield_s", "commit_go_s",
+                              "finish_brake", "lookahead"), "with enabled = false (no shield)")
+
 
 class Shield:
     """The override of one ego (:class:`ShieldConfig`) in ``world`` (its actuator:

@@ -460,7 +460,8 @@ def rewrite_report(out: str | Path) -> dict:
     """Re-derive the goals and ``report.md`` from a finished run's ``report.json`` (no new runs)."""
     from aseq_marl.runs import atomic_write_text
     root = Path(out)
-    report = json.loads((root / "report.json").read_text())
+    from aseq_marl.model.files import read_json
+    report = read_json(root / "report.json", what="adversary report")
     report["goals"] = _goals(report, report["generations"])
     atomic_write_text(root / "report.json", json.dumps(report, indent=2))
     atomic_write_text(root / "report.md", report_markdown(report))

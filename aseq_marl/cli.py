@@ -86,15 +86,12 @@ def _int_arg(low: int):
 
 
 def _json_file(path: str):
-    """The JSON document of a ``--config`` file; :class:`ConfigError` naming the file when it is
-    not JSON (binary, truncated, nested too deeply for the parser)."""
+    """The JSON document of a ``--config`` file (:func:`aseq_marl.model.files.read_json`: at most
+    ``MAX_CONFIG_BYTES``, a FIFO or device refused unread); :class:`ConfigError` naming the file
+    when it is not JSON (binary, truncated, nested too deeply for the parser) or repeats a key."""
     from aseq_marl.model.config import ConfigError
-    try:
-        return json.loads(Path(path).read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"config file {path!r} is not valid JSON: {exc}") from None
-    except RecursionError:
-        raise ConfigError(f"config file {path!r} is not valid JSON: nested too deeply") from None
+    from aseq_marl.model.files import read_json
+    return read_json(path, what="config file", error=ConfigError)
 
 
 def _positive_float(text: str) -> float:
@@ -118,6 +115,7 @@ def _agent_config(args):
             raise ConfigError(f"config file {args.config!r} must hold a JSON object of AgentConfig fields "
                               f"(or a run's config.json), got {json.dumps(data)[:40]}")
         cfg = AgentConfig.from_file_dict(data)
+        _warn_file_seed(args, data)
     if getattr(args, "ablation", None):
         cfg = cfg.with_ablation(args.ablation)
     if getattr(args, "episodes", None) is not None:
@@ -130,6 +128,15 @@ def _agent_config(args):
     if getattr(args, "tom_order", None) is not None:
         cfg = cfg.replace(tom=cfg.tom.replace(order=args.tom_order))
     return cfg
+
+
+def _warn_file_seed(args, data: dict) -> None:
+    """A run's ``config.json`` records its seed; the run given it trains with ``--seed``: say so
+    when they differ, rather than ignore the file's seed in silence."""
+    seed = data.get("seed") if "agent" in data else None
+    if seed is not None and getattr(args, "seed", None) is not None and seed != args.seed:
+        print(f"aseq {args.command}: warning: the config file's seed ({seed}) is the seed of the run it came from; "
+              f"this run trains with --seed {args.seed}", file=sys.stderr)
 
 
 def _cmd_train(args) -> int:
@@ -193,6 +200,8 @@ def _adversary_config(args):
     if args.config:
         data = _json_file(args.config)
         if isinstance(data, dict) and set(data) <= {"adversary", "seed"} and isinstance(data.get("adversary"), dict):
+            from agents.aseq_agent import check_run_config
+            check_run_config(data)  # its seed: a non-negative integer
             data = data["adversary"]  # a run's adversary_config.json, as it is written
         if not isinstance(data, dict):
             raise ConfigError(f"config file {args.config!r} must hold a JSON object of AdversaryConfig fields")
@@ -210,7 +219,7 @@ def _adversary_config(args):
     if args.objective is not None:
         cfg = replace(cfg, target=replace(cfg.target, objective=args.objective),
                       ppo_target=replace(cfg.ppo_target, target=replace(cfg.ppo_target.target, objective=args.objective)))
-    return AdversaryConfig.from_dict(cfg.to_dict())  # validated, errors name the field
+    return AdversaryConfig.from_dict(cfg.to_dict(), check_inert=False)  # validated, errors name the field (the file's fields were checked above)
 
 
 def _cmd_adversary_train(args) -> int:
@@ -676,11 +685,53 @@ def _one_line(exc: BaseException) -> str:
     return text if len(text) <= 500 else text[:500] + " ..."
 
 
+_OUT_OF_MEMORY = ("can't allocate memory", "cannot allocate memory", "out of memory", "unable to allocate")
+"""How torch's and numpy's allocators say it in a ``RuntimeError`` (torch: ``DefaultCPUAllocator:
+can't allocate memory``; CUDA: ``out of memory``)."""
+
+
+def _out_of_memory(exc: BaseException) -> bool:
+    """Whether ``exc`` is the memory running out: a ``MemoryError``, or an allocator's ``RuntimeError``."""
+    return isinstance(exc, MemoryError) or (isinstance(exc, RuntimeError) and
+                                            any(s in str(exc).lower() for s in _OUT_OF_MEMORY))
+
+
+def _where(exc: BaseException) -> str:
+    """The project function an exception came from (its innermost frame in ``aseq_marl``,
+    ``agents`` or ``envs``), as ``module.qualified_name``; empty when none is."""
+    root = Path(__file__).resolve().parent.parent
+    where, tb = "", exc.__traceback__
+    while tb is not None:
+        code = tb.tb_frame.f_code
+        try:
+            rel = Path(code.co_filename).resolve().relative_to(root)
+        except ValueError:
+            rel = None
+        if rel is not None and rel.parts and rel.parts[0] in ("aseq_marl", "agents", "envs"):
+            where = ".".join(rel.with_suffix("").parts) + "." + getattr(code, "co_qualname", code.co_name)
+        tb = tb.tb_next
+    return where
+
+
+def _memory_message(exc: BaseException) -> str:
+    """One line for a memory exhaustion: where it happened, what was asked for when the
+    allocator said so, and what to do."""
+    where = _where(exc)
+    asked = ""
+    detail = _one_line(exc) if str(exc).strip() else ""
+    if detail:
+        asked = f": {detail[:200]}"
+    return (f"out of memory{' in ' + where if where else ''} ({type(exc).__name__}{asked}); "
+            f"a config asks for less with smaller sizes (aseq config lists their bounds)")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command. Every project error (all are ``ValueError`` subclasses: config,
-    scenario, checkpoint, run-folder and env errors) and every ``OSError`` ends as one
-    line on stderr and exit code 2; an unexpected exception as one line and exit code 3
-    (``ASEQ_TRACEBACK=1`` shows its traceback); Ctrl-C as one line and 130."""
+    scenario, checkpoint, run-folder and env errors), every ``OSError`` (a full disk names
+    the file) and the memory running out (``MemoryError``, or an allocator's ``RuntimeError``,
+    named with the function it happened in) end as one line on stderr and exit code 2; an
+    unexpected exception as one line and exit code 3 (``ASEQ_TRACEBACK=1`` shows its
+    traceback); Ctrl-C as one line and 130."""
     import os
     args = build_parser().parse_args(argv)
     try:
@@ -695,12 +746,24 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"aseq {args.command}: interrupted", file=sys.stderr)
         return 130
+    except (MemoryError, RuntimeError) as exc:
+        if os.environ.get("ASEQ_TRACEBACK"):
+            raise
+        if not _out_of_memory(exc):
+            return _internal_error(args, exc)
+        print(f"aseq {args.command}: error: {_memory_message(exc)}", file=sys.stderr)
+        return 2
     except Exception as exc:  # a bug: still one line unless asked
         if os.environ.get("ASEQ_TRACEBACK"):
             raise
-        print(f"aseq {args.command}: internal error: {type(exc).__name__}: {_one_line(exc)} "
-              f"(ASEQ_TRACEBACK=1 shows the traceback)", file=sys.stderr)
-        return 3
+        return _internal_error(args, exc)
+
+
+def _internal_error(args, exc: BaseException) -> int:
+    """A bug: one line with the exception, exit code 3."""
+    print(f"aseq {args.command}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+          f"(ASEQ_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+    return 3
 
 
 if __name__ == "__main__":

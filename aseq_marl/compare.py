@@ -23,6 +23,7 @@ from pathlib import Path
 
 from aseq_marl.experiments import PAPER_TABLE, fmt_mean_ci, run_suite, speed_figure
 from aseq_marl.metrics import mean_ci
+from aseq_marl.model.files import atomic_write_text
 from envs.scenarios import EVAL_SUITE_SEED, load_scenarios, random_suite
 
 OTHER_BEHAVIOURS = ("lawful", "aggressive", "deceptive")
@@ -84,8 +85,8 @@ def compare(frameworks: dict[str, list[str]], out_dir: str | Path, *, n_maliciou
     env_logs, _ = run_suite("oracle", [s for s in sts["paper"] if s.name == "case_c"], seed, env_config=env_config)
     case_c_logs["oracle"] = env_logs
     speed_figure(out / "speed_case_c.png", case_c_logs, "Case C: ego speed of every framework (paper Fig. 13)")
-    (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
-    (out / "report.md").write_text(_report(results, sts, n_malicious, n_other))
+    atomic_write_text(out / "results.json", json.dumps(results, indent=2, default=float))
+    atomic_write_text(out / "report.md", _report(results, sts, n_malicious, n_other))
     return out / "report.md"
 
 

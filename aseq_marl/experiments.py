@@ -15,8 +15,10 @@ variation over seeds.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -24,6 +26,7 @@ import numpy as np
 
 from aseq_marl.episode import EpisodeLog, run_episode
 from aseq_marl.metrics import episode_metrics, mean_ci, summarize
+from aseq_marl.model.files import save_figure
 from envs import scenarios as S
 from envs.intersection import IntersectionEnv
 from envs.scenarios import EVAL_SUITE_SEED, load_scenarios, random_suite, wide_suite
@@ -135,6 +138,41 @@ def episode_lines_path(out: str | Path) -> Path:
     return out.with_name(out.stem + ".episodes.jsonl") if out.suffix == ".jsonl" else out.with_suffix(".jsonl")
 
 
+class LineLog:
+    """A JSON-lines file written one whole line at a time, opened at the first line: a line that
+    cannot be written in full (a full disk, ``ENOSPC``; a quota, ``EDQUOT``) is cut off again, so
+    the file holds whole lines only, and the ``OSError`` names the file."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.size = 0
+        """bytes of the whole lines written"""
+        self._f = None
+
+    def write(self, obj) -> None:
+        data = (json.dumps(obj) + "\n").encode()
+        try:
+            if self._f is None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._f = open(self.path, "wb", buffering=0)
+            view = memoryview(data)
+            while view:
+                view = view[self._f.write(view):]
+        except OSError as exc:
+            if self._f is not None:
+                with contextlib.suppress(OSError):
+                    os.ftruncate(self._f.fileno(), self.size)
+                    os.lseek(self._f.fileno(), self.size, os.SEEK_SET)
+            if exc.filename is None:
+                exc.filename = str(self.path)
+            raise
+        self.size += len(data)
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+
+
 def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = None, record_dir=None,
                     seed: int = 0, oracle_ratio: bool = True, faults=None, progress: bool = False,
                     env_config=None, compensate: bool = False) -> dict:
@@ -150,18 +188,15 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
     ``env_config`` is the env of every run (e.g. the roundabout world), see :func:`run_suite`.
     """
     suite = load_scenarios(scenarios) if isinstance(scenarios, (str, Path)) else list(scenarios)
-    lines = []  # the .jsonl file, opened at the first finished episode: a policy that fails to load leaves none
+    # the .jsonl file, opened at the first finished episode: a policy that fails to load leaves none
+    lines = [LineLog(episode_lines_path(out))] if out is not None else []
 
     def writer(name):
         if out is None:
             return None
 
         def emit(m):
-            if not lines:
-                Path(out).parent.mkdir(parents=True, exist_ok=True)
-                lines.append(open(episode_lines_path(out), "w"))
-            lines[0].write(json.dumps({"policy": name, **m.to_dict()}) + "\n")
-            lines[0].flush()
+            lines[0].write({"policy": name, **m.to_dict()})
         return emit
 
     try:
@@ -261,7 +296,7 @@ def speed_figure(path: Path, curves: dict[str, list[EpisodeLog]], title: str, di
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -313,7 +348,7 @@ def _decision_figure(path: Path, run_dir: Path, t_s: float = 1.5) -> dict:
     fig.suptitle(f"Case C, decision at t = {t_s} s: ego at ({x:.1f}, {y:.1f}) m, {v0:.1f} m/s, "
                  f"P(malicious) = {d.get('p_malicious', float('nan')):.2f}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return {"speed": float(v0), "x": float(x), "y": float(y), "chosen_accel": float(acc[int(np.argmax(q))]) if q is not None else None}
 
@@ -323,7 +358,7 @@ def _train_and_eval(ab: str, seed: int, rdir: str, cfg_dict: dict, suites: dict 
     and on each of ``suites`` (name -> scenarios; the full ASEQ's random and behaviour suites)."""
     from agents.aseq_agent import AgentConfig
     from aseq_marl.training import train
-    cfg = AgentConfig.from_dict(cfg_dict)
+    cfg = AgentConfig.from_dict(cfg_dict, check_inert=False)  # a job: the dict of a config built here
     res = train(cfg, seed=seed, out_dir=rdir, progress=False)
     logs, metrics = run_suite(rdir, load_scenarios("paper"), seed=seed)
     return {"ablation": ab, "seed": seed, "dir": Path(rdir), "paper_logs": logs, "paper_metrics": metrics,

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from aseq_marl.model.files import atomic_write_text
 from envs.faults import FaultConfig, parse_faults
 
 DEFAULT_LEVELS = ("none", "noise=0.5", "noise=1", "latency=1", "latency=3", "drop=0.3", "delay=1", "delay=3",
@@ -190,8 +191,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{sum(r['cpu_s'] for r in rows):.0f} s CPU in episodes")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(table + "\n")
-        Path(args.out).with_suffix(".json").write_text(json.dumps({"rows": rows, "wall_s": wall}, indent=1))
+        atomic_write_text(Path(args.out), table + "\n")
+        atomic_write_text(Path(args.out).with_suffix(".json"), json.dumps({"rows": rows, "wall_s": wall}, indent=1))
     return 0
 
 

@@ -41,6 +41,7 @@ import numpy as np
 from aseq_marl.experiments import fmt_mean_ci, run_suite, speed_figure
 from aseq_marl.metrics import mean_ci
 from aseq_marl.model.config import EnvConfig
+from aseq_marl.model.files import atomic_write_text
 
 WORLDS = ("intersection", "roundabout")
 EVAL_WORLD = "roundabout"
@@ -85,7 +86,7 @@ def trained_world(spec: str | Path):
     from aseq_marl.model.config import WorldConfig
     p = Path(spec)
     if (p / "baseline.json").is_file():
-        return WorldConfig.from_dict(_baseline_base(p).get("env", {}).get("world", {}))
+        return WorldConfig.from_dict(_baseline_base(p).get("env", {}).get("world", {}), check_inert=False)
     if (p / "checkpoint.npz").is_file() or (p.suffix == ".npz" and p.is_file()):
         from agents.aseq_agent import load_table
         return load_table(p)[1].env.world
@@ -109,7 +110,7 @@ def _train_job(ab: str, layout: str, seed: int, rdir: str, cfg_dict: dict, world
     """One training run (in a worker process): train in ``layout``, then evaluate in ``worlds``."""
     from agents.aseq_agent import AgentConfig
     from aseq_marl.training import train
-    res = train(AgentConfig.from_dict(cfg_dict), seed=seed, out_dir=rdir, progress=False)
+    res = train(AgentConfig.from_dict(cfg_dict, check_inert=False), seed=seed, out_dir=rdir, progress=False)
     return {"seconds": res.seconds, "eval": _evaluate(rdir, worlds, sts, eval_seed)}
 
 
@@ -249,7 +250,7 @@ def _write(out: Path, rows: list[dict], oracle: dict, sts: dict, n_malicious: in
                 curves[label] = st["logs"]
     speed_figure(out / "speed_case_c_roundabout.png", curves,
                   "Roundabout, case C: ego speed (paper Fig. 15); faint lines: other seeds")
-    (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
+    atomic_write_text(out / "results.json", json.dumps(results, indent=2, default=float))
     header = "| row | seeds | " + " | ".join(k[1] for k in KEYS) + " |"
     rule = "|---|---|" + "---|" * len(KEYS)
     behav = [s for s in sts if s != "paper"]
@@ -279,7 +280,7 @@ def _write(out: Path, rows: list[dict], oracle: dict, sts: dict, n_malicious: in
     L += ["", _claim(table), "", "![Roundabout case C speed](speed_case_c_roundabout.png)", "",
           "Runs: " + "; ".join(f"{row['framework']} ({row['trained']}): {', '.join(row['runs'])}" for row in rows), ""]
     path = out / "report.md"
-    path.write_text("\n".join(L))
+    atomic_write_text(path, "\n".join(L))
     return path
 
 

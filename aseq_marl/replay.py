@@ -128,8 +128,14 @@ def replay_main(path: str, web: bool = False, print_summary: bool = False, port:
     if p.is_dir():
         print(f"aseq replay: {path} is a folder, expected an .rrd file", file=sys.stderr)
         return 2
-    if not p.is_file():
+    if not p.exists():
         print(f"aseq replay: no such recording: {path}", file=sys.stderr)
+        return 2
+    from aseq_marl.model.files import check_regular_file
+    try:
+        check_regular_file(p, "recording")  # a FIFO or a device: refused unread
+    except ValueError as exc:
+        print(f"aseq replay: {exc}", file=sys.stderr)
         return 2
     if web:
         try:

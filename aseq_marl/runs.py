@@ -21,7 +21,6 @@ when the next run on the folder starts (:func:`prepare_out_dir`).
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -276,8 +275,10 @@ class RunState:
 
 
 def read_json(path: Path) -> Any:
-    """JSON from ``path`` or None when it is missing or unreadable."""
+    """JSON from ``path`` (a run's own file, read as :func:`aseq_marl.model.files.read_json` reads
+    any: bounded, no FIFO, no repeated key) or None when it is missing, unreadable or invalid."""
+    from aseq_marl.model import files
     try:
-        return json.loads(Path(path).read_text())
-    except (OSError, ValueError):
+        return files.read_json(path, what="run file")
+    except (OSError, ValueError, RecursionError):
         return None

@@ -10,7 +10,7 @@ both::
     suites = ["paper", "random:200:2024"]        # built-in name, TOML path, or random|wide:N:SEED[:behaviour]
 
     [train.base]                                 # AgentConfig fields for every train job
-    qlearning = { episodes = 3000 }
+    qlearning = { episodes = 3000, alpha_schedule = "constant" }   # alpha: the constant schedule's step
 
     [train.grid]                                 # dotted field -> values
     ablation = ["B", "C"]
@@ -18,6 +18,10 @@ both::
 
     [eval]
     policies = ["oracle", "constant"]            # evaluated on every suite with every seed
+
+A grid value for a field that has no effect given the others (``qlearning.alpha`` under the
+default ``alpha_schedule = "visits"``, :meth:`aseq_marl.model.config.Config.inert_fields`) is
+refused naming the field: every job of it would train the same table.
 
 Each train job trains one config with one seed (:func:`aseq_marl.training.train`)
 and evaluates the trained table on every suite; each eval job evaluates one
@@ -201,11 +205,14 @@ def load_sweep(path: str | os.PathLike) -> dict:
     p = Path(path)
     if p.is_dir():
         raise SweepError(f"sweep file {str(p)!r} is a folder, expected a .toml or .json file")
-    if not p.is_file():
+    if not p.exists():
         raise FileNotFoundError(f"sweep file {str(p)!r} does not exist")
+    from aseq_marl.model.files import MAX_CONFIG_BYTES, DuplicateKeyError, loads_json, loads_toml, read_bounded
     try:
-        text = p.read_text(encoding="utf-8")
-        data = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
+        text = read_bounded(p, MAX_CONFIG_BYTES, "sweep file", SweepError).decode("utf-8")
+        data = loads_json(text) if p.suffix.lower() == ".json" else loads_toml(text)
+    except DuplicateKeyError as exc:
+        raise SweepError(f"{p}: {exc}") from None
     except (UnicodeDecodeError, json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
         raise SweepError(f"{p}: cannot parse: {exc}") from None
     except RecursionError:
@@ -285,7 +292,7 @@ def run_job(job: Mapping[str, Any]) -> dict:
     rows: list[dict] = []
     if job["kind"] == "train":
         from aseq_marl.training import train
-        cfg = _agent_config_class().from_dict(job["config"])
+        cfg = _agent_config_class().from_dict(job["config"], check_inert=False)
         with tempfile.TemporaryDirectory(prefix="aseq_sweep_") as tmp:
             run_dir = job.get("run_dir") or str(Path(tmp) / "run")
             res = train(cfg, seed=int(job["seed"]), out_dir=run_dir, progress=False)
@@ -516,9 +523,9 @@ def _check_out(out: Path) -> None:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    """:func:`aseq_marl.model.files.atomic_write_text` (a failed write leaves no temporary)."""
+    from aseq_marl.model.files import atomic_write_text
+    atomic_write_text(path, text)
 
 
 def run_sweep(sweep: Mapping | str | os.PathLike, out: str | os.PathLike | None = None, *, backend: str = "local",

@@ -28,6 +28,7 @@ from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
 from aseq_marl.method.tom.evidence import EvidenceBins
 from aseq_marl.method.tom.network import VERSION, ToMModel, fit
 from aseq_marl.model.config import EnvConfig
+from aseq_marl.model.files import atomic_write_text
 from envs import observation as O
 from envs.scenarios import TARGET_SPEED_RANGE_MPS
 
@@ -202,15 +203,16 @@ def _digest(data: bytes) -> str:
 
 def _load_cached(path: Path, key: str, cfg: ToMConfig) -> ToMModel | None:
     """The cached model if its file, its checksum file and its key all agree; else None."""
+    from aseq_marl.model.files import MAX_CONFIG_BYTES, MAX_MODEL_BYTES, loads_json, read_bounded
     try:
-        data = path.read_bytes()
-        expected = path.with_suffix(".sha256").read_text().strip()
-    except OSError:
+        data = read_bounded(path, MAX_MODEL_BYTES, "cached ToM model")
+        expected = read_bounded(path.with_suffix(".sha256"), MAX_CONFIG_BYTES, "checksum file").decode().strip()
+    except (OSError, ValueError):
         return None
     if _digest(data) != expected:
         return None  # damaged, half written or edited: refit
     try:
-        model = ToMModel.from_dict(json.loads(data))
+        model = ToMModel.from_dict(loads_json(data))
     except ValueError:
         return None
     if model.metadata.get("cache_key") != key or model.config.model_fields() != cfg.model_fields():
@@ -223,9 +225,7 @@ def _store(model: ToMModel, path: Path) -> bool:
     try:
         model.save(path)
         digest = _digest(path.read_bytes())
-        tmp = path.with_suffix(f".sha256.{os.getpid()}.tmp")
-        tmp.write_text(digest + "\n")
-        os.replace(tmp, path.with_suffix(".sha256"))
+        atomic_write_text(path.with_suffix(".sha256"), digest + "\n")  # a full disk leaves no half-written file
         return True
     except OSError as exc:
         warnings.warn(f"ToM model cache {str(path.parent)!r} is not writable ({exc.strerror or exc}); "

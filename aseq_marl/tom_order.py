@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from aseq_marl.metrics import mean_ci
+from aseq_marl.model.files import save_figure
 
 RESULT_FILE = "tom_order_result.json"
 """a finished (order, seed) job's outcomes, in its run folder"""
@@ -102,7 +103,7 @@ def _train_job(order: int, seed: int, cfg_dict: dict, run_dir: str, evals: dict)
         prev = read_json(done)
         if isinstance(prev, dict) and prev.get("config") == cfg_dict and sorted(prev.get("targets", {})) == sorted(evals):
             return prev
-    cfg = AgentConfig.from_dict(cfg_dict)
+    cfg = AgentConfig.from_dict(cfg_dict, check_inert=False)  # a job: the dict of a config built here
     res = train(cfg, seed=seed, out_dir=run_dir, progress=False, force=True)
     out = {"order": order, "seed": seed, "train_seconds": res.seconds, "plateau_episode": res.plateau_episode,
            "selected_episode": res.selected_episode, "targets": {}}
@@ -247,7 +248,7 @@ def plot(rows: list[dict], orders: list[int], targets: list[str], path: Path) ->
     axes[0].legend(fontsize=8)
     fig.suptitle("ToM order against target type (mean ± 95 % CI over seeds)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from aseq_marl.metrics import episode_metrics, summarize
+from aseq_marl.model.files import save_figure
 
 TRAFFIC_POLICIES_NOTE = ("among traffic the scripted egos (constant, yielding, brake, accelerate, random) and ASEQ runs "
                          "play; the torchrl baselines are trained on the two-vehicle env")
@@ -186,6 +187,6 @@ def plot_routes(layout: str, path: str | Path) -> Path:
     cb.ax.set_yticklabels(["none", *CONFLICT_KINDS])
     fig.tight_layout()
     out = Path(path)
-    fig.savefig(out, dpi=110)
+    save_figure(fig, out, dpi=110)
     plt.close(fig)
     return out

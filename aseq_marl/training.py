@@ -14,7 +14,6 @@ import csv
 import io
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -120,7 +119,7 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
             {"agent": cfg.to_dict(), "seed": seed, "environment": runs.environment_info()}, indent=2))
     env.reset(seed=seed + start)
     state.restore(learner, env)
-    validator = Validator(cfg, learner) if cfg.qlearning.validate_every else None
+    validator = Validator(cfg, learner, None if scenarios else env.scenarios) if cfg.qlearning.validate_every else None
     curve = state.curve
     n_before = len(curve)
     t0 = time.perf_counter()
@@ -170,18 +169,43 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
     return result
 
 
+VALIDATION_SEED_OFFSET = 7919
+"""The validation suite is drawn with ``suite.seed + VALIDATION_SEED_OFFSET`` (a prime far from
+the small seeds of training and evaluation suites)."""
+
+
+def validation_suite(cfg: AgentConfig, training: list | None = None) -> list:
+    """The validation suite of ``cfg``: ``qlearning.validation_scenarios`` scenarios.
+
+    Without ``suite.file``: a random suite of that size drawn like the training suite with
+    seed ``suite.seed + VALIDATION_SEED_OFFSET``. With ``suite.file`` (``training``: its
+    scenarios, when already loaded): a sample of that many of the file's scenarios, without
+    replacement and in file order (all of them when it holds fewer), drawn by a generator of
+    the same seed — fixed by the config, the same for every training seed, and apart from the
+    env's generator that draws the training episodes, so validation costs at most
+    ``validation_scenarios`` episodes however large the file."""
+    n, seed = cfg.qlearning.validation_scenarios, cfg.suite.seed + VALIDATION_SEED_OFFSET
+    if cfg.suite.file is None:
+        return replace(cfg.suite, n=n, seed=seed).scenarios()
+    suite = list(training) if training is not None else cfg.suite.scenarios()
+    if len(suite) <= n:
+        return suite
+    picked = np.sort(np.random.default_rng(seed).choice(len(suite), size=n, replace=False))
+    return [suite[i] for i in picked]
+
+
 class Validator:
-    """Greedy evaluation of the current table on a fixed validation suite (seeded
-    apart from the training suite and from any evaluation suite), for model selection.
+    """Greedy evaluation of the current table on a fixed validation suite
+    (:func:`validation_suite`: seeded apart from the training draws and from any evaluation
+    suite; a bounded sample of a training file), for model selection.
 
     Score (lower is better): ``(w * collisions + time-outs, mean crossing steps)``
     with ``w = qlearning.validation_collision_weight`` — collisions first alone would
     select the early, over-cautious tables that hardly cross.
     """
 
-    def __init__(self, cfg: AgentConfig, learner: Learner):
-        suite = (cfg.suite.scenarios() if cfg.suite.file is not None else
-                 replace(cfg.suite, n=cfg.qlearning.validation_scenarios, seed=cfg.suite.seed + 7919).scenarios())
+    def __init__(self, cfg: AgentConfig, learner: Learner, training: list | None = None):
+        suite = validation_suite(cfg, training)
         self.names = [sc.name for sc in suite]
         self.learner = Learner(cfg, IntersectionEnv(scenarios=suite, config=cfg.env), seed=0, tom_model=learner.tom_model)
         # shared: evaluates the live table (its player too, which holds the table it was built with;
@@ -210,6 +234,7 @@ class Validator:
 def write_run(result: TrainResult, cfg: AgentConfig, seed: int, episodes_done: int) -> None:
     """The end-of-run files; each written atomically, ``train_summary.json`` last (its
     presence marks a finished run). The checkpoints are written by :func:`train`."""
+    from aseq_marl.model.files import atomic_write_via
     from aseq_marl.runs import atomic_write_text
     out = result.out_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -219,9 +244,7 @@ def write_run(result: TrainResult, cfg: AgentConfig, seed: int, episodes_done: i
     for row in result.curve:
         wr.writerow(row)
     atomic_write_text(out / "learning_curve.csv", buf.getvalue())
-    png_tmp = out / "learning_curve.png.part.tmp"
-    plot_learning_curve(result.curve, png_tmp, result.plateau_episode)
-    os.replace(png_tmp, out / "learning_curve.png")
+    atomic_write_via(out / "learning_curve.png", lambda tmp: plot_learning_curve(result.curve, tmp, result.plateau_episode))
     atomic_write_text(out / "train_summary.json", json.dumps({
         "episodes": episodes_done, "seconds": result.seconds, "plateau_episode": result.plateau_episode,
         "selected_episode": result.selected_episode, "validation_score": result.selected_score,

@@ -173,7 +173,7 @@ from envs import core
 from envs import observation as O
 from envs.errors import EnvError
 from envs.kinematics import VehicleState
-from envs.scenarios import Scenario, ScenarioError, load_scenarios
+from envs.scenarios import Scenario, ScenarioError, check_scenario, load_scenarios
 from envs.world import AGENTS, make_world
 
 _ABSENT = Kin(1e6, 1e6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -448,7 +448,8 @@ class IntersectionEnv(ParallelEnv):
             if len(self.scenarios) == 1:
                 return self.scenarios[0]
             return self.scenarios[int(self.np_random.integers(len(self.scenarios)))]
-        if isinstance(chosen, Scenario):
+        if isinstance(chosen, Scenario):  # checked as a file's would be, then against this env
+            check_scenario(chosen)
             self.initial_states(chosen)
             return chosen
         if not isinstance(chosen, str):

@@ -57,7 +57,10 @@ and checks name and parameters when it builds the target's policy
 
 :func:`load_scenarios` validates the whole file before returning anything: a
 malformed file raises one :class:`ScenarioError` naming the file, the scenario
-and the field. :func:`random_suite` generates seeded randomized suites and
+and the field. A file is read within :data:`MAX_SCENARIO_FILE_BYTES` (64 MiB); a FIFO or a
+device is refused unread, and a key given twice is an error. A :class:`Scenario` built in
+code gets the same checks when it is constructed (:func:`check_scenario`), so one passed to an
+env, e.g. through ``reset(options={"scenario": sc})``, is as valid as a file's. :func:`random_suite` generates seeded randomized suites and
 :func:`dump_scenarios` writes any suite back to TOML.
 """
 
@@ -74,6 +77,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from aseq_marl.model.files import MAX_SCENARIO_FILE_BYTES, DuplicateKeyError, loads_toml, read_bounded
 from envs.routes import RouteError, parse_route
 
 WORLDS = ("intersection", "roundabout")
@@ -215,6 +219,7 @@ class Scenario:
             raise ScenarioError(f"scenario {self.name!r}: a scenario lists vehicles or has an ego and a target, not both")
         if not self.vehicles and (self.ego is None or self.target is None):
             raise ScenarioError(f"scenario {self.name!r}: a duel needs both an ego and a target (or list the vehicles)")
+        check_scenario(self)
 
     @property
     def is_duel(self) -> bool:
@@ -287,7 +292,8 @@ MAX_ACCEL_MPS2 = 30.0
 """Largest initial (previous-step) acceleration in magnitude (m/s^2)."""
 
 MAX_SCENARIOS = 1_000_000
-"""Most scenarios one file or suite may hold."""
+"""Most scenarios one file or suite may hold (a file is also bounded by its size,
+:data:`MAX_SCENARIO_FILE_BYTES`: about 200,000 duels; generated suites reach this)."""
 
 MAX_VEHICLES = 64
 """Most vehicles one vehicle-list scenario may list."""
@@ -321,7 +327,8 @@ _LISTED_FIELDS = {"role", "route", "distance_to_entry_m", "speed_mps", "accel_mp
 
 
 def _number(where: str, value: Any, *, low: float | None = 0.0, high: float | None = None, unit: str = "") -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or math.isnan(value):
         raise ScenarioError(f"{where} must be a number, got {value!r}")
     if not math.isfinite(value):
         raise ScenarioError(f"{where} must be finite, got {value!r}")
@@ -425,6 +432,80 @@ def _vehicle_list(raw: Any, base_dir: str | Path | None) -> tuple[VehicleInit, .
     return vehicles
 
 
+def _check_numbers(where: str, v: Any, distance: str) -> None:
+    """The file loader's ranges for a vehicle object's distance, speed and previous acceleration."""
+    _number(f"field '{where}.{distance}'", getattr(v, distance), high=MAX_DISTANCE_M, unit=" m")
+    _number(f"field '{where}.speed_mps'", v.speed_mps, high=MAX_SPEED_MPS, unit=" m/s")
+    _number(f"field '{where}.accel_mps2'", v.accel_mps2, low=-MAX_ACCEL_MPS2, high=MAX_ACCEL_MPS2, unit=" m/s^2")
+
+
+def _check_behaviour(where: str, behavior: Any, params: Any) -> None:
+    """A behaviour object's name (empty: the role's default) and parameters, as files give them."""
+    if not isinstance(behavior, str) or (behavior and not behavior.isidentifier()):
+        raise ScenarioError(f"field '{where}.behavior' must be a behaviour name (letters, digits, '_'), got {behavior!r}")
+    if not isinstance(params, Mapping):
+        raise ScenarioError(f"field '{where}.params' must be a table, got {params!r}")
+    for key, value in params.items():
+        if not isinstance(key, str) or not isinstance(value, (bool, int, float, str, np.integer, np.floating)):
+            raise ScenarioError(f"field '{where}.params.{key}' must be a number, a boolean or a string, got {value!r}")
+
+
+def _check_duel(sc: "Scenario") -> None:
+    for role, cls in (("ego", EgoInit), ("target", TargetInit)):
+        v = getattr(sc, role)
+        if not isinstance(v, cls):
+            raise ScenarioError(f"field '{role}' must be an envs.scenarios.{cls.__name__}, got {type(v).__name__}")
+        _check_numbers(role, v, "distance_to_conflict_m")
+    _check_behaviour("target", sc.target.behavior, sc.target.params)
+
+
+def _check_listed(sc: "Scenario") -> None:
+    if len(sc.vehicles) > MAX_VEHICLES:
+        raise ScenarioError(f"field 'vehicle' lists {len(sc.vehicles)} vehicles, more than the {MAX_VEHICLES} allowed")
+    for i, v in enumerate(sc.vehicles):
+        where = f"vehicle[{i}]"
+        if not isinstance(v, VehicleInit):
+            raise ScenarioError(f"field '{where}' must be an envs.scenarios.VehicleInit, got {type(v).__name__}")
+        if v.role not in ROLES:
+            raise ScenarioError(f"field '{where}.role' is {v.role!r}, which is not a known role (known: {', '.join(ROLES)})")
+        try:
+            parse_route(v.route)
+        except RouteError as exc:
+            raise ScenarioError(f"field '{where}.route' is not a route: {exc}") from None
+        _check_numbers(where, v, "distance_to_entry_m")
+        if v.role == "ego" and (v.behavior or v.params):
+            raise ScenarioError(f"field '{where}.behavior' cannot be given for an ego (the agent drives it), "
+                                f"got {v.behavior!r} {dict(v.params)!r}")
+        _check_behaviour(where, v.behavior, v.params)
+    if not any(v.role in ("ego", "target") for v in sc.vehicles):
+        raise ScenarioError("field 'vehicle' must list at least one vehicle with role 'ego' or 'target' (an agent)")
+
+
+def check_scenario(sc: "Scenario") -> "Scenario":
+    """The checks :func:`scenario_from_dict` applies to a file's table, applied to a
+    :class:`Scenario` object (every one runs them when it is built, so a scenario made in code
+    and passed to an env, e.g. through ``reset(options={"scenario": sc})``, is as valid as a
+    file's): a safe name, a known world, a duration in (0, MAX_DURATION_S], finite distances
+    and speeds in their ranges, behaviour names and plain parameters. :class:`ScenarioError`
+    naming the scenario and the field; returns ``sc``."""
+    check_name(sc.name)
+    try:
+        if sc.world not in WORLDS:
+            raise ScenarioError(f"field 'world' is {sc.world!r}, which is not a known world (known: {', '.join(WORLDS)})")
+        duration = _number("field 'duration_s'", sc.duration_s, unit=" s")
+        if not 0 < duration <= MAX_DURATION_S:
+            raise ScenarioError(f"field 'duration_s' must be > 0 s and <= {MAX_DURATION_S:g} s, got {duration}")
+        if sc.seed is not None and (isinstance(sc.seed, (bool, np.bool_)) or not isinstance(sc.seed, (int, np.integer))
+                                    or sc.seed < 0):
+            raise ScenarioError(f"field 'seed' must be a non-negative integer, got {sc.seed!r}")
+        if not isinstance(sc.description, str):
+            raise ScenarioError(f"field 'description' must be a string, got {sc.description!r}")
+        _check_duel(sc) if sc.is_duel else _check_listed(sc)
+    except ScenarioError as exc:
+        raise ScenarioError(f"scenario {sc.name!r}: {exc}") from None
+    return sc
+
+
 def scenario_from_dict(raw: Any, index: int = 0, base_dir: str | Path | None = None) -> Scenario:
     """Validate one scenario table; raise :class:`ScenarioError` naming the field.
 
@@ -523,18 +604,30 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
     if not p.exists() and not p.suffix:
         builtin = resources.files("envs") / "scenarios" / f"{path}.toml"
         if builtin.is_file():
-            return parse_scenarios(tomllib.loads(builtin.read_text()), f"built-in {path}")
+            return parse_scenarios(loads_toml(builtin.read_text()), f"built-in {path}")
     if p.is_dir():
         raise ScenarioError(f"scenario file {str(path)!r} is a folder, expected a TOML file")
-    if not p.is_file():
+    if not p.exists():
         raise ScenarioError(f"scenario file {str(path)!r} does not exist (built-in: {', '.join(builtin_suites())})")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
-    except RecursionError:
-        raise ScenarioError(f"{p}: not valid TOML: nested too deeply") from None
+    data = read_scenario_toml(p)
     return parse_scenarios(data, str(p), p.resolve().parent)
+
+
+def read_scenario_toml(path: Path) -> dict[str, Any]:
+    """The parsed TOML of a scenario file, read within :data:`MAX_SCENARIO_FILE_BYTES`
+    (:func:`aseq_marl.model.files.read_bounded`: a FIFO or a device is refused unread);
+    :class:`ScenarioError` naming the file when it is not a regular file, too large, not
+    UTF-8 TOML, or gives a key twice."""
+    try:
+        return loads_toml(read_bounded(path, MAX_SCENARIO_FILE_BYTES, "scenario file", ScenarioError).decode("utf-8"))
+    except DuplicateKeyError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{path}: not valid TOML: nested too deeply") from None
+    except OSError as exc:
+        raise ScenarioError(f"scenario file {str(path)!r} cannot be read: {exc.strerror or exc}") from None
 
 
 def builtin_suites() -> list[str]:

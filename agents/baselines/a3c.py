@@ -37,9 +37,9 @@ class A3CConfig(_Config):
     """A3C's run: the shared :class:`BaselineConfig` and the asynchronous workers."""
 
     base: BaselineConfig = param(BaselineConfig(frames=120_000, lr=5e-4), "-", "shared run config")
-    workers: int = param(2, "processes", "asynchronous workers (2 on a 2-core machine)", low=1)
+    workers: int = param(2, "processes", "asynchronous workers (2 on a 2-core machine)", low=1, high=256)
     rollout_frames: int = param(50, "frames", "frames per worker update (the n of the n-step return; with the batched "
-                                "backend they span the worker's sub-envs: n = rollout_frames / num_envs)", low=1)
+                                "backend they span the worker's sub-envs: n = rollout_frames / num_envs)", low=1, high=1_000_000)
     gae_lambda: float = param(1.0, "-", "GAE lambda (1: n-step returns, as in A3C)", low=0.0, high=1.0)
     entropy_coeff: float = param(0.01, "-", "entropy bonus weight", low=0.0)
     critic_coeff: float = param(0.5, "-", "value-loss weight", low=0.0)

@@ -37,7 +37,7 @@ from agents.aseq_agent import SuiteConfig  # the ASEQ training suite
 from agents.curves import plateau_index
 from agents.registry import make_target_policy
 from aseq_marl.model.config import Config, ConfigError, EnvConfig, param
-from aseq_marl.model.files import atomic_write_bytes, atomic_write_text
+from aseq_marl.model.files import atomic_write_bytes, atomic_write_text, check_regular_file, read_json
 from envs import observation as O
 from envs.intersection import IntersectionEnv
 
@@ -81,29 +81,48 @@ class DrivingRewardConfig(Config):
     cleared: float = param(1.0, "-", "reward when the ego clears the intersection", low=0.0)
 
 
+MAX_HIDDEN_UNITS = 4096
+"""The widest hidden layer a baseline network may have (the defaults use 64)."""
+
+MAX_NETWORK_PARAMETERS = 20_000_000
+"""The most weights the hidden layers of a baseline network may hold (``hidden_units^2 x
+(hidden_layers - 1)``, about): 80 MB in float32, some 400 MB with the optimiser's moments and a
+target network — a little more than the default's 4,000 weights, a lot less than a machine's
+memory (``hidden_units = 100000000`` would ask for 40 PB)."""
+
+
 @dataclass(frozen=True)
 class BaselineConfig(Config):
     """What every baseline's run shares (env, reward, networks, budget, seed)."""
 
-    frames: int = param(100_000, "frames", "training budget: ego env steps collected", low=1)
+    frames: int = param(100_000, "frames", "training budget: ego env steps collected", low=1, high=10**12)
     seed: int = param(0, "-", "seeds torch, the env's scenario draws and the collectors", low=0)
     reward: str = param("driving", "-", "training reward: conventional driving reward, or the ASEQ reward (eq19, shaped)",
                         choices=("driving", "aseq"))
     driving: DrivingRewardConfig = param(DrivingRewardConfig(), "-", "the conventional reward's weights")
     env: EnvConfig = param(EnvConfig(), "-", "the world and payoffs")
     suite: SuiteConfig = param(SuiteConfig(), "-", "training scenarios (ASEQ's suite)")
-    hidden_units: int = param(64, "units", "width of each hidden layer", low=1)
-    hidden_layers: int = param(2, "layers", "number of hidden layers", low=1)
+    hidden_units: int = param(64, "units", "width of each hidden layer (at most MAX_HIDDEN_UNITS = 4096)", low=1,
+                              high=MAX_HIDDEN_UNITS)
+    hidden_layers: int = param(2, "layers", "number of hidden layers", low=1, high=64)
     gamma: float = param(0.99, "-", "discount per env step", low=0.0, high=1.0)
     lr: float = param(3e-4, "-", "Adam learning rate", low=0.0, low_open=True)
-    frames_per_batch: int = param(1000, "frames", "frames per collector batch", low=1)
-    torch_threads: int = param(1, "threads", "torch intra-op threads (1: fastest for small MLPs on few cores)", low=1)
+    frames_per_batch: int = param(1000, "frames", "frames per collector batch", low=1, high=1_000_000)
+    torch_threads: int = param(1, "threads", "torch intra-op threads (1: fastest for small MLPs on few cores)", low=1,
+                               high=1024)
     log_every_s: float = param(5.0, "s", "seconds between CSV log rows", low=0.0)
     backend: str = param("gym", "-", "collection env (make_env): 'gym' GymWrapper(EgoEnv), one episode at a time; "
                          "'batched' the batched torch-native env, num_envs episodes at once", choices=BACKENDS)
     num_envs: int = param(16, "envs", "sub-envs of the batched backend (ignored by 'gym')", low=1, high=65_536)
     tom_model_file: str | None = param(None, "-", "fitted ToM network for reward='aseq' ('aseq baselines train' "
                                        "fills in the default one)")
+
+    def check(self) -> None:
+        weights = self.hidden_units ** 2 * (self.hidden_layers - 1) + self.hidden_units * 64
+        if weights > MAX_NETWORK_PARAMETERS:
+            raise ConfigError(f"{self._name('hidden_units')} = {self.hidden_units} with hidden_layers = "
+                              f"{self.hidden_layers} gives about {weights:,} weights, more than the "
+                              f"{MAX_NETWORK_PARAMETERS:,} allowed (MAX_NETWORK_PARAMETERS)")
 
 
 def resolve_config(cls: type, data: dict | None = None, **base_changes) -> Config:
@@ -352,12 +371,10 @@ def is_run_dir(path: str | Path) -> bool:
 
 def read_meta(run_dir: str | Path) -> dict:
     p = Path(run_dir) / MARKER
-    try:
-        meta = json.loads(p.read_text())
+    try:  # bounded, a FIFO or device refused unread, a repeated key an error
+        meta = read_json(p, what="baseline run file", error=BaselineCheckpointError)
     except FileNotFoundError:
         raise BaselineCheckpointError(f"{str(run_dir)!r} is not a baseline run directory (no {MARKER})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise BaselineCheckpointError(f"{str(p)!r} is not valid JSON: {exc}") from None
     if not isinstance(meta, dict) or meta.get("schema") != SCHEMA or meta.get("algo") not in ALGOS:
         raise BaselineCheckpointError(f"{str(p)!r} has an unknown schema or algorithm "
                                       f"(schema {meta.get('schema') if isinstance(meta, dict) else None!r}; expected {SCHEMA}, algo in {ALGOS})")
@@ -378,14 +395,17 @@ def load_net(run_dir: str | Path):
     meta = read_meta(run_dir)
     mod = algo_module(meta["algo"])
     try:
-        cfg = mod.Config.from_dict(meta["config"])
+        cfg = mod.Config.from_dict(meta["config"], check_inert=False)
     except (ConfigError, KeyError, TypeError) as exc:
         raise BaselineCheckpointError(f"{str(run_dir)!r}: the config in {MARKER} is invalid: {exc}") from None
     space = IntersectionEnv(config=cfg.base.env).observation_space("ego")
     net = make_net(cfg.base, space, len(cfg.base.env.world.ego.actions.accelerations))
     path = Path(run_dir) / WEIGHTS
     try:
+        check_regular_file(path, "baseline weights file", BaselineCheckpointError)  # a FIFO would hang torch.load
         sd = torch.load(path, map_location="cpu", weights_only=True)
+    except BaselineCheckpointError:
+        raise
     except FileNotFoundError:
         raise BaselineCheckpointError(f"{str(run_dir)!r} has no {WEIGHTS}") from None
     except Exception as exc:  # torch raises several types for a corrupt or pickled file

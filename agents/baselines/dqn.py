@@ -36,9 +36,9 @@ class DQNConfig(_Config):
 
     base: BaselineConfig = param(BaselineConfig(frames=80_000, frames_per_batch=100, lr=1e-3), "-", "shared run config")
     double_dqn: bool = param(True, "-", "double-DQN target (online net picks, target net evaluates)")
-    buffer_frames: int = param(50_000, "frames", "replay capacity", low=1)
-    batch_size: int = param(128, "frames", "minibatch size", low=1)
-    updates_per_batch: int = param(25, "updates", "gradient steps per collected batch", low=1)
+    buffer_frames: int = param(50_000, "frames", "replay capacity", low=1, high=10_000_000)
+    batch_size: int = param(128, "frames", "minibatch size", low=1, high=1_000_000)
+    updates_per_batch: int = param(25, "updates", "gradient steps per collected batch", low=1, high=100_000)
     init_random_frames: int = param(2000, "frames", "uniformly random frames before learning", low=0)
     eps_start: float = param(1.0, "-", "initial exploration epsilon", low=0.0, high=1.0)
     eps_end: float = param(0.05, "-", "final exploration epsilon", low=0.0, high=1.0)

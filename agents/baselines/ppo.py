@@ -35,8 +35,8 @@ class PPOConfig(_Config):
     """PPO's run: the shared :class:`BaselineConfig` and the clipped-loss hyper-parameters."""
 
     base: BaselineConfig = param(BaselineConfig(frames=150_000, frames_per_batch=2000, lr=3e-4), "-", "shared run config")
-    epochs: int = param(4, "passes", "optimisation passes over each batch", low=1)
-    minibatch: int = param(250, "frames", "minibatch size", low=1)
+    epochs: int = param(4, "passes", "optimisation passes over each batch", low=1, high=10_000)
+    minibatch: int = param(250, "frames", "minibatch size", low=1, high=1_000_000)
     clip_epsilon: float = param(0.2, "-", "clip range of the probability ratio", low=0.0, low_open=True)
     gae_lambda: float = param(0.95, "-", "GAE lambda", low=0.0, high=1.0)
     entropy_coeff: float = param(0.01, "-", "entropy bonus weight", low=0.0)

@@ -14,6 +14,14 @@ names the field::
 Units are written in the field metadata (``"m"``, ``"s"``, ``"1/m"``, ``"-"`` for
 dimensionless) and in the field's docstring-like ``doc``; ``aseq config`` prints
 them.
+
+A field that has no effect given the others (``discretisation.time_edges_s`` with
+``scheme = "margins"``) is named by the config's :meth:`Config.inert_fields`; a mapping
+that sets such a field to anything but the value it would have had is refused by
+:meth:`Config.from_dict`, so a setting that changes nothing never passes silently::
+
+    >>> DiscretisationConfig.from_dict({"time_edges_s": []})     # doctest: +SKIP
+    ConfigError: DiscretisationConfig.time_edges_s has no effect with scheme = 'margins' ...
 """
 
 from __future__ import annotations
@@ -42,6 +50,11 @@ MIN_DT_S = 1e-3
 MAX_ACTIONS = 64
 """The most actions an :class:`ActionSetConfig` may give (``step = 1e-9`` would build
 a grid of billions of actions and exhaust the memory)."""
+
+MAX_LIST_LENGTH = 256
+"""The most entries a list field (bin edges, action values, weights) may hold: every list of
+the model has at most a few dozen, and the tables and networks they shape grow with the
+product of their lengths (100,000 edges would ask for a table of terabytes)."""
 
 
 def param(default: Any, unit: str, doc: str, *, low: float | None = None,
@@ -96,6 +109,13 @@ class Config:
     def check(self) -> None:
         """Cross-field checks; subclasses override. Raise :class:`ConfigError`."""
 
+    def inert_fields(self) -> dict[str, str]:
+        """``{field: why}`` for the fields that have no effect given the others (e.g. the
+        kinematic scheme's bin edges under ``scheme = "margins"``); a name may reach one level
+        down (``"tom.epsilon"``) for a field made inert by a sibling section; subclasses
+        override. :meth:`from_dict` refuses a mapping that changes one of them."""
+        return {}
+
     def _name(self, f: str) -> str:
         return f"{type(self).__name__}.{f}"
 
@@ -130,6 +150,8 @@ class Config:
         elif typing.get_origin(typ) is tuple:
             if not isinstance(value, (tuple, list)):
                 raise ConfigError(f"{name} must be a list of numbers, got {value!r}")
+            if len(value) > MAX_LIST_LENGTH:
+                raise ConfigError(f"{name} must have at most {MAX_LIST_LENGTH} entries, got {len(value)}")
             try:
                 value = tuple(float(v) for v in value)
             except (TypeError, ValueError):
@@ -183,8 +205,12 @@ class Config:
             raise ConfigError(f"{name} must be at most {MAX_MAGNITUDE:g} in magnitude, got {value:g}")
 
     @classmethod
-    def from_dict(cls, data: typing.Mapping[str, Any] | None, base: "Config | None" = None) -> "Config":
-        """Build from a plain mapping (e.g. parsed TOML/JSON); unknown fields are errors.
+    def from_dict(cls, data: typing.Mapping[str, Any] | None, base: "Config | None" = None, *,
+                  check_inert: bool = True) -> "Config":
+        """Build from a plain mapping (e.g. parsed TOML/JSON); unknown fields are errors, and so
+        (``check_inert``, the default) is a field set to a new value that has no effect given the
+        others (:meth:`inert_fields`). Code that reads back a config it saved itself (a checkpoint's)
+        passes ``check_inert=False``: what was trained is loaded as it was.
 
         Fields the mapping leaves out keep ``base``'s values (default: the fields' defaults). A
         nested table overrides only the fields it names, on top of the field's own default value
@@ -211,9 +237,31 @@ class Config:
                 if not isinstance(value, typing.Mapping):
                     raise ConfigError(f"{cls.__name__}.{key} must be a table of fields, got {_short(value)}")
                 inner = getattr(base, key) if base is not None else _field_default(known[key])
-                value = typ.from_dict(value, base=inner if isinstance(inner, typ) else None)
+                value = typ.from_dict(value, base=inner if isinstance(inner, typ) else None, check_inert=check_inert)
             kwargs[key] = value
-        return dataclasses.replace(base, **kwargs) if base is not None else cls(**kwargs)
+        out = dataclasses.replace(base, **kwargs) if base is not None else cls(**kwargs)
+        if check_inert:
+            out._refuse_inert(data, {k: getattr(base, k) if base is not None else _field_default(known[k])
+                                     for k in data})
+        return out
+
+    def _refuse_inert(self, data: typing.Mapping[str, Any], before: dict[str, Any]) -> None:
+        """:class:`ConfigError` when ``data`` sets a field of :meth:`inert_fields` to anything
+        but the value it had before (``before``: the base's, or the default); a field named
+        with its old value (a run's ``config.json`` names every field) passes."""
+        for key, why in self.inert_fields().items():
+            head, _, inner = key.partition(".")
+            if head not in data:
+                continue
+            if not inner:
+                changed, name = getattr(self, key) != before[key], self._name(key)
+            elif isinstance(data[head], typing.Mapping) and inner in data[head]:
+                sub = getattr(self, head)
+                changed, name = getattr(sub, inner) != getattr(before[head], inner), sub._name(inner)
+            else:
+                continue
+            if changed:
+                raise ConfigError(f"{name} has no effect {why}; remove it, or change the setting that makes it count")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, JSON-serialisable mapping (round-trips through :meth:`from_dict`)."""
@@ -325,6 +373,18 @@ class WorldConfig(Config):
     layout: str = param("intersection", "-", "which world: 'intersection' (the paper's four-way crossing) or 'roundabout' (the single-lane roundabout of the paper's generalization test, envs.world.RoundaboutWorld)", choices=("intersection", "roundabout"))
     ring_radius_m: float = param(13.0, "m", "roundabout only: radius of the ring lane's centre line (13 m: a compact single-lane urban roundabout)", low=3.0, high=200.0)
     ring_entry_radius_m: float = param(12.0, "m", "roundabout only: radius of the entry and exit curves that join each arm tangentially to the ring", low=3.0, high=200.0)
+
+    def inert_fields(self) -> dict[str, str]:
+        """The roundabout's radii in the intersection, and each collision test's parameter under the other test."""
+        out = {}
+        if self.layout == "intersection":
+            out.update(dict.fromkeys(("ring_radius_m", "ring_entry_radius_m"),
+                                     "with layout = 'intersection' (the field is the roundabout's)"))
+        if self.collision_check == "swept":
+            out["collision_substeps"] = "with collision_check = 'swept' (the field is the 'substeps' test's)"
+        else:
+            out["collision_tolerance_m"] = "with collision_check = 'substeps' (the field is the 'swept' test's)"
+        return out
 
     def check(self) -> None:
         if self.ring_radius_m <= self.lane_width_m:

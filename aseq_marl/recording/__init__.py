@@ -168,7 +168,7 @@ from aseq_marl.recording.reader import (
     style_of,
     summarize_recording,
 )
-from aseq_marl.recording.recorder import EpisodeRecorder, record_episode
+from aseq_marl.recording.recorder import EpisodeRecorder, RecordingWriteError, record_episode
 from aseq_marl.recording.scene import (
     BELIEF_THRESHOLD,
     COLORS,
@@ -201,6 +201,7 @@ __all__ = [
     "TTC_PLOT_CAP_S",
     "EntityData",
     "EpisodeRecorder",
+    "RecordingWriteError",
     "conflict_zone",
     "format_summary",
     "map_view_range",

@@ -1,6 +1,9 @@
 """Writing recordings: :func:`record_episode` (a finished log) and :class:`EpisodeRecorder` (while it runs).
 
-File names are checked to stay inside their folder (:func:`recording_path`)."""
+File names are checked to stay inside their folder (:func:`recording_path`). A write that fails in
+rerun's encoder or file sink (a full disk, a quota: rerun raises ``RuntimeError: Failed to encode
+LogMsg``) removes its temporary file and raises :class:`RecordingWriteError`, an ``OSError`` naming
+the recording."""
 
 from __future__ import annotations
 
@@ -93,10 +96,31 @@ def record_episode(log: EpisodeLog, world, path: str | os.PathLike, *, applicati
             # closing the file sink writes the footer (and flushes everything sent)
             rec.disconnect()
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        if isinstance(exc, RuntimeError):
+            raise write_failure(path, exc) from exc
         raise
     return path
+
+
+class RecordingWriteError(OSError):
+    """A recording could not be written (rerun's encoder or file sink failed, most often on a
+    full disk or an exhausted quota); its temporary file was removed, no partial ``.rrd`` is left."""
+
+
+def write_failure(path: str | os.PathLike, exc: BaseException) -> RecordingWriteError:
+    """The :class:`RecordingWriteError` for rerun's ``exc`` while writing ``path``: one line
+    naming the file and rerun's message, with the free space where it is small."""
+    import shutil
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    try:
+        free = shutil.disk_usage(Path(path).parent).free
+    except OSError:
+        free = None
+    hint = (f"only {free} bytes free on its file system" if free is not None and free < (1 << 20)
+            else "a full disk or quota is the usual cause")
+    return RecordingWriteError(f"cannot write recording {str(path)!r}: rerun: {text} ({hint})")
 
 
 def _blueprint_mode(blueprint) -> str:

@@ -158,8 +158,11 @@ def record_traffic_episode(log, junction, path: str | os.PathLike, *, applicatio
         finally:
             rec.disconnect()  # closes the file: footer written, everything flushed
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        if isinstance(exc, RuntimeError):  # rerun's encoder or file sink (a full disk): one line naming the file
+            from aseq_marl.recording.recorder import write_failure
+            raise write_failure(path, exc) from exc
         raise
     return path
 

@@ -78,6 +78,78 @@ def test_discretisation_rejects_unsorted_edges():
         DiscretisationConfig(time_edges_s=(2.0, 1.0))
 
 
+@pytest.mark.parametrize("edges,match", [
+    ([], r"time_edges_s must have at least one edge, got \[\]"),
+    (list(range(100_000)), r"time_edges_s must have at most 256 entries, got 100000"),
+])
+def test_empty_and_absurd_edge_lists_are_refused_naming_the_field(edges, match):
+    """Both used to train the default table: the margin scheme does not read time_edges_s."""
+    for scheme in ("margins", "kinematic"):
+        with pytest.raises(ConfigError, match=match):
+            DiscretisationConfig.from_dict({"scheme": scheme, "time_edges_s": edges})
+
+
+def test_the_state_count_is_bounded_naming_the_edge_lists():
+    many = [float(i) for i in range(200)]
+    with pytest.raises(ConfigError, match=r"gives [\d,]+ states .* more than the 1,000,000 allowed; .*time_edges_s \(200"):
+        DiscretisationConfig(scheme="kinematic", time_edges_s=many, speed_edges_mps=many)
+    assert Discretiser(DiscretisationConfig(), 1, 19, _geometry()).n_states == 11 * 10 * 7 * 19 * 2  # case C
+
+
+def _geometry():
+    from agents.margins import MarginGeometry
+    return MarginGeometry.from_world(IntersectionEnv().world)
+
+
+@pytest.mark.parametrize("data,field,why", [
+    ({"time_edges_s": [1.0, 2.0]}, "time_edges_s", "scheme = 'margins'"),
+    ({"gap_edges_s": [0.0]}, "gap_edges_s", "scheme = 'margins'"),
+    ({"ego_feature": "distance"}, "ego_feature", "scheme = 'margins'"),
+    ({"scheme": "kinematic", "go_edges_s": [0.0]}, "go_edges_s", "scheme = 'kinematic'"),
+    ({"scheme": "kinematic", "distance_edges_m": [5.0]}, "distance_edges_m", "ego_feature = 'time'"),
+    ({"scheme": "kinematic", "gap_edges_s": [0.0]}, "gap_edges_s", "target_feature = 'time'"),
+    ({"scheme": "kinematic", "ego_feature": "distance", "target_feature": "gap", "time_edges_s": [1.0]},
+     "time_edges_s", "ego_feature = 'distance' and target_feature = 'gap'"),
+])
+def test_a_discretisation_field_the_scheme_does_not_read_is_refused(data, field, why):
+    with pytest.raises(ConfigError, match=rf"DiscretisationConfig\.{field} has no effect with {why}"):
+        AgentConfig.from_dict({"discretisation": data})
+
+
+def test_the_fields_a_scheme_reads_are_accepted():
+    d = DiscretisationConfig.from_dict({"scheme": "kinematic", "time_edges_s": [1.0, 2.0], "target_feature": "gap",
+                                        "gap_edges_s": [-1.0, 1.0]})
+    assert d.time_edges_s == (1.0, 2.0) and d.gap_edges_s == (-1.0, 1.0)
+    assert DiscretisationConfig.from_dict({"go_edges_s": [0.0, 1.0]}).go_edges_s == (0.0, 1.0)
+
+
+@pytest.mark.parametrize("data,field", [
+    ({"alpha": 0.3}, "alpha"),
+    ({"alpha_schedule": "constant", "alpha_min": 0.05}, "alpha_min"),
+    ({"validate_every": 0, "validation_scenarios": 50}, "validation_scenarios"),
+])
+def test_a_qlearning_field_without_effect_is_refused(data, field):
+    with pytest.raises(ConfigError, match=rf"QLearningConfig\.{field} has no effect"):
+        QLearningConfig.from_dict(data)
+    assert QLearningConfig.from_dict({"alpha_schedule": "constant", "alpha": 0.3}).alpha == 0.3
+
+
+def test_load_checkpoint_refuses_a_fifo_unread(tmp_path):
+    import os
+    fifo = tmp_path / "checkpoint.npz"
+    os.mkfifo(fifo)
+    with pytest.raises(CheckpointError, match="is a FIFO"):
+        load_checkpoint(fifo)
+
+
+def test_a_checkpoint_whose_metadata_repeats_a_key_is_refused(tmp_path):
+    path = tmp_path / "ck.npz"
+    meta = b'{"format": "aseq-qtable", "version": 1, "shape": [1, 2], "version": 2}'
+    np.savez(path, q=np.zeros((1, 2)), meta=np.frombuffer(meta, dtype=np.uint8))
+    with pytest.raises(CheckpointError, match="duplicate key 'version'"):
+        load_checkpoint(path)
+
+
 def test_agent_config_rejects_unknown_field():
     with pytest.raises(ConfigError, match="unknown config field 'alpah'"):
         AgentConfig.from_dict({"qlearning": {"alpah": 0.1}})

@@ -339,3 +339,36 @@ def test_the_shield_s_brake_bypasses_the_planner():
     da = np.diff(a)[inside]
     assert da.min() == pytest.approx(-1.0)  # the shield brakes at the actuator's full 1 m/s^2 per step
     assert da.max() <= 0.5 + 1e-9  # the table's throttle only ever ramps at the planner's rate
+
+
+# -- run config files and fields without effect (issue 29) -------------------------------------------
+
+@pytest.mark.parametrize("seed", ["zero", -1, 1.5, True, [0]])
+def test_a_wrongly_typed_seed_in_a_run_config_is_an_error_naming_it(seed):
+    with pytest.raises(ConfigError, match=r"run config field 'seed' must be a non-negative integer"):
+        AgentConfig.from_file_dict({"agent": {}, "seed": seed})
+
+
+def test_a_run_config_with_a_good_seed_and_environment_loads():
+    cfg = AgentConfig.from_file_dict({"agent": AgentConfig().to_dict(), "seed": 3, "environment": {"python": "3.11"}})
+    assert cfg == AgentConfig()
+    with pytest.raises(ConfigError, match="run config field 'environment' must be a table"):
+        AgentConfig.from_file_dict({"agent": {}, "environment": "linux"})
+
+
+@pytest.mark.parametrize("field,value", [("n", 5), ("malicious_fraction", 0.1), ("target_speed_max_mps", 15.0)])
+def test_a_random_suite_field_with_a_training_file_is_refused(field, value):
+    with pytest.raises(ConfigError, match=rf"SuiteConfig\.{field} has no effect with suite\.file set"):
+        AgentConfig.from_dict({"suite": {"file": "paper", field: value}})
+
+
+def test_the_suite_seed_counts_with_a_file_and_a_run_config_round_trips():
+    cfg = AgentConfig.from_dict({"suite": {"file": "paper", "seed": 5}})  # it draws the validation sample
+    assert cfg.suite.seed == 5
+    assert AgentConfig.from_file_dict({"agent": cfg.to_dict(), "seed": 0}) == cfg
+
+
+def test_interrupt_under_the_kinematic_scheme_is_refused_naming_it():
+    with pytest.raises(ConfigError, match=r"QLearningConfig\.interrupt has no effect with discretisation\.scheme"):
+        AgentConfig.from_dict({"discretisation": {"scheme": "kinematic"}, "qlearning": {"interrupt": True}})
+    assert AgentConfig.from_dict({"qlearning": {"interrupt": True}}).qlearning.interrupt

@@ -201,3 +201,11 @@ def test_finish_brake_turns_a_half_brake_with_the_slack_spent_into_a_stop():
     roomy = _obs(x + 5.0, v, 37.0, 15.4, a_e=a_now)
     assert margins(roomy, g, 1.0, True).slack_s > ShieldConfig().slack_s
     assert finish.action(roomy, brake3) == brake3
+
+
+def test_a_threshold_of_a_disabled_shield_is_refused_naming_it():
+    from aseq_marl.model.config import ConfigError
+    with pytest.raises(ConfigError, match=r"ShieldConfig\.slack_s has no effect with enabled = false"):
+        ShieldConfig.from_dict({"enabled": False, "slack_s": 0.5})
+    assert ShieldConfig.from_dict({"enabled": False}).enabled is False
+    assert ShieldConfig.from_dict({"slack_s": 0.5}).slack_s == 0.5

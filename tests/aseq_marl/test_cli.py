@@ -238,3 +238,135 @@ def test_eval_plays_a_baseline_run_folder(tmp_path, capsys):
     assert main(["eval", "--policy", str(run), "--scenarios", "random:2:1", "--out", str(out), "--no-oracle",
                  "--quiet"]) == 0
     assert json.loads(out.read_text())["summary"]["episodes"] == 2
+
+
+# -- bounded inputs, memory and disk failures as one line (issue 29) -----------------------------------
+
+@pytest.mark.parametrize("argv", [["train", "--episodes", "2", "--quiet"],
+                                  ["adversary", "train", "--quiet"],
+                                  ["baselines", "train", "--algo", "dqn", "--frames", "8", "--quiet"]])
+def test_a_special_config_file_is_refused_unread_in_one_line(tmp_path, capsys, argv):
+    """``aseq train --config /dev/zero`` read until the memory ran out (29 s, MemoryError)."""
+    import os
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)  # reading it would block for ever: it is never opened
+    for special, kind in ((str(fifo), "a FIFO (named pipe)"), ("/dev/zero", "a character device")):
+        rc, err = _cli(capsys, *argv, "--out", str(tmp_path / "out"), "--config", special)
+        assert rc == 2 and err.count("\n") == 1, err
+        assert f"config file '{special}' is {kind}, not a regular file" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_config_file_that_repeats_a_key_names_the_key_and_the_file(tmp_path, capsys):
+    cfg = tmp_path / "dup.json"
+    cfg.write_text('{"qlearning": {"episodes": 5, "episodes": 6}}')
+    rc, err = _cli(capsys, "train", "--out", str(tmp_path / "o"), "--config", str(cfg), "--quiet")
+    assert rc == 2 and err.count("\n") == 1 and "dup.json" in err and "duplicate key 'episodes'" in err
+
+
+def test_a_run_config_with_a_wrong_seed_is_an_error_and_a_differing_one_a_warning(tmp_path, capsys):
+    from agents.aseq_agent import AgentConfig
+    cfg = tmp_path / "config.json"
+    cfg.write_text(json.dumps({"agent": {}, "seed": "zero"}))
+    rc, err = _cli(capsys, "train", "--out", str(tmp_path / "o"), "--config", str(cfg), "--quiet")
+    assert rc == 2 and err.count("\n") == 1 and "run config field 'seed' must be a non-negative integer" in err
+    agent = AgentConfig(ablation="B").to_dict()
+    agent["qlearning"].update(episodes=1, validate_every=0)
+    agent["suite"]["n"] = 2
+    cfg.write_text(json.dumps({"agent": agent, "seed": 5}))
+    rc, err = _cli(capsys, "train", "--out", str(tmp_path / "o"), "--config", str(cfg), "--quiet", "--seed", "1")
+    assert rc == 0 and "warning: the config file's seed (5)" in err and "--seed 1" in err
+
+
+def test_an_inert_config_field_is_a_one_line_error_naming_it(tmp_path, capsys):
+    """``time_edges_s = []`` and 100,000 edges both trained the default table (the margin scheme
+    does not read them)."""
+    cfg = tmp_path / "c.json"
+    for edges, needle in (([], "time_edges_s must have at least one edge"),
+                          (list(range(100_000)), "time_edges_s must have at most 256 entries"),
+                          ([1.0, 2.0], "time_edges_s has no effect with scheme = 'margins'")):
+        cfg.write_text(json.dumps({"discretisation": {"time_edges_s": edges}}))
+        rc, err = _cli(capsys, "train", "--out", str(tmp_path / "o"), "--config", str(cfg), "--quiet")
+        assert rc == 2 and err.count("\n") == 1 and needle in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_absurd_network_size_is_refused_before_any_allocation(tmp_path, capsys):
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"base": {"hidden_units": 100_000_000}}))
+    rc, err = _cli(capsys, "baselines", "train", "--algo", "ppo", "--out", str(tmp_path / "o"), "--config", str(cfg),
+                   "--quiet")
+    assert rc == 2 and err.count("\n") == 1 and "hidden_units must be <= 4096" in err
+
+
+def test_memory_running_out_is_one_line_naming_where(tmp_path, capsys, monkeypatch):
+    import agents.aseq
+
+    def no_memory(self, *args, **kwargs):
+        raise MemoryError()
+    monkeypatch.setattr(agents.aseq.QTable, "__init__", no_memory)
+    rc, err = _cli(capsys, "train", "--out", str(tmp_path / "o"), "--episodes", "1", "--ablation", "B", "--quiet")
+    assert rc == 2 and err.count("\n") == 1
+    assert "aseq train: error: out of memory in agents.aseq_agent.Learner.__init__ (MemoryError)" in err
+
+
+@pytest.mark.parametrize("message,rc,needle", [
+    ("[enforce fail at alloc_cpu.cpp:83] DefaultCPUAllocator: can't allocate memory: you tried to allocate "
+     "40000000000 bytes. Error code 12 (Cannot allocate memory)", 2, "error: out of memory"),
+    ("something else broke", 3, "internal error: RuntimeError: something else broke"),
+])
+def test_an_allocators_runtime_error_is_out_of_memory_and_others_stay_internal(capsys, monkeypatch, message, rc,
+                                                                                needle):
+    import aseq_marl.cli as cli
+
+    def failing(args):
+        raise RuntimeError(message)
+    monkeypatch.setattr(cli, "_cmd_config", failing)
+    got, err = _cli(capsys, "config")
+    assert got == rc and err.count("\n") == 1 and needle in err
+
+
+def test_a_full_disk_is_one_line_naming_the_file_and_leaves_nothing_half_written(tmp_path, capsys, monkeypatch):
+    import errno
+    import os
+
+    import aseq_marl.model.files as files
+    real = os.fdopen
+
+    class Full:
+        def __init__(self, f):
+            self.f = f
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.f.close()
+
+        def write(self, data):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+    monkeypatch.setattr(files.os, "fdopen", lambda fd, *a, **k: Full(real(fd, *a, **k)))
+    out = tmp_path / "s.toml"
+    rc, err = _cli(capsys, "scenarios", "--n", "3", "--out", str(out))
+    assert rc == 2 and err.count("\n") == 1
+    assert f"aseq scenarios: error: No space left on device ({out})" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_recording_that_rerun_fails_to_write_is_one_line_and_leaves_no_file(tmp_path, capsys, monkeypatch):
+    """``aseq eval --record`` on a full disk ended in 'internal error: RuntimeError: Failed to encode LogMsg'."""
+    from aseq_marl.recording import writer
+
+    def full(self):
+        raise RuntimeError("Failed to encode LogMsg: No space left on device (os error 28)")
+    monkeypatch.setattr(writer.EpisodeWriter, "write", full)
+    rec = tmp_path / "rrd"
+    rc, err = _cli(capsys, "eval", "--policy", "yielding", "--scenarios", "paper", "--out", str(tmp_path / "e.json"),
+                   "--record", str(rec), "--no-oracle", "--quiet")
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "cannot write recording" in err and "case_a.rrd" in err and "Failed to encode LogMsg" in err
+    assert "internal error" not in err
+    assert not rec.exists() or [p.name for p in rec.iterdir() if p.suffix in (".rrd", ".tmp")] == []

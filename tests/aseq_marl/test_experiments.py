@@ -80,3 +80,35 @@ def test_evaluate_policy_writes_no_episode_lines_when_the_policy_fails_to_load(t
     assert not out.exists() and not out.with_suffix(".jsonl").exists()
     evaluate_policy("constant", "random:2:1", out=out, oracle_ratio=False)
     assert len(out.with_suffix(".jsonl").read_text().splitlines()) == 2
+
+
+def test_the_episode_lines_hold_whole_lines_only_when_the_disk_fills(tmp_path):
+    """A line the disk cannot hold is cut off again (the .jsonl is read line by line), and the
+    error names the file."""
+    import errno
+    import os
+
+    from aseq_marl.experiments import LineLog
+    path = tmp_path / "e.jsonl"
+    log = LineLog(path)
+    assert not path.exists()  # opened at the first line
+    log.write({"a": 1})
+    real = log._f
+
+    class HalfThenFull:
+        def write(self, data):
+            real.write(bytes(data[: len(data) // 2]))
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        def fileno(self):
+            return real.fileno()
+
+    log._f = HalfThenFull()
+    with pytest.raises(OSError) as e:
+        log.write({"b": 2, "pad": "x" * 100})
+    assert e.value.errno == errno.ENOSPC and e.value.filename == str(path)
+    assert path.read_text() == '{"a": 1}\n'
+    log._f = real
+    log.write({"c": 3})  # space again: it goes on after the last whole line
+    log.close()
+    assert path.read_text() == '{"a": 1}\n{"c": 3}\n'

@@ -553,6 +553,30 @@ def test_failed_write_leaves_no_partial_file(env, tmp_path, monkeypatch, crash):
     assert path.read_bytes() == before  # the old complete file was not touched
 
 
+@pytest.mark.parametrize("where", ["save", "send"])
+def test_reruns_encoder_failing_on_a_full_disk_is_a_recording_write_error(env, tmp_path, monkeypatch, crash, where):
+    """rerun raises ``RuntimeError: Failed to encode LogMsg`` when the disk fills: an ``OSError``
+    naming the recording, with no temporary and no partial ``.rrd`` left."""
+    log = crash[0]
+    path = R.record_episode(log, env.world, tmp_path / "ep.rrd")
+    before = path.read_bytes()
+
+    def full(*args, **kwargs):
+        raise RuntimeError("Failed to encode LogMsg: No space left on device (os error 28)")
+
+    if where == "save":
+        monkeypatch.setattr(rr.RecordingStream, "save", full)
+    else:
+        monkeypatch.setattr(EpisodeWriter, "flush", full)
+    for target in (path, tmp_path / "new.rrd"):
+        with pytest.raises(R.RecordingWriteError, match=rf"cannot write recording '.*{target.name}': rerun: Failed "
+                                                        r"to encode LogMsg"):
+            R.record_episode(log, env.world, target)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ep.rrd"]
+    assert path.read_bytes() == before
+    assert issubclass(R.RecordingWriteError, OSError)
+
+
 def test_malformed_diagnostic_is_reported_not_fatal(env, tmp_path, crash):
     log = crash[0]
     bad = dataclasses.replace(log, extras={**log.extras, "ego/q_values": ["not a vector"] * log.steps,
@@ -605,6 +629,15 @@ def test_replay_missing_file_and_bad_port(tmp_path, crash, capsys, monkeypatch):
     assert replay.replay_main(str(crash[1]), web=True, port=0) == 2
     assert replay.replay_main(str(crash[1]), web=True, port=9876) == 2  # same as the gRPC port
     assert "no such recording" in capsys.readouterr().err
+
+
+def test_replay_of_a_fifo_is_refused_unread_in_one_line(tmp_path, capsys):
+    import os
+    fifo = tmp_path / "ep.rrd"
+    os.mkfifo(fifo)  # rerun's reader would block on it
+    assert replay.replay_main(str(fifo), print_summary=True) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "ep.rrd' is a FIFO (named pipe), not a regular file" in err
 
 
 def test_replay_without_display_says_what_to_do(crash, capsys, monkeypatch):

@@ -245,3 +245,12 @@ def test_an_odd_vehicle_name_is_one_escaped_path_part(env, traffic, tmp_path):
     ent = data[f"world/vehicles/{rr.escape_entity_path_part('car 1/x')}"]
     assert len(ent.steps) == log.steps + 1
     assert R.style_of(ent, "Arrows2D:labels")[0].startswith("car 1/x [traffic]")
+
+
+def test_reruns_failure_to_write_a_traffic_recording_is_one_error_and_no_file(env, traffic, tmp_path, monkeypatch):
+    def full(*args, **kwargs):
+        raise RuntimeError("Failed to encode LogMsg")
+    monkeypatch.setattr(rr.RecordingStream, "send_recording_name", full)
+    with pytest.raises(R.RecordingWriteError, match=r"cannot write recording '.*ep\.rrd': rerun: Failed to encode"):
+        R.record_traffic_episode(traffic[0], env, tmp_path / "ep.rrd")
+    assert list(tmp_path.iterdir()) == []

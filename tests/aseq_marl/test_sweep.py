@@ -32,6 +32,17 @@ def _add(a, b):
     return a + b
 
 
+def test_a_grid_over_a_field_without_effect_is_refused_naming_it():
+    """qlearning.alpha is the constant schedule's step: swept under the default 'visits' schedule
+    every job would train the same table."""
+    grid = {"train": {**TINY["train"], "grid": {"qlearning.alpha": [0.1, 0.3]}}}
+    with pytest.raises(S.SweepError, match=r"QLearningConfig\.alpha has no effect with alpha_schedule = 'visits'"):
+        S.parse_sweep({**TINY, **grid})
+    base = {"qlearning": {"episodes": 2, "validate_every": 0, "alpha_schedule": "constant"}}
+    sw = S.parse_sweep({**TINY, "train": {"base": base, "grid": {"qlearning.alpha": [0.1, 0.3]}}})
+    assert [c["qlearning"]["alpha"] for c in sw["train"]["configs"]] == [0.1, 0.3]
+
+
 def test_grid_points_are_the_product_in_file_order():
     assert S.grid_points({}) == [{}]
     pts = S.grid_points({"a": [1, 2], "b.c": ["x", "y", "z"]})
@@ -39,9 +50,9 @@ def test_grid_points_are_the_product_in_file_order():
 
 
 def test_parse_resolves_every_config_and_makes_seeded_jobs(tmp_path):
-    sw = S.parse_sweep({**TINY, "train": {**TINY["train"], "grid": {"ablation": ["A"], "qlearning.alpha": [0.1, 0.3]}}})
+    sw = S.parse_sweep({**TINY, "train": {**TINY["train"], "grid": {"ablation": ["A"], "qlearning.alpha_min": [0.01, 0.03]}}})
     cfgs = sw["train"]["configs"]
-    assert [c["qlearning"]["alpha"] for c in cfgs] == [0.1, 0.3]
+    assert [c["qlearning"]["alpha_min"] for c in cfgs] == [0.01, 0.03]
     assert all(c["qlearning"]["episodes"] == 2 and c["suite"]["n"] == 3 for c in cfgs)  # base merged, not replaced
     assert cfgs[0]["qlearning"]["gamma"] == S.parse_sweep(TINY)["train"]["configs"][0]["qlearning"]["gamma"]
     jobs = S.make_jobs(sw, tmp_path)
@@ -206,3 +217,20 @@ def test_a_bad_policy_writes_no_sweep_folder(tmp_path, capsys):
     f.write_text(json.dumps({"seeds": [0], "suites": ["random:1:1"], "eval": {"policies": ["constant"]}}))
     assert main(["sweep", str(f), "--out", str(tmp_path / "file" / "out"), "--workers", "1", "--quiet"]) == 2
     assert "its parent" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name,text,key", [("s.toml", 'name = "a"\nname = "b"\nseeds = [0]\n', "name"),
+                                           ("s.json", '{"seeds": [0], "seeds": [1]}', "seeds")])
+def test_a_sweep_file_that_repeats_a_key_is_refused_naming_it(tmp_path, name, text, key):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(S.SweepError, match=rf"{name}: duplicate key '{key}'"):
+        S.load_sweep(path)
+
+
+def test_a_special_sweep_file_is_refused_unread(tmp_path):
+    import os
+    fifo = tmp_path / "s.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(S.SweepError, match=r"sweep file '.*s\.toml' is a FIFO"):
+        S.load_sweep(fifo)

@@ -399,3 +399,21 @@ def test_state_is_global_and_inside_state_space():
         st = env.state()
         assert env.state_space.contains(st)
         assert list(st[-2:]) == [float(a in env.agents) for a in env.possible_agents]
+
+
+def test_a_scenario_passed_through_reset_options_is_validated_like_a_file():
+    """options={"scenario": Scenario(...)} with a negative distance and a NaN speed used to give NaN
+    observations; the object is checked as the file loader checks a table."""
+    from envs.scenarios import ScenarioError
+    env = IntersectionEnv(scenarios="paper")
+    bad = Scenario.__new__(Scenario)  # built around the constructor's checks, as a stale pickle could be
+    object.__setattr__(bad, "name", "bad")
+    for k, v in (("ego", EgoInit(-5.0, math.nan)), ("target", TargetInit(30.0, 10.0)), ("world", "intersection"),
+                 ("duration_s", 12.0), ("seed", None), ("description", ""), ("vehicles", ())):
+        object.__setattr__(bad, k, v)
+    with pytest.raises(ScenarioError, match=r"scenario 'bad': field 'ego\.distance_to_conflict_m' must be >= 0"):
+        env.reset(options={"scenario": bad})
+    with pytest.raises(ScenarioError, match=r"field 'ego\.speed_mps' must be a number, got nan"):
+        env.reset(options={"scenario": Scenario("nan", EgoInit(40.0, math.nan), TargetInit(30.0, 10.0))})
+    obs, _ = env.reset(options={"scenario": Scenario("ok", EgoInit(40.0, 10.0), TargetInit(52.8, 13.2))})
+    assert all(np.isfinite(o).all() for o in obs.values())

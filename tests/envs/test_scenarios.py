@@ -323,3 +323,75 @@ def test_a_file_named_like_a_spec_is_loaded_as_a_file(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "wide:1:1").write_text(GOOD)
     assert [s.name for s in load_scenarios("wide:1:1")] == ["good"]
+
+
+# -- files are bounded, special files refused, keys unique (issue 29) ---------------------------------
+
+def test_a_special_file_is_refused_unread_naming_it(tmp_path):
+    import os
+    fifo = tmp_path / "suite.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(ScenarioError, match=r"scenario file '.*suite\.toml' is a FIFO \(named pipe\), not a regular"):
+        load_scenarios(fifo)
+    if os.path.exists("/dev/zero"):
+        with pytest.raises(ScenarioError, match="scenario file '/dev/zero' is a character device"):
+            load_scenarios("/dev/zero")
+
+
+def test_a_scenario_file_over_the_limit_is_refused_unread(tmp_path, monkeypatch):
+    import envs.scenarios as S
+    f = tmp_path / "big.toml"
+    f.write_text(GOOD * 10)
+    monkeypatch.setattr(S, "MAX_SCENARIO_FILE_BYTES", 100)
+    with pytest.raises(ScenarioError, match=r"big\.toml' is \d+ bytes, more than the 100 bytes a scenario file may"):
+        load_scenarios(f)
+
+
+@pytest.mark.parametrize("text,key", [
+    (GOOD.replace('name = "good"', 'name = "good"\nname = "bad"'), "name"),
+    (GOOD.replace("speed_mps = 10.0 }", "speed_mps = 10.0, speed_mps = 20.0 }"), "speed_mps"),
+])
+def test_a_repeated_key_in_a_scenario_file_is_an_error_naming_it_and_the_file(tmp_path, text, key):
+    f = tmp_path / "dup.toml"
+    f.write_text(text)
+    with pytest.raises(ScenarioError, match=rf"dup\.toml: duplicate key '{key}'"):
+        load_scenarios(f)
+
+
+# -- scenario objects are validated like files (issue 29) -------------------------------------------
+
+@pytest.mark.parametrize("ego,target,match", [
+    (EgoInit(-5.0, 10.0), TargetInit(30.0, 10.0), r"field 'ego\.distance_to_conflict_m' must be >= 0\.0 m, got -5\.0"),
+    (EgoInit(40.0, math.nan), TargetInit(30.0, 10.0), r"field 'ego\.speed_mps' must be a number, got nan"),
+    (EgoInit(40.0, 10.0), TargetInit(30.0, math.inf), r"field 'target\.speed_mps' must be finite"),
+    (EgoInit(40.0, 10.0), TargetInit(30.0, 500.0), r"field 'target\.speed_mps' must be <= 100 m/s"),
+    (EgoInit(40.0, 10.0, 99.0), TargetInit(30.0, 10.0), r"field 'ego\.accel_mps2' must be <= 30 m/s\^2"),
+    (EgoInit(40.0, 10.0), TargetInit(30.0, 10.0, behavior="no such"), r"field 'target\.behavior' must be a behaviour"),
+    (EgoInit(40.0, 10.0), TargetInit(30.0, 10.0, params={"k": [1]}), r"field 'target\.params\.k' must be a number"),
+    (EgoInit(40.0, 10.0), TargetInit(30.0, "10"), r"field 'target\.speed_mps' must be a number"),
+])
+def test_a_scenario_object_gets_the_file_loaders_checks(ego, target, match):
+    with pytest.raises(ScenarioError, match=r"scenario 'obj': " + match):
+        Scenario("obj", ego, target)
+
+
+def test_a_scenario_object_with_a_bad_name_duration_or_seed_is_refused():
+    ego, tgt = EgoInit(40.0, 10.0), TargetInit(30.0, 10.0)
+    with pytest.raises(ScenarioError, match="must not contain path separators"):
+        Scenario("../x", ego, tgt)
+    with pytest.raises(ScenarioError, match=r"field 'duration_s' must be > 0 s"):
+        Scenario("d", ego, tgt, duration_s=0.0)
+    with pytest.raises(ScenarioError, match=r"field 'duration_s' must be > 0 s and <= 3600 s, got 1000000000"):
+        Scenario("d", ego, tgt, duration_s=1e9)
+    with pytest.raises(ScenarioError, match=r"field 'seed' must be a non-negative integer"):
+        Scenario("s", ego, tgt, seed=-3)
+    with pytest.raises(ScenarioError, match=r"field 'world' is 'moon'"):
+        Scenario("w", ego, tgt, world="moon")
+    with pytest.raises(ScenarioError, match=r"field 'ego' must be an envs\.scenarios\.EgoInit"):
+        Scenario("t", (40.0, 10.0), tgt)
+
+
+def test_every_loaded_and_generated_scenario_passes_the_object_checks():
+    from envs.scenarios import check_scenario
+    for sc in load_scenarios("paper") + random_suite(50, 3):
+        assert check_scenario(sc) is sc

@@ -16,7 +16,7 @@ import numpy as np
 from aseq_marl.method.tom.config import EVIDENCE_NODES, LABEL, ToMConfig
 from aseq_marl.method.tom.evidence import EvidenceBins
 from aseq_marl.model.config import ConfigError, EnvConfig
-from aseq_marl.model.files import atomic_write_text
+from aseq_marl.model.files import MAX_MODEL_BYTES, atomic_write_text, read_json
 from aseq_marl.model.ops import SCALAR
 
 
@@ -183,18 +183,10 @@ class ToMModel:
     def load(cls, path: str | os.PathLike) -> "ToMModel":
         """Read and validate a model file; any problem raises :class:`ValueError` naming it."""
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
+        try:  # at most MAX_MODEL_BYTES; a FIFO or device refused unread; a repeated key is an error
+            doc = read_json(path, limit=MAX_MODEL_BYTES, what="ToM model file", error=ValueError)
         except OSError as exc:
             raise ValueError(f"ToM model file {str(path)!r} cannot be read: {exc}") from None
-        except UnicodeDecodeError as exc:
-            raise ValueError(f"ToM model file {str(path)!r} is not valid JSON: {exc}") from None
-        try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"ToM model file {str(path)!r} is not valid JSON: {exc}") from None
-        except RecursionError:
-            raise ValueError(f"ToM model file {str(path)!r} is not valid JSON: nested too deeply") from None
         try:
             return cls.from_dict(doc)
         except ValueError as exc:

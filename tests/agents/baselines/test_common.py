@@ -193,3 +193,34 @@ def test_aseq_reward_option():
     pen, sc = ASEQRewardConfig().collision_penalty, ASEQRewardConfig().step_cost
     assert pen - 1.0 - sc < rewards[-1] <= pen - sc  # holding 0 m/s^2: no jerk cost
     assert all(-1.0 - sc < r <= -sc for r in rewards[:-1])
+
+
+# -- network sizes are bounded (issue 29) ---------------------------------------------------------
+
+def test_an_absurd_hidden_layer_width_is_refused_naming_the_field():
+    """hidden_units = 100000000 used to end in torch's 'can't allocate memory'."""
+    with pytest.raises(ConfigError, match=r"BaselineConfig\.hidden_units must be <= 4096"):
+        BaselineConfig(hidden_units=100_000_000)
+    with pytest.raises(ConfigError, match=r"BaselineConfig\.hidden_units = 4096 with hidden_layers = 3 gives about"):
+        BaselineConfig(hidden_units=4096, hidden_layers=3)
+    assert BaselineConfig(hidden_units=4096, hidden_layers=2).hidden_units == 4096
+
+
+def test_an_algorithm_config_file_with_an_absurd_size_is_refused():
+    from agents.baselines.dqn import DQNConfig
+    with pytest.raises(ConfigError, match="hidden_units must be <= 4096"):
+        common.resolve_config(DQNConfig, {"base": {"hidden_units": 100_000_000}})
+    with pytest.raises(ConfigError, match="buffer_frames must be <= 10000000"):
+        DQNConfig.from_dict({"buffer_frames": 10**12})
+
+
+def test_a_baseline_run_file_that_repeats_a_key_or_is_a_fifo_is_refused(tmp_path):
+    import os
+    (tmp_path / common.MARKER).write_text('{"schema": 1, "schema": 1}')
+    with pytest.raises(BaselineCheckpointError, match="duplicate key 'schema'"):
+        common.read_meta(tmp_path)
+    fifo = tmp_path / "fifo"
+    fifo.mkdir()
+    os.mkfifo(fifo / common.MARKER)
+    with pytest.raises(BaselineCheckpointError, match="is a FIFO"):
+        common.read_meta(fifo)

@@ -290,6 +290,19 @@ def test_missing_file_raises_value_error(tmp_path):
         ToMModel.load(tmp_path / "nope.json")
 
 
+def test_a_model_file_that_repeats_a_key_or_is_special_is_refused_naming_it(model, tmp_path):
+    import os
+    text = json.dumps(model.to_dict())
+    path = tmp_path / "dup.json"
+    path.write_text(text[:-1] + ', "metadata": {}}')
+    with pytest.raises(ValueError, match=r"ToM model file '.*dup\.json': duplicate key 'metadata'"):
+        ToMModel.load(path)
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match=r"ToM model file '.*pipe\.json' is a FIFO"):
+        ToMModel.load(fifo)
+
+
 def test_nan_in_file_is_rejected(model, tmp_path):
     text = json.dumps(model.to_dict()).replace('"values": [[', '"values": [[NaN, ', 1)
     path = tmp_path / "nan.json"

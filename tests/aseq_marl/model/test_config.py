@@ -171,3 +171,42 @@ def test_nested_table_overrides_only_its_fields_on_the_fields_default():
                                                                   DQNConfig().base.frames_per_batch)
     assert d.base.seed == 3 and d.base.env.world.layout == "roundabout"
     assert DQNConfig.from_dict(d.to_dict()) == d  # a full mapping still round-trips
+
+
+# -- bounds and fields without effect (issue 29) ----------------------------------------------------
+
+def test_a_list_field_longer_than_the_bound_is_refused_naming_it():
+    with pytest.raises(ConfigError, match=r"ActionSetConfig\.values must have at most 256 entries, got 100000"):
+        ActionSetConfig(values=tuple(float(i) for i in range(100_000)))
+    with pytest.raises(ConfigError, match=r"PayoffConfig\.fixed_weights must have at most 256 entries"):
+        PayoffConfig.from_dict({"fixed_weights": [0.001] * 1000})
+
+
+@pytest.mark.parametrize("data,field,why", [
+    ({"ring_radius_m": 20.0}, "ring_radius_m", "layout = 'intersection'"),
+    ({"ring_entry_radius_m": 10.0}, "ring_entry_radius_m", "layout = 'intersection'"),
+    ({"collision_substeps": 8}, "collision_substeps", "collision_check = 'swept'"),
+    ({"collision_check": "substeps", "collision_tolerance_m": 0.01}, "collision_tolerance_m",
+     "collision_check = 'substeps'"),
+])
+def test_a_world_field_without_effect_in_the_chosen_mode_is_refused(data, field, why):
+    with pytest.raises(ConfigError, match=rf"WorldConfig\.{field} has no effect with {why}"):
+        WorldConfig.from_dict(data)
+
+
+def test_a_field_without_effect_passes_at_its_old_value_in_its_mode_and_when_read_back():
+    assert WorldConfig.from_dict({"layout": "roundabout", "ring_radius_m": 20.0}).ring_radius_m == 20.0
+    assert WorldConfig.from_dict({"collision_check": "substeps", "collision_substeps": 8}).collision_substeps == 8
+    # a saved config names every field: the inert ones at the values they had pass
+    assert WorldConfig.from_dict(WorldConfig().to_dict()) == WorldConfig()
+    assert EnvConfig.from_dict(EnvConfig().to_dict()) == EnvConfig()
+    # code that reads back what it saved loads it as it was
+    odd = dataclasses.replace(WorldConfig(), ring_radius_m=20.0)
+    assert WorldConfig.from_dict(odd.to_dict(), check_inert=False) == odd
+    with pytest.raises(ConfigError, match="ring_radius_m has no effect"):
+        WorldConfig.from_dict(odd.to_dict())
+
+
+def test_inert_fields_are_checked_in_nested_tables():
+    with pytest.raises(ConfigError, match=r"WorldConfig\.ring_radius_m has no effect"):
+        EnvConfig.from_dict({"world": {"ring_radius_m": 20.0}})
