@@ -219,7 +219,8 @@ def _adversary_config(args):
     if args.objective is not None:
         cfg = replace(cfg, target=replace(cfg.target, objective=args.objective),
                       ppo_target=replace(cfg.ppo_target, target=replace(cfg.ppo_target.target, objective=args.objective)))
-    return AdversaryConfig.from_dict(cfg.to_dict(), check_inert=False)  # validated, errors name the field (the file's fields were checked above)
+    # validated, errors name the field (the file's own fields were checked for effect above)
+    return AdversaryConfig.from_dict(cfg.to_dict(), check_inert=False)
 
 
 def _cmd_adversary_train(args) -> int:
@@ -714,15 +715,12 @@ def _where(exc: BaseException) -> str:
 
 
 def _memory_message(exc: BaseException) -> str:
-    """One line for a memory exhaustion: where it happened, what was asked for when the
-    allocator said so, and what to do."""
-    where = _where(exc)
-    asked = ""
-    detail = _one_line(exc) if str(exc).strip() else ""
-    if detail:
-        asked = f": {detail[:200]}"
-    return (f"out of memory{' in ' + where if where else ''} ({type(exc).__name__}{asked}); "
-            f"a config asks for less with smaller sizes (aseq config lists their bounds)")
+    """One line for a memory exhaustion: where it happened, the allocator's words (what was
+    asked for) when it gave any, and what to do."""
+    where = f" in {_where(exc)}" if _where(exc) else ""
+    said = f": {_one_line(exc)[:200]}" if str(exc).strip() else ""
+    return (f"out of memory{where} ({type(exc).__name__}{said}); smaller sizes in the config ask for less "
+            f"(aseq config lists the fields)")
 
 
 def main(argv: list[str] | None = None) -> int:

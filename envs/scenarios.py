@@ -60,8 +60,9 @@ malformed file raises one :class:`ScenarioError` naming the file, the scenario
 and the field. A file is read within :data:`MAX_SCENARIO_FILE_BYTES` (64 MiB); a FIFO or a
 device is refused unread, and a key given twice is an error. A :class:`Scenario` built in
 code gets the same checks when it is constructed (:func:`check_scenario`), so one passed to an
-env, e.g. through ``reset(options={"scenario": sc})``, is as valid as a file's. :func:`random_suite` generates seeded randomized suites and
-:func:`dump_scenarios` writes any suite back to TOML.
+env, e.g. through ``reset(options={"scenario": sc})``, is as valid as a file's.
+:func:`random_suite` generates seeded randomized suites and :func:`dump_scenarios` writes
+any suite back to TOML.
 """
 
 from __future__ import annotations

@@ -112,7 +112,7 @@ class Config:
     def inert_fields(self) -> dict[str, str]:
         """``{field: why}`` for the fields that have no effect given the others (e.g. the
         kinematic scheme's bin edges under ``scheme = "margins"``); a name may reach one level
-        down (``"tom.epsilon"``) for a field made inert by a sibling section; subclasses
+        down (``"qlearning.interrupt"``) for a field made inert by a sibling section; subclasses
         override. :meth:`from_dict` refuses a mapping that changes one of them."""
         return {}
 

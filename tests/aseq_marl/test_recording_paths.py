@@ -50,9 +50,14 @@ def test_eval_record_refuses_traversal_and_writes_nothing(tmp_path, capsys, monk
 
 
 def test_a_hand_built_scenario_cannot_escape_either(tmp_path):
-    """Defence in depth: a Scenario made in code skips the loader's name check."""
+    """A Scenario made in code gets the loader's name check when it is built; defence in depth:
+    one whose name was changed around that check still cannot write outside the folder."""
     from aseq_marl.experiments import run_suite
-    sc = Scenario("../escaped", EgoInit(40.0, 10.0), TargetInit(52.8, 13.2, behavior="lawful"))
+    from envs.scenarios import ScenarioError
+    with pytest.raises(ScenarioError, match="must not contain path separators"):
+        Scenario("../escaped", EgoInit(40.0, 10.0), TargetInit(52.8, 13.2, behavior="lawful"))
+    sc = Scenario("fine", EgoInit(40.0, 10.0), TargetInit(52.8, 13.2, behavior="lawful"))
+    object.__setattr__(sc, "name", "../escaped")
     with pytest.raises(RecordingPathError, match="separator"):
         run_suite("constant", [sc], record_dir=tmp_path / "rec")
     assert not (tmp_path / "escaped.rrd").exists()
