@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from aseq_marl.model.files import atomic_write_text
 from envs.faults import FaultConfig, parse_faults
 
 DEFAULT_LEVELS = ("none", "noise=0.5", "noise=1", "latency=1", "latency=3", "drop=0.3", "delay=1", "delay=3",
