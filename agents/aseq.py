@@ -63,13 +63,23 @@ import numpy as np
 
 from agents.margins import MarginGeometry, Margins, margins
 from aseq_marl.model.config import Config, ConfigError, param
-from aseq_marl.model.files import atomic_write_bytes
+from aseq_marl.model.files import atomic_write_bytes, check_regular_file, loads_json
 from envs import observation as O
 
 CHECKPOINT_FORMAT = "aseq-qtable"
 CHECKPOINT_VERSION = 2
 """2: a SHA-256 checksum in the metadata and optional further arrays (run state)"""
 ABLATIONS = ("A", "B", "C")
+
+
+EDGE_FIELDS = ("time_edges_s", "gap_edges_s", "distance_edges_m", "speed_edges_mps", "accel_edges_mps2", "belief_edges",
+               "go_edges_s", "yield_edges_s", "slack_edges_s")
+"""The bin-edge fields of :class:`DiscretisationConfig` (each needs at least one edge)."""
+
+MAX_STATES = 1_000_000
+"""The most states a :class:`DiscretisationConfig` may give (belief bins included): with the 19
+ego actions the table, its visit counts and the selected copy take about 460 MB (the default
+margin state of case C has 29,260)."""
 
 
 @dataclass(frozen=True)
@@ -94,11 +104,36 @@ class DiscretisationConfig(Config):
     slack_edges_s: tuple[float, ...] = param((0.3, 0.7, 1.5, 3.0), "s", "edges of the braking-slack bins while it can still stop (scheme='margins')", low=0.0)
 
     def check(self) -> None:
-        for name in ("time_edges_s", "gap_edges_s", "distance_edges_m", "speed_edges_mps", "accel_edges_mps2", "belief_edges",
-                     "go_edges_s", "yield_edges_s", "slack_edges_s"):
+        for name in EDGE_FIELDS:
             e = getattr(self, name)
+            if not e:
+                raise ConfigError(f"{self._name(name)} must have at least one edge, got []")
             if list(e) != sorted(e) or len(set(e)) != len(e):
                 raise ConfigError(f"{self._name(name)} must be strictly increasing, got {list(e)}")
+        n = math.prod(state_shape(self, 1, 1))
+        if n > MAX_STATES:
+            used = ", ".join(f"{f} ({len(getattr(self, f))} edges)" for f in EDGE_FIELDS if f not in self.inert_fields())
+            raise ConfigError(f"DiscretisationConfig gives {n:,} states (with a belief), more than the {MAX_STATES:,} "
+                              f"allowed; use fewer edges in {used}")
+
+    def inert_fields(self) -> dict[str, str]:
+        """The fields the chosen ``scheme`` (and, for ``'kinematic'``, ``ego_feature`` and
+        ``target_feature``) does not read: the margin scheme bins margins, not times,
+        distances or gaps; the kinematic one no margins. (``target_motion`` and
+        ``stopped_speed_mps`` count in both: the shield reads them too.)"""
+        if self.scheme == "margins":
+            why = "with scheme = 'margins' (it bins the go and yield margins; the field is the kinematic scheme's)"
+            return dict.fromkeys(("time_edges_s", "gap_edges_s", "distance_edges_m", "ego_feature", "target_feature"), why)
+        why = "with scheme = 'kinematic' (the field is the margin scheme's)"
+        out = dict.fromkeys(("go_edges_s", "yield_edges_s", "slack_edges_s"), why)
+        if self.ego_feature == "time":
+            out["distance_edges_m"] = "with ego_feature = 'time' (the ego is binned by time_edges_s)"
+        if self.target_feature == "time":
+            out["gap_edges_s"] = "with target_feature = 'time' (the target is binned by time_edges_s)"
+        if self.ego_feature == "distance" and self.target_feature == "gap":
+            out["time_edges_s"] = ("with ego_feature = 'distance' and target_feature = 'gap' (neither is binned "
+                                   "by time)")
+        return out
 
 
 @dataclass(frozen=True)
@@ -117,12 +152,25 @@ class QLearningConfig(Config):
     alpha_power: float = param(0.7, "-", "exponent ω of the visit-count learning rate n^-ω", low=0.5, high=1.0)
     validate_every: int = param(500, "episodes", "evaluate the greedy table on a validation suite this often and keep the best (0: keep the last)", low=0)
     validation_collision_weight: float = param(5.0, "time-outs", "in model selection a collision counts as this many time-outs", low=0.0)
-    validation_scenarios: int = param(200, "scenarios", "size of the validation suite (seeded apart from training and evaluation)", low=1, high=10_000)
+    validation_scenarios: int = param(200, "scenarios", "size of the validation suite: drawn from the random suite's distribution, or with suite.file a sample of the file's scenarios (all of them when it holds fewer); seeded apart from training and evaluation (aseq_marl.training.validation_suite)", low=1, high=10_000)
     trace_lambda: float = param(0.95, "-", "λ of an off-line λ-return update at the end of each episode (0: the paper's online one-step update, eq20)", low=0.0, high=1.0)
     batch_size: int = param(64, "episodes", "episodes run in lockstep on the shared table (agents.batched; 1 = Algorithm 1 one episode at a time, exactly); each episode's update lands when it ends. Training uses at most 1 % of the budget (training_batch_size)", low=1, high=4096)
     interrupt: bool = param(False, "-", "a held decision closes early when going first got worse (the go-margin bin fell, or a vehicle came into the way) or the belief bin changed (scheme='margins'): an interruptible SMDP option, so a decision held for decision_steps still reacts within a step")
     command_jerk_mps3: float | None = param(5.0, "m/s^3", "a jerk-limited planner between the table and the actuator: the commanded acceleration moves towards the table's decision by at most command_jerk_mps3 * dt per step (the decision is still what is held, learned and credited); the shield's brake bypasses it; it moves at least one action step per step whatever command_jerk_mps3 * dt is; null: the decision is commanded at once, the behaviour before this field (docs/model.md, 'A jerk-limited planner')", low=0.0, low_open=True, high=1000.0)
     decision_steps: int = param(3, "steps", "env steps each decision is held for (1 = decide every dt, the paper); k > 1 makes an SMDP transition (default 3: 0.3 s, docs/model.md 'Comfort')", low=1, high=50)
+
+    def inert_fields(self) -> dict[str, str]:
+        """The step-size fields the chosen ``alpha_schedule`` does not read, and the
+        validation fields when there is no validation (``validate_every = 0``)."""
+        out = {}
+        if self.alpha_schedule == "visits":
+            out["alpha"] = "with alpha_schedule = 'visits' (the step is max(alpha_min, n^-alpha_power))"
+        else:
+            out.update(dict.fromkeys(("alpha_min", "alpha_power"), "with alpha_schedule = 'constant' (the step is alpha)"))
+        if self.validate_every == 0:
+            out.update(dict.fromkeys(("validation_scenarios", "validation_collision_weight"),
+                                     "with validate_every = 0 (no validation: the last table is kept)"))
+        return out
 
     @property
     def training_batch_size(self) -> int:
@@ -402,14 +450,15 @@ def load_checkpoint(path: str | Path, *, arrays: bool = False):
     Returns ``(q, meta)``, or ``(q, meta, arrays)`` with ``arrays=True``. Version 1
     files (before the checksum) are read without one."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+    check_regular_file(path, "checkpoint", CheckpointError)  # a FIFO or device: refused unread
     try:
         with np.load(path, allow_pickle=False) as z:
             if "q" not in z or "meta" not in z:
                 raise CheckpointError(f"checkpoint {str(path)!r} lacks the 'q' or 'meta' array")
             q = np.array(z["q"])
-            meta = json.loads(bytes(z["meta"]).decode())
+            meta = loads_json(bytes(z["meta"]).decode())  # a key given twice is an error
             if not isinstance(meta, dict):
                 raise CheckpointError(f"checkpoint {str(path)!r}: its metadata is not a JSON object")
             extra = {k: np.array(z[k]) for k in z.files if k not in ("q", "meta")}
