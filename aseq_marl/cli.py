@@ -5,6 +5,7 @@ Commands
 simulate   scripted episodes, per-scenario metrics as JSON
 train      train an ASEQ ego (progress bar; checkpoint, config, learning curve)
 eval       evaluate a policy (run dir, checkpoint, or built-in name) on scenarios
+faults     the fault table: collisions and crossing times under sensing/actuation faults -> markdown (+ JSON)
 reproduce  the paper's experiments (cases A–D over seeds) -> logs/<run>/report.md
 tom-order  train the ego at each ToM order, evaluate it on each target type -> DIR/report.md
 generalize the paper's generalization test: ASEQ (and baselines) trained at the intersection / the roundabout,
@@ -161,12 +162,15 @@ def _cmd_eval(args) -> int:
     faults = parse_faults(args.faults)
     if args.compensate and not (faults.latency_steps or faults.action_delay_steps):
         print("aseq eval: warning: --compensate does nothing without a latency or delay in --faults", file=sys.stderr)
+    if args.filter and not (faults.noise_pos_m or faults.noise_speed_mps):
+        print("aseq eval: warning: --filter does nothing without noise in --faults", file=sys.stderr)
     from aseq_marl.generalize import env_config as world_config
     from aseq_marl.generalize import trained_world
     from aseq_marl.traffic_eval import evaluate_traffic, is_traffic_suite
     if is_traffic_suite(args.scenarios) or is_traffic_suite(_loaded(args.scenarios)):
-        if faults.active or args.compensate:
-            raise ValueError("--faults and --compensate are for the two-vehicle env; a traffic suite runs without them")
+        if faults.active or args.compensate or args.filter:
+            raise ValueError("--faults, --compensate and --filter are for the two-vehicle env; a traffic suite runs "
+                             "without them")
         summary = evaluate_traffic(args.policy, args.scenarios, out=args.out, record_dir=args.record, seed=args.seed,
                                    oracle=not args.no_oracle, progress=not args.quiet, env_config=world_config(args.world))
         print(json.dumps(summary["summary"], indent=2))
@@ -177,9 +181,15 @@ def _cmd_eval(args) -> int:
         env_config = env_config.replace(world=world.replace(layout=args.world))
     summary = evaluate_policy(args.policy, args.scenarios, out=args.out, record_dir=args.record,
                               seed=args.seed, oracle_ratio=not args.no_oracle, faults=faults,
-                              progress=not args.quiet, env_config=env_config, compensate=args.compensate)
+                              progress=not args.quiet, env_config=env_config, compensate=args.compensate,
+                              filtered=args.filter)
     print(json.dumps(summary["summary"], indent=2))
     return 0
+
+
+def _cmd_faults(args) -> int:
+    from aseq_marl.experiments_faults import run
+    return run(args)
 
 
 def _adversary_config(args):
@@ -494,8 +504,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compensate", action="store_true",
                    help="the ego knows its --faults latency and delay and acts on the state predicted for when its "
                         "command takes effect (agents.predictor)")
+    p.add_argument("--filter", action="store_true",
+                   help="the ego knows its --faults noise and reads a Kalman filter's estimate instead of the noisy "
+                        "observation (agents.estimator; with --compensate the prediction starts from the estimate)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_eval)
+
+    from aseq_marl import experiments_faults
+    p = sub.add_parser("faults", help="the fault table: collision rate and crossing time of each ego under each "
+                                      "fault level (python -m aseq_marl.experiments_faults)",
+                       description=experiments_faults.__doc__.split("\n")[0])
+    experiments_faults.add_arguments(p)
+    p.set_defaults(func=_cmd_faults)
 
     p = sub.add_parser("baselines", help="torchrl baselines (DQN, PG, A3C, PPO): train, bench")
     bsub = p.add_subparsers(dest="baselines_command", required=True)

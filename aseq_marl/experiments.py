@@ -91,7 +91,8 @@ def _record(log: EpisodeLog, env, directory: Path | None) -> str | None:
 
 
 def run_suite(policy_spec: str, scenarios, seed: int = 0, record_dir: Path | None = None, faults=None,
-              on_episode=None, progress: str | None = None, env_config=None, compensate: bool = False):
+              on_episode=None, progress: str | None = None, env_config=None, compensate: bool = False,
+              filtered: bool = False):
     """Logs and metrics of ``policy_spec`` on every scenario.
 
     ``env_config`` (an :class:`aseq_marl.model.config.EnvConfig`; default the
@@ -99,7 +100,10 @@ def run_suite(policy_spec: str, scenarios, seed: int = 0, record_dir: Path | Non
     ``faults`` (an :class:`envs.faults.FaultConfig`) wraps the env in the
     ego's sensing/actuation faults; ``compensate`` lets the ego predict its
     latency and action delay away (:class:`agents.predictor.DelayCompensated`;
-    not the oracle, which reads the true state); ``on_episode(metrics)`` is
+    not the oracle, which reads the true state); ``filtered`` lets it read a Kalman
+    filter's estimate of the noisy observation (:class:`agents.estimator.KalmanFiltered`,
+    the noise std the fault's; with ``compensate`` the prediction starts from the
+    estimate; not the oracle either); ``on_episode(metrics)`` is
     called as each episode finishes; ``progress`` is a progress-bar label (None: no bar).
     """
     from agents.registry import check_scenarios
@@ -110,6 +114,9 @@ def run_suite(policy_spec: str, scenarios, seed: int = 0, record_dir: Path | Non
     if compensate and faults is not None and policy_spec != "oracle":
         from agents.predictor import DelayCompensated
         policy = DelayCompensated.for_faults(policy, env, faults)
+    if filtered and faults is not None and policy_spec != "oracle":
+        from agents.estimator import KalmanFiltered
+        policy = KalmanFiltered.for_faults(policy, env, faults)
     logs, metrics = [], []
     bar = None
     if progress is not None:
@@ -137,7 +144,7 @@ def episode_lines_path(out: str | Path) -> Path:
 
 def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = None, record_dir=None,
                     seed: int = 0, oracle_ratio: bool = True, faults=None, progress: bool = False,
-                    env_config=None, compensate: bool = False) -> dict:
+                    env_config=None, compensate: bool = False, filtered: bool = False) -> dict:
     """Evaluate and (optionally) write ``out`` JSON: ``{"scenarios": [...], "summary": {...}}``.
 
     With ``out``, each episode's metrics are appended to
@@ -145,7 +152,7 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
     the evaluated policy, then ``"oracle"`` for the reference runs); ``out``
     itself is written at the end. ``faults`` (an :class:`envs.faults.FaultConfig`)
     applies to the evaluated policy; the oracle reference of the crossing-time
-    ratio always runs fault-free (it is the ideal); ``compensate``: see
+    ratio always runs fault-free (it is the ideal); ``compensate``, ``filtered``: see
     :func:`run_suite`. ``progress`` shows a bar.
     ``env_config`` is the env of every run (e.g. the roundabout world), see :func:`run_suite`.
     """
@@ -167,7 +174,7 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
     try:
         _, metrics = run_suite(policy, suite, seed, Path(record_dir) if record_dir else None, faults=faults,
                                on_episode=writer(policy), progress=policy if progress else None,
-                               env_config=env_config, compensate=compensate)
+                               env_config=env_config, compensate=compensate, filtered=filtered)
         rows = [m.to_dict() for m in metrics]
         summary = summarize(metrics)
         if oracle_ratio and policy != "oracle":
@@ -191,6 +198,7 @@ def evaluate_policy(policy: str, scenarios="paper", out: str | Path | None = Non
     if faults is not None and faults.active:
         result["faults"] = faults.to_dict()
         result["compensated"] = bool(compensate)
+        result["filtered"] = bool(filtered)
     if out is not None:
         from aseq_marl.runs import atomic_write_text
         Path(out).parent.mkdir(parents=True, exist_ok=True)

@@ -6,7 +6,13 @@ scenarios (:func:`envs.scenarios.random_suite`) once per fault level
 row per (policy, fault level); :func:`format_fault_table` renders the rows as
 the report's markdown table. From the command line::
 
-    python -m aseq_marl.experiments_faults --policy ASEQ=logs/my_run --n 1000 --out logs/faults.md
+    aseq faults --policy ASEQ=logs/my_run --n 1000 --out logs/faults.md
+
+(``python -m aseq_marl.experiments_faults`` takes the same flags). A policy given with
+``--compensate NAME=SPEC`` predicts its latency and action delay away
+(:class:`agents.predictor.DelayCompensated`), one given with ``--filter NAME=SPEC`` filters
+its observation noise (:class:`agents.estimator.KalmanFiltered`); a name given to both does
+both (the filter first, the prediction from the filtered observation).
 
 The oracle plans once per scenario from the true initial state and replays the
 plan open-loop (:class:`agents.oracle.OraclePolicy`), so observation faults
@@ -37,9 +43,12 @@ DEFAULT_SUITE = {"seed": 4242, "target_speed_mps": (10.0, 18.0), "arrival_gap_s"
 """The random malicious suite of the table (:func:`envs.scenarios.random_suite` arguments besides ``n``)."""
 
 
-def _policy_rows(name: str, spec: str, suite, levels: Sequence[str], seed: int, compensate: bool = False) -> list[dict]:
+def _policy_rows(name: str, spec: str, suite, levels: Sequence[str], seed: int, compensate: bool = False,
+                 filter_config: dict | None = None) -> list[dict]:
     """Every fault level for one policy (one worker job); ``compensate``: the policy predicts its
-    latency and action delay away (:class:`agents.predictor.DelayCompensated`)."""
+    latency and action delay away (:class:`agents.predictor.DelayCompensated`); ``filter_config``
+    (the fields of an :class:`agents.estimator.EstimatorConfig`, or None: no filter): the policy
+    filters its observation noise (:class:`agents.estimator.KalmanFiltered`)."""
     from agents.oracle import OraclePolicy
     from aseq_marl.episode import run_episode
     from aseq_marl.experiments import make_policy
@@ -70,6 +79,9 @@ def _policy_rows(name: str, spec: str, suite, levels: Sequence[str], seed: int, 
         if compensate and spec != "oracle":
             from agents.predictor import DelayCompensated
             policy = DelayCompensated.for_faults(policy, env, faults)
+        if filter_config is not None and spec != "oracle":
+            from agents.estimator import EstimatorConfig, KalmanFiltered
+            policy = KalmanFiltered.for_faults(policy, env, faults, EstimatorConfig.from_dict(filter_config))
         t0 = time.process_time()
         ms = [episode_metrics(run_episode(env, {"ego": policy}, seed=seed, scenario=sc)) for sc in suite]
         cpu = time.process_time() - t0
@@ -86,7 +98,7 @@ def _policy_rows(name: str, spec: str, suite, levels: Sequence[str], seed: int, 
 
 def fault_table(policies: Mapping[str, str], levels: Sequence[str | FaultConfig] = DEFAULT_LEVELS, n: int = 1000,
                 suite_seed: int = DEFAULT_SUITE["seed"], seed: int = 0, workers: int = 1,
-                compensated: Sequence[str] = ()) -> list[dict]:
+                compensated: Sequence[str] = (), filtered: Sequence[str] = (), filter_config=None) -> list[dict]:
     """Rows ``{policy, faults, episodes, collisions, collision_rate, timeouts, crossing_time_mean_s,
     crossing_time_median_s, cpu_s, crossing_times_s}`` for each policy and fault level.
 
@@ -100,6 +112,10 @@ def fault_table(policies: Mapping[str, str], levels: Sequence[str | FaultConfig]
     workers : processes (one job per policy)
     compensated : names of ``policies`` that predict their latency and action delay away
         (:class:`agents.predictor.DelayCompensated`)
+    filtered : names of ``policies`` that filter their observation noise
+        (:class:`agents.estimator.KalmanFiltered`; a name in both lists does both)
+    filter_config : the filters' :class:`agents.estimator.EstimatorConfig` (default: the default
+        one); the measurement stds it leaves unset are each fault level's noise
 
     Crossing times are over the episodes that crossed without a collision.
     """
@@ -110,10 +126,14 @@ def fault_table(policies: Mapping[str, str], levels: Sequence[str | FaultConfig]
     labels = [lv.label() if isinstance(lv, FaultConfig) else parse_faults(lv).label() for lv in levels]
     kw = {k: v for k, v in DEFAULT_SUITE.items() if k != "seed"}
     suite = random_suite(n, suite_seed, **kw)
-    unknown = sorted(set(compensated) - set(policies))
-    if unknown:
-        raise ValueError(f"compensated: no policy named {', '.join(map(repr, unknown))}")
-    jobs = [(name, spec, suite, labels, seed, name in compensated) for name, spec in policies.items()]
+    for what, names in (("compensated", compensated), ("filtered", filtered)):
+        unknown = sorted(set(names) - set(policies))
+        if unknown:
+            raise ValueError(f"{what}: no policy named {', '.join(map(repr, unknown))}")
+    from agents.estimator import EstimatorConfig
+    fcfg = (filter_config if filter_config is not None else EstimatorConfig()).to_dict()  # checked before any work
+    jobs = [(name, spec, suite, labels, seed, name in compensated, fcfg if name in filtered else None)
+            for name, spec in policies.items()]
     out = _pool_map(_policy_rows, jobs, workers, "fault table")
     return [row for rows in out for row in rows]
 
@@ -156,33 +176,69 @@ def _name_specs(items: Sequence[str], flag: str) -> dict[str, str] | None:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m aseq_marl.experiments_faults", description=__doc__.split("\n")[0])
-    ap.add_argument("--policy", action="append", default=[],
-                    help="NAME=SPEC (repeatable); default: oracle, yielding, constant")
-    ap.add_argument("--compensate", action="append", default=[],
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    """The fault table's flags (``aseq faults`` and ``python -m aseq_marl.experiments_faults``)."""
+    ap.add_argument("--policy", action="append", default=[], metavar="NAME=SPEC",
+                    help="NAME=SPEC (repeatable): a run directory, a checkpoint, 'oracle' or a scripted ego name; "
+                         "default: oracle, yielding, constant")
+    ap.add_argument("--compensate", action="append", default=[], metavar="NAME=SPEC",
                     help="NAME=SPEC (repeatable): a policy that predicts its latency and action delay away "
                          "(agents.predictor)")
+    ap.add_argument("--filter", action="append", default=[], metavar="NAME=SPEC",
+                    help="NAME=SPEC (repeatable): a policy that filters its observation noise with a Kalman filter "
+                         "(agents.estimator); a NAME also given to --compensate does both")
+    ap.add_argument("--filter-config", metavar="JSON",
+                    help="the filters' EstimatorConfig fields as a JSON object, e.g. '{\"accel_noise_mps2\": 0.5}' "
+                         "(default: the defaults; unset measurement stds are each level's noise)")
     ap.add_argument("--n", type=int, default=1000, help="random malicious scenarios (default: %(default)s)")
+    ap.add_argument("--suite-seed", type=int, default=DEFAULT_SUITE["seed"],
+                    help="seed of the random malicious suite (default: %(default)s)")
     ap.add_argument("--levels", default=";".join(DEFAULT_LEVELS), help="fault levels separated by ';'")
-    ap.add_argument("--seed", type=int, default=0, help="episode seed (default: %(default)s)")
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0, help="episode seed: every scenario gets it (default: %(default)s)")
+    ap.add_argument("--workers", type=int, default=1, help="processes, one job per policy (default: %(default)s)")
     ap.add_argument("--no-baselines", action="store_true", help="only the --policy ones (no oracle, yielding, constant)")
     ap.add_argument("--out", help="markdown file to write (a .json with the rows goes beside it)")
-    args = ap.parse_args(argv)
-    compensated = _name_specs(args.compensate, "--compensate")
-    plain = _name_specs(args.policy, "--policy")
-    if compensated is None or plain is None:
+
+
+def _filter_config(text: str | None):
+    """The ``--filter-config`` JSON as an :class:`agents.estimator.EstimatorConfig` (None: the default)."""
+    from agents.estimator import EstimatorConfig
+    from aseq_marl.model.config import ConfigError
+    if text is None:
+        return None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"--filter-config: not JSON ({exc.msg})") from None
+    try:
+        return EstimatorConfig.from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"--filter-config: {exc}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    """The fault table for parsed :func:`add_arguments` flags: print it, write ``--out``."""
+    named = {flag: _name_specs(getattr(args, flag.strip("-")), flag) for flag in ("--policy", "--filter", "--compensate")}
+    if any(v is None for v in named.values()):
         return 2
-    policies = {**compensated, **plain}
+    policies: dict[str, str] = {}
+    for flag, specs in named.items():
+        for name, spec in specs.items():
+            if policies.get(name, spec) != spec:
+                print(f"{flag}: {name!r} is already {policies[name]!r}, not {spec!r}", file=sys.stderr)
+                return 2
+            policies[name] = spec
+    compensated, filtered = named["--compensate"], named["--filter"]
+    filter_config = _filter_config(args.filter_config)
     if not args.no_baselines:
         policies.update({p: p for p in ("oracle", "yielding", "constant") if p not in policies.values()})
     if not policies:
         print("no policies to evaluate", file=sys.stderr)
         return 2
     t0 = time.time()
-    rows = fault_table(policies, args.levels.split(";"), n=args.n, seed=args.seed, workers=args.workers,
-                       compensated=list(compensated))
+    rows = fault_table(policies, args.levels.split(";"), n=args.n, suite_seed=args.suite_seed, seed=args.seed,
+                       workers=args.workers, compensated=list(compensated), filtered=list(filtered),
+                       filter_config=filter_config)
     wall = time.time() - t0
     table = format_fault_table(rows)
     print(table)
@@ -193,6 +249,17 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.out).write_text(table + "\n")
         Path(args.out).with_suffix(".json").write_text(json.dumps({"rows": rows, "wall_s": wall}, indent=1))
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m aseq_marl.experiments_faults", description=__doc__.split("\n")[0])
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        return run(args)
+    except ValueError as exc:  # a bad config, spec or suite: one line, as 'aseq faults' says it
+        print(f"{ap.prog}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

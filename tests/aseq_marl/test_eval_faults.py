@@ -96,3 +96,74 @@ def test_eval_compensate_without_dead_time_warns(tmp_path, capsys):
     assert main(["eval", "--policy", "yielding", "--out", str(out), "--no-oracle", "--quiet", "--compensate",
                  "--faults", "noise=0.5"]) == 0
     assert "--compensate does nothing without a latency or delay" in capsys.readouterr().err
+
+
+def test_eval_filter_reads_the_estimate_and_says_so(tmp_path):
+    """``--filter``: the yielding ego reads a Kalman filter's estimate of its noisy observation
+    (agents.estimator): other crossing times than on the raw readings; the result says it."""
+    def run(name, *extra):
+        out = tmp_path / f"{name}.json"
+        assert main(["eval", "--policy", "yielding", "--scenarios", "random:8:3", "--out", str(out), "--no-oracle",
+                     "--quiet", "--faults", "noise=1", *extra]) == 0
+        res = json.loads(out.read_text())
+        return res, [r["crossing_time_s"] for r in res["scenarios"]]
+    raw, t_raw = run("raw")
+    est, t_est = run("est", "--filter")
+    both, _ = run("both", "--filter", "--compensate")
+    assert raw["filtered"] is False and est["filtered"] is True and both["filtered"] and both["compensated"]
+    assert t_est != t_raw
+
+
+def test_eval_filter_without_noise_warns(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["eval", "--policy", "yielding", "--out", str(out), "--no-oracle", "--quiet", "--filter",
+                 "--faults", "delay=1"]) == 0
+    assert "--filter does nothing without noise" in capsys.readouterr().err
+
+
+def test_fault_table_filtered_rows_and_unknown_names():
+    rows = fault_table({"y": "yielding", "yF": "yielding", "yFC": "yielding"}, ["none", "noise=1", "latency=3"], n=6,
+                       filtered=["yF", "yFC"], compensated=["yFC"])
+    by = {(r["policy"], r["faults"]): r["crossing_times_s"] for r in rows}
+    assert by["y", "none"] == by["yF", "none"] == by["yFC", "none"]  # no noise: nothing to filter
+    assert by["y", "noise=1"] != by["yF", "noise=1"]
+    assert by["yF", "noise=1"] == by["yFC", "noise=1"]  # no dead time: nothing to predict
+    assert by["yF", "latency=3"] == by["y", "latency=3"] != by["yFC", "latency=3"]
+    with pytest.raises(ValueError, match="filtered: no policy named 'z'"):
+        fault_table({"y": "yielding"}, ["none"], n=2, filtered=["z"])
+
+
+def test_aseq_faults_writes_the_table_and_its_rows(tmp_path, capsys):
+    out = tmp_path / "t.md"
+    rc = main(["faults", "--policy", "y=yielding", "--filter", "yF=yielding", "--n", "4", "--levels", "none;noise=1",
+               "--no-baselines", "--suite-seed", "7", "--out", str(out)])
+    assert rc == 0
+    md = out.read_text()
+    assert "y: collisions / 4" in md and "yF: collisions / 4" in md and "| noise=1 |" in md
+    assert md in capsys.readouterr().out
+    rows = json.loads(out.with_suffix(".json").read_text())["rows"]
+    assert [(r["policy"], r["faults"]) for r in rows] == [("y", "none"), ("y", "noise=1"), ("yF", "none"),
+                                                         ("yF", "noise=1")]
+
+
+def test_aseq_faults_help_and_the_module_entry_point(capsys):
+    with pytest.raises(SystemExit):
+        main(["faults", "--help"])
+    text = capsys.readouterr().out
+    assert "--filter NAME=SPEC" in text and "--compensate NAME=SPEC" in text and "--filter-config" in text
+    from aseq_marl import experiments_faults
+    assert experiments_faults.main(["--policy", "c=constant", "--n", "2", "--levels", "none", "--no-baselines"]) == 0
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--filter-config", '{"accel_noise": 1}'], "'accel_noise'"),
+    (["--filter-config", '{"accel_noise_mps2": -2}'], "EstimatorConfig.accel_noise_mps2"),
+    (["--filter-config", "{"], "--filter-config: not JSON"),
+    (["--filter", "y"], "expected NAME=SPEC"),
+    (["--filter", "y=constant"], "'y' is already 'yielding'"),
+])
+def test_aseq_faults_bad_flags_are_one_line(argv, words, capsys):
+    rc = main(["faults", "--policy", "y=yielding", "--n", "2", "--levels", "none", "--no-baselines", *argv])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err
