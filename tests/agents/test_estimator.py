@@ -63,14 +63,16 @@ class _Cycle:
         return [0, 0, 2, 9, 9, 9, 9, 9, 5, 3][self.t % 10]
 
 
-def _errors(faults: str, make_policy, config=None, episodes: int = 12, wrap: bool = True):
+def _errors(faults: str, make_policy, config=None, episodes: int = 12, wrap: bool = True, known: bool = True):
     """RMS error of each observation entry (the estimate, or the raw reading with ``wrap=False``), over
     the decisions from the 10th on while both vehicles approach the conflict point; one noise seed per
-    episode."""
+    episode. ``known=False``: the filter is not told the faults' action delay."""
     suite = random_suite(episodes, 99, target_speed_mps=(10.0, 18.0), arrival_gap_s=(-1.5, 1.5), prefix="kf")
     env = _env(faults, suite)
     spy = _Spy(make_policy(env), env)
-    pol = KalmanFiltered.for_faults(spy, env, parse_faults(faults), config) if wrap else spy
+    f = parse_faults(faults)
+    pol = KalmanFiltered(spy, env, (config or EstimatorConfig()).with_faults(f), f.latency_steps,
+                         f.action_delay_steps if known else 0) if wrap else spy
     err = []
     for seed, sc in enumerate(suite):
         spy.seen.clear()
@@ -112,6 +114,14 @@ def test_the_reported_acceleration_keeps_the_estimate_up_with_an_ego_that_brakes
     assert blind[O.OWN_SPEED] > 2 * fed[O.OWN_SPEED]
 
 
+def test_knowing_its_action_delay_the_filter_moves_the_ego_under_the_commands_applied():
+    def cycle(env):
+        return _Cycle()
+    known = _errors("noise=1,delay=3", cycle)
+    unknown = _errors("noise=1,delay=3", cycle, known=False)
+    assert known[O.OWN_SPEED] < 0.8 * unknown[O.OWN_SPEED]
+
+
 def test_without_noise_the_wrapper_is_the_identity():
     env = _env("latency=2")
     pol = KalmanFiltered.for_faults(_Cycle(), env, parse_faults("latency=2"))
@@ -146,7 +156,7 @@ def test_a_repeated_observation_is_no_new_reading_the_estimate_moves_on():
     pol = KalmanFiltered.for_faults(_Cycle(), env, parse_faults("noise=1"))
     obs = env.reset(seed=0, options={"scenario": "case_c"})[0]["ego"]
     first = pol.filtered(obs)
-    pol._steps += 1  # the next step delivers the same observation again (a dropped one)
+    pol.after_step({"ego": 0}, {"ego": obs}, {}, {})  # the next step delivers the same observation (a dropped one)
     again = pol.filtered(obs)
     v = first[O.OTHER_SPEED]
     assert again[O.OTHER_TO_CONFLICT] == pytest.approx(first[O.OTHER_TO_CONFLICT] - v * 0.1, abs=1e-4)
