@@ -190,7 +190,7 @@ class AgentConfig(Config):
         (``{"agent": {...}, "seed": ...}``) as ``aseq train`` writes it."""
         if data is None or not isinstance(data, dict):
             raise ConfigError(f"an agent config file must hold a JSON object, got {type(data).__name__}")
-        if "agent" in data and isinstance(data["agent"], dict) and set(data) <= {"agent", "seed", "environment"}:
+        if "agent" in data and isinstance(data["agent"], dict) and set(data) <= RUN_CONFIG_KEYS:
             check_run_config(data)
             data = data["agent"]
         return cls.from_dict(data)
@@ -200,6 +200,10 @@ class AgentConfig(Config):
         return make_payoff("standard", self.env, "ego")
 
 
+RUN_CONFIG_KEYS = {"agent", "seed", "checkpoint_every", "changes", "environment"}
+"""The keys of a run's ``config.json`` (:func:`aseq_marl.training.train` writes it)."""
+
+
 def check_run_config(data: dict) -> int | None:
     """The checks of a run's ``config.json`` beyond its agent config: ``seed`` a non-negative
     integer (or absent), ``environment`` a table (or absent). Returns the seed. The seed is
@@ -207,6 +211,11 @@ def check_run_config(data: dict) -> int | None:
     seed = data.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise ConfigError(f"run config field 'seed' must be a non-negative integer, got {seed!r}")
+    every = data.get("checkpoint_every")
+    if every is not None and (isinstance(every, bool) or not isinstance(every, int) or every < 0):
+        raise ConfigError(f"run config field 'checkpoint_every' must be a non-negative integer, got {every!r}")
+    if not isinstance(data.get("changes", []), list):
+        raise ConfigError(f"run config field 'changes' must be a list, got {data['changes']!r}")
     env = data.get("environment")
     if env is not None and not isinstance(env, dict):
         raise ConfigError(f"run config field 'environment' must be a table (the run's library versions), got {env!r}")

@@ -76,7 +76,7 @@ def trial(out: Path, kills: int, seed: int, config: str | None = None, checkpoin
 
 def report(record: dict, command: str) -> str:
     """The trial as markdown."""
-    lines = [f"# Random-kills trial", "", f"`{command}`", "",
+    lines = ["# Random-kills trial", "", f"`{command}`", "",
              f"{record['episodes']} episodes, lockstep batch {record['batch_size']}, a checkpoint (barrier) every "
              f"{record['checkpoint_every']} episodes; the uninterrupted run took {record['uninterrupted_s']} s.", "",
              "| stop | signal | resumed from episode | exit code | checkpoint after | last line |", "|---|---|---|---|---|---|"]

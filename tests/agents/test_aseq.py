@@ -16,6 +16,7 @@ from agents.aseq import (
 )
 from agents.aseq_agent import AgentConfig
 from aseq_marl.model.config import ConfigError
+from aseq_marl.runs import RunError
 from aseq_marl.training import load_policy, train
 from aseq_marl.training import make_learner as Learner
 from envs import observation as O
@@ -303,7 +304,10 @@ def test_resume_continues_from_checkpoint(tmp_path):
     cfg = _tiny_cfg("A", episodes=10)
     train(cfg, seed=1, out_dir=tmp_path / "a", progress=False, scenarios=sc)
     cfg2 = cfg.replace(qlearning=cfg.qlearning.replace(episodes=15))
-    res = train(cfg2, seed=1, out_dir=tmp_path / "b", progress=False, scenarios=sc, resume=tmp_path / "a" / "checkpoint.npz")
+    with pytest.raises(RunError, match=r"qlearning.episodes \(run: 10, now: 15\)"):  # a longer budget is a change
+        train(cfg2, seed=1, out_dir=tmp_path / "b", progress=False, scenarios=sc, resume=tmp_path / "a" / "checkpoint.npz")
+    res = train(cfg2, seed=1, out_dir=tmp_path / "b", progress=False, scenarios=sc, resume=tmp_path / "a" / "checkpoint.npz",
+                force=True)
     assert [c["episode"] for c in res.curve] == list(range(10, 15))
     for f in ("checkpoint.npz", "config.json", "learning_curve.csv", "learning_curve.png"):
         assert (tmp_path / "b" / f).is_file()
