@@ -30,6 +30,12 @@ import numpy as np
 SIGNALS = (signal.SIGKILL, signal.SIGINT, signal.SIGTERM)
 
 
+def _default_sigint() -> None:
+    """In the child: SIGINT at its default, so that the trial's SIGINT reaches ``aseq train``
+    even when the trial itself runs with SIGINT ignored (``nohup``, a background job)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _done(run: Path) -> int | None:
     from agents.aseq import CheckpointError, load_checkpoint
     try:
@@ -53,7 +59,8 @@ def trial(out: Path, kills: int, seed: int, config: str | None = None, checkpoin
     for k in range(kills + 1):
         before = _done(cut)
         args = ["--out", str(cut), "--resume", str(cut)] if before is not None else settings + ["--out", str(cut), "--force"]
-        p = subprocess.Popen(cmd + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        p = subprocess.Popen(cmd + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=_default_sigint)
         sig = SIGNALS[k % len(SIGNALS)] if k < kills else None
         if sig is not None:
             time.sleep(3.0 + rng.uniform(0.3, 1.3) * full_s / (kills + 1))

@@ -449,7 +449,8 @@ class StopRequest:
 
     The first signal sets :attr:`signum`; the run ends at its next barrier after
     writing a checkpoint. A second signal stops at once (``KeyboardInterrupt``); the
-    last checkpoint on disk then stands.
+    last checkpoint on disk then stands. A signal the process ignores (``SIG_IGN``, as
+    ``nohup`` and a shell's background jobs set SIGINT) stays ignored.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -472,7 +473,8 @@ class StopRequest:
     def __enter__(self) -> "StopRequest":
         if threading.current_thread() is threading.main_thread():
             for s in self.SIGNALS:
-                self._old[s] = signal.signal(s, self._handle)
+                if signal.getsignal(s) is not signal.SIG_IGN:
+                    self._old[s] = signal.signal(s, self._handle)
         return self
 
     def __exit__(self, *exc) -> None:

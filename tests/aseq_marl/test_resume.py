@@ -63,8 +63,18 @@ def test_a_batched_run_resumes_after_a_crash_to_the_uninterrupted_table(tmp_path
 
 # -- SIGINT / SIGTERM: stop at the next checkpoint ------------------------------------------------
 
+@pytest.fixture
+def handled():
+    """SIGINT and SIGTERM at Python's defaults for the test (a CI shell may have SIGINT ignored)."""
+    old = {s: signal.signal(s, h) for s, h in ((signal.SIGINT, signal.default_int_handler),
+                                               (signal.SIGTERM, signal.SIG_DFL))}
+    yield
+    for s, h in old.items():
+        signal.signal(s, h)
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_stops_a_one_at_a_time_run_after_its_episode(tmp_path, signum):
+def test_a_signal_stops_a_one_at_a_time_run_after_its_episode(tmp_path, signum, handled):
     cfg = tiny_cfg(30)
     full = train(cfg, seed=2, out_dir=tmp_path / "full", progress=False)
     with pytest.raises(TrainingInterrupted, match=f"stopped by {signal.Signals(signum).name} after 11 of 30") as exc:
@@ -74,11 +84,12 @@ def test_a_signal_stops_a_one_at_a_time_run_after_its_episode(tmp_path, signum):
     assert RunState.load(tmp_path / "cut", 30)[0].episodes_done == 11
     assert not (tmp_path / "cut" / LOCK_NAME).exists()
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     res = train(cfg, seed=2, out_dir=tmp_path / "cut", progress=False, resume=tmp_path / "cut")
     assert np.array_equal(res.last_q, full.last_q) and res.curve == full.curve
 
 
-def test_a_signal_stops_a_batched_run_at_its_next_barrier(tmp_path):
+def test_a_signal_stops_a_batched_run_at_its_next_barrier(tmp_path, handled):
     cfg = batched_cfg(200)
     full = train(cfg, seed=3, out_dir=tmp_path / "full", progress=False, checkpoint_every=25)
     with pytest.raises(TrainingInterrupted, match="after 100 of 200"):
@@ -88,7 +99,7 @@ def test_a_signal_stops_a_batched_run_at_its_next_barrier(tmp_path):
     assert np.array_equal(res.last_q, full.last_q) and res.curve == full.curve
 
 
-def test_a_signal_drains_a_batched_run_without_barriers(tmp_path):
+def test_a_signal_drains_a_batched_run_without_barriers(tmp_path, handled):
     cfg = batched_cfg(400)
     with pytest.raises(TrainingInterrupted) as exc:
         train(cfg, seed=0, out_dir=tmp_path / "r", progress=False, on_episode=signal_at(60, signal.SIGINT),
@@ -140,6 +151,16 @@ def test_kill9_and_sigterm_of_a_default_batched_cli_run_resume_to_the_uninterrup
     r = subprocess.run(cmd + ["--resume", str(cut)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     same_run(tmp_path / "full", cut)
+
+
+def test_an_ignored_signal_stays_ignored(tmp_path):
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as under nohup
+    try:
+        res = train(tiny_cfg(6), seed=0, out_dir=tmp_path / "r", progress=False, on_episode=signal_at(2, signal.SIGINT),
+                    stop_on_signal=True)
+        assert len(res.curve) == 6 and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 # -- one writer per folder ------------------------------------------------------------------------
