@@ -9,9 +9,11 @@ with ``--seed``::
 
     python -m aseq_marl.kill_trial --out logs/kills --kills 6 --seed 11 [--config CFG.json] [--report docs/reports/resume_kills.md]
 
-Each stop lands ``3 s + u x T / (kills + 1)`` after its process starts, with ``T`` the
-uninterrupted run's time and ``u`` uniform in [0.3, 1.3], so the stops spread over the
-run and the last process runs it to the end.
+Each stop waits until its process has written a checkpoint beyond the one it resumed
+from (so every stop finds the run in progress), then lands ``u x S`` later, with ``S``
+the uninterrupted run's time per checkpoint interval and ``u`` uniform in [0, 1]: at a
+random moment between two checkpoints, with episodes in flight. The last process runs
+the run to its end.
 """
 
 from __future__ import annotations
@@ -55,6 +57,8 @@ def trial(out: Path, kills: int, seed: int, config: str | None = None, checkpoin
     t0 = time.monotonic()
     subprocess.run(cmd + settings + ["--out", str(out / "full")], check=True, capture_output=True)
     full_s = time.monotonic() - t0
+    every = json.loads((out / "full" / "config.json").read_text())["checkpoint_every"]
+    segment_s = full_s * every / episodes if every else full_s / (kills + 1)
     rng, cut, stops = random.Random(seed), out / "cut", []
     for k in range(kills + 1):
         before = _done(cut)
@@ -63,7 +67,9 @@ def trial(out: Path, kills: int, seed: int, config: str | None = None, checkpoin
                              preexec_fn=_default_sigint)
         sig = SIGNALS[k % len(SIGNALS)] if k < kills else None
         if sig is not None:
-            time.sleep(3.0 + rng.uniform(0.3, 1.3) * full_s / (kills + 1))
+            while p.poll() is None and (_done(cut) or 0) <= (before or 0):
+                time.sleep(0.05)
+            time.sleep(rng.uniform(0.0, 1.0) * segment_s)
             p.send_signal(sig)
         _, err = p.communicate()
         lines = err.strip().splitlines()
@@ -77,7 +83,7 @@ def trial(out: Path, kills: int, seed: int, config: str | None = None, checkpoin
     same["selected_episode"] = summary[0]["selected_episode"] == summary[1]["selected_episode"]
     return {"episodes": episodes, "batch_size": (AgentConfig.from_file_dict(json.loads(Path(config).read_text()))
                                                  if config else AgentConfig()).qlearning.training_batch_size,
-            "checkpoint_every": json.loads((out / "full" / "config.json").read_text())["checkpoint_every"],
+            "checkpoint_every": every,
             "kills": kills, "seed": seed, "uninterrupted_s": round(full_s, 1), "stops": stops, "identical": same}
 
 
