@@ -242,15 +242,3 @@ def check_new_folder(folder: str | os.PathLike, *, flag: str = "--out") -> Path:
     if p.is_dir() and any(p.iterdir()):
         raise OutputPathError(f"{flag} {_q(p)} already holds files; choose a new or empty folder")
     return p
-
-
-def save_figure(fig, path: str | os.PathLike, **savefig_kw) -> Path:
-    """``fig.savefig`` into memory, then written atomically (a figure replaces only a regular
-    file, never through a link: :func:`aseq_marl.model.files.atomic_write_bytes`)."""
-    import io
-
-    from aseq_marl.model.files import atomic_write_bytes
-    path = Path(path)
-    buf = io.BytesIO()
-    fig.savefig(buf, format=savefig_kw.pop("format", path.suffix.lstrip(".") or "png"), **savefig_kw)
-    return atomic_write_bytes(path, buf.getvalue())

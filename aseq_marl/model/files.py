@@ -233,24 +233,15 @@ def default_file_mode() -> int:
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically; the folder must exist, and ``path`` must be
-    missing or a regular file (:func:`check_replaceable`)."""
-    path = check_replaceable(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_write_via`, the data flushed and
+    fsynced); the folder must exist, and ``path`` must be missing or a regular file
+    (:func:`check_replaceable`)."""
+    def write(tmp: Path) -> None:
+        with os.fdopen(os.open(tmp, os.O_WRONLY | os.O_TRUNC), "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, default_file_mode())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and exc.filename is None:
-            exc.filename = str(path)  # a full disk's ENOSPC from write() names no file: name the target
-        raise
-    return path
+    return atomic_write_via(path, write)
 
 
 def atomic_write_via(path: str | os.PathLike, write: Callable[[Path], Any]) -> Path:
@@ -269,7 +260,7 @@ def atomic_write_via(path: str | os.PathLike, write: Callable[[Path], Any]) -> P
         if os.path.exists(tmp):
             os.unlink(tmp)
         if isinstance(exc, OSError) and exc.filename is None:
-            exc.filename = str(path)
+            exc.filename = str(path)  # a full disk's ENOSPC from write() names no file: name the target
         raise
     return path
 
