@@ -64,9 +64,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.predictor import ObservationView
 from aseq_marl.model.config import Config, ConfigError, param
 from envs import observation as O
-from envs.faults import idle_action
 from envs.kinematics import VehicleState
 
 PRIOR_POS_STD_M = 1000.0
@@ -175,7 +175,7 @@ class PathKalman:
         self.a = float(obs[ia])  # the acceleration entries carry no noise
 
 
-class KalmanFiltered:
+class KalmanFiltered(ObservationView):
     """``policy`` acting on filtered observations (module docstring).
 
     ``env``: the env the policy plays (faulted or not); its unwrapped world gives the paths and
@@ -192,17 +192,10 @@ class KalmanFiltered:
             if getattr(config, name) is None:
                 raise ConfigError(f"KalmanFiltered: EstimatorConfig.{name} is unset (null); "
                                   f"use KalmanFiltered.for_faults or set it")
-        for name, v in (("latency_steps", latency_steps), ("action_delay_steps", action_delay_steps)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"KalmanFiltered: {name} must be an integer >= 0, got {v!r}")
-        self.policy, self.config = policy, config
-        self.k, self.d = latency_steps, action_delay_steps
-        self.base = getattr(env, "unwrapped", env)
-        acc = self.base.world.accelerations["ego"]
-        self._acc = [float(x) for x in acc]
-        self._idle = idle_action(acc)
+        super().__init__(policy, env, latency_steps, action_delay_steps)
+        self.config = config
         self.active = bool(config.pos_std_m or config.speed_std_mps)
-        self._reset_filters()
+        self.restart()
 
     @classmethod
     def for_faults(cls, policy, env, faults, config: EstimatorConfig | None = None) -> "KalmanFiltered":
@@ -211,33 +204,15 @@ class KalmanFiltered:
         return cls(policy, env, (config or EstimatorConfig()).with_faults(faults), faults.latency_steps,
                    faults.action_delay_steps)
 
-    def __getattr__(self, name):  # diagnostics, name, ... of the wrapped policy
-        return getattr(self.policy, name)
-
-    def _reset_filters(self) -> None:
+    def restart(self) -> None:
         w = self.base.world
         self.filters = {a: PathKalman(w, a, self.config) for a in ("ego", "target")}
         self._last_raw: np.ndarray | None = None
         self._estimate: np.ndarray | None = None
-        self._sent: list[int] = []
-        self._steps, self._done, self._t = 0, -1, 0
+        self._done, self._t = -1, 0
 
-    def reset(self, seed=None) -> None:
-        self._reset_filters()
-        self.policy.reset(seed)
-
-    def act(self, obs) -> int:
-        a = int(self.policy.act(self.filtered(obs)))
-        self._sent.append(a)
-        return a
-
-    def after_step(self, actions, obs, rewards, infos) -> None:
-        self._steps += 1
-        if "ego" in obs:
-            obs = dict(obs, ego=self.filtered(obs["ego"]))
-        hook = getattr(self.policy, "after_step", None)
-        if hook is not None:
-            hook(actions, obs, rewards, infos)
+    def view(self, obs):
+        return self.filtered(obs)
 
     def filtered(self, obs):
         """The estimate for the ego observation ``obs`` of the current step. Each step's observation
@@ -248,11 +223,6 @@ class KalmanFiltered:
             self._estimate = self.take_in(obs)
             self._done = self._steps
         return self._estimate
-
-    def applied_command(self, j: int) -> int:
-        """The action the env applies at step ``j``: the one sent ``d`` steps earlier."""
-        i = j - self.d
-        return self._sent[i] if 0 <= i < len(self._sent) else self._idle
 
     def take_in(self, obs) -> np.ndarray:
         """Filter one observation (taken at step ``max(0, e - k)``) and rebuild it from the estimates."""

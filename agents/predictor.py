@@ -38,15 +38,18 @@ from envs.faults import idle_action
 from envs.kinematics import VehicleState
 
 
-class DelayCompensated:
-    """``policy`` acting on observations predicted ``latency_steps`` + ``action_delay_steps``
-    ahead (module docstring). ``env``: the env the policy plays (faulted or not); its
-    unwrapped world gives the paths, the actuator and the dynamics."""
+class ObservationView:
+    """Base of the ego wrappers that know their own dead time: ``policy`` reads
+    :meth:`view` of each observation (in ``act`` and in the ``after_step`` a learner updates
+    itself in) instead of the observation itself, and the wrapper remembers the commands it
+    sent, so it knows which one the env applies at each step under an action delay of
+    ``action_delay_steps`` (:meth:`applied_command`). ``env``: the env the policy plays
+    (faulted or not); its unwrapped world gives the paths, the actuator and the dynamics."""
 
     def __init__(self, policy, env, latency_steps: int = 0, action_delay_steps: int = 0):
         for name, v in (("latency_steps", latency_steps), ("action_delay_steps", action_delay_steps)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"DelayCompensated: {name} must be an integer >= 0, got {v!r}")
+                raise ValueError(f"{type(self).__name__}: {name} must be an integer >= 0, got {v!r}")
         self.policy = policy
         self.base = getattr(env, "unwrapped", env)
         self.k, self.d = latency_steps, action_delay_steps
@@ -56,21 +59,23 @@ class DelayCompensated:
         self._sent: list[int] = []
         self._steps = 0
 
-    @classmethod
-    def for_faults(cls, policy, env, faults) -> "DelayCompensated":
-        """``policy`` compensating the latency and action delay of ``faults``
-        (an :class:`envs.faults.FaultConfig`)."""
-        return cls(policy, env, faults.latency_steps, faults.action_delay_steps)
+    def view(self, obs):
+        """What the policy reads in place of the ego observation ``obs`` of the current step."""
+        raise NotImplementedError
+
+    def restart(self) -> None:
+        """Per-episode state of a subclass, cleared at :meth:`reset`."""
 
     def __getattr__(self, name):  # diagnostics, name, ... of the wrapped policy
         return getattr(self.policy, name)
 
     def reset(self, seed=None) -> None:
         self._sent, self._steps = [], 0
+        self.restart()
         self.policy.reset(seed)
 
     def act(self, obs) -> int:
-        a = int(self.policy.act(self.predict(obs)))
+        a = int(self.policy.act(self.view(obs)))
         self._sent.append(a)
         return a
 
@@ -80,13 +85,28 @@ class DelayCompensated:
         if hook is None:
             return
         if "ego" in obs:
-            obs = dict(obs, ego=self.predict(obs["ego"]))
+            obs = dict(obs, ego=self.view(obs["ego"]))
         hook(actions, obs, rewards, infos)
 
     def applied_command(self, j: int) -> int:
         """The action the env applies at step ``j``: the one sent ``d`` steps earlier."""
         i = j - self.d
         return self._sent[i] if 0 <= i < len(self._sent) else self._idle
+
+
+class DelayCompensated(ObservationView):
+    """``policy`` acting on observations predicted ``latency_steps`` + ``action_delay_steps``
+    ahead (module docstring). ``env``: the env the policy plays (faulted or not); its
+    unwrapped world gives the paths, the actuator and the dynamics."""
+
+    @classmethod
+    def for_faults(cls, policy, env, faults) -> "DelayCompensated":
+        """``policy`` compensating the latency and action delay of ``faults``
+        (an :class:`envs.faults.FaultConfig`)."""
+        return cls(policy, env, faults.latency_steps, faults.action_delay_steps)
+
+    def view(self, obs):
+        return self.predict(obs)
 
     def predict(self, obs):
         """The ego observation ``obs`` (taken at ``max(0, e - k)``) predicted to step ``e + d``."""
