@@ -146,10 +146,11 @@ def _resumed_run(path: str) -> tuple:
     """The config, seed and checkpoint interval a ``--resume`` checkpoint (or run folder) was trained with."""
     from agents.aseq import load_checkpoint
     from agents.aseq_agent import check_compatible
+    from aseq_marl.runs import recorded_interval
     p = Path(path)
     _, meta = load_checkpoint(p / "checkpoint_last.npz" if p.is_dir() else p)
     seed = meta.get("seed", 0)
-    return check_compatible(meta), seed if isinstance(seed, int) else 0, meta.get("checkpoint_every", DEFAULT_CHECKPOINT_EVERY)
+    return check_compatible(meta), seed if isinstance(seed, int) else 0, recorded_interval(meta, DEFAULT_CHECKPOINT_EVERY)
 
 
 def _warn_file_seed(args, data: dict) -> None:

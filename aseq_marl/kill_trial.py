@@ -53,7 +53,8 @@ def trial(out: Path, kills: int, seed: int, config: str | None = None, checkpoin
     cmd = [sys.executable, "-m", "aseq_marl.cli", "train", "--quiet"]
     settings = (["--config", config] if config else []) + (
         ["--checkpoint-every", str(checkpoint_every)] if checkpoint_every is not None else [])
-    episodes = (AgentConfig.from_file_dict(json.loads(Path(config).read_text())) if config else AgentConfig()).qlearning.episodes
+    run_cfg = AgentConfig.from_file_dict(json.loads(Path(config).read_text())) if config else AgentConfig()
+    episodes = run_cfg.qlearning.episodes
     t0 = time.monotonic()
     subprocess.run(cmd + settings + ["--out", str(out / "full")], check=True, capture_output=True)
     full_s = time.monotonic() - t0
@@ -81,8 +82,7 @@ def trial(out: Path, kills: int, seed: int, config: str | None = None, checkpoin
     same["learning_curve.csv"] = (out / "full" / "learning_curve.csv").read_text() == (cut / "learning_curve.csv").read_text()
     summary = [json.loads((d / "train_summary.json").read_text()) for d in (out / "full", cut)]
     same["selected_episode"] = summary[0]["selected_episode"] == summary[1]["selected_episode"]
-    return {"episodes": episodes, "batch_size": (AgentConfig.from_file_dict(json.loads(Path(config).read_text()))
-                                                 if config else AgentConfig()).qlearning.training_batch_size,
+    return {"episodes": episodes, "batch_size": run_cfg.qlearning.training_batch_size,
             "checkpoint_every": every,
             "kills": kills, "seed": seed, "uninterrupted_s": round(full_s, 1), "stops": stops, "identical": same}
 

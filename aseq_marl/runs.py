@@ -231,9 +231,13 @@ class RunState:
         ``checkpoint.npz`` (the table selected so far, what ``aseq eval`` plays)."""
         self.capture(learner, env)
         self.save(out / "checkpoint_last.npz", meta)
-        selected = learner.table.q if self.best_q is None else self.best_q
-        save_checkpoint(out / "checkpoint.npz", selected, dict(meta, selected_episode=self.best_episode,
-                                                               validation_score=self.best_score))
+        self.save_selected(out, meta)
+
+    def save_selected(self, out: Path, meta: dict) -> Path:
+        """Write ``checkpoint.npz``: the table model selection picked, or the last one without a selection."""
+        selected = self.q if self.best_q is None else self.best_q
+        return save_checkpoint(out / "checkpoint.npz", selected, dict(meta, selected_episode=self.best_episode,
+                                                                      validation_score=self.best_score))
 
     def save(self, path: Path, meta: dict) -> Path:
         """Write ``checkpoint_last.npz`` (atomic; checksummed by :func:`save_checkpoint`)."""
@@ -270,9 +274,7 @@ class RunState:
         if isinstance(done, bool) or not isinstance(done, int) or done < 0:
             raise CheckpointError(f"checkpoint {str(p)!r}: episodes_done must be a non-negative integer, got {done!r}")
         if done > episodes or (done == episodes and not finished_ok):
-            how = "pass a larger --episodes" if force else "pass a larger --episodes with --force"
-            raise RunError(f"the run in {str(p)!r} is finished: {done} of {episodes} episodes done; "
-                           f"{how} to continue it")
+            raise finished_error(p, done, episodes, force)
         st = cls(episodes_done=done, q=q)
         if meta.get("kind") != STATE_KIND:
             return st, meta
@@ -392,12 +394,6 @@ class RunLock:
             os.close(self._fd)
             self._fd = None
 
-    def __enter__(self) -> "RunLock":
-        return self.acquire()
-
-    def __exit__(self, *exc) -> None:
-        self.release()
-
 
 # ----------------------------------------------------------------------------
 # resuming a run as it was started
@@ -425,12 +421,17 @@ def resume_changes(meta: dict, cfg_dict: dict, seed: int, checkpoint_every: int)
     return changes
 
 
-def checkpoint_interval(path: str | os.PathLike, default: int = 0) -> int:
-    """The checkpoint interval a checkpoint (or run folder) records (``default`` when it has none)."""
-    p = Path(path)
-    _, meta = load_checkpoint(p / "checkpoint_last.npz" if p.is_dir() else p)
+def recorded_interval(meta: dict, default: int = 0) -> int:
+    """The checkpoint interval a checkpoint's metadata records (``default`` when it has none
+    or holds no non-negative integer)."""
     every = meta.get("checkpoint_every", default)
     return every if isinstance(every, int) and not isinstance(every, bool) and every >= 0 else default
+
+
+def finished_error(path, done: int, episodes: int, force: bool) -> RunError:
+    """The refusal to resume a run that has done its ``episodes`` (``done`` of them)."""
+    how = "pass a larger --episodes" if force else "pass a larger --episodes with --force"
+    return RunError(f"the run in {str(path)!r} is finished: {done} of {episodes} episodes done; {how} to continue it")
 
 
 def describe_changes(changes: list[tuple[str, Any, Any]], limit: int = 4) -> str:

@@ -112,9 +112,8 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
     barrier), and a resumed run keeps its interval.
     """
     from aseq_marl import runs
-    if checkpoint_every is None:
-        checkpoint_every = runs.checkpoint_interval(resume) if resume is not None else 0
-    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every < 0:
+    if checkpoint_every is not None and (isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int)
+                                         or checkpoint_every < 0):
         raise ConfigError(f"checkpoint_every must be a non-negative integer, got {checkpoint_every!r}")
     n = cfg.qlearning.episodes
     if out_dir is not None:
@@ -122,12 +121,13 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
         if Path(out_dir).is_dir():
             runs.RunLock.check(out_dir)  # a live writer: refused before any work
     state, changes = runs.RunState(), []
-    if resume is not None:
-        state, changes = _resumed(resume, cfg, seed, checkpoint_every, force)
+    if resume is None:
+        checkpoint_every = 0 if checkpoint_every is None else checkpoint_every
+    else:
+        state, changes, checkpoint_every = _resumed(resume, cfg, seed, checkpoint_every, force)
         if state.episodes_done == n:  # killed while writing its end files: write them from the state
             if out_dir is None or not state.exact:
-                raise runs.RunError(f"the run in {str(resume)!r} is finished: {n} of {n} episodes done; "
-                                    f"pass a larger --episodes with --force to continue it")
+                raise runs.finished_error(resume, n, n, force)
             lock = _lock(out_dir)
             try:
                 return _complete(cfg, seed, state, runs.prepare_out_dir(out_dir, resume=True), checkpoint_every)
@@ -154,19 +154,22 @@ def train(cfg: AgentConfig, seed: int = 0, out_dir: str | Path | None = None, *,
             lock.release()
 
 
-def _resumed(resume, cfg: AgentConfig, seed: int, checkpoint_every: int, force: bool):
-    """The run state to continue from, and the settings that differ from the run's own
-    (refused with :class:`aseq_marl.runs.RunError` naming them unless ``force``)."""
+def _resumed(resume, cfg: AgentConfig, seed: int, checkpoint_every: int | None, force: bool):
+    """The run state to continue from, the settings that differ from the run's own (refused
+    with :class:`aseq_marl.runs.RunError` naming them unless ``force``), and the checkpoint
+    interval (None: the run's own)."""
     from aseq_marl import runs
     state, meta = runs.RunState.load(resume, cfg.qlearning.episodes, force=force,
                                      finished_ok=_unfinished(resume))
+    if checkpoint_every is None:
+        checkpoint_every = runs.recorded_interval(meta)
     changes = runs.resume_changes(meta, cfg.to_dict(), seed, checkpoint_every)
     if changes and not force:
         raise runs.RunError(f"--resume {str(resume)!r}: the run was started with other settings: "
                             f"{runs.describe_changes(changes)}; resume without them to continue the run as it "
                             f"was started, or pass --force to continue under the new ones")
     check_compatible(meta, cfg)  # a forced change must still fit the table
-    return state, changes
+    return state, changes, checkpoint_every
 
 
 def _unfinished(resume) -> bool:
@@ -179,15 +182,12 @@ def _unfinished(resume) -> bool:
 def _complete(cfg: AgentConfig, seed: int, state, out: Path, checkpoint_every: int) -> TrainResult:
     """The end files of a run whose last checkpoint holds every episode (a kill during its
     end writes), from that checkpoint's state."""
-    from agents.aseq import save_checkpoint
     n = cfg.qlearning.episodes
     curve = sorted(state.curve, key=lambda c: c["episode"])
     result = TrainResult(state.q if state.best_q is None else state.best_q, curve, state.seconds,
                          plateau_episode([c["return"] for c in curve]), out, state.q, state.best_episode,
                          state.best_score, state.validations)
-    meta = dict(checkpoint_meta(cfg, seed, n), checkpoint_every=checkpoint_every)
-    save_checkpoint(out / "checkpoint.npz", result.q, dict(meta, selected_episode=state.best_episode,
-                                                           validation_score=state.best_score))
+    state.save_selected(out, dict(checkpoint_meta(cfg, seed, n), checkpoint_every=checkpoint_every))
     write_run(result, cfg, seed, n)
     return result
 
